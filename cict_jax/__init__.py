@@ -1,0 +1,1 @@
+"""cict_jax: CICT (continuous intention to continuous trajectory) in JAX/Flax."""

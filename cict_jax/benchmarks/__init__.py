@@ -1,0 +1,8 @@
+"""`cict bench`: each module here defines ``BENCHMARKS``, a dict from a benchmark name to a
+function ``fn(quick: bool) -> dict`` returning the JSON keys it measures. The bench command
+merges them into one JSON object with the machine description.
+"""
+
+BENCHMARK_MODULES = (
+    "cict_jax.benchmarks.trajectory",
+)

@@ -1,0 +1,47 @@
+"""The ``cict`` command. Each subcommand lives in ``cict_jax/commands/<name>.py`` and exposes
+``register(subparsers)``; this module only assembles them, so parsing stays thin and every
+subcommand's work is library code that a notebook can call too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Modules under cict_jax.commands, in the order `cict --help` lists them.
+COMMAND_MODULES = (
+    "build_dataset",
+    "train_trajectory",
+    "eval",
+    "bench",
+)
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cict",
+        description=(
+            "CICT in JAX: continuous intention to continuous trajectory. Build datasets, train "
+            "and evaluate the hierarchical driving model, and benchmark its hot paths."
+        ),
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"cict_jax.commands.{name}").register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = make_parser()
+    args = parser.parse_args(argv)
+    try:
+        result = args.func(args)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"cict {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,175 @@
+"""Frozen configuration dataclasses. Defaults are the paper's values.
+
+Every config converts to and from plain dicts (``to_dict`` / ``from_dict``) so that it can be
+saved as JSON beside a checkpoint; ``from_dict`` rejects unknown keys with an error that names
+the key and the allowed ones, so a typo in an experiment config never passes silently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value or key is not what the dataclass expects."""
+
+
+def _check_keys(cls: type, data: Mapping[str, Any], where: str) -> None:
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown config key(s) {unknown} for {cls.__name__}; "
+            f"expected some of {sorted(names)}"
+        )
+
+
+def from_dict(cls: type[T], data: Mapping[str, Any], where: str = "config") -> T:
+    """Builds the dataclass ``cls`` from a (possibly nested) dict, rejecting unknown keys."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where}: expected a mapping for {cls.__name__}, got {type(data)}")
+    _check_keys(cls, data, where)
+    kwargs = {}
+    for field in dataclasses.fields(cls):
+        if field.name not in data:
+            continue
+        value = data[field.name]
+        default = (
+            field.default_factory()  # type: ignore[misc]
+            if field.default_factory is not dataclasses.MISSING
+            else field.default
+        )
+        if dataclasses.is_dataclass(default) and isinstance(value, Mapping):
+            value = from_dict(type(default), value, f"{where}.{field.name}")
+        elif isinstance(default, tuple) and isinstance(value, list):
+            value = tuple(value)
+        kwargs[field.name] = value
+    return cls(**kwargs)
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """The config as a JSON-serialisable dict (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def replace(config: T, overrides: Mapping[str, Any]) -> T:
+    """Returns ``config`` with dotted-key overrides applied (``{"model.hidden": 256}``)."""
+    data = to_dict(config)
+    for dotted, value in overrides.items():
+        node = data
+        parts = dotted.split(".")
+        for part in parts[:-1]:
+            if part not in node or not isinstance(node[part], dict):
+                raise ConfigError(f"override {dotted!r}: {part!r} is not a config section")
+            node = node[part]
+        if parts[-1] not in node:
+            raise ConfigError(
+                f"override {dotted!r}: unknown key {parts[-1]!r}; expected one of {sorted(node)}"
+            )
+        node[parts[-1]] = value
+    return from_dict(type(config), data)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryConfig:
+    """The trajectory generation model (paper appendix, table "Architecture of the Trajectory
+    Generation Model"; SPEC section 6).
+
+    Attributes:
+      num_frames: K, past potential maps per sample.
+      map_height, map_width: potential map size in pixels (rows x columns).
+      conv_features: output channels of the four per-frame convolutions.
+      gru_layers, gru_hidden, gru_dropout: the recurrent encoder.
+      head_hidden: widths of the tanh layers of the trajectory head.
+      basis_width: width of the last hidden layer (the basis functions).
+      activation: ``"cos"`` (paper) or ``"relu"`` (ablation "w/o cos") for the basis layer.
+      use_v0: whether the current speed is part of the condition (ablation "w/o v0").
+      max_t: T, seconds; query time is fed to the head as t / max_t.
+      max_dist: metres; the head's output is multiplied by it.
+      max_speed: m/s; v0 is fed to the head as v0 / max_speed (the original feeds v0 / 10).
+    """
+
+    num_frames: int = 10
+    map_height: int = 200
+    map_width: int = 400
+    conv_features: tuple[int, ...] = (64, 128, 256, 256)
+    gru_layers: int = 3
+    gru_hidden: int = 256
+    gru_dropout: float = 0.2
+    head_hidden: tuple[int, ...] = (512, 512, 512)
+    basis_width: int = 256
+    activation: str = "cos"
+    use_v0: bool = True
+    max_t: float = 3.0
+    max_dist: float = 25.0
+    max_speed: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.activation not in ("cos", "relu"):
+            raise ConfigError(
+                f"TrajectoryConfig.activation: expected 'cos' or 'relu', got {self.activation!r}"
+            )
+        if len(self.conv_features) != 4:
+            raise ConfigError(
+                "TrajectoryConfig.conv_features: expected 4 channel counts, "
+                f"got {self.conv_features!r}"
+            )
+        for name in ("num_frames", "map_height", "map_width", "gru_layers", "gru_hidden"):
+            if int(getattr(self, name)) <= 0:
+                raise ConfigError(f"TrajectoryConfig.{name}: expected a positive integer")
+        if self.max_t <= 0 or self.max_dist <= 0 or self.max_speed <= 0:
+            raise ConfigError("TrajectoryConfig: max_t, max_dist and max_speed must be > 0")
+
+    @property
+    def condition_dim(self) -> int:
+        """D: the size of the condition vector [r, v0 / max_speed] passed to the head."""
+        return self.gru_hidden + 1
+
+
+@dataclasses.dataclass(frozen=True)
+class HOSLossConfig:
+    """High-order supervision loss (paper eq. 11; SPEC section 7).
+
+    Each term is computed on normalised quantities (position / max_dist, velocity /
+    (max_dist / max_t), acceleration / (max_dist / max_t^2)) so the weights are scale-free.
+    ``lambda_velocity = 1.0, lambda_acceleration = 0.5`` is the paper's "w big HOS";
+    ``0, 0`` is "w/o HOS".
+    """
+
+    lambda_velocity: float = 0.2
+    lambda_acceleration: float = 0.05
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimizerConfig:
+    """Adam with decoupled weight decay and clipping by value (paper "Training Details" and the
+    original release: lr 3e-4, weight decay 5e-4, gradient clipping by value 1)."""
+
+    learning_rate: float = 3e-4
+    weight_decay: float = 5e-4
+    clip_value: float = 1.0
+    b1: float = 0.9
+    b2: float = 0.999
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryTrainConfig:
+    """Everything `cict train-trajectory` needs; saved as JSON beside every checkpoint."""
+
+    model: TrajectoryConfig = dataclasses.field(default_factory=TrajectoryConfig)
+    loss: HOSLossConfig = dataclasses.field(default_factory=HOSLossConfig)
+    optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
+    dataset: str = "toy_trajectories/small"
+    batch_size: int = 32
+    num_steps: int = 1000
+    queries_per_sample: int = 16
+    eval_every: int = 200
+    checkpoint_every: int = 200
+    max_to_keep: int = 3
+    log_every: int = 20
+    seed: int = 0

@@ -1,0 +1,57 @@
+"""Pytree dataclasses shared across the library. Shapes and units are in each docstring."""
+
+from __future__ import annotations
+
+import jax
+from flax import struct
+
+
+@struct.dataclass
+class Kinematics:
+    """A trajectory and its exact time derivatives at query times ``t`` (shape ``S``).
+
+    Attributes:
+      position: (*S, 2) metres, ego frame of t0 (x forward, y left).
+      velocity: (*S, 2) m/s, or None when not requested.
+      acceleration: (*S, 2) m/s^2, or None.
+      jerk: (*S, 2) m/s^3, or None.
+    """
+
+    position: jax.Array
+    velocity: jax.Array | None = None
+    acceleration: jax.Array | None = None
+    jerk: jax.Array | None = None
+
+
+@struct.dataclass
+class TrajectoryLabels:
+    """Ground-truth trajectory of one or more samples, padded to a fixed number of times.
+
+    Attributes:
+      times: (..., N) seconds after t0, non-decreasing over the valid entries.
+      positions: (..., N, 2) metres, ego frame of t0.
+      velocities: (..., N, 2) m/s.
+      accelerations: (..., N, 2) m/s^2.
+      valid: (..., N) bool; False marks padding (beyond the end of a drive, say).
+    """
+
+    times: jax.Array
+    positions: jax.Array
+    velocities: jax.Array
+    accelerations: jax.Array
+    valid: jax.Array
+
+
+@struct.dataclass
+class TrajectoryBatch:
+    """One batch for the trajectory model.
+
+    Attributes:
+      maps: (B, K, H, W) float32 in [-1, 1], past potential maps, oldest first, the last is t0.
+      v0: (B,) float32, m/s, speed at t0.
+      labels: :class:`TrajectoryLabels` with leading shape (B,).
+    """
+
+    maps: jax.Array
+    v0: jax.Array
+    labels: TrajectoryLabels

@@ -1,0 +1,192 @@
+"""The bird's-eye potential map C (SPEC sections 2 and 5; paper appendix "Definition of
+Potential Maps").
+
+Grid: ``MAP_HEIGHT`` = 200 rows x ``MAP_WIDTH`` = 400 columns at ``RESOLUTION`` = 0.125 m per
+pixel. Rows cover x in [0, 25) m ahead of the rear axle (row 199 holds x in [0, 0.125)), columns
+cover y in [-25, 25) m (column 200 holds y in [0, 0.125); increasing column is increasing y, to
+the left). Values: obstacle 0, free space 127, driving intention 255; the goal potential is
+smoothed, so values between 127 and 255 occur near the intention, and obstacles always win.
+
+This module holds the grid conventions and the NumPy/OpenCV rendering used to build datasets.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+MAP_HEIGHT = 200
+MAP_WIDTH = 400
+RESOLUTION = 0.125  # metres per pixel
+PIXELS_PER_METRE = 1.0 / RESOLUTION
+OBSTACLE = 0
+FREE = 127
+INTENTION = 255
+VEHICLE_HALF_WIDTH = 1.0  # metres; the original dilates obstacles by a 17 x 17 kernel (~1 m)
+
+
+def ego_to_pixel(xy: np.ndarray) -> np.ndarray:
+    """Ego-frame ground points to continuous pixel coordinates.
+
+    Args:
+      xy: (..., 2) metres, x forward, y left.
+    Returns:
+      (..., 2) float (row, col); integer values are pixel centres, ``np.floor(v + 0.5)`` is the
+      pixel that holds the point.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    row = (MAP_HEIGHT - 0.5) - xy[..., 0] * PIXELS_PER_METRE
+    col = MAP_WIDTH / 2 - 0.5 + xy[..., 1] * PIXELS_PER_METRE
+    return np.stack([row, col], axis=-1)
+
+
+def pixel_to_ego(rc: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`ego_to_pixel`: (..., 2) (row, col) -> (..., 2) (x, y) metres."""
+    rc = np.asarray(rc, dtype=np.float64)
+    x = ((MAP_HEIGHT - 0.5) - rc[..., 0]) * RESOLUTION
+    y = (rc[..., 1] - (MAP_WIDTH / 2 - 0.5)) * RESOLUTION
+    return np.stack([x, y], axis=-1)
+
+
+def pixel_centres_ego() -> np.ndarray:
+    """(H, W, 2) ego-frame (x, y) metres of every pixel centre of the map."""
+    rows, cols = np.meshgrid(np.arange(MAP_HEIGHT), np.arange(MAP_WIDTH), indexing="ij")
+    return pixel_to_ego(np.stack([rows, cols], axis=-1).astype(np.float64))
+
+
+def draw_path(path_xy: np.ndarray, half_width: float = VEHICLE_HALF_WIDTH) -> np.ndarray:
+    """Rasterises a path as a band of ``half_width`` metres either side of it.
+
+    Args:
+      path_xy: (N, 2) metres in the ego frame, in driving order.
+      half_width: metres either side of the path.
+    Returns:
+      (H, W) float32 in {0, 1}: 1 on the band.
+    """
+    path_xy = np.asarray(path_xy, dtype=np.float64)
+    if path_xy.ndim != 2 or path_xy.shape[-1] != 2:
+        raise ValueError(f"path_xy: expected shape (N, 2) metres, got {path_xy.shape}")
+    mask = np.zeros((MAP_HEIGHT, MAP_WIDTH), np.uint8)
+    if len(path_xy) == 0:
+        return mask.astype(np.float32)
+    rc = ego_to_pixel(path_xy)
+    # cv2 wants (x=col, y=row) fixed-point points; 4 fractional bits keep sub-pixel accuracy.
+    shift = 4
+    pts = np.round(rc[:, ::-1] * (1 << shift)).astype(np.int32).reshape(-1, 1, 2)
+    thickness = max(1, int(round(2 * half_width * PIXELS_PER_METRE)))
+    cv2.polylines(mask, [pts], False, 1, thickness=thickness, lineType=cv2.LINE_8, shift=shift)
+    if len(path_xy) == 1:
+        centre = tuple(int(v) for v in pts[0, 0])
+        cv2.circle(mask, centre, thickness // 2, 1, -1, shift=shift)
+    return mask.astype(np.float32)
+
+
+def rasterize_points(points_xy: np.ndarray) -> np.ndarray:
+    """Marks the map pixels that hold at least one ground-projected point.
+
+    Args:
+      points_xy: (N, 2) metres in the ego frame (points outside the map are ignored).
+    Returns:
+      (H, W) bool.
+    """
+    points_xy = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+    rc = np.floor(ego_to_pixel(points_xy) + 0.5).astype(np.int64)
+    inside = (
+        (rc[:, 0] >= 0) & (rc[:, 0] < MAP_HEIGHT) & (rc[:, 1] >= 0) & (rc[:, 1] < MAP_WIDTH)
+    )
+    mask = np.zeros((MAP_HEIGHT, MAP_WIDTH), bool)
+    mask[rc[inside, 0], rc[inside, 1]] = True
+    return mask
+
+
+def rasterize_boxes(boxes: np.ndarray) -> np.ndarray:
+    """Fills oriented ground-plane boxes.
+
+    Args:
+      boxes: (N, 5) ego frame: centre x, centre y (m), yaw (rad), length, width (m).
+    Returns:
+      (H, W) bool, True inside any box.
+    """
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 5)
+    mask = np.zeros((MAP_HEIGHT, MAP_WIDTH), np.uint8)
+    for cx, cy, yaw, length, width in boxes:
+        c, s = np.cos(yaw), np.sin(yaw)
+        corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], np.float64) * [length / 2, width / 2]
+        xy = corners @ np.array([[c, s], [-s, c]]) + [cx, cy]
+        rc = ego_to_pixel(xy)
+        pts = np.round(rc[:, ::-1] * 16).astype(np.int32).reshape(-1, 1, 2)
+        cv2.fillPoly(mask, [pts], 1, lineType=cv2.LINE_8, shift=4)
+    return mask.astype(bool)
+
+
+def dilate(mask: np.ndarray, radius_m: float = VEHICLE_HALF_WIDTH) -> np.ndarray:
+    """Grows a boolean mask by a disc of ``radius_m`` metres (obstacles by the half-width)."""
+    radius = int(round(radius_m * PIXELS_PER_METRE))
+    if radius <= 0:
+        return mask.astype(bool)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+    return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
+
+
+def smooth(goal: np.ndarray, sigma_px: float = 2.0) -> np.ndarray:
+    """Gaussian smoothing of the goal potential; returns float32 in [0, 1]."""
+    goal = np.asarray(goal, dtype=np.float32)
+    if sigma_px <= 0:
+        return np.clip(goal, 0.0, 1.0)
+    return np.clip(cv2.GaussianBlur(goal, (0, 0), sigma_px, borderType=cv2.BORDER_CONSTANT), 0, 1)
+
+
+def fuse(goal: np.ndarray, obstacles: np.ndarray, sigma_px: float = 2.0) -> np.ndarray:
+    """C = 127 + 128 * smooth(goal), then obstacle pixels set to 0 (SPEC section 5).
+
+    Args:
+      goal: (H, W) float in [0, 1], the driving intention on the ground.
+      obstacles: (H, W) bool, already dilated.
+      sigma_px: Gaussian sigma of the goal smoothing, pixels.
+    Returns:
+      (H, W) uint8 potential map.
+    """
+    goal = np.asarray(goal)
+    obstacles = np.asarray(obstacles, dtype=bool)
+    if goal.shape != (MAP_HEIGHT, MAP_WIDTH) or obstacles.shape != (MAP_HEIGHT, MAP_WIDTH):
+        raise ValueError(
+            f"fuse: expected goal and obstacles of shape {(MAP_HEIGHT, MAP_WIDTH)}, "
+            f"got {goal.shape} and {obstacles.shape}"
+        )
+    value = FREE + (INTENTION - FREE) * smooth(goal, sigma_px)
+    cmap = np.clip(np.rint(value), FREE, INTENTION).astype(np.uint8)
+    cmap[obstacles] = OBSTACLE
+    return cmap
+
+
+def render_potential_map(
+    path_xy: np.ndarray,
+    obstacle_boxes: np.ndarray | None = None,
+    obstacle_points_xy: np.ndarray | None = None,
+    *,
+    half_width: float = VEHICLE_HALF_WIDTH,
+    sigma_px: float = 2.0,
+) -> np.ndarray:
+    """The potential map of a known future path and known obstacles (ground truth).
+
+    Args:
+      path_xy: (N, 2) metres, the intended path in the ego frame.
+      obstacle_boxes: optional (M, 5) boxes (see :func:`rasterize_boxes`).
+      obstacle_points_xy: optional (P, 2) above-ground LiDAR points projected to the ground.
+      half_width: vehicle half-width: the path band and the obstacle dilation, metres.
+      sigma_px: goal smoothing, pixels.
+    Returns:
+      (H, W) uint8 in {0} U [127, 255].
+    """
+    goal = draw_path(path_xy, half_width)
+    obstacles = np.zeros((MAP_HEIGHT, MAP_WIDTH), bool)
+    if obstacle_boxes is not None and len(obstacle_boxes):
+        obstacles |= rasterize_boxes(obstacle_boxes)
+    if obstacle_points_xy is not None and len(obstacle_points_xy):
+        obstacles |= rasterize_points(obstacle_points_xy)
+    return fuse(goal, dilate(obstacles, half_width), sigma_px)
+
+
+def to_network_input(cmap: np.ndarray) -> np.ndarray:
+    """uint8 potential map(s) -> float32 in [-1, 1] (0 -> -1, 255 -> 1)."""
+    return np.asarray(cmap, dtype=np.float32) / 127.5 - 1.0

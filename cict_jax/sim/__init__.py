@@ -1,0 +1,1 @@
+"""The synthetic driving world: town, traffic, expert driver, sensors and labels."""

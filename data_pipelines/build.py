@@ -1,0 +1,84 @@
+"""Builds and opens the project's datasets from Python (the ``tfds build`` CLI needs
+TensorFlow). Dataset names are ``NAME`` or ``NAME/CONFIG``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+import tensorflow_datasets as tfds
+
+# name -> module whose import registers the builder class ``Builder``.
+BUILDERS = {
+    "toy_trajectories": "data_pipelines.toy_trajectories.toy_trajectories_dataset_builder",
+}
+
+
+def default_data_dir() -> Path:
+    """The tfds default data directory (``$TFDS_DATA_DIR`` or ``~/tensorflow_datasets``)."""
+    return Path(tfds.core.constants.DATA_DIR).expanduser()
+
+
+def split_name(dataset: str) -> tuple[str, str | None]:
+    """``"toy_trajectories/tiny"`` -> ``("toy_trajectories", "tiny")``."""
+    name, _, config = dataset.partition("/")
+    if name not in BUILDERS:
+        raise ValueError(f"unknown dataset {name!r}; expected one of {sorted(BUILDERS)}")
+    return name, (config or None)
+
+
+def builder_class(name: str) -> type:
+    """The builder class of a dataset name (importing its module registers it with tfds)."""
+    split_name(name)
+    return importlib.import_module(BUILDERS[name]).Builder
+
+
+def get_builder(dataset: str, data_dir: str | Path | None = None) -> tfds.core.DatasetBuilder:
+    """A builder for ``NAME/CONFIG`` writing array_record files under ``data_dir``."""
+    name, config = split_name(dataset)
+    cls = builder_class(name)
+    configs = [c.name for c in getattr(cls, "BUILDER_CONFIGS", [])]
+    if config is not None and configs and config not in configs:
+        raise ValueError(f"dataset {name!r}: unknown config {config!r}; expected one of {configs}")
+    return cls(
+        config=config,
+        data_dir=str(data_dir or default_data_dir()),
+        file_format="array_record",
+    )
+
+
+def is_built(dataset: str, data_dir: str | Path | None = None) -> bool:
+    """True when the dataset's files are complete (tfds writes dataset_info.json last)."""
+    builder = get_builder(dataset, data_dir)
+    return Path(builder.data_dir, "dataset_info.json").exists()
+
+
+def build(
+    dataset: str, data_dir: str | Path | None = None, manual_dir: str | Path | None = None
+) -> tfds.core.DatasetBuilder:
+    """Builds ``dataset`` if it is not built yet and returns its builder.
+
+    tfds writes into a temporary directory and renames it when complete, so an interrupted
+    build never leaves a directory that looks complete.
+    """
+    builder = get_builder(dataset, data_dir)
+    config = tfds.download.DownloadConfig(manual_dir=str(manual_dir) if manual_dir else None)
+    builder.download_and_prepare(download_config=config)
+    return builder
+
+
+def data_source(dataset: str, split: str, data_dir: str | Path | None = None, *, build_missing=False):
+    """Random-access source of one split (``len``, ``__getitem__``), no TensorFlow needed."""
+    builder = get_builder(dataset, data_dir)
+    if build_missing and not is_built(dataset, data_dir):
+        builder = build(dataset, data_dir)
+    if not is_built(dataset, data_dir):
+        raise FileNotFoundError(
+            f"dataset {dataset!r} is not built under {builder.data_dir}; run "
+            f"`cict build-dataset {dataset} --data-dir {data_dir or default_data_dir()}`"
+        )
+    sources = builder.as_data_source()
+    if split not in sources:
+        raise ValueError(f"dataset {dataset!r}: unknown split {split!r}; has {sorted(sources)}")
+    return sources[split]

@@ -1,0 +1,111 @@
+"""Feature specs shared by every trajectory-capable builder, so that every model, command and
+metric works on every dataset unchanged.
+
+Per example:
+  ``past_maps``: K potential maps (uint8 PNG, 200 x 400 x 1), oldest first; the last is t0.
+  ``v0``: speed at t0, m/s.
+  ``trajectory``: label times (s after t0), positions (m), velocities (m/s), accelerations
+  (m/s^2) in the ego frame of t0, padded to ``num_times`` with a ``valid`` mask.
+  ``relabelled``: True where the label was replaced by a causal stop (SPEC section 9).
+  ``command``: discrete route command at t0 (for the discrete-intention baselines).
+  ``drive``, ``frame``, ``timestamp``: where the example comes from (build-time shuffling
+  changes record order, so keep these to recover it).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import tensorflow_datasets as tfds
+
+from cict_jax import potential_map as pm
+
+COMMANDS = ("left", "straight", "right", "follow")
+DEFAULT_NUM_FRAMES = 10
+DEFAULT_NUM_TIMES = 31  # 0.0 .. 3.0 s at 10 Hz
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    """Encodes a uint8 image (H, W), (H, W, 1) or RGB (H, W, 3) as PNG bytes.
+
+    tfds cannot encode arrays without TensorFlow; it decodes PNG with OpenCV and returns RGB,
+    so RGB input is swapped to OpenCV's BGR here (the round trip is exact).
+    """
+    image = np.asarray(image)
+    if image.dtype != np.uint8:
+        raise ValueError(f"png_bytes: expected uint8 image, got {image.dtype}")
+    if image.ndim == 3 and image.shape[-1] == 3:
+        image = image[..., ::-1]
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise ValueError(f"png_bytes: OpenCV could not encode an image of shape {image.shape}")
+    return buf.tobytes()
+
+
+def trajectory_features(
+    num_frames: int = DEFAULT_NUM_FRAMES, num_times: int = DEFAULT_NUM_TIMES
+) -> dict:
+    """The feature dict every trajectory dataset provides (extend it with dataset extras)."""
+    vec = lambda *shape: tfds.features.Tensor(shape=shape, dtype=np.float32)
+    return {
+        "past_maps": tfds.features.Sequence(
+            tfds.features.Image(shape=(pm.MAP_HEIGHT, pm.MAP_WIDTH, 1), encoding_format="png"),
+            length=num_frames,
+        ),
+        "v0": tfds.features.Scalar(dtype=np.float32, doc="speed at t0, m/s"),
+        "trajectory": tfds.features.FeaturesDict(
+            {
+                "times": vec(num_times),
+                "positions": vec(num_times, 2),
+                "velocities": vec(num_times, 2),
+                "accelerations": vec(num_times, 2),
+                "valid": tfds.features.Tensor(shape=(num_times,), dtype=np.bool_),
+            }
+        ),
+        "relabelled": tfds.features.Scalar(dtype=np.bool_),
+        "command": tfds.features.ClassLabel(names=list(COMMANDS)),
+        "drive": tfds.features.Text(),
+        "frame": tfds.features.Scalar(dtype=np.int64),
+        "timestamp": tfds.features.Scalar(dtype=np.float64),
+    }
+
+
+def encode_trajectory_example(
+    past_maps: np.ndarray,
+    v0: float,
+    times: np.ndarray,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    accelerations: np.ndarray,
+    valid: np.ndarray,
+    *,
+    relabelled: bool = False,
+    command: str = "follow",
+    drive: str = "",
+    frame: int = 0,
+    timestamp: float = 0.0,
+) -> dict:
+    """Checks shapes and packs one example for :func:`trajectory_features`."""
+    past_maps = np.asarray(past_maps)
+    if past_maps.ndim != 3 or past_maps.shape[1:] != (pm.MAP_HEIGHT, pm.MAP_WIDTH):
+        raise ValueError(
+            f"past_maps: expected (K, {pm.MAP_HEIGHT}, {pm.MAP_WIDTH}) uint8, got {past_maps.shape}"
+        )
+    if command not in COMMANDS:
+        raise ValueError(f"command: expected one of {COMMANDS}, got {command!r}")
+    return {
+        "past_maps": [png_bytes(m) for m in past_maps],
+        "v0": np.float32(v0),
+        "trajectory": {
+            "times": np.asarray(times, np.float32),
+            "positions": np.asarray(positions, np.float32),
+            "velocities": np.asarray(velocities, np.float32),
+            "accelerations": np.asarray(accelerations, np.float32),
+            "valid": np.asarray(valid, np.bool_),
+        },
+        "relabelled": bool(relabelled),
+        "command": command,
+        "drive": drive,
+        "frame": int(frame),
+        "timestamp": float(timestamp),
+    }

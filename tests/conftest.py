@@ -1,0 +1,32 @@
+"""Strict test settings, applied before JAX starts: 4 fake CPU devices (so sharding tests run
+anywhere), rank promotion raises, float64 available on request."""
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=4")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+jax.config.update("jax_numpy_rank_promotion", "raise")
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHARED_DATA = os.path.join(os.path.dirname(REPO_ROOT), "shared", "data")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``slow`` run only with CICT_RUN_SLOW=1 or an explicit ``-m slow``."""
+    if os.environ.get("CICT_RUN_SLOW") == "1" or "slow" in (config.getoption("-m") or ""):
+        return
+    skip = pytest.mark.skip(reason="slow test: set CICT_RUN_SLOW=1 (or pass -m slow) to run")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def shared_data():
+    """Path of ../shared/data (real KITTI files); tests that need it skip where it is absent."""
+    if not os.path.isdir(SHARED_DATA):
+        pytest.skip(f"real data not found at {SHARED_DATA}")
+    return SHARED_DATA
