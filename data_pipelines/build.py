@@ -12,6 +12,7 @@ import tensorflow_datasets as tfds
 # name -> module whose import registers the builder class ``Builder``.
 BUILDERS = {
     "toy_trajectories": "data_pipelines.toy_trajectories.toy_trajectories_dataset_builder",
+    "kitti_odometry": "data_pipelines.kitti_odometry.kitti_odometry_dataset_builder",
 }
 
 
