@@ -1,0 +1,204 @@
+"""The expert driver: the "human" whose driving the datasets record.
+
+It follows the planned route along the lane centre (feed-forward path curvature plus a
+rear-axle feedback on lateral and heading error, with a rate-limited steering wheel), keeps
+to the speed limit (30 km/h, the paper's data) and to a curvature speed limit (lateral
+acceleration <= ``DriverParams.lateral_accel``), follows leaders and stops for queued cars,
+crossing pedestrians, junctions it has no right of way at, and the route end (IDM), with
+bounded jerk. Every drive draws its own :class:`DriverParams` (desired speed, headway,
+reaction delay, comfort limits, slight lateral wander), so the data is not one deterministic
+policy.
+
+Comfort bounds that the recorded data respects (checked by the tests):
+``SPEED_LIMIT``, ``MAX_ACCEL``, ``MAX_DECEL``, ``MAX_LATERAL_ACCEL``, ``MAX_JERK``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from cict_jax.sim import traffic as traffic_lib
+from cict_jax.sim import vehicle as vehicle_lib
+
+SPEED_LIMIT = 30.0 / 3.6  # m/s
+MAX_ACCEL = 2.0  # m/s^2
+MAX_DECEL = 3.5  # m/s^2 (comfortable braking; emergencies are counted, see ExpertMemory)
+MAX_LATERAL_ACCEL = 2.4  # m/s^2, including tracking corrections and wander
+MAX_JERK = 3.0  # m/s^3, longitudinal
+EMERGENCY_DECEL = 7.0
+
+
+@dataclasses.dataclass(frozen=True)
+class DriverParams:
+    """One driver's style (drawn per drive by :func:`sample_driver`).
+
+    Attributes:
+      desired_speed: m/s on a free straight road.
+      headway: IDM time headway, s.
+      min_gap: IDM standstill gap, m.
+      accel: IDM maximum acceleration, m/s^2.
+      brake: IDM comfortable deceleration, m/s^2.
+      jerk: longitudinal jerk limit, m/s^3.
+      lateral_accel: curvature speed limit, m/s^2.
+      reaction_steps: perception delay in control steps.
+      wander_sigma: standard deviation of the slow lateral offset from the lane centre, m.
+      wander_tau: its correlation time, s.
+      preview: steering preview time, s.
+    """
+
+    desired_speed: float = 0.9 * SPEED_LIMIT
+    headway: float = 1.6
+    min_gap: float = 3.5
+    accel: float = 1.4
+    brake: float = 2.0
+    jerk: float = 2.0
+    lateral_accel: float = 1.8
+    reaction_steps: int = 3
+    wander_sigma: float = 0.12
+    wander_tau: float = 5.0
+    preview: float = 0.25
+
+
+def sample_driver(rng: np.random.Generator, dt: float = 0.1) -> DriverParams:
+    """A random human-like driver."""
+    return DriverParams(
+        desired_speed=float(rng.uniform(0.8, 1.0) * SPEED_LIMIT),
+        headway=float(rng.uniform(1.4, 2.2)),
+        min_gap=float(rng.uniform(3.0, 4.5)),
+        accel=float(rng.uniform(1.0, 1.7)),
+        brake=float(rng.uniform(1.5, 2.3)),
+        jerk=float(rng.uniform(1.5, 2.4)),
+        lateral_accel=float(rng.uniform(1.4, 1.8)),
+        reaction_steps=int(round(rng.uniform(0.2, 0.6) / dt)),
+        wander_sigma=float(rng.uniform(0.04, 0.2)),
+        wander_tau=float(rng.uniform(3.0, 8.0)),
+        preview=float(rng.uniform(0.15, 0.35)),
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertMemory:
+    """What the driver carries between steps.
+
+    Attributes:
+      perceived: (reaction_steps + 1, 3) past perceptions (leader gap m, leader speed m/s,
+        stop gap m), oldest first; the driver acts on the oldest.
+      accel: last commanded acceleration, m/s^2.
+      steer: last steering angle, rad.
+      wander: current lateral offset target, m.
+      emergencies: number of steps that needed braking beyond the comfort limits.
+    """
+
+    perceived: np.ndarray
+    accel: float
+    steer: float
+    wander: float
+    emergencies: int
+
+
+def initial_memory(driver: DriverParams) -> ExpertMemory:
+    perceived = np.tile(np.array([np.inf, 0.0, np.inf]), (driver.reaction_steps + 1, 1))
+    return ExpertMemory(perceived=perceived, accel=0.0, steer=0.0, wander=0.0, emergencies=0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Control:
+    """Ego command: front wheel angle (rad) and longitudinal acceleration (m/s^2, < 0 brakes)."""
+
+    steer: float
+    accel: float
+
+
+def act(
+    driver: DriverParams,
+    memory: ExpertMemory,
+    ego: vehicle_lib.VehicleState,
+    params: vehicle_lib.VehicleParams,
+    route_s: float,
+    lateral: float,
+    heading_error: float,
+    route_curvature_at,
+    ahead_curvature: np.ndarray,
+    ahead_d: np.ndarray,
+    leader_gap: float,
+    leader_v: float,
+    stop_gap: float,
+    dt: float,
+    rng: np.random.Generator,
+) -> tuple[Control, ExpertMemory]:
+    """One decision of the driver.
+
+    Args:
+      ego: current state; params: its geometry and limits.
+      route_s, lateral, heading_error: projection of the rear axle on the route (m, m left of
+        the route, rad = yaw - route heading).
+      route_curvature_at: function s -> route curvature (1/m).
+      ahead_curvature, ahead_d: (D,) route curvature at distances ``ahead_d`` ahead (m).
+      leader_gap, leader_v: bumper gap (m, inf if none) and speed of the nearest agent ahead.
+      stop_gap: gap from the front bumper to where the car must stop (stop line without right
+        of way, route end), inf if none.
+    Returns:
+      (control, new memory).
+    """
+    v = float(ego.v)
+    perceived = np.concatenate([memory.perceived[1:], [[leader_gap, leader_v, stop_gap]]])
+    gap_d, v_lead_d, stop_d = perceived[0]
+    # Perception delay, except that a driver never misses an obstacle that got closer.
+    gap = min(gap_d, leader_gap + 1.0) if np.isfinite(leader_gap) else gap_d
+    v_lead = v_lead_d if np.isfinite(gap_d) else leader_v
+    stop = stop_gap if stop_gap < stop_d else stop_d
+
+    v0 = min(
+        driver.desired_speed,
+        float(
+            traffic_lib.curvature_speed(
+                ahead_curvature[None],
+                ahead_d,
+                lateral_accel=driver.lateral_accel,
+                brake=driver.brake * 0.7,
+            )[0]
+        ),
+    )
+    kw = dict(a_max=driver.accel, b=driver.brake, headway=driver.headway, s0=driver.min_gap)
+    a_des = float(traffic_lib.idm_accel(v, v0, gap, v_lead, **kw))
+    if np.isfinite(stop):
+        kw_stop = dict(kw, s0=1.5, headway=1.2)
+        a_des = min(a_des, float(traffic_lib.idm_accel(v, v0, stop, 0.0, **kw_stop)))
+    # Release the brake towards standstill so the car stops without a jerk.
+    a_des = max(a_des, -np.sqrt(2.0 * driver.jerk * max(v, 0.0)) - 0.05)
+    a_des = float(np.clip(a_des, -MAX_DECEL, MAX_ACCEL))
+    emergency = False
+    real_gap = min(leader_gap, stop_gap)
+    if np.isfinite(real_gap):
+        closing = v - (leader_v if leader_gap <= stop_gap else 0.0)
+        needed = closing**2 / (2 * max(real_gap - 0.5, 0.05)) if closing > 0 else 0.0
+        emergency = needed > MAX_DECEL or real_gap < 0.5
+    if emergency:
+        accel = -EMERGENCY_DECEL if v > 0 else 0.0
+    else:
+        step = driver.jerk * dt
+        accel = memory.accel + float(np.clip(a_des - memory.accel, -step, step))
+        # Same standstill release after the jerk limit: braking that follows
+        # a = -sqrt(2 j v) reaches a = 0 exactly when v reaches 0, at jerk j.
+        accel = max(accel, -float(np.sqrt(2.0 * driver.jerk * max(v + accel * dt, 0.0))))
+    # Lateral: slow wander around the lane centre, feed-forward curvature plus feedback.
+    alpha = dt / driver.wander_tau
+    wander = memory.wander * (1 - alpha) + driver.wander_sigma * np.sqrt(2 * alpha) * rng.normal()
+    wander = float(np.clip(wander, -2 * driver.wander_sigma, 2 * driver.wander_sigma))
+    k_ref = float(route_curvature_at(route_s + v * driver.preview))
+    k1, k2 = 0.04, 0.36
+    kappa = k_ref - k1 * (lateral - wander) - k2 * np.sin(heading_error)
+    target = float(vehicle_lib.steer_for_curvature(kappa, params))
+    rate = 0.8 * dt
+    steer = memory.steer + float(np.clip(target - memory.steer, -rate, rate))
+    steer = float(np.clip(steer, -params.max_steer, params.max_steer))
+    new_memory = ExpertMemory(
+        perceived=perceived,
+        accel=accel,
+        steer=steer,
+        wander=wander,
+        emergencies=memory.emergencies + int(emergency),
+    )
+    return Control(steer=steer, accel=accel), new_memory

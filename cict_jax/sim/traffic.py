@@ -1,0 +1,530 @@
+"""Other road users: cars on the lane graph (IDM car-following, random turns, right of way at
+junctions) and pedestrians on the sidewalks who sometimes cross the road.
+
+Everything here is vectorised over agents and pure: a step maps (state, inputs, rng) to a new
+state. The world (``cict_jax.sim.world``) orchestrates cars, pedestrians and the ego.
+
+Densities follow NoCrash's three conditions (empty, regular, dense), scaled to lane length:
+``DENSITIES[name] = (cars per km of lane, pedestrians per km of road)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from cict_jax.sim import scene as scene_lib
+from cict_jax.sim import town as town_lib
+
+DENSITIES = {"empty": (0.0, 0.0), "regular": (8.0, 12.0), "dense": (20.0, 40.0)}
+
+LOOKAHEAD = 50.0  # metres of path ahead that cars and the expert watch
+LOOKAHEAD_STEP = 1.0
+REQUEST_DISTANCE = 35.0  # metres before a junction at which right of way is requested
+RELEASE_DISTANCE = 4.0  # metres into the exit lane at which a junction is released
+VEHICLE_CORRIDOR = 2.0  # lateral distance (m) at which a vehicle counts as on one's path
+PEDESTRIAN_CORRIDOR = 2.4
+LATERAL_ACCEL = 2.0  # m/s^2, curvature speed limit of traffic cars
+SPEED_LIMIT = 30.0 / 3.6
+
+
+def check_density(density: str) -> tuple[float, float]:
+    """Cars per km of lane and pedestrians per km of road of a density name."""
+    if density not in DENSITIES:
+        raise ValueError(f"traffic density: expected one of {sorted(DENSITIES)}, got {density!r}")
+    return DENSITIES[density]
+
+
+class LaneTable:
+    """All lane polylines of a town concatenated with gaps, so that (lane id, s) of many agents
+    can be turned into poses with one ``np.interp`` (vectorised over agents)."""
+
+    def __init__(self, town: town_lib.Town):
+        gap = 1.0e4
+        self.town = town
+        n = len(town.lanes)
+        self.length = np.array([lane.length for lane in town.lanes])
+        self.offset = np.concatenate([[0.0], np.cumsum(self.length + gap)[:-1]])
+        pairs = zip(town.lanes, self.offset, strict=True)
+        self.s = np.concatenate([lane.s + o for lane, o in pairs])
+        pts = np.concatenate([lane.points for lane in town.lanes])
+        self.x, self.y = pts[:, 0], pts[:, 1]
+        hd = np.concatenate([lane.heading for lane in town.lanes])
+        self.cos, self.sin = np.cos(hd), np.sin(hd)
+        self.k = np.concatenate([lane.curvature for lane in town.lanes])
+        self.is_connector = np.array([lane.kind != town_lib.ROAD for lane in town.lanes])
+        self.node = np.array([lane.node for lane in town.lanes])
+        self.exit_lane = np.array(
+            [lane.link[1] if lane.kind != town_lib.ROAD else -1 for lane in town.lanes]
+        )
+        self.successors = [np.array(lane.successors, np.int64) for lane in town.lanes]
+        self.num_lanes = n
+
+    def pose(self, lane: np.ndarray, s: np.ndarray):
+        """Poses at arc length ``s`` of ``lane`` (broadcasting arrays).
+
+        Returns (x, y, yaw, curvature), each of the broadcast shape.
+        """
+        lane = np.asarray(lane)
+        s = np.clip(s, 0.0, self.length[lane])
+        g = self.offset[lane] + s
+        x = np.interp(g, self.s, self.x)
+        y = np.interp(g, self.s, self.y)
+        c = np.interp(g, self.s, self.cos)
+        sn = np.interp(g, self.s, self.sin)
+        k = np.interp(g, self.s, self.k)
+        return x, y, np.arctan2(sn, c), k
+
+    def path_ahead(self, lane: np.ndarray, s: np.ndarray, plan: np.ndarray, distances: np.ndarray):
+        """Points along the planned lane sequence ahead of agents.
+
+        Args:
+          lane: (C,) current lane ids.
+          s: (C,) arc length on the current lane.
+          plan: (C, P) next lane ids (-1: none; the path stops at the last lane's end).
+          distances: (D,) metres ahead.
+        Returns:
+          (x, y, curvature, lane_at, s_at), each (C, D).
+        """
+        rem = s[:, None] + distances[None, :]
+        cur = np.broadcast_to(lane[:, None], rem.shape).copy()
+        for j in range(plan.shape[1]):
+            over = rem > self.length[cur]
+            nxt = plan[:, j : j + 1]
+            move = over & (nxt >= 0)
+            rem = np.where(move, rem - self.length[cur], rem)
+            cur = np.where(move, np.broadcast_to(nxt, rem.shape), cur)
+        x, y, _, k = self.pose(cur, rem)
+        return x, y, k, cur, rem
+
+
+@dataclasses.dataclass(frozen=True)
+class Cars:
+    """Traffic cars, (C,) arrays. ``lane``/``s``: position on the lane graph (s of the body
+    centre); ``plan`` (C, 3): next lanes; ``granted``: the connector a car may enter or is
+    crossing (-1: none); ``v`` m/s, ``a`` m/s^2; body ``length``/``width``/``height`` m."""
+
+    lane: np.ndarray
+    s: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    plan: np.ndarray
+    granted: np.ndarray
+    desired_speed: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    height: np.ndarray
+    color: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.lane)
+
+
+@dataclasses.dataclass(frozen=True)
+class Pedestrians:
+    """Pedestrians, (P,) arrays. A pedestrian walks the sidewalk of road ``link`` (index into
+    ``Town.links``) at ``u`` metres from the link's first node, on ``side`` (+1 left of the
+    link direction, -1 right); ``lateral`` is the signed offset from the road centreline (it
+    changes sign while ``crossing``)."""
+
+    link: np.ndarray
+    u: np.ndarray
+    side: np.ndarray
+    lateral: np.ndarray
+    speed: np.ndarray
+    direction: np.ndarray
+    crossing: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.link)
+
+
+def _plan_next(table: LaneTable, last: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    out = np.empty_like(last)
+    for i, lane in enumerate(last):
+        succ = table.successors[lane] if lane >= 0 else np.zeros(0, np.int64)
+        out[i] = rng.choice(succ) if len(succ) else -1
+    return out
+
+
+def spawn(
+    town: town_lib.Town,
+    table: LaneTable,
+    density: str,
+    rng: np.random.Generator,
+    keep_clear: np.ndarray | None = None,
+    clear_radius: float = 25.0,
+) -> tuple[Cars, Pedestrians]:
+    """Places cars on road lanes and pedestrians on sidewalks for a density.
+
+    Args:
+      keep_clear: (K, 2) world points (e.g. the ego start) with no car within ``clear_radius``.
+    """
+    cars_per_km, peds_per_km = check_density(density)
+    road = np.array(town.road_lanes, np.int64)
+    lane_km = table.length[road].sum() / 1000.0
+    num_cars = int(round(cars_per_km * lane_km))
+    lanes, ss = [], []
+    for _ in range(num_cars * 5):
+        if len(lanes) >= num_cars:
+            break
+        lane = int(rng.choice(road))
+        s = float(rng.uniform(3.0, table.length[lane] - 3.0))
+        if any(l2 == lane and abs(s2 - s) < 12.0 for l2, s2 in zip(lanes, ss, strict=False)):
+            continue
+        x, y, _, _ = table.pose(np.array([lane]), np.array([s]))
+        if keep_clear is not None and len(keep_clear):
+            if np.min(np.hypot(keep_clear[:, 0] - x[0], keep_clear[:, 1] - y[0])) < clear_radius:
+                continue
+        lanes.append(lane)
+        ss.append(s)
+    c = len(lanes)
+    lane_arr = np.array(lanes, np.int64)
+    plan = np.full((c, 3), -1, np.int64)
+    last = lane_arr
+    for j in range(3):
+        plan[:, j] = _plan_next(table, last, rng) if c else plan[:, j]
+        last = plan[:, j]
+    palette = np.array(
+        [
+            [200, 30, 30],
+            [30, 60, 170],
+            [230, 230, 230],
+            [20, 20, 20],
+            [120, 120, 125],
+            [180, 180, 190],
+            [30, 120, 60],
+            [220, 180, 40],
+        ]
+    )
+    desired = rng.uniform(0.7, 1.0, c) * SPEED_LIMIT
+    cars = Cars(
+        lane=lane_arr,
+        s=np.array(ss, np.float64),
+        v=desired * rng.uniform(0.5, 1.0, c),
+        a=np.zeros(c),
+        plan=plan,
+        granted=np.full(c, -1, np.int64),
+        desired_speed=desired,
+        length=rng.uniform(4.0, 4.9, c),
+        width=rng.uniform(1.75, 1.95, c),
+        height=rng.uniform(1.4, 1.8, c),
+        color=palette[rng.integers(0, len(palette), c)].astype(np.uint8),
+    )
+    # Pedestrians: uniformly along the sidewalks of all links.
+    links = town.links
+    lengths = np.linalg.norm(town.nodes[links[:, 1]] - town.nodes[links[:, 0]], axis=1)
+    num_peds = int(round(peds_per_km * lengths.sum() / 1000.0))
+    cfg = town.config
+    walk = cfg.carriageway_half_width + cfg.sidewalk_width / 2
+    link_idx = (
+        rng.choice(len(links), size=num_peds, p=lengths / lengths.sum())
+        if num_peds
+        else np.zeros(0, np.int64)
+    )
+    lo = cfg.carriageway_half_width + 1.0
+    u = rng.uniform(lo, lengths[link_idx] - lo) if num_peds else np.zeros(0)
+    side = rng.choice([-1.0, 1.0], size=num_peds)
+    peds = Pedestrians(
+        link=link_idx.astype(np.int64),
+        u=u,
+        side=side,
+        lateral=side * walk,
+        speed=rng.uniform(0.9, 1.5, num_peds),
+        direction=rng.choice([-1.0, 1.0], size=num_peds),
+        crossing=np.zeros(num_peds, bool),
+    )
+    return cars, peds
+
+
+def car_poses(table: LaneTable, cars: Cars):
+    """(x, y, yaw) of every car body centre, each (C,)."""
+    x, y, yaw, _ = table.pose(cars.lane, cars.s)
+    return x, y, yaw
+
+
+def pedestrian_poses(town: town_lib.Town, peds: Pedestrians):
+    """(x, y, yaw) of every pedestrian, each (P,)."""
+    a = town.nodes[town.links[peds.link, 0]]
+    b = town.nodes[town.links[peds.link, 1]]
+    d = b - a
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    n = np.stack([-d[:, 1], d[:, 0]], 1)
+    pos = a + d * peds.u[:, None] + n * peds.lateral[:, None]
+    walk_dir = np.where(
+        peds.crossing[:, None], -n * np.sign(peds.side)[:, None], d * peds.direction[:, None]
+    )
+    return pos[:, 0], pos[:, 1], np.arctan2(walk_dir[:, 1], walk_dir[:, 0])
+
+
+def leader_gaps(
+    path_x: np.ndarray,
+    path_y: np.ndarray,
+    path_d: np.ndarray,
+    agents_xy: np.ndarray,
+    agents_v: np.ndarray,
+    agents_half_length: np.ndarray,
+    corridor: np.ndarray,
+    exclude: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest agent on each path ahead.
+
+    Args:
+      path_x, path_y: (C, D) points ahead of C followers, world metres.
+      path_d: (D,) distance of each point ahead of the follower's reference point, metres.
+      agents_xy: (M, 2) agent centres; agents_v: (M,) their speeds along the path (m/s).
+      agents_half_length: (M,) metres subtracted from the distance (the agent's rear).
+      corridor: (M,) an agent is on a path when it comes within this distance of a point.
+      exclude: (C, M) bool, True where agent m must be ignored by follower c (itself).
+    Returns:
+      (distance (C,) to the nearest agent's rear along the path, inf if none; its speed (C,)).
+    """
+    c, m = path_x.shape[0], agents_xy.shape[0]
+    if c == 0 or m == 0:
+        return np.full(c, np.inf), np.zeros(c)
+    dx = path_x[:, :, None] - agents_xy[None, None, :, 0]
+    dy = path_y[:, :, None] - agents_xy[None, None, :, 1]
+    inside = dx**2 + dy**2 < (corridor**2)[None, None, :]
+    hit = inside.any(1)
+    first = np.argmax(inside, axis=1)  # first path point near each agent
+    dist = path_d[first] - agents_half_length[None, :]
+    dist = np.where(hit, dist, np.inf)
+    if exclude is not None:
+        dist = np.where(exclude, np.inf, dist)
+    k = np.argmin(dist, axis=1)
+    best = dist[np.arange(c), k]
+    return best, np.where(np.isfinite(best), agents_v[k], 0.0)
+
+
+def idm_accel(v, v0, gap, v_lead, *, a_max, b, headway, s0):
+    """Intelligent Driver Model acceleration (Treiber et al. 2000), m/s^2.
+
+    a = a_max * (1 - (v / v0)^4 - (s* / gap)^2), s* = s0 + v T + v (v - v_lead) / (2 sqrt(a b)).
+    ``gap = inf`` means a free road.
+    """
+    v0 = np.maximum(v0, 0.1)
+    s_star = s0 + np.maximum(0.0, v * headway + v * (v - v_lead) / (2 * np.sqrt(a_max * b)))
+    interaction = np.where(np.isfinite(gap), (s_star / np.maximum(gap, 0.1)) ** 2, 0.0)
+    return a_max * (1.0 - (v / v0) ** 4 - interaction)
+
+
+def curvature_speed(path_k: np.ndarray, path_d: np.ndarray, *, lateral_accel: float, brake: float):
+    """Highest speed now from which every point ahead can be reached, at comfortable braking
+    ``brake``, no faster than sqrt(lateral_accel / |curvature|). (C, D) -> (C,)."""
+    v_lim = np.sqrt(lateral_accel / np.maximum(np.abs(path_k), 1e-4))
+    return np.min(np.sqrt(v_lim**2 + 2 * brake * np.maximum(path_d - 1.0, 0.0)[None, :]), axis=1)
+
+
+def grant_right_of_way(
+    table: LaneTable,
+    town: town_lib.Town,
+    requests: list[tuple[float, int, int]],
+    holders: set[int],
+    exit_blocked: set[int],
+) -> dict[int, int]:
+    """First come, first served right of way at junctions.
+
+    Args:
+      requests: (time to the stop line s, requester id, connector id) of agents that want to
+        enter a connector and do not hold it yet.
+      holders: connectors currently held (being crossed or granted).
+      exit_blocked: road lanes whose entry is queued full (no room for one more car).
+    Returns:
+      {requester id: connector id} of the requests granted now.
+    """
+    held = set(holders)
+    granted = {}
+    for _, who, conn in sorted(requests):
+        if table.exit_lane[conn] in exit_blocked:
+            continue
+        if town.conflicts[conn] & held:
+            continue
+        held.add(conn)
+        granted[who] = conn
+    return granted
+
+
+def step_cars(
+    table: LaneTable,
+    cars: Cars,
+    others_xy: np.ndarray,
+    others_v: np.ndarray,
+    others_half_length: np.ndarray,
+    others_corridor: np.ndarray,
+    grants: dict[int, int],
+    dt: float,
+    rng: np.random.Generator,
+) -> Cars:
+    """Advances the traffic cars by ``dt`` with IDM along their planned lanes.
+
+    Args:
+      others_xy etc.: (M, ...) non-car agents (the ego, pedestrians) that cars must not hit.
+      grants: {car index: connector} granted this step.
+    """
+    c = len(cars)
+    if c == 0:
+        return cars
+    granted = cars.granted.copy()
+    for i, conn in grants.items():
+        granted[i] = conn
+    d = np.arange(1.0, LOOKAHEAD + LOOKAHEAD_STEP, LOOKAHEAD_STEP)
+    px, py, pk, plane, _ = table.path_ahead(cars.lane, cars.s, cars.plan, d)
+    x, y, _ = car_poses(table, cars)
+    agents_xy = np.concatenate([np.stack([x, y], 1), others_xy.reshape(-1, 2)])
+    agents_v = np.concatenate([cars.v, others_v])
+    agents_half = np.concatenate([cars.length / 2, others_half_length])
+    corridor = np.concatenate([np.full(c, VEHICLE_CORRIDOR), others_corridor])
+    exclude = np.zeros((c, len(agents_xy)), bool)
+    exclude[np.arange(c), np.arange(c)] = True
+    gap, v_lead = leader_gaps(px, py, d, agents_xy, agents_v, agents_half, corridor, exclude)
+    gap = gap - cars.length / 2
+    v0 = np.minimum(
+        cars.desired_speed, curvature_speed(pk, d, lateral_accel=LATERAL_ACCEL, brake=2.0)
+    )
+    acc = idm_accel(cars.v, v0, gap, v_lead, a_max=1.5, b=2.0, headway=1.5, s0=2.5)
+    # Stop at the stop line unless the next connector is granted.
+    on_road = ~table.is_connector[cars.lane]
+    nxt = cars.plan[:, 0]
+    must_stop = on_road & (nxt >= 0) & (granted != nxt)
+    stop_gap = table.length[cars.lane] - cars.s - cars.length / 2
+    acc_stop = idm_accel(cars.v, v0, stop_gap, 0.0, a_max=1.5, b=2.0, headway=1.5, s0=1.0)
+    acc = np.where(must_stop, np.minimum(acc, acc_stop), acc)
+    acc = np.clip(acc, -8.0, 1.5)
+    v_new = np.maximum(cars.v + acc * dt, 0.0)
+    ds = np.maximum(0.5 * (cars.v + v_new) * dt, 0.0)
+    s = cars.s + ds
+    lane = cars.lane.copy()
+    plan = cars.plan.copy()
+    # Lane changes at lane ends (at most two per step is plenty at 30 km/h).
+    for _ in range(2):
+        over = (s > table.length[lane]) & (plan[:, 0] >= 0)
+        if not over.any():
+            break
+        idx = np.nonzero(over)[0]
+        s[idx] -= table.length[lane[idx]]
+        lane[idx] = plan[idx, 0]
+        plan[idx, :-1] = plan[idx, 1:]
+        plan[idx, -1] = _plan_next(table, plan[idx, -2], rng)
+    s = np.minimum(s, table.length[lane])
+    # Release junctions once a car is a few metres into its exit lane.
+    release = (
+        (granted >= 0) & (lane != granted) & ~table.is_connector[lane] & (s > RELEASE_DISTANCE)
+    )
+    release |= (granted >= 0) & table.is_connector[lane] & (lane != granted)
+    granted = np.where(release, -1, granted)
+    return dataclasses.replace(cars, lane=lane, s=s, v=v_new, a=acc, plan=plan, granted=granted)
+
+
+def step_pedestrians(
+    town: town_lib.Town,
+    peds: Pedestrians,
+    vehicles_xy: np.ndarray,
+    vehicles_yaw: np.ndarray,
+    vehicles_v: np.ndarray,
+    dt: float,
+    rng: np.random.Generator,
+    *,
+    cross_rate: float = 0.01,
+) -> Pedestrians:
+    """Walks pedestrians along sidewalks; some start crossing when no vehicle is close.
+
+    A pedestrian crosses only mid-block (>= 12 m from the stop lines) and only when no vehicle
+    is within 12 m and none within 45 m is heading towards the crossing point, so that drivers
+    can always stop comfortably.
+
+    Args:
+      vehicles_xy, vehicles_yaw, vehicles_v: (V, ...) all vehicles (traffic and ego).
+      cross_rate: probability per second that a walking pedestrian wants to cross.
+    """
+    p = len(peds)
+    if p == 0:
+        return peds
+    cfg = town.config
+    links = town.links
+    length = np.linalg.norm(
+        town.nodes[links[peds.link, 1]] - town.nodes[links[peds.link, 0]], axis=1
+    )
+    lo = cfg.carriageway_half_width + 1.0
+    walk = cfg.carriageway_half_width + cfg.sidewalk_width / 2
+    u = peds.u.copy()
+    lateral = peds.lateral.copy()
+    side = peds.side.copy()
+    direction = peds.direction.copy()
+    crossing = peds.crossing.copy()
+    walking = ~crossing
+    u = np.where(walking, u + direction * peds.speed * dt, u)
+    turn = walking & ((u < lo) | (u > length - lo))
+    direction = np.where(turn, -direction, direction)
+    u = np.clip(u, lo, length - lo)
+    # Crossing: move across to the other sidewalk.
+    target = -side * walk
+    step = peds.speed * dt
+    lateral = np.where(crossing, lateral + np.clip(target - lateral, -step, step), lateral)
+    done = crossing & (np.abs(lateral - target) < 1e-6)
+    side = np.where(done, -side, side)
+    crossing = crossing & ~done
+    # Start crossing?
+    margin = cfg.stop_offset + 12.0
+    want = (~crossing) & ~done & (rng.random(p) < cross_rate * dt)
+    want &= (u > margin) & (u < length - margin)
+    if want.any() and len(vehicles_xy):
+        x, y, _ = pedestrian_poses(town, dataclasses.replace(peds, u=u, lateral=lateral))
+        a = town.nodes[links[peds.link, 0]]
+        b = town.nodes[links[peds.link, 1]]
+        d = (b - a) / length[:, None]
+        cross_pt = a + d * u[:, None]
+        for i in np.nonzero(want)[0]:
+            rel = cross_pt[i] - vehicles_xy
+            dist = np.hypot(rel[:, 0], rel[:, 1])
+            heading = np.stack([np.cos(vehicles_yaw), np.sin(vehicles_yaw)], 1)
+            towards = (rel * heading).sum(1) > 0.3 * dist
+            if np.any(dist < 12.0) or np.any(towards & (dist < 45.0)):
+                want[i] = False
+        del x, y
+    crossing = crossing | want
+    return dataclasses.replace(
+        peds, u=u, lateral=lateral, side=side, direction=direction, crossing=crossing
+    )
+
+
+def car_boxes(table: LaneTable, cars: Cars) -> np.ndarray:
+    """(C, 7) Scene boxes of the traffic cars."""
+    x, y, yaw = car_poses(table, cars)
+    z = np.zeros_like(x)
+    return np.stack([x, y, z, yaw, cars.length, cars.width, cars.height], 1)
+
+
+PED_SIZE = (0.5, 0.6, 1.75)
+PED_COLORS = np.array(
+    [[180, 60, 60], [60, 60, 160], [60, 140, 60], [200, 160, 60], [90, 90, 90]], np.uint8
+)
+
+
+def pedestrian_boxes(town: town_lib.Town, peds: Pedestrians) -> tuple[np.ndarray, np.ndarray]:
+    """(P, 7) Scene boxes and (P, 3) colours of the pedestrians."""
+    x, y, yaw = pedestrian_poses(town, peds)
+    n = len(x)
+    boxes = np.stack(
+        [
+            x,
+            y,
+            np.zeros(n),
+            yaw,
+            np.full(n, PED_SIZE[0]),
+            np.full(n, PED_SIZE[1]),
+            np.full(n, PED_SIZE[2]),
+        ],
+        1,
+    )
+    colors = PED_COLORS[np.arange(n) % len(PED_COLORS)]
+    return boxes, colors
+
+
+def kinds(n_cars: int, n_peds: int) -> np.ndarray:
+    return np.concatenate(
+        [
+            np.full(n_cars, scene_lib.KIND_CAR, np.int32),
+            np.full(n_peds, scene_lib.KIND_PEDESTRIAN, np.int32),
+        ]
+    )

@@ -1,0 +1,450 @@
+"""The steppable driving world: town, traffic, pedestrians and the ego car.
+
+Pure interface for closed-loop use::
+
+    state = world.reset(town, seed=0, config=WorldConfig())
+    while not world.route_completed(state):
+        control = my_policy(world.observe(state))         # or expert_control(state)
+        state = world.step(state, control)
+        if world.collided(state) or world.lane_departure(state): ...
+
+``step`` never mutates its input; given the seed, the whole run is deterministic (each step
+draws from a generator seeded by (seed, step index)). Traffic cars and pedestrians advance
+themselves; the ego follows the kinematic bicycle (``cict_jax.sim.vehicle``) under the given
+control. The ego takes part in the junction right of way like any car (it requests and holds
+connectors of its route), so traffic yields to it; whether the ego respects its own right of
+way is up to its driver (the expert does).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import routing
+from cict_jax.sim import scene as scene_lib
+from cict_jax.sim import town as town_lib
+from cict_jax.sim import traffic as traffic_lib
+from cict_jax.sim import vehicle as vehicle_lib
+
+LANE_DEPARTURE_OFFSET = 1.2  # metres of rear-axle offset from the route's lane centre
+ROUTE_END_MARGIN = 10.0  # metres before the route end that count as arrived
+EGO_START_S = 4.0  # metres into the route where the ego starts
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldConfig:
+    """Settings of a world (the town itself is generated separately).
+
+    Attributes:
+      density: traffic density, one of ``traffic.DENSITIES``.
+      dt: default step, seconds.
+      route_min_length: metres of route planned for the ego.
+      vehicle: ego vehicle geometry and limits.
+      pedestrian_cross_rate: probability per second that a walking pedestrian wants to cross.
+    """
+
+    density: str = "regular"
+    dt: float = 0.1
+    route_min_length: float = 400.0
+    vehicle: vehicle_lib.VehicleParams = dataclasses.field(
+        default_factory=vehicle_lib.VehicleParams
+    )
+    pedestrian_cross_rate: float = 0.01
+
+    def __post_init__(self) -> None:
+        traffic_lib.check_density(self.density)
+        if not self.dt > 0:
+            raise ValueError(f"WorldConfig.dt: expected > 0 seconds, got {self.dt}")
+        if not self.route_min_length > 0:
+            raise ValueError(
+                f"WorldConfig.route_min_length: expected > 0 m, got {self.route_min_length}"
+            )
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldStatic:
+    """The parts of a world that do not change while it runs."""
+
+    town: town_lib.Town
+    table: traffic_lib.LaneTable
+    route: routing.Route
+    config: WorldConfig
+    seed: int
+    driver: expert_lib.DriverParams
+    connector_route_index: np.ndarray  # (len(route.lanes),) True for connectors
+    route_lane_start: np.ndarray  # (len(route.lanes),) route arc length at each lane start
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldState:
+    """One instant of a world.
+
+    Attributes:
+      static: the unchanging parts (town, route, driver, ...).
+      step_index: steps taken since reset; time = step_index * dt when dt is constant.
+      time: seconds since reset.
+      ego: the ego vehicle state (rear axle pose, speed).
+      ego_accel: acceleration applied over the last step, m/s^2.
+      ego_steer: steering angle applied over the last step, rad.
+      route_s: arc length of the ego's projection onto its route, metres.
+      ego_granted: index into ``static.route.lanes`` of the connector the ego holds, -1 none.
+      cars, pedestrians: the other road users.
+      expert: the expert driver's memory (used when the expert drives).
+    """
+
+    static: WorldStatic
+    step_index: int
+    time: float
+    ego: vehicle_lib.VehicleState
+    ego_accel: float
+    ego_steer: float
+    route_s: float
+    ego_granted: int
+    cars: traffic_lib.Cars
+    pedestrians: traffic_lib.Pedestrians
+    expert: expert_lib.ExpertMemory
+
+    @property
+    def ego_pose(self) -> np.ndarray:
+        """(3,) float64 (x, y, yaw) of the rear axle, world frame."""
+        return np.array([float(self.ego.x), float(self.ego.y), float(self.ego.yaw)])
+
+
+def _rng(seed: int, step_index: int, tag: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), int(step_index) + 1, int(tag)])
+
+
+def reset(town: town_lib.Town, seed: int, config: WorldConfig | None = None) -> WorldState:
+    """A new world in ``town``: a random route, driver, traffic and pedestrians from ``seed``.
+
+    The ego starts at rest ``EGO_START_S`` metres into its route, on the lane centre.
+    """
+    config = config or WorldConfig()
+    rng = _rng(seed, -1, 0)
+    table = traffic_lib.LaneTable(town)
+    route = routing.random_route(town, rng, min_length=config.route_min_length)
+    driver = expert_lib.sample_driver(rng, config.dt)
+    i = int(np.searchsorted(route.s, EGO_START_S))
+    ego = vehicle_lib.VehicleState(
+        x=float(route.points[i, 0]), y=float(route.points[i, 1]), yaw=float(route.heading[i]), v=0.0
+    )
+    cars, peds = traffic_lib.spawn(
+        town, table, config.density, rng, keep_clear=route.points[: i + 80]
+    )
+    is_conn = np.array([town.lanes[lid].kind != town_lib.ROAD for lid in route.lanes])
+    static = WorldStatic(
+        town=town,
+        table=table,
+        route=route,
+        config=config,
+        seed=int(seed),
+        driver=driver,
+        connector_route_index=is_conn,
+        route_lane_start=route.lane_start_s(),
+    )
+    return WorldState(
+        static=static,
+        step_index=0,
+        time=0.0,
+        ego=ego,
+        ego_accel=0.0,
+        ego_steer=0.0,
+        route_s=float(route.s[i]),
+        ego_granted=-1,
+        cars=cars,
+        pedestrians=peds,
+        expert=expert_lib.initial_memory(driver),
+    )
+
+
+def _ego_route_lane(state: WorldState) -> int:
+    """Index into route.lanes of the lane the ego's projection is on."""
+    starts = state.static.route_lane_start
+    return int(np.searchsorted(starts, state.route_s, side="right") - 1)
+
+
+def _ego_next_connector(state: WorldState) -> tuple[int, float]:
+    """(route lane index of the next connector at or after the ego's lane, distance from the
+    ego's front bumper to its start in metres); (-1, inf) when none is left."""
+    st = state.static
+    cur = _ego_route_lane(state)
+    conn = np.nonzero(st.connector_route_index[cur:])[0]
+    if len(conn) == 0:
+        return -1, np.inf
+    j = cur + int(conn[0])
+    front = state.route_s + st.config.vehicle.length - st.config.vehicle.rear_overhang
+    return j, float(st.route_lane_start[j] - front)
+
+
+def _ego_centre(state: WorldState) -> np.ndarray:
+    c = state.static.config.vehicle.centre_offset
+    return np.array(
+        [state.ego.x + c * np.cos(state.ego.yaw), state.ego.y + c * np.sin(state.ego.yaw)]
+    )
+
+
+def step(state: WorldState, control: expert_lib.Control, dt: float | None = None) -> WorldState:
+    """Advances the world by ``dt`` seconds (default ``config.dt``) under the ego ``control``.
+
+    Args:
+      state: current world.
+      control: ego steering angle (rad) and acceleration (m/s^2) held over the step.
+    Returns:
+      The next state (the input is unchanged).
+    """
+    st = state.static
+    dt = st.config.dt if dt is None else float(dt)
+    table, town = st.table, st.town
+    rng_cars = _rng(st.seed, state.step_index, 1)
+    rng_peds = _rng(st.seed, state.step_index, 2)
+    cars, peds = state.cars, state.pedestrians
+    vp = st.config.vehicle
+
+    # --- right of way at junctions ---
+    holders = {int(g) for g in cars.granted if g >= 0}
+    ego_conn_lane = -1
+    if state.ego_granted >= 0:
+        ego_conn_lane = st.route.lanes[state.ego_granted]
+        holders.add(ego_conn_lane)
+    requests = []
+    on_road = ~table.is_connector[cars.lane] if len(cars) else np.zeros(0, bool)
+    for i in np.nonzero(on_road)[0]:
+        nxt = int(cars.plan[i, 0])
+        if nxt < 0 or cars.granted[i] == nxt:
+            continue
+        dist = table.length[cars.lane[i]] - cars.s[i]
+        if dist < traffic_lib.REQUEST_DISTANCE:
+            requests.append((dist / max(cars.v[i], 1.0), int(i), nxt))
+    j_next, dist_next = _ego_next_connector(state)
+    if j_next >= 0 and state.ego_granted != j_next and dist_next < traffic_lib.REQUEST_DISTANCE:
+        requests.append(
+            (max(dist_next, 0.0) / max(float(state.ego.v), 1.0), -1, st.route.lanes[j_next])
+        )
+    exit_blocked = set()
+    if len(cars):
+        near_start = cars.s < cars.length + 3.0
+        exit_blocked = {int(lane) for lane in cars.lane[near_start & on_road]}
+    ego_lane_now = st.route.lanes[_ego_route_lane(state)]
+    ego_lane_s = state.route_s - st.route_lane_start[_ego_route_lane(state)]
+    if not table.is_connector[ego_lane_now] and ego_lane_s < vp.length + 3.0:
+        exit_blocked.add(int(ego_lane_now))
+    grants = traffic_lib.grant_right_of_way(table, town, requests, holders, exit_blocked)
+    ego_granted = state.ego_granted
+    if -1 in grants:
+        ego_granted = j_next
+        grants = {k: v for k, v in grants.items() if k != -1}
+
+    # --- traffic cars (see the ego and crossing pedestrians) ---
+    ego_c = _ego_centre(state)
+    px, py, pyaw = traffic_lib.pedestrian_poses(town, peds)
+    others_xy = np.concatenate([ego_c[None], np.stack([px, py], 1)])
+    others_v = np.concatenate([[float(state.ego.v)], np.zeros(len(peds))])
+    others_half = np.concatenate([[vp.length / 2], np.full(len(peds), 0.3)])
+    others_corr = np.concatenate(
+        [
+            [traffic_lib.VEHICLE_CORRIDOR],
+            np.where(peds.crossing, traffic_lib.PEDESTRIAN_CORRIDOR, 0.0),
+        ]
+    )
+    new_cars = traffic_lib.step_cars(
+        table, cars, others_xy, others_v, others_half, others_corr, grants, dt, rng_cars
+    )
+
+    # --- pedestrians (see all vehicles) ---
+    cx, cy, cyaw = traffic_lib.car_poses(table, cars)
+    veh_xy = np.concatenate([np.stack([cx, cy], 1), ego_c[None]])
+    veh_yaw = np.concatenate([cyaw, [float(state.ego.yaw)]])
+    veh_v = np.concatenate([cars.v, [float(state.ego.v)]])
+    new_peds = traffic_lib.step_pedestrians(
+        town, peds, veh_xy, veh_yaw, veh_v, dt, rng_peds, cross_rate=st.config.pedestrian_cross_rate
+    )
+
+    # --- ego ---
+    ego = vehicle_lib.step(state.ego, control.steer, control.accel, dt, vp)
+    accel = (float(ego.v) - float(state.ego.v)) / dt
+    route_s, _, _, _ = routing.project(
+        st.route.points,
+        st.route.heading,
+        st.route.s,
+        np.array([ego.x, ego.y]),
+        s_hint=state.route_s,
+    )
+    new_state = dataclasses.replace(
+        state,
+        step_index=state.step_index + 1,
+        time=state.time + dt,
+        ego=ego,
+        ego_accel=accel,
+        ego_steer=float(np.clip(control.steer, -vp.max_steer, vp.max_steer)),
+        route_s=route_s,
+        cars=new_cars,
+        pedestrians=new_peds,
+        ego_granted=ego_granted,
+    )
+    # Release the ego's junction once it is a few metres past the connector.
+    if ego_granted >= 0:
+        end_s = (
+            st.route_lane_start[ego_granted + 1]
+            if ego_granted + 1 < len(st.route.lanes)
+            else st.route.length
+        )
+        if route_s - end_s > traffic_lib.RELEASE_DISTANCE:
+            new_state = dataclasses.replace(new_state, ego_granted=-1)
+    return new_state
+
+
+def _route_curvature_fn(route: routing.Route):
+    return lambda s: np.interp(s, route.s, route.curvature)
+
+
+def ego_perception(state: WorldState) -> tuple[float, float, float]:
+    """What the expert sees: (leader gap m, leader speed m/s, stop gap m) along its route.
+
+    The leader is the nearest car or crossing pedestrian within the corridor of the route ahead;
+    gaps are from the ego's front bumper; the stop gap is to the next stop line where the ego has
+    no right of way yet, or to the route end.
+    """
+    st = state.static
+    vp = st.config.vehicle
+    front = vp.length - vp.rear_overhang
+    d = np.arange(front, front + traffic_lib.LOOKAHEAD, traffic_lib.LOOKAHEAD_STEP)
+    s = np.minimum(state.route_s + d, st.route.length)
+    path_x = np.interp(s, st.route.s, st.route.points[:, 0])[None]
+    path_y = np.interp(s, st.route.s, st.route.points[:, 1])[None]
+    cx, cy, _ = traffic_lib.car_poses(st.table, state.cars)
+    px, py, _ = traffic_lib.pedestrian_poses(st.town, state.pedestrians)
+    agents = np.concatenate([np.stack([cx, cy], 1), np.stack([px, py], 1)])
+    v = np.concatenate([state.cars.v, np.zeros(len(px))])
+    half = np.concatenate([state.cars.length / 2, np.full(len(px), 0.3)])
+    corr = np.concatenate(
+        [
+            np.full(len(cx), traffic_lib.VEHICLE_CORRIDOR),
+            np.where(state.pedestrians.crossing, traffic_lib.PEDESTRIAN_CORRIDOR, 0.0),
+        ]
+    )
+    gap, v_lead = traffic_lib.leader_gaps(path_x, path_y, d - front, agents, v, half, corr)
+    stop = st.route.length - (state.route_s + front)
+    j_next, dist_next = _ego_next_connector(state)
+    if j_next >= 0 and state.ego_granted != j_next:
+        stop = min(stop, dist_next)
+    return float(gap[0]), float(v_lead[0]), float(stop)
+
+
+def expert_control(state: WorldState) -> tuple[expert_lib.Control, WorldState]:
+    """The expert's control for this instant and the state with its updated memory."""
+    st = state.static
+    route = st.route
+    _, lateral, hd, _ = routing.project(
+        route.points,
+        route.heading,
+        route.s,
+        np.array([state.ego.x, state.ego.y]),
+        s_hint=state.route_s,
+    )
+    heading_error = float((state.ego.yaw - hd + np.pi) % (2 * np.pi) - np.pi)
+    d = np.arange(0.0, traffic_lib.LOOKAHEAD, traffic_lib.LOOKAHEAD_STEP)
+    ahead_k = np.interp(np.minimum(state.route_s + d, route.length), route.s, route.curvature)
+    gap, v_lead, stop = ego_perception(state)
+    control, memory = expert_lib.act(
+        st.driver,
+        state.expert,
+        state.ego,
+        st.config.vehicle,
+        state.route_s,
+        lateral,
+        heading_error,
+        _route_curvature_fn(route),
+        ahead_k,
+        d,
+        gap,
+        v_lead,
+        stop,
+        st.config.dt,
+        _rng(st.seed, state.step_index, 3),
+    )
+    return control, dataclasses.replace(state, expert=memory)
+
+
+def scene(state: WorldState) -> scene_lib.Scene:
+    """What the ego's sensors see: the town's ground, buildings, parked cars, traffic cars and
+    pedestrians (the ego's own body is not included)."""
+    st = state.static
+    town = st.town
+    car_b = traffic_lib.car_boxes(st.table, state.cars)
+    ped_b, ped_c = traffic_lib.pedestrian_boxes(town, state.pedestrians)
+    boxes = np.concatenate([town.static_boxes, car_b, ped_b])
+    colors = np.concatenate([town.static_colors, state.cars.color, ped_c]).astype(np.uint8)
+    kinds = np.concatenate([town.static_kinds, traffic_lib.kinds(len(car_b), len(ped_b))]).astype(
+        np.int32
+    )
+    return scene_lib.Scene(ground=town.ground, boxes=boxes, colors=colors, kinds=kinds)
+
+
+def ego_box(state: WorldState) -> np.ndarray:
+    """(7,) the ego body box in Scene form."""
+    return vehicle_lib.body_box(state.ego, state.static.config.vehicle)
+
+
+def _box_corners_2d(boxes: np.ndarray) -> np.ndarray:
+    c, s = np.cos(boxes[:, 3]), np.sin(boxes[:, 3])
+    hl, hw = boxes[:, 4] / 2, boxes[:, 5] / 2
+    sx = np.array([1, 1, -1, -1])
+    sy = np.array([1, -1, -1, 1])
+    x = boxes[:, :1] + sx * hl[:, None] * c[:, None] - sy * hw[:, None] * s[:, None]
+    y = boxes[:, 1:2] + sx * hl[:, None] * s[:, None] + sy * hw[:, None] * c[:, None]
+    return np.stack([x, y], -1)  # (N, 4, 2)
+
+
+def boxes_overlap(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Which ground footprints of ``boxes`` (N, 7) overlap that of ``box`` (7,): separating
+    axis test on oriented rectangles. Returns (N,) bool."""
+    if len(boxes) == 0:
+        return np.zeros(0, bool)
+    a = _box_corners_2d(box[None])[0]  # (4, 2)
+    b = _box_corners_2d(boxes)  # (N, 4, 2)
+    ya, yb = box[3], boxes[:, 3]
+    axes_a = np.array([[np.cos(ya), np.sin(ya)], [-np.sin(ya), np.cos(ya)]])  # (2, 2)
+    axes_b = np.stack(
+        [np.stack([np.cos(yb), np.sin(yb)], -1), np.stack([-np.sin(yb), np.cos(yb)], -1)], 1
+    )  # (N, 2, 2)
+    axes = np.concatenate([np.broadcast_to(axes_a, (len(boxes), 2, 2)), axes_b], 1)  # (N, 4, 2)
+    pa = np.einsum("kd,nad->nak", a, axes)  # (N, 4 axes, 4 corners)
+    pb = np.einsum("nkd,nad->nak", b, axes)
+    separated = (pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1))
+    return ~separated.any(-1)
+
+
+def collided(state: WorldState) -> bool:
+    """True when the ego body overlaps a building, parked car, traffic car or pedestrian."""
+    sc = scene(state)
+    box = ego_box(state)
+    near = np.hypot(sc.boxes[:, 0] - box[0], sc.boxes[:, 1] - box[1]) < 0.5 * (
+        np.hypot(sc.boxes[:, 4], sc.boxes[:, 5]) + np.hypot(box[4], box[5])
+    )
+    return bool(boxes_overlap(box, sc.boxes[near]).any())
+
+
+def route_offset(state: WorldState) -> float:
+    """Signed lateral offset of the rear axle from the route's lane centre, metres (left +)."""
+    route = state.static.route
+    _, lateral, _, _ = routing.project(
+        route.points,
+        route.heading,
+        route.s,
+        np.array([state.ego.x, state.ego.y]),
+        s_hint=state.route_s,
+    )
+    return lateral
+
+
+def lane_departure(state: WorldState) -> bool:
+    """True when the ego is more than ``LANE_DEPARTURE_OFFSET`` from its lane centre."""
+    return abs(route_offset(state)) > LANE_DEPARTURE_OFFSET
+
+
+def route_completed(state: WorldState) -> bool:
+    """True when the ego is within ``ROUTE_END_MARGIN`` metres of its route end."""
+    return state.route_s >= state.static.route.length - ROUTE_END_MARGIN
