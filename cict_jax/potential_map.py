@@ -190,3 +190,106 @@ def render_potential_map(
 def to_network_input(cmap: np.ndarray) -> np.ndarray:
     """uint8 potential map(s) -> float32 in [-1, 1] (0 -> -1, 255 -> 1)."""
     return np.asarray(cmap, dtype=np.float32) / 127.5 - 1.0
+
+
+# --------------------------------------------------------------------------------------------
+# From sensors: LiDAR obstacles, and the differentiable (jnp) smoothing and fusion
+# --------------------------------------------------------------------------------------------
+
+
+def obstacle_points(
+    points: np.ndarray, *, min_height: float = 0.2, max_height: float | None = None
+) -> np.ndarray:
+    """The LiDAR returns that are obstacles: ``min_height < z`` (and ``z <= max_height``).
+
+    Args:
+      points: (N, 3) or (N, 4) ego frame (x, y, z[, intensity]), metres, z above the ground.
+    Returns:
+      (M, 2) float64 ground positions (x, y) of the obstacle returns.
+    """
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] not in (3, 4):
+        raise ValueError(
+            f"points: expected shape (N, 4) (x, y, z, intensity) or (N, 3), ego frame metres, "
+            f"got {points.shape}"
+        )
+    if not np.all(np.isfinite(points[:, :3])):
+        rows = np.flatnonzero(~np.all(np.isfinite(points[:, :3]), axis=1))
+        raise ValueError(f"points: rows {rows[:5].tolist()} are not finite (NaN or inf)")
+    z = points[:, 2]
+    keep = z > min_height
+    if max_height is not None:
+        keep &= z <= max_height
+    return points[keep, :2].astype(np.float64)
+
+
+def obstacle_mask_from_lidar(
+    points: np.ndarray,
+    *,
+    min_height: float = 0.2,
+    max_height: float | None = None,
+    half_width: float = VEHICLE_HALF_WIDTH,
+) -> np.ndarray:
+    """Obstacle raster of a LiDAR sweep: returns above ``min_height`` rasterised into the map
+    (:func:`rasterize_points`) and grown by ``half_width`` (:func:`dilate`).
+
+    The zero set of the fused map is exactly this mask: every map pixel whose centre is within
+    the dilation disc (OpenCV's elliptic ``2r+1`` kernel, r = round(half_width / RESOLUTION)
+    pixels) of a pixel that holds an obstacle return.
+
+    Returns:
+      (H, W) bool.
+    """
+    hits = rasterize_points(obstacle_points(points, min_height=min_height, max_height=max_height))
+    return dilate(hits, half_width)
+
+
+def gaussian_kernel_1d(sigma_px: float) -> np.ndarray:
+    """The 1-D kernel ``cv2.GaussianBlur`` uses on float32 images for ``sigma_px`` (size
+    round(8 sigma + 1) | 1), so :func:`smooth_jnp` matches :func:`smooth`."""
+    size = int(round(sigma_px * 8 + 1)) | 1
+    return cv2.getGaussianKernel(size, sigma_px, cv2.CV_32F)[:, 0]
+
+
+def smooth_jnp(goal, sigma_px: float = 2.0):
+    """Differentiable :func:`smooth`: separable Gaussian, zero border, clipped to [0, 1].
+
+    Args:
+      goal: (H, W) float goal potential.
+    Returns:
+      (H, W) float32.
+    """
+    import jax.numpy as jnp
+    from jax import lax
+
+    goal = jnp.asarray(goal, jnp.float32)
+    if sigma_px <= 0:
+        return jnp.clip(goal, 0.0, 1.0)
+    k = jnp.asarray(gaussian_kernel_1d(sigma_px))
+    n = k.shape[0]
+    x = goal[None, None]
+    x = lax.conv_general_dilated(x, k.reshape(1, 1, n, 1), (1, 1), ((n // 2, n // 2), (0, 0)))
+    x = lax.conv_general_dilated(x, k.reshape(1, 1, 1, n), (1, 1), ((0, 0), (n // 2, n // 2)))
+    return jnp.clip(x[0, 0], 0.0, 1.0)
+
+
+def fuse_jnp(goal, obstacles, sigma_px: float = 2.0):
+    """Differentiable :func:`fuse`: C = 127 + 128 * smooth(goal), obstacle pixels 0.
+
+    Args:
+      goal: (H, W) float in [0, 1].
+      obstacles: (H, W) bool, already dilated.
+    Returns:
+      (H, W) float32 in {0} U [127, 255] (not rounded: equals :func:`fuse` within 0.5).
+    """
+    import jax.numpy as jnp
+
+    goal = jnp.asarray(goal)
+    obstacles = jnp.asarray(obstacles)
+    if goal.shape != (MAP_HEIGHT, MAP_WIDTH) or obstacles.shape != (MAP_HEIGHT, MAP_WIDTH):
+        raise ValueError(
+            f"fuse_jnp: expected goal and obstacles of shape {(MAP_HEIGHT, MAP_WIDTH)}, "
+            f"got {goal.shape} and {obstacles.shape}"
+        )
+    value = FREE + (INTENTION - FREE) * smooth_jnp(goal, sigma_px)
+    return jnp.where(obstacles.astype(bool), jnp.float32(OBSTACLE), value)
