@@ -173,3 +173,82 @@ class TrajectoryTrainConfig:
     max_to_keep: int = 3
     log_every: int = 20
     seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class GANLossConfig:
+    """The driving-intention losses (paper eqs. 2-3; SPEC section 3).
+
+    Attributes:
+      gan_form: ``"lsgan"`` (least squares, the original release's training; default) or
+        ``"bce"`` (the log form the paper writes in eq. 3).
+      l1_weight: weight of L_int = mean |I_gt - G(V, R)| in G's loss (100 in the original).
+      unpaired_route: also judge G(V, R') for a route R' of another sample of the batch, with
+        half weight beside the paired term (paper eq. 3). False gives the original's
+        ``train_cGAN.py`` (paired route only).
+    """
+
+    gan_form: str = "lsgan"
+    l1_weight: float = 100.0
+    unpaired_route: bool = True
+
+    def __post_init__(self) -> None:
+        if self.gan_form not in ("lsgan", "bce"):
+            raise ConfigError(
+                f"GANLossConfig.gan_form: expected 'lsgan' or 'bce', got {self.gan_form!r}"
+            )
+        if self.l1_weight < 0:
+            raise ConfigError(f"GANLossConfig.l1_weight: expected >= 0, got {self.l1_weight}")
+
+
+@dataclasses.dataclass(frozen=True)
+class GANOptimizerConfig:
+    """Adam for G and for D, each with gradient clipping by value (the original release:
+    lr 3e-4, betas (0.5, 0.999), ``clip_grad_value_(..., 20)``)."""
+
+    learning_rate: float = 3e-4
+    b1: float = 0.5
+    b2: float = 0.999
+    clip_value: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.learning_rate <= 0 or self.clip_value <= 0:
+            raise ConfigError("GANOptimizerConfig: learning_rate and clip_value must be > 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class IntentionConfig:
+    """The driving-intention module: generator G (U-Net), discriminator D (PatchGAN), their
+    losses and optimizers (SPEC section 3; paper appendix tables).
+
+    Attributes:
+      image_height, image_width: V, R and I size (128 x 256); multiples of 128.
+      generator_features, discriminator_features: base widths (64 in the original; smaller
+        widths give cheap models with the same architecture, e.g. for tests).
+      dropout_rate: G's dropout (0.5 on down blocks 4-7 and up blocks 1-3).
+      loss, optimizer: see GANLossConfig and GANOptimizerConfig.
+    """
+
+    image_height: int = 128
+    image_width: int = 256
+    generator_features: int = 64
+    discriminator_features: int = 64
+    dropout_rate: float = 0.5
+    loss: GANLossConfig = dataclasses.field(default_factory=GANLossConfig)
+    optimizer: GANOptimizerConfig = dataclasses.field(default_factory=GANOptimizerConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("image_height", "image_width"):
+            value = getattr(self, name)
+            if value <= 0 or value % 128:
+                raise ConfigError(
+                    f"IntentionConfig.{name}: expected a positive multiple of 128 (the U-Net "
+                    f"downsamples 7 times), got {value}"
+                )
+        for name in ("generator_features", "discriminator_features"):
+            if int(getattr(self, name)) <= 0:
+                raise ConfigError(f"IntentionConfig.{name}: expected a positive integer")
+        if not 0.0 <= self.dropout_rate < 1.0:
+            raise ConfigError(
+                f"IntentionConfig.dropout_rate: expected in [0, 1), got {self.dropout_rate}"
+            )

@@ -1,0 +1,320 @@
+"""Convolution layers of the pix2pix networks in a form XLA:CPU runs fast, with PyTorch's semantics.
+
+A direct port of ``Conv2d(k=4, s=2, p=1)`` and ``ConvTranspose2d(k=4, s=2, p=1)`` to
+``lax.conv_general_dilated`` / ``lax.conv_transpose`` falls off XLA:CPU's fast path: the
+transposed convolution on the U-Net's 2 x 4 x 1024 bottleneck takes ~160 ms instead of ~1 ms,
+and the gradients of every strided or input-dilated convolution are 5-50x slower than their
+FLOPs (ECOSYSTEM.md, "XLA:CPU performance traps"). Both layers are rewritten here as a
+*stride-1 2 x 2 convolution*, which XLA runs well forwards and backwards:
+
+* ``Conv4x4S2``: zero-pad by 1, space-to-depth by 2 (each 2 x 2 block becomes 4 C channels),
+  then a 2 x 2 stride-1 VALID convolution. Exactly the same sums as the strided 4 x 4 one.
+* ``ConvTranspose4x4S2``: zero-pad by 1, a 2 x 2 stride-1 VALID convolution with 4 C_out
+  outputs (one per output phase, the "sub-pixel" form), depth-to-space by 2, crop 1 pixel
+  from every border.
+* ``UpsampleConv4x4``: nearest upsampling x2, zero-pad (left 1, top 1), 4 x 4 convolution with
+  padding 1, computed on the low-resolution grid as a 3 x 3 convolution with 4 outputs per
+  channel (one per phase) and depth-to-space: 4x fewer FLOPs, no upsampled tensor.
+
+The stride-1 convolution is computed either by ``lax.conv_general_dilated`` or as one matmul
+over the shifted views of the input ("im2col"), whose forward and backward passes are plain
+matmuls that XLA:CPU runs near peak; both are exact.
+
+Kernel layouts. Kernels are stored in the layout the fast form consumes, so no weight
+shuffling happens in the hot path (at the bottleneck, shuffling an 8 M-entry kernel costs more
+than the convolution). Each layout is a permutation of PyTorch's kernel (the same parameter
+count); ``conv_kernel_from_torch`` / ``conv_transpose_kernel_from_torch`` and their inverses
+convert, so the original's checkpoints can be imported:
+
+* ``Conv4x4S2`` kernel ``(2, 2, 4 * C_in, C_out)``:
+  ``k[i, j, (2 a + b) * C_in + c, o] = torch_weight[o, c, 2 i + a, 2 j + b]``.
+* ``ConvTranspose4x4S2`` kernel ``(2, 2, C_in, 4 * C_out)``:
+  ``k[i, j, c, (2 p + q) * C_out + o] = torch_weight[c, o, TAP[p, i], TAP[q, j]]`` with
+  ``TAP = [[2, 0], [3, 1]]`` (output phase p, window tap i -> kernel row).
+* ``UpsampleConv4x4`` kernel: Flax's ``(4, 4, C_in, C_out)``,
+  ``k[u, v, c, o] = torch_weight[o, c, u, v]``, and a bias ``(C_out,)``.
+
+Initialisation is PyTorch's default for these layers (uniform in +-1 / sqrt(fan_in), fan_in =
+C_in * 16, for kernels and biases), which is what the original release trains from.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+Impl = Literal["auto", "conv", "matmul"]
+
+_DIMENSIONS = ("NHWC", "HWIO", "NHWC")
+# Convolutions with at least this many output channels use the matmul form: forward plus
+# backward it was 1.2-5x faster than lax's convolution for every U-Net and PatchGAN layer
+# (2-core CPU, batch 4); with 1-4 outputs (the final layers) the matmul is a matrix-vector
+# product over a 16x larger im2col tensor and lax's convolution is 5-10x faster.
+_MATMUL_MIN_OUTPUTS = 32
+# Kernel row of the 4 x 4 transposed-convolution kernel used by output phase p and window tap
+# i of the sub-pixel form (see the module docstring).
+_TAP = np.array([[2, 0], [3, 1]])
+
+
+def torch_uniform_init(fan_in: int) -> nn.initializers.Initializer:
+    """PyTorch's default Conv2d initialisation: uniform in [-1/sqrt(fan_in), 1/sqrt(fan_in)]."""
+    bound = 1.0 / np.sqrt(fan_in)
+
+    def init(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> jax.Array:
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+    return init
+
+
+def _check_nhwc(x: jax.Array, name: str) -> None:
+    if x.ndim != 4:
+        raise ValueError(f"{name}: expected an NHWC array (B, H, W, C), got shape {x.shape}")
+
+
+def space_to_depth(x: jax.Array) -> jax.Array:
+    """(B, H, W, C) -> (B, H/2, W/2, 4 C); channel (2 a + b) C + c holds x[2 h + a, 2 w + b, c]."""
+    b, h, w, c = x.shape
+    x = x.reshape(b, h // 2, 2, w // 2, 2, c)
+    return x.transpose(0, 1, 3, 2, 4, 5).reshape(b, h // 2, w // 2, 4 * c)
+
+
+def depth_to_space(x: jax.Array) -> jax.Array:
+    """(B, H, W, 4 C) -> (B, 2 H, 2 W, C); the inverse of :func:`space_to_depth`."""
+    b, h, w, c4 = x.shape
+    c = c4 // 4
+    x = x.reshape(b, h, w, 2, 2, c)
+    return x.transpose(0, 1, 3, 2, 4, 5).reshape(b, 2 * h, 2 * w, c)
+
+
+def conv_stride1(x: jax.Array, kernel: jax.Array, impl: Impl = "auto") -> jax.Array:
+    """VALID stride-1 convolution (cross-correlation), x (B, H, W, C), kernel (kh, kw, C, O).
+
+    ``impl="matmul"`` computes it as one matmul over the kh * kw shifted views of ``x``
+    concatenated along channels; ``"conv"`` calls ``lax.conv_general_dilated``; ``"auto"``
+    picks the matmul unless there are few output channels (see ``_MATMUL_MIN_OUTPUTS``).
+    """
+    kh, kw, c, o = kernel.shape
+    b, h, w, _ = x.shape
+    out_h, out_w = h - kh + 1, w - kw + 1
+    if impl == "auto":
+        impl = "matmul" if o >= _MATMUL_MIN_OUTPUTS else "conv"
+    if impl == "conv":
+        return lax.conv_general_dilated(x, kernel, (1, 1), "VALID", dimension_numbers=_DIMENSIONS)
+    if impl != "matmul":
+        raise ValueError(f"impl: expected 'auto', 'conv' or 'matmul', got {impl!r}")
+    views = [x[:, i : i + out_h, j : j + out_w, :] for i in range(kh) for j in range(kw)]
+    columns = jnp.concatenate(views, axis=-1) if len(views) > 1 else views[0]
+    return jnp.einsum("bhwk,ko->bhwo", columns, kernel.reshape(kh * kw * c, o))
+
+
+def _pad_hw(x: jax.Array, top: int, bottom: int, left: int, right: int) -> jax.Array:
+    return jnp.pad(x, ((0, 0), (top, bottom), (left, right), (0, 0)))
+
+
+def conv4x4s2(x: jax.Array, kernel: jax.Array, impl: Impl = "auto") -> jax.Array:
+    """PyTorch ``Conv2d(k=4, s=2, p=1)`` (no bias) with a kernel in ``Conv4x4S2``'s layout.
+
+    Args:
+      x: (B, H, W, C) with H, W even.
+      kernel: (2, 2, 4 C, O).
+    Returns:
+      (B, H/2, W/2, O).
+    """
+    _check_nhwc(x, "x")
+    if x.shape[1] % 2 or x.shape[2] % 2:
+        raise ValueError(f"x: height and width must be even for a stride-2 conv, got {x.shape}")
+    return conv_stride1(space_to_depth(_pad_hw(x, 1, 1, 1, 1)), kernel, impl)
+
+
+def conv_transpose4x4s2(x: jax.Array, kernel: jax.Array, impl: Impl = "auto") -> jax.Array:
+    """PyTorch ``ConvTranspose2d(k=4, s=2, p=1)`` (no bias), kernel in ``ConvTranspose4x4S2``'s
+    layout.
+
+    Args:
+      x: (B, H, W, C).
+      kernel: (2, 2, C, 4 O).
+    Returns:
+      (B, 2 H, 2 W, O).
+    """
+    _check_nhwc(x, "x")
+    phases = conv_stride1(_pad_hw(x, 1, 1, 1, 1), kernel, impl)  # (B, H+1, W+1, 4 O)
+    return depth_to_space(phases)[:, 1:-1, 1:-1, :]
+
+
+def upsample_conv_phase_kernel(kernel: jax.Array) -> jax.Array:
+    """The 3 x 3 low-resolution kernel (3, 3, C, 4 O) equivalent to nearest-upsampling x2,
+    zero-padding (left 1, top 1) and a 4 x 4 convolution with padding 1 by ``kernel``
+    (4, 4, C, O). Output channel (2 p + q) * O + o is output phase (p, q)."""
+    # Along one axis: even outputs read low-res taps (m-1, m) with kernel rows (0+1, 2+3); odd
+    # outputs read (m-1, m, m+1) with rows (0, 1+2, 3). Rows of M: phase * 3 + tap.
+    mix = np.zeros((2, 3, 4), np.float32)
+    mix[0, 0, [0, 1]] = 1.0
+    mix[0, 1, [2, 3]] = 1.0
+    mix[1, 0, 0] = 1.0
+    mix[1, 1, [1, 2]] = 1.0
+    mix[1, 2, 3] = 1.0
+    mix = jnp.asarray(mix, kernel.dtype)
+    k = jnp.einsum("pau,qbv,uvco->abcpqo", mix, mix, kernel)
+    c, o = kernel.shape[2], kernel.shape[3]
+    return k.reshape(3, 3, c, 4 * o)
+
+
+def upsample_conv4x4(
+    x: jax.Array, kernel: jax.Array, bias: jax.Array | None = None, impl: Impl = "auto"
+) -> jax.Array:
+    """PyTorch ``Sequential(Upsample(scale_factor=2), ZeroPad2d((1, 0, 1, 0)),
+    Conv2d(C, O, 4, padding=1))`` on x (B, H, W, C), kernel (4, 4, C, O) -> (B, 2 H, 2 W, O)."""
+    _check_nhwc(x, "x")
+    phases = conv_stride1(_pad_hw(x, 1, 1, 1, 1), upsample_conv_phase_kernel(kernel), impl)
+    out = depth_to_space(phases)
+    if bias is not None:
+        out = out + bias.reshape(1, 1, 1, -1)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Conversions to and from PyTorch's kernel layouts (checkpoint import / export)
+# ---------------------------------------------------------------------------------------------
+
+
+def conv_kernel_from_torch(weight: np.ndarray) -> np.ndarray:
+    """``Conv2d(k=4, s=2)`` weight (O, C, 4, 4) -> ``Conv4x4S2`` kernel (2, 2, 4 C, O)."""
+    weight = np.asarray(weight)
+    o, c = weight.shape[:2]
+    if weight.shape[2:] != (4, 4):
+        raise ValueError(f"weight: expected (O, C, 4, 4), got {weight.shape}")
+    k = weight.transpose(2, 3, 1, 0).reshape(2, 2, 2, 2, c, o)  # (i, a, j, b, c, o)
+    return k.transpose(0, 2, 1, 3, 4, 5).reshape(2, 2, 4 * c, o)
+
+
+def conv_kernel_to_torch(kernel: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`conv_kernel_from_torch`: (2, 2, 4 C, O) -> (O, C, 4, 4)."""
+    kernel = np.asarray(kernel)
+    c, o = kernel.shape[2] // 4, kernel.shape[3]
+    k = kernel.reshape(2, 2, 2, 2, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(4, 4, c, o)
+    return k.transpose(3, 2, 0, 1)
+
+
+def conv_transpose_kernel_from_torch(weight: np.ndarray) -> np.ndarray:
+    """``ConvTranspose2d(k=4, s=2, p=1)`` weight (C, O, 4, 4) -> ``ConvTranspose4x4S2`` kernel
+    (2, 2, C, 4 O)."""
+    weight = np.asarray(weight)
+    c, o = weight.shape[:2]
+    if weight.shape[2:] != (4, 4):
+        raise ValueError(f"weight: expected (C, O, 4, 4), got {weight.shape}")
+    # taps[p, i, q, j, c, o] = weight[c, o, TAP[p, i], TAP[q, j]]
+    taps = weight.transpose(2, 3, 0, 1)[_TAP][:, :, _TAP]
+    return taps.transpose(1, 3, 4, 0, 2, 5).reshape(2, 2, c, 4 * o)
+
+
+def conv_transpose_kernel_to_torch(kernel: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`conv_transpose_kernel_from_torch`: (2, 2, C, 4 O) -> (C, O, 4, 4)."""
+    kernel = np.asarray(kernel)
+    c, o = kernel.shape[2], kernel.shape[3] // 4
+    taps = kernel.reshape(2, 2, c, 2, 2, o)  # (i, j, c, p, q, o)
+    weight = np.zeros((c, o, 4, 4), kernel.dtype)
+    for p in range(2):
+        for i in range(2):
+            for q in range(2):
+                for j in range(2):
+                    weight[:, :, _TAP[p, i], _TAP[q, j]] = taps[i, j, :, p, q, :]
+    return weight
+
+
+# ---------------------------------------------------------------------------------------------
+# Flax modules
+# ---------------------------------------------------------------------------------------------
+
+
+def instance_norm(x: jax.Array, eps: float = 1e-5) -> jax.Array:
+    """PyTorch ``InstanceNorm2d`` defaults (no affine parameters, no running statistics):
+    each (example, channel) normalised by its mean and biased variance over H and W."""
+    _check_nhwc(x, "x")
+    mean = jnp.mean(x, axis=(1, 2), keepdims=True)
+    centred = x - mean
+    var = jnp.mean(jnp.square(centred), axis=(1, 2), keepdims=True)
+    return centred * lax.rsqrt(var + eps)
+
+
+class InstanceNorm(nn.Module):
+    """:func:`instance_norm` as a module (it has no parameters, like PyTorch's default)."""
+
+    eps: float = 1e-5
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return instance_norm(x, self.eps)
+
+
+class Conv4x4S2(nn.Module):
+    """``Conv2d(C, features, 4, stride=2, padding=1, bias=use_bias)``; kernel layout in the
+    module docstring. (B, H, W, C) -> (B, H/2, W/2, features)."""
+
+    features: int
+    use_bias: bool = False
+    impl: Impl = "auto"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        c = x.shape[-1]
+        kernel = self.param(
+            "kernel", torch_uniform_init(16 * c), (2, 2, 4 * c, self.features), jnp.float32
+        )
+        y = conv4x4s2(x, kernel.astype(x.dtype), self.impl)
+        if self.use_bias:
+            bias = self.param("bias", torch_uniform_init(16 * c), (self.features,), jnp.float32)
+            y = y + bias.astype(x.dtype).reshape(1, 1, 1, -1)
+        return y
+
+
+class ConvTranspose4x4S2(nn.Module):
+    """``ConvTranspose2d(C, features, 4, stride=2, padding=1, bias=False)``; kernel layout in
+    the module docstring. (B, H, W, C) -> (B, 2 H, 2 W, features)."""
+
+    features: int
+    impl: Impl = "auto"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        c = x.shape[-1]
+        kernel = self.param(
+            "kernel", torch_uniform_init(16 * c), (2, 2, c, 4 * self.features), jnp.float32
+        )
+        return conv_transpose4x4s2(x, kernel.astype(x.dtype), self.impl)
+
+
+class UpsampleConv4x4(nn.Module):
+    """pix2pix's final block: ``Upsample(2)``, ``ZeroPad2d((1, 0, 1, 0))``,
+    ``Conv2d(C, features, 4, padding=1)`` with bias. (B, H, W, C) -> (B, 2 H, 2 W, features)."""
+
+    features: int
+    impl: Impl = "auto"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        c = x.shape[-1]
+        init = torch_uniform_init(16 * c)
+        kernel = self.param("kernel", init, (4, 4, c, self.features), jnp.float32)
+        bias = self.param("bias", init, (self.features,), jnp.float32)
+        return upsample_conv4x4(x, kernel.astype(x.dtype), bias.astype(x.dtype), self.impl)
+
+
+class PadConv4x4(nn.Module):
+    """PatchGAN's head: ``ZeroPad2d((1, 0, 1, 0))`` then ``Conv2d(C, features, 4, padding=1,
+    bias=False)``, a stride-1 4 x 4 convolution that keeps H and W. Kernel (4, 4, C, features),
+    Flax's layout: ``k[u, v, c, o] = torch_weight[o, c, u, v]``."""
+
+    features: int
+    impl: Impl = "auto"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        c = x.shape[-1]
+        kernel = self.param(
+            "kernel", torch_uniform_init(16 * c), (4, 4, c, self.features), jnp.float32
+        )
+        return conv_stride1(_pad_hw(x, 2, 1, 2, 1), kernel.astype(x.dtype), self.impl)
