@@ -13,6 +13,7 @@ import tensorflow_datasets as tfds
 BUILDERS = {
     "toy_trajectories": "data_pipelines.toy_trajectories.toy_trajectories_dataset_builder",
     "kitti_odometry": "data_pipelines.kitti_odometry.kitti_odometry_dataset_builder",
+    "cict_recording": "data_pipelines.cict_recording.cict_recording_dataset_builder",
 }
 
 

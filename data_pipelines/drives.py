@@ -116,13 +116,14 @@ class BuildSummary:
     pieces: int = 0
     frames_read: int = 0
     examples: int = 0
+    relabelled: int = 0
     dropped: collections.Counter = dataclasses.field(default_factory=collections.Counter)
     splits: collections.Counter = dataclasses.field(default_factory=collections.Counter)
 
-    def add_clean(self, clean: CleanDrive) -> None:
+    def add_clean(self, clean: CleanDrive, prefix: str = "") -> None:
         self.pieces += len(clean.pieces)
-        self.dropped.update(clean.dropped)
-        self.splits.update(clean.splits)
+        self.dropped.update({prefix + k: v for k, v in clean.dropped.items()})
+        self.splits.update({prefix + k: v for k, v in clean.splits.items()})
 
     def drop(self, reason: str, count: int = 1) -> None:
         self.dropped[reason] += count
@@ -132,7 +133,8 @@ class BuildSummary:
         dropped = sum(self.dropped.values())
         text = (
             f"[{self.split}] {self.examples} examples from {self.frames_read} frames of "
-            f"{self.drives} drives ({self.pieces} continuous pieces); dropped {dropped} frames"
+            f"{self.drives} drives ({self.pieces} continuous pieces); {self.relabelled} "
+            f"relabelled (causal stop); dropped {dropped} frames"
         )
         if dropped:
             text += " (" + ", ".join(f"{k}: {v}" for k, v in sorted(self.dropped.items())) + ")"

@@ -1,11 +1,14 @@
 """Turns one continuous drive into trajectory examples (the shared features of
 ``data_pipelines.features``), for every real-data builder.
 
-For a drive of T frames and K past maps, frame i (the planning instant t0) becomes an example
-when frames i-K+1 .. i exist (the first K-1 frames of each drive only serve as history) and at
-least ``min_future`` seconds are recorded after it (so that every label has a future). Maps
-are rendered once per frame and kept for the next K-1 examples only, so memory is bounded by
-K maps plus the drive's poses.
+A drive is a pose series (T poses: times, planar rear-axle positions, headings and optional
+measured velocities / accelerations) and F frames (the instants with sensor data, each at one
+pose; by default every pose). With K past maps taken every ``map_step`` frames, frame f (the
+planning instant t0) becomes an example when frames f - map_step (K-1) .. f exist (the first
+frames of each drive only serve as history) and at least ``min_future`` seconds of poses are
+recorded after it (so that every label has a future). Maps are made once per frame and kept
+only while a later example needs them, so memory is bounded by map_step (K-1) + 1 maps plus
+the drive's poses.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ class LabelSettings:
     horizon: float = lb.DEFAULT_HORIZON
     num_times: int = ft.DEFAULT_NUM_TIMES
     min_future: float = 1.0
+    map_step: int = 1
     path_length: float = lb.DEFAULT_PATH_LENGTH
     relabel: bool = True
     deceleration: float = rl.DEFAULT_DECELERATION
@@ -43,13 +47,15 @@ def drive_examples(
     xy: np.ndarray,
     yaw: np.ndarray,
     frame_ids: np.ndarray,
-    potential_map: Callable[[int], np.ndarray],
+    potential_map: Callable[[int], np.ndarray | None],
     settings: LabelSettings,
     summary: BuildSummary,
     *,
     velocities: np.ndarray | None = None,
     accelerations: np.ndarray | None = None,
-    extras: Callable[[int], dict[str, Any]] | None = None,
+    frame_pose_index: np.ndarray | None = None,
+    obstacle_map: Callable[[np.ndarray], np.ndarray] | None = None,
+    extras: Callable[[int], dict[str, Any] | None] | None = None,
 ) -> Iterator[tuple[str, dict]]:
     """Yields ``(key, example)`` for every usable frame of one continuous drive.
 
@@ -57,35 +63,49 @@ def drive_examples(
       drive: drive name (the ``drive`` feature; keys are ``drive/frame``).
       times: (T,) seconds, strictly increasing.
       xy, yaw: (T, 2) metres and (T,) radians, world frame of the rear axle.
-      frame_ids: (T,) int, the recording's frame numbers (the ``frame`` feature).
-      potential_map: i -> (200, 400) uint8 potential map of frame i (called once per frame,
-        in order).
+      frame_ids: (F,) int, the recording's frame numbers (the ``frame`` feature).
+      potential_map: f -> (200, 400) uint8 potential map of frame f, called once per frame in
+        order; None drops the frame (a missing or undecodable file; the callee counts why)
+        and restarts the history, since the past maps must be consecutive.
       settings: :class:`LabelSettings`.
       summary: counts dropped frames.
       velocities, accelerations: optional measured (T, 2) world-frame values; otherwise
         ``labels.smooth_derivatives``.
-      extras: i -> extra features of the example at frame i.
+      frame_pose_index: (F,) index of each frame's pose; default: frame f is pose f.
+      obstacle_map: map -> map with obstacles exactly 0 (for relabelling maps whose
+        obstacles are encoded otherwise); default: the map itself.
+      extras: f -> extra features of the example at frame f, or None to drop it (counted by
+        the callee).
     """
     times = np.asarray(times, dtype=np.float64)
     if velocities is None or accelerations is None:
         velocities, accelerations = lb.smooth_derivatives(times, xy)
+    if frame_pose_index is None:
+        frame_pose_index = np.arange(len(times))
     speed = np.linalg.norm(velocities, axis=-1)
-    k = settings.num_frames
-    recent_png: collections.deque = collections.deque(maxlen=k)
-    for i in range(len(times)):
-        cmap = potential_map(i)
-        recent_png.append(ft.png_bytes(cmap))
-        if i < k - 1:
+    k, step = settings.num_frames, settings.map_step
+    history = (k - 1) * step + 1
+    recent: collections.deque = collections.deque(maxlen=history)
+    for f, i in enumerate(frame_pose_index):
+        cmap = potential_map(f)
+        if cmap is None:
+            recent.clear()
+            continue
+        recent.append((ft.png_bytes(cmap), cmap))
+        if len(recent) < history:
             summary.drop(f"fewer than {k} past frames (drive start)")
             continue
         if times[-1] - times[i] < settings.min_future - 1e-9:
             summary.drop(f"less than {settings.min_future:g} s of future (drive end)")
             continue
+        extra = extras(f) if extras is not None else {}
+        if extra is None:
+            continue
         label = lb.trajectory_labels(
             times,
             xy,
             yaw,
-            i,
+            int(i),
             horizon=settings.horizon,
             num_times=settings.num_times,
             velocities=velocities,
@@ -93,14 +113,15 @@ def drive_examples(
         )
         relabelled = False
         if settings.relabel:
+            current = cmap if obstacle_map is None else obstacle_map(cmap)
             label, relabelled = rl.relabel_causal_stop(
-                label, cmap, deceleration=settings.deceleration
+                label, current, deceleration=settings.deceleration
             )
         command = lb.command_from_heading_change(
-            lb.heading_change(xy, yaw, i, settings.path_length)
+            lb.heading_change(xy, yaw, int(i), settings.path_length)
         )
         example = {
-            "past_maps": list(recent_png),
+            "past_maps": [png for png, _ in list(recent)[::step]],
             "v0": np.float32(speed[i]),
             "trajectory": {
                 "times": label["times"].astype(np.float32),
@@ -112,10 +133,10 @@ def drive_examples(
             "relabelled": bool(relabelled),
             "command": command,
             "drive": drive,
-            "frame": int(frame_ids[i]),
+            "frame": int(frame_ids[f]),
             "timestamp": float(times[i]),
         }
-        if extras is not None:
-            example.update(extras(i))
+        example.update(extra)
         summary.examples += 1
-        yield f"{drive}/{int(frame_ids[i]):06d}", example
+        summary.relabelled += int(relabelled)
+        yield f"{drive}/{int(frame_ids[f]):06d}", example

@@ -53,4 +53,5 @@ def test_summary_report_lists_reasons():
     summary.drop("drive end", 9)
     text = summary.report()
     assert text.startswith("[train] 10 examples from 20 frames of 1 drives (1 continuous")
+    assert "0 relabelled" in text
     assert "dropped 10 frames (drive end: 9, duplicate timestamp: 1)" in text
