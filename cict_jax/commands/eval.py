@@ -1,0 +1,53 @@
+"""`cict eval --workdir DIR [--split test]`: the SPEC section 10 metrics table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "eval",
+        help="evaluate a trained model: ADE, FDE, E_x, E_y, E_v, S",
+        description=(
+            "Evaluate the checkpoint in --workdir on a dataset split. Prints a markdown table "
+            "(the model and a constant-velocity baseline) and writes it as JSON to "
+            "workdir/eval_<split>.json; --figure writes predicted vs. ground-truth trajectories "
+            "drawn on their potential maps."
+        ),
+    )
+    p.add_argument("--workdir", required=True)
+    p.add_argument("--split", default="test")
+    p.add_argument("--dataset", default=None, help="default: the dataset the model trained on")
+    p.add_argument("--data-dir", default=None)
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--limit", type=int, default=None, help="evaluate the first N examples only")
+    p.add_argument("--figure", default=None, help="PNG path for a figure of a few samples")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from cict_jax import metrics, plots
+    from cict_jax.evaluate import evaluate
+    from cict_jax.train.loop import load_trajectory_checkpoint
+    from data_pipelines import build
+
+    config, params, step = load_trajectory_checkpoint(args.workdir)
+    dataset = args.dataset or config.dataset
+    source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
+    rows = evaluate(params, config, source, batch_size=args.batch_size, limit=args.limit)
+    table = metrics.markdown_table(rows)
+    print(f"{dataset} {args.split}, step {step}; S = mean |jerk| (exact for CICT, 0 for CV)\n")
+    print(table)
+    result = {"dataset": dataset, "split": args.split, "step": step, "metrics": rows}
+    out = Path(args.workdir) / f"eval_{args.split}.json"
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    os.replace(tmp, out)
+    if args.figure:
+        plots.trajectory_figure(params, config.model, source, args.figure)
+        print(f"figure: {args.figure}")
+    return 0

@@ -1,0 +1,101 @@
+"""Batches of trajectory examples from any tfds data source, through grain.
+
+Batch ``i`` of the training stream is a pure function of (seed, i): a seeded shuffle that is
+redrawn every epoch, then fixed-size batches, random access by index. Resuming at step ``s``
+therefore only needs ``s`` (saved with the checkpoint) and gives the same data order as a run
+that never stopped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+import grain
+import numpy as np
+
+HOST_KEYS = ("maps", "v0", "times", "positions", "velocities", "accelerations", "valid")
+
+
+class ExampleError(ValueError):
+    """An example does not have the trajectory features every dataset must provide."""
+
+
+def decode_trajectory_example(example: dict[str, Any]) -> dict[str, np.ndarray]:
+    """tfds example (``data_pipelines.features.trajectory_features``) -> flat host dict:
+    ``maps`` (K, H, W) uint8, ``v0`` () float32, ``times`` (N,), ``positions``,
+    ``velocities``, ``accelerations`` (N, 2) float32, ``valid`` (N,) bool."""
+    try:
+        maps = np.stack([np.asarray(m)[..., 0] for m in example["past_maps"]])
+        trajectory = example["trajectory"]
+        return {
+            "maps": maps.astype(np.uint8),
+            "v0": np.float32(example["v0"]),
+            "times": np.asarray(trajectory["times"], np.float32),
+            "positions": np.asarray(trajectory["positions"], np.float32),
+            "velocities": np.asarray(trajectory["velocities"], np.float32),
+            "accelerations": np.asarray(trajectory["accelerations"], np.float32),
+            "valid": np.asarray(trajectory["valid"], bool),
+        }
+    except KeyError as err:
+        raise ExampleError(
+            f"example is missing the trajectory feature {err}; expected the features of "
+            "data_pipelines.features.trajectory_features"
+        ) from err
+
+
+class _Decode(grain.transforms.Map):
+    def map(self, example):
+        return decode_trajectory_example(example)
+
+
+def train_dataset(source: Sequence, batch_size: int, *, seed: int) -> grain.MapDataset:
+    """Infinite, reshuffled-per-epoch batches; ``ds[i]`` is batch ``i``."""
+    if len(source) < batch_size:
+        raise ValueError(
+            f"dataset has {len(source)} examples, fewer than batch_size={batch_size}"
+        )
+    return (
+        grain.MapDataset.source(source)
+        .shuffle(seed=seed)
+        .repeat(None)
+        .map(_Decode())
+        .batch(batch_size, drop_remainder=True)
+    )
+
+
+def train_iterator(
+    source: Sequence,
+    batch_size: int,
+    *,
+    seed: int,
+    start_step: int = 0,
+    worker_count: int = 0,
+    prefetch: int = 2,
+) -> Iterator[dict[str, np.ndarray]]:
+    """Iterator over training batches starting at batch ``start_step``.
+
+    ``worker_count > 0`` decodes in that many processes (guard the entry point with
+    ``if __name__ == "__main__":``); otherwise a thread pool prefetches ``prefetch`` batches.
+    """
+    ds = train_dataset(source, batch_size, seed=seed)[start_step:]
+    it = ds.to_iter_dataset(grain.ReadOptions(num_threads=2, prefetch_buffer_size=prefetch))
+    if worker_count > 0:
+        it = it.mp_prefetch(grain.MultiprocessingOptions(num_workers=worker_count))
+    return iter(it)
+
+
+def eval_batches(
+    source: Sequence, batch_size: int, *, limit: int | None = None
+) -> Iterator[dict[str, np.ndarray]]:
+    """Every example once, in order; the last batch is padded by repeating its last example
+    with ``valid`` all False, so padded rows drop out of every metric."""
+    n = len(source) if limit is None else min(limit, len(source))
+    for start in range(0, n, batch_size):
+        rows = [decode_trajectory_example(source[i]) for i in range(start, min(start + batch_size, n))]
+        pad = batch_size - len(rows)
+        if pad:
+            filler = dict(rows[-1])
+            filler["valid"] = np.zeros_like(filler["valid"])
+            rows.extend([filler] * pad)
+        yield {k: np.stack([r[k] for r in rows]) for k in HOST_KEYS}

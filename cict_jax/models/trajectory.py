@@ -1,0 +1,254 @@
+"""The trajectory generation model (paper appendix, table "Architecture of the Trajectory
+Generation Model"; SPEC section 6): a per-frame CNN over past potential maps, a 3-layer GRU over
+the frames, and the neural trajectory head y(t; c), an MLP of time with tanh layers and a cos
+basis layer.
+
+Layout matches the original's layer definitions, so their checkpoints map one to one: the four
+convolutions have biases and no normalisation (that is what the original's parameter count,
+3,065,858, implies); the GRU keeps PyTorch's separate input and hidden biases for every gate;
+LeakyReLU uses PyTorch's default slope 0.01. The spatial size that reaches the flatten is
+1 x 1 for 200 x 400 maps (67x134 -> pool 33x67 -> 9x17 -> pool 4x8 -> 2x4 -> pool 1x2 -> 1x1),
+so no global pooling is needed; other map sizes are max-pooled globally to a 256-vector.
+
+Two XLA:CPU slow spots are rewritten into equivalent fast forms: the 1-channel strided first
+convolution becomes patch extraction by strided slices plus one matmul, and max-pooling is a
+maximum of its four strided phases instead of ``reduce_window`` (whose gradient is slow on CPU); LeakyReLU is applied after the pool (it is
+monotonic, so max-pool and LeakyReLU commute), on a 4x smaller tensor.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from cict_jax.config import TrajectoryConfig
+
+LEAKY_SLOPE = 0.01  # torch.nn.functional.leaky_relu default
+
+
+def leaky_relu(x: jax.Array) -> jax.Array:
+    return jnp.where(x >= 0, x, LEAKY_SLOPE * x)
+
+
+def max_pool_2x2(x: jax.Array) -> jax.Array:
+    """Non-overlapping 2 x 2 max-pool of (N, H, W, C), flooring odd sizes (PyTorch's
+    ``max_pool2d(x, 2, 2)``), as the maximum of the four strided phases: forward and gradient
+    are elementwise selects, much faster on CPU than ``reduce_window`` or a reshape-max."""
+    h2, w2 = x.shape[1] // 2, x.shape[2] // 2
+    phase = lambda a, b: x[:, a : 2 * h2 : 2, b : 2 * w2 : 2, :]
+    return jnp.maximum(jnp.maximum(phase(0, 0), phase(1, 0)), jnp.maximum(phase(0, 1), phase(1, 1)))
+
+
+def conv_output_size(size: int, kernel: int, stride: int, padding: int) -> int:
+    return (size + 2 * padding - kernel) // stride + 1
+
+
+class SingleChannelConv(nn.Module):
+    """``nn.Conv(features, (k, k), strides=s, padding=p)`` for a 1-channel input, computed as
+    k*k strided slices stacked into patches and one matmul (fast on CPU, same parameters: the
+    kernel has flax's (k, k, 1, features) shape)."""
+
+    features: int
+    kernel: int
+    stride: int
+    padding: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        # x: (N, H, W) float32.
+        k, s, p = self.kernel, self.stride, self.padding
+        kernel = self.param(
+            "kernel", nn.initializers.lecun_normal(), (k, k, 1, self.features), jnp.float32
+        )
+        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        n, h, w = x.shape
+        ho, wo = conv_output_size(h, k, s, p), conv_output_size(w, k, s, p)
+        xp = jnp.pad(x, ((0, 0), (p, p), (p, p)))
+        patches = jnp.stack(
+            [
+                xp[:, di : di + s * (ho - 1) + 1 : s, dj : dj + s * (wo - 1) + 1 : s]
+                for di in range(k)
+                for dj in range(k)
+            ],
+            axis=-1,
+        )
+        return patches @ kernel.reshape(k * k, self.features) + bias
+
+
+class FrameCNN(nn.Module):
+    """Per-frame CNN: (N, H, W) maps in [-1, 1] -> (N, conv_features[-1]) features."""
+
+    config: TrajectoryConfig
+
+    @nn.compact
+    def __call__(self, frames: jax.Array) -> jax.Array:
+        f1, f2, f3, f4 = self.config.conv_features
+        x = SingleChannelConv(f1, kernel=5, stride=3, padding=2, name="conv1")(frames)
+        x = leaky_relu(max_pool_2x2(x))
+        x = nn.Conv(f2, (5, 5), strides=4, padding=2, name="conv2")(x)
+        x = leaky_relu(max_pool_2x2(x))
+        x = nn.Conv(f3, (3, 3), strides=2, padding=1, name="conv3")(x)
+        x = leaky_relu(max_pool_2x2(x))
+        x = nn.Conv(f4, (3, 3), strides=2, padding=1, name="conv4")(x)
+        x = leaky_relu(x)
+        if x.shape[1:3] != (1, 1):
+            x = jnp.max(x, axis=(1, 2), keepdims=True)
+        return x.reshape(x.shape[0], f4)
+
+
+class TorchGRULayer(nn.Module):
+    """One GRU layer with PyTorch's parameterisation (gates r, z, n; separate input and hidden
+    biases): r = s(W_ir x + b_ir + W_hr h + b_hr), z = s(W_iz x + b_iz + W_hz h + b_hz),
+    n = tanh(W_in x + b_in + r * (W_hn h + b_hn)), h' = (1 - z) * n + z * h."""
+
+    hidden: int
+
+    @nn.compact
+    def __call__(self, inputs: jax.Array) -> jax.Array:
+        # inputs: (B, K, F) -> outputs (B, K, hidden); initial state zeros.
+        b, k, f = inputs.shape
+        hdim = self.hidden
+        init = nn.initializers.uniform(scale=2.0 / hdim**0.5)
+        shifted = lambda key, shape, dtype=jnp.float32: init(key, shape, dtype) - 1.0 / hdim**0.5
+        w_ih = self.param("w_ih", shifted, (f, 3 * hdim))
+        w_hh = self.param("w_hh", shifted, (hdim, 3 * hdim))
+        b_ih = self.param("b_ih", shifted, (3 * hdim,))
+        b_hh = self.param("b_hh", shifted, (3 * hdim,))
+        gates_x = (inputs.reshape(b * k, f) @ w_ih + b_ih).reshape(b, k, 3 * hdim)
+        h = jnp.zeros((b, hdim), inputs.dtype)
+        outputs = []
+        for step in range(k):  # K is small (10): unrolling compiles and runs faster than scan
+            gx = gates_x[:, step]
+            gh = h @ w_hh + b_hh
+            r = jax.nn.sigmoid(gx[:, :hdim] + gh[:, :hdim])
+            z = jax.nn.sigmoid(gx[:, hdim : 2 * hdim] + gh[:, hdim : 2 * hdim])
+            n = jnp.tanh(gx[:, 2 * hdim :] + r * gh[:, 2 * hdim :])
+            h = (1.0 - z) * n + z * h
+            outputs.append(h)
+        return jnp.stack(outputs, axis=1)
+
+
+class MapEncoder(nn.Module):
+    """CNN + GRU over K past potential maps: (B, K, H, W) -> r (B, gru_hidden).
+
+    ``frame_features`` and ``recurrent`` are exposed separately so a streaming planner can cache
+    per-frame CNN features and only run the CNN on the newest frame.
+    """
+
+    config: TrajectoryConfig
+
+    def setup(self) -> None:
+        self.cnn = FrameCNN(self.config)
+        self.gru = [
+            TorchGRULayer(self.config.gru_hidden, name=f"gru_{i}")
+            for i in range(self.config.gru_layers)
+        ]
+        self.dropout = nn.Dropout(self.config.gru_dropout)
+
+    def frame_features(self, frames: jax.Array) -> jax.Array:
+        """(N, H, W) -> (N, F) per-frame CNN features."""
+        return self.cnn(frames)
+
+    def recurrent(self, features: jax.Array, *, train: bool = False) -> jax.Array:
+        """(B, K, F) per-frame features, oldest first -> r (B, gru_hidden)."""
+        x = features
+        for i, layer in enumerate(self.gru):
+            if i > 0:
+                x = self.dropout(x, deterministic=not train)
+            x = layer(x)
+        return leaky_relu(x[:, -1])
+
+    def __call__(self, maps: jax.Array, *, train: bool = False) -> jax.Array:
+        b, k, h, w = maps.shape
+        features = self.frame_features(maps.reshape(b * k, h, w))
+        return self.recurrent(features.reshape(b, k, -1), train=train)
+
+
+class ConditionedDense(nn.Module):
+    """The head's first layer, ``Dense`` over [r, tau, v0] with the same (in, out) kernel, split so
+    that the condition's part W_r r + W_v v0 + b is computed once per condition and only the
+    time column is evaluated per query time (and differentiated with respect to time)."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, condition: jax.Array, tau: jax.Array, hidden: int, use_v0: bool):
+        in_dim = hidden + 1 + int(use_v0)
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (in_dim, self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        base = condition[:hidden] @ kernel[:hidden] + bias
+        if use_v0:
+            base = base + condition[hidden] * kernel[hidden + 1]
+        expand = (1,) * tau.ndim + (self.features,)
+        return base.reshape(expand) + tau[..., None] * kernel[hidden].reshape(expand)
+
+
+class TrajectoryHead(nn.Module):
+    """The neural trajectory: (condition c, normalised time tau = t / T) -> normalised position.
+
+    Input [r, tau, v0 / max_speed] (the original's order); FC 512 tanh x 3, FC 256 cos (or relu
+    for the "w/o cos" ablation), FC 2 linear. Positions in metres are the output x max_dist.
+    ``condition`` is one condition (D,) with D = gru_hidden (+1 with v0); ``tau`` has any shape
+    S; the output is (*S, 2). Batch over conditions with ``jax.vmap``.
+    """
+
+    config: TrajectoryConfig
+
+    @nn.compact
+    def __call__(self, condition: jax.Array, tau: jax.Array) -> jax.Array:
+        cfg = self.config
+        if condition.ndim != 1:
+            raise ValueError(
+                f"TrajectoryHead: expected one condition of shape (D,), got {condition.shape}; "
+                "use jax.vmap for a batch"
+            )
+        widths = cfg.head_hidden
+        x = jnp.tanh(
+            ConditionedDense(widths[0], name="fc1")(condition, tau, cfg.gru_hidden, cfg.use_v0)
+        )
+        for i, width in enumerate(widths[1:], start=2):
+            x = jnp.tanh(nn.Dense(width, name=f"fc{i}")(x))
+        x = nn.Dense(cfg.basis_width, name=f"fc{len(widths) + 1}")(x)
+        activation: Callable = jnp.cos if cfg.activation == "cos" else jax.nn.relu
+        return nn.Dense(2, name=f"fc{len(widths) + 2}")(activation(x))
+
+
+class TrajectoryModel(nn.Module):
+    """Encoder + head; used for ``init`` and as the ``apply`` target of every method."""
+
+    config: TrajectoryConfig
+
+    def setup(self) -> None:
+        self.encoder = MapEncoder(self.config)
+        self.head = TrajectoryHead(self.config)
+
+    def condition(self, r: jax.Array, v0: jax.Array) -> jax.Array:
+        """Concatenates r (B, hidden) and v0 / max_speed (B,) into the condition (B, D)."""
+        if not self.config.use_v0:
+            return r
+        return jnp.concatenate([r, (v0 / self.config.max_speed)[:, None]], axis=-1)
+
+    def encode(self, maps: jax.Array, v0: jax.Array, *, train: bool = False) -> jax.Array:
+        return self.condition(self.encoder(maps, train=train), v0)
+
+    def frame_features(self, frames: jax.Array) -> jax.Array:
+        return self.encoder.frame_features(frames)
+
+    def encode_features(
+        self, features: jax.Array, v0: jax.Array, *, train: bool = False
+    ) -> jax.Array:
+        return self.condition(self.encoder.recurrent(features, train=train), v0)
+
+    def position(self, condition: jax.Array, t: jax.Array) -> jax.Array:
+        """Position (*S, 2) metres of one condition (D,) at physical times t (*S) seconds; the
+        normalisation (t / max_t in, x max_dist out) happens here."""
+        tau = t / self.config.max_t
+        return self.config.max_dist * self.head(condition, tau)
+
+    def __call__(self, maps: jax.Array, v0: jax.Array, t: jax.Array) -> jax.Array:
+        """maps (B, K, H, W), v0 (B,), t (B, N) -> positions (B, N, 2); used by ``init``."""
+        condition = self.encode(maps, v0)
+        return jax.vmap(self.position)(condition, t)

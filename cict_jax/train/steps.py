@@ -1,0 +1,128 @@
+"""Pure train and eval steps of the trajectory model. The caller jits them:
+
+    step = jax.jit(make_trajectory_train_step(config), donate_argnums=0)
+    state, metrics = step(state, batch)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from cict_jax import losses, metrics as metrics_lib, trajectory as traj
+from cict_jax.config import TrajectoryTrainConfig
+from cict_jax.datatypes import TrajectoryBatch
+from cict_jax.train.state import TrajectoryTrainState
+
+Metrics = dict[str, jax.Array]
+
+
+def batch_from_host(host: dict) -> TrajectoryBatch:
+    """Device batch from the input pipeline's dict: uint8 maps (B, K, H, W) are converted to
+    [-1, 1] here, inside the jitted step, so the host ships 4x fewer bytes."""
+    from cict_jax.datatypes import TrajectoryLabels
+
+    maps = host["maps"]
+    if maps.dtype == jnp.uint8:
+        maps = maps.astype(jnp.float32) / 127.5 - 1.0
+    return TrajectoryBatch(
+        maps=maps,
+        v0=host["v0"],
+        labels=TrajectoryLabels(
+            times=host["times"],
+            positions=host["positions"],
+            velocities=host["velocities"],
+            accelerations=host["accelerations"],
+            valid=host["valid"],
+        ),
+    )
+
+
+def _select_queries(rng, labels, count: int):
+    """A random subset of ``count`` label times per sample (all of them when count <= 0 or
+    count >= N): the head is supervised at any sampling of times without new parameters."""
+    n = labels.times.shape[-1]
+    if count <= 0 or count >= n:
+        return labels
+    keys = jax.random.split(rng, labels.times.shape[0])
+    idx = jax.vmap(lambda k: jax.random.choice(k, n, (count,), replace=False))(keys)
+    take = lambda a: jnp.take_along_axis(a, idx.reshape(idx.shape + (1,) * (a.ndim - 2)), axis=1)
+    return jax.tree.map(take, labels)
+
+
+def make_trajectory_loss(config: TrajectoryTrainConfig) -> Callable:
+    """loss_fn(params, batch, rng, train) -> (loss, (terms, predicted Kinematics))."""
+    model_cfg = config.model
+
+    def loss_fn(params, batch: TrajectoryBatch, rng, train: bool):
+        dropout_rng, query_rng = jax.random.split(rng)
+        conditions = traj.model(model_cfg).apply(
+            {"params": params},
+            batch.maps,
+            batch.v0,
+            train=train,
+            method=traj.TrajectoryModel.encode,
+            rngs={"dropout": dropout_rng} if train else None,
+        )
+        labels = _select_queries(query_rng, batch.labels, config.queries_per_sample if train else 0)
+        predicted = traj.batch_kinematics(params, conditions, labels.times, model_cfg, order=2)
+        loss, terms = losses.hos_loss(
+            predicted,
+            labels.positions,
+            labels.velocities,
+            labels.accelerations,
+            labels.valid,
+            max_dist=model_cfg.max_dist,
+            max_t=model_cfg.max_t,
+            config=config.loss,
+        )
+        return loss, (terms, predicted, labels)
+
+    return loss_fn
+
+
+def make_trajectory_train_step(config: TrajectoryTrainConfig) -> Callable:
+    """train_step(state, host_batch) -> (state, metrics); pure, jit it at the call site.
+
+    Metrics: ``loss``, ``loss_position``, ``loss_velocity``, ``loss_acceleration``,
+    ``grad_norm``, ``param_norm``, ``learning_rate``.
+    """
+    loss_fn = make_trajectory_loss(config)
+
+    def train_step(state: TrajectoryTrainState, host_batch: dict):
+        batch = batch_from_host(host_batch)
+        rng = jax.random.fold_in(state.rng, state.step)
+        (loss, (terms, _, _)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            state.params, batch, rng, True
+        )
+        new_state = state.apply_gradients(grads=grads)
+        hyper = new_state.opt_state[-1].hyperparams
+        out = {
+            "loss": loss,
+            **{f"loss_{k}": v for k, v in terms.items()},
+            "grad_norm": optax.tree.norm(grads),
+            "param_norm": optax.tree.norm(new_state.params),
+            "learning_rate": jnp.asarray(hyper["learning_rate"]),
+        }
+        return new_state, out
+
+    return train_step
+
+
+def make_trajectory_eval_step(config: TrajectoryTrainConfig) -> Callable:
+    """eval_step(params, host_batch) -> per-sample metric arrays (B,) + their valid mask:
+    ADE, FDE, E_x, E_y, E_v, S (exact jerk) and the HOS loss terms, for aggregation on host."""
+    model_cfg = config.model
+
+    def eval_step(params, host_batch: dict) -> Metrics:
+        batch = batch_from_host(host_batch)
+        conditions = traj.encode(params, batch.maps, batch.v0, model_cfg)
+        labels = batch.labels
+        predicted = traj.batch_kinematics(params, conditions, labels.times, model_cfg, order=3)
+        per_sample = metrics_lib.trajectory_metrics(predicted, labels)
+        return per_sample
+
+    return eval_step

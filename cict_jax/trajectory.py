@@ -1,0 +1,208 @@
+"""Pure functional API of the neural trajectory (SPEC section 6).
+
+    params = init(rng, config)
+    condition = encode(params, maps, v0, config)          # (B, D), once per plan
+    kin = kinematics(params, condition[0], t, config)      # any number of queries, exact
+    kins = jax.vmap(lambda c: kinematics(params, c, t, config))(condition)
+
+``kinematics`` differentiates with respect to physical time in seconds: the 3 s / 25 m
+normalisation is inside the model, so velocity is m/s, acceleration m/s^2, jerk m/s^3.
+
+Streaming: ``frame_features`` runs the CNN on one new frame; ``encode_features`` runs the GRU
+over the K cached per-frame features, so a planner that keeps a ring buffer of features encodes
+one frame per plan instead of K.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cict_jax import kinematics as kin_lib
+from cict_jax.config import TrajectoryConfig
+from cict_jax.datatypes import Kinematics
+from cict_jax.models.trajectory import TrajectoryModel
+
+Params = Any
+
+
+def model(config: TrajectoryConfig) -> TrajectoryModel:
+    return TrajectoryModel(config)
+
+
+def init(rng: jax.Array, config: TrajectoryConfig = TrajectoryConfig()) -> Params:
+    """Initial parameters (a pytree of float32 arrays; 3,065,858 values at the paper config)."""
+    maps = jnp.zeros((1, config.num_frames, config.map_height, config.map_width), jnp.float32)
+    variables = model(config).init(
+        rng, maps, jnp.zeros((1,), jnp.float32), jnp.zeros((1, 1), jnp.float32)
+    )
+    return variables["params"]
+
+
+def num_params(params: Params) -> int:
+    return int(sum(np.prod(x.shape) for x in jax.tree.leaves(params)))
+
+
+def _is_concrete(x: Any) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def check_maps(maps: Any, config: TrajectoryConfig, name: str = "maps") -> None:
+    """Raises ValueError unless ``maps`` is (B, K, H, W) floating with values in [-1, 1]."""
+    shape = tuple(np.shape(maps))
+    expected = (config.num_frames, config.map_height, config.map_width)
+    if len(shape) != 4 or shape[2:] != expected[1:]:
+        raise ValueError(
+            f"{name}: expected shape (B, K, {config.map_height}, {config.map_width}) float32 in "
+            f"[-1, 1] (K={config.num_frames} past potential maps), got {shape}"
+        )
+    dtype = jnp.result_type(maps)
+    if not jnp.issubdtype(dtype, jnp.floating):
+        raise ValueError(
+            f"{name}: expected a floating dtype with values in [-1, 1], got {dtype}; convert "
+            "uint8 potential maps with potential_map.to_network_input"
+        )
+    if _is_concrete(maps):
+        arr = np.asarray(maps)
+        if arr.size and not (np.all(np.isfinite(arr)) and arr.min() >= -1.0 and arr.max() <= 1.0):
+            raise ValueError(
+                f"{name}: expected values in [-1, 1], got min {np.nanmin(arr):.3g}, "
+                f"max {np.nanmax(arr):.3g} (non-finite: {int(np.sum(~np.isfinite(arr)))})"
+            )
+
+
+def check_v0(v0: Any, batch: int, name: str = "v0") -> None:
+    if tuple(np.shape(v0)) != (batch,):
+        raise ValueError(f"{name}: expected shape ({batch},) m/s, got {tuple(np.shape(v0))}")
+    if _is_concrete(v0) and not np.all(np.isfinite(np.asarray(v0))):
+        raise ValueError(f"{name}: expected finite speeds in m/s")
+
+
+def check_times(t: Any, name: str = "t") -> None:
+    """Raises ValueError for negative or non-finite query times (when the values are known)."""
+    if _is_concrete(t):
+        arr = np.asarray(t)
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name}: expected finite times in seconds, got non-finite values")
+        if arr.size and arr.min() < 0:
+            raise ValueError(
+                f"{name}: expected times >= 0 seconds after the planning instant, got min "
+                f"{arr.min():.3g}"
+            )
+
+
+def encode(
+    params: Params,
+    maps: jax.Array,
+    v0: jax.Array,
+    config: TrajectoryConfig = TrajectoryConfig(),
+    *,
+    train: bool = False,
+    rng: jax.Array | None = None,
+) -> jax.Array:
+    """The condition c = [r(C), v0] of each sample.
+
+    Args:
+      params: from :func:`init`.
+      maps: (B, K, H, W) float32 in [-1, 1], past potential maps, oldest first.
+      v0: (B,) float32 speed at t0, m/s.
+      train: enables GRU dropout (needs ``rng``).
+    Returns:
+      (B, D) float32 conditions, D = ``config.condition_dim``.
+    """
+    check_maps(maps, config)
+    check_v0(v0, np.shape(maps)[0])
+    rngs = {"dropout": rng} if train else None
+    return model(config).apply(
+        {"params": params}, maps, v0, train=train, method=TrajectoryModel.encode, rngs=rngs
+    )
+
+
+def frame_features(
+    params: Params, frames: jax.Array, config: TrajectoryConfig = TrajectoryConfig()
+) -> jax.Array:
+    """Per-frame CNN features: frames (N, H, W) in [-1, 1] -> (N, F) (streaming cache)."""
+    check_maps(frames[:, None], config, name="frames")
+    return model(config).apply(
+        {"params": params}, frames, method=TrajectoryModel.frame_features
+    )
+
+
+def encode_features(
+    params: Params,
+    features: jax.Array,
+    v0: jax.Array,
+    config: TrajectoryConfig = TrajectoryConfig(),
+) -> jax.Array:
+    """Conditions (B, D) from cached per-frame features (B, K, F), oldest first, and v0 (B,)."""
+    check_v0(v0, np.shape(features)[0])
+    return model(config).apply(
+        {"params": params}, features, v0, method=TrajectoryModel.encode_features
+    )
+
+
+def position(
+    params: Params, condition: jax.Array, t: jax.Array, config: TrajectoryConfig = TrajectoryConfig()
+) -> jax.Array:
+    """Positions (*S, 2) metres of one condition (D,) at times t (*S) seconds."""
+    return model(config).apply({"params": params}, condition, t, method=TrajectoryModel.position)
+
+
+def kinematics(
+    params: Params,
+    condition: jax.Array,
+    t: jax.Array,
+    config: TrajectoryConfig = TrajectoryConfig(),
+    order: int = 3,
+    *,
+    method: str = "jvp",
+) -> Kinematics:
+    """Position and its exact time derivatives for one condition.
+
+    Args:
+      params: from :func:`init`.
+      condition: (D,) one row of :func:`encode`'s output (``jax.vmap`` for a batch).
+      t: (*S) float32 seconds after t0 (>= 0), any shape.
+      order: 0 position only, 1 + velocity, 2 + acceleration, 3 + jerk.
+      method: ``"jvp"`` (default) or ``"jet"`` (not with the relu ablation).
+    Returns:
+      :class:`Kinematics` with arrays (*S, 2) in m, m/s, m/s^2, m/s^3 (None above ``order``).
+    """
+    if np.ndim(condition) != 1 or np.shape(condition)[0] != config.condition_dim:
+        raise ValueError(
+            f"condition: expected shape ({config.condition_dim},) for one sample (use jax.vmap "
+            f"over a batch), got {tuple(np.shape(condition))}"
+        )
+    if not 0 <= order <= 3:
+        raise ValueError(f"order: expected 0, 1, 2 or 3, got {order}")
+    check_times(t)
+    t = jnp.asarray(t, jnp.float32)
+    fn = lambda s: position(params, condition, s, config)
+    values = kin_lib.time_derivatives(fn, t, order, method=method)
+    values = list(values) + [None] * (4 - len(values))
+    return Kinematics(*values)
+
+
+def batch_kinematics(
+    params: Params,
+    conditions: jax.Array,
+    t: jax.Array,
+    config: TrajectoryConfig = TrajectoryConfig(),
+    order: int = 3,
+    *,
+    method: str = "jvp",
+) -> Kinematics:
+    """:func:`kinematics` vmapped over conditions (B, D) with per-condition times t (B, *S)
+    (``jnp.broadcast_to`` shared times first). Returns Kinematics with arrays (B, *S, 2)."""
+    if np.ndim(t) < 1 or np.shape(t)[0] != np.shape(conditions)[0]:
+        raise ValueError(
+            f"t: expected shape (B, ...) with B = {np.shape(conditions)[0]} conditions, got "
+            f"{tuple(np.shape(t))}"
+        )
+    check_times(t)
+    return jax.vmap(lambda c, s: kinematics(params, c, s, config, order, method=method))(
+        conditions, t
+    )

@@ -1,0 +1,1 @@
+"""The ``toy_trajectories`` dataset: analytic driving-like trajectories with rendered maps."""
