@@ -32,8 +32,22 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def enable_compilation_cache() -> None:
+    """Persists compiled XLA programs across runs (``$CICT_JAX_CACHE``, default
+    ``~/.cache/cict_jax/xla``): the second run of a command skips most compilation."""
+    import os
+
+    import jax
+
+    path = os.environ.get("CICT_JAX_CACHE", os.path.expanduser("~/.cache/cict_jax/xla"))
+    if path:
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = make_parser()
+    enable_compilation_cache()
     args = parser.parse_args(argv)
     try:
         result = args.func(args)

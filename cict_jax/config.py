@@ -168,7 +168,7 @@ class TrajectoryTrainConfig:
     batch_size: int = 32
     num_steps: int = 1000
     queries_per_sample: int = 16
-    eval_every: int = 200
+    eval_every: int = 200  # <= 0: no periodic evaluation
     checkpoint_every: int = 200
     max_to_keep: int = 3
     log_every: int = 20

@@ -179,7 +179,9 @@ def kinematics(
     if not 0 <= order <= 3:
         raise ValueError(f"order: expected 0, 1, 2 or 3, got {order}")
     check_times(t)
-    t = jnp.asarray(t, jnp.float32)
+    t = jnp.asarray(t)
+    if not jnp.issubdtype(t.dtype, jnp.floating):
+        t = t.astype(jnp.float32)
     fn = lambda s: position(params, condition, s, config)
     values = kin_lib.time_derivatives(fn, t, order, method=method)
     values = list(values) + [None] * (4 - len(values))

@@ -120,7 +120,7 @@ def train_and_evaluate(
                 last_train["samples_per_s"] = rate * config.batch_size
                 log.write_scalars(step, last_train)
                 bar.set_postfix(loss=f"{last_train['loss']:.4f}", sps=f"{rate * config.batch_size:.1f}")
-            if step % config.eval_every == 0 or step == end:
+            if config.eval_every > 0 and (step % config.eval_every == 0 or step == end):
                 last_val = evaluate(
                     state.params, config, val_src, batch_size=config.batch_size,
                     limit=eval_limit, eval_step=eval_step,
