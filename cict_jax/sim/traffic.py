@@ -383,10 +383,11 @@ def step_cars(
         cars.desired_speed, curvature_speed(pk, d, lateral_accel=LATERAL_ACCEL, brake=2.0)
     )
     acc = idm_accel(cars.v, v0, gap, v_lead, a_max=1.5, b=2.0, headway=1.5, s0=2.5)
-    # Stop at the stop line unless the next connector is granted.
+    # Stop at the stop line unless the next connector is granted ...
     on_road = ~table.is_connector[cars.lane]
     nxt = cars.plan[:, 0]
-    must_stop = on_road & (nxt >= 0) & (granted != nxt)
+    # ... and at the end of a lane with nothing planned after it.
+    must_stop = (on_road & (nxt >= 0) & (granted != nxt)) | (nxt < 0)
     stop_gap = table.length[cars.lane] - cars.s - cars.length / 2
     acc_stop = idm_accel(cars.v, v0, stop_gap, 0.0, a_max=1.5, b=2.0, headway=1.5, s0=1.0)
     acc = np.where(must_stop, np.minimum(acc, acc_stop), acc)

@@ -52,7 +52,7 @@ class WorldConfig:
     vehicle: vehicle_lib.VehicleParams = dataclasses.field(
         default_factory=vehicle_lib.VehicleParams
     )
-    pedestrian_cross_rate: float = 0.01
+    pedestrian_cross_rate: float = 0.02
 
     def __post_init__(self) -> None:
         traffic_lib.check_density(self.density)

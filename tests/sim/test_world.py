@@ -1,0 +1,130 @@
+"""The steppable world: determinism, purity, scene contents and the closed-loop checks."""
+
+import dataclasses
+
+import cv2
+import numpy as np
+import pytest
+
+from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import scene as scene_lib
+from cict_jax.sim import town as town_lib
+from cict_jax.sim import vehicle as vehicle_lib
+from cict_jax.sim import world as world_lib
+
+
+@pytest.fixture(scope="module")
+def town():
+    return town_lib.generate_town(31)
+
+
+def _run(state, steps):
+    poses = []
+    for _ in range(steps):
+        control, state = world_lib.expert_control(state)
+        state = world_lib.step(state, control)
+        poses.append(state.ego_pose)
+    return state, np.array(poses)
+
+
+def test_same_seed_same_run_different_seed_different_run(town):
+    config = world_lib.WorldConfig(density="regular")
+    a, pa = _run(world_lib.reset(town, 4, config), 80)
+    b, pb = _run(world_lib.reset(town, 4, config), 80)
+    np.testing.assert_array_equal(pa, pb)
+    np.testing.assert_array_equal(a.cars.s, b.cars.s)
+    np.testing.assert_array_equal(a.pedestrians.u, b.pedestrians.u)
+    c, pc = _run(world_lib.reset(town, 5, config), 80)
+    assert not np.allclose(pa[-1], pc[-1])
+
+
+def test_step_does_not_modify_its_input(town):
+    state = world_lib.reset(town, 0)
+    before = (state.cars.s.copy(), state.pedestrians.u.copy(), state.ego_pose.copy())
+    world_lib.step(state, expert_lib.Control(steer=0.1, accel=1.0))
+    np.testing.assert_array_equal(state.cars.s, before[0])
+    np.testing.assert_array_equal(state.pedestrians.u, before[1])
+    np.testing.assert_array_equal(state.ego_pose, before[2])
+    assert state.step_index == 0
+
+
+def test_ego_follows_the_bicycle_model_under_a_given_control(town):
+    state = world_lib.reset(town, 0, world_lib.WorldConfig(density="empty"))
+    ego = dataclasses.replace(state.ego, v=5.0)
+    state = dataclasses.replace(state, ego=ego)
+    nxt = world_lib.step(state, expert_lib.Control(steer=0.2, accel=-1.0), dt=0.2)
+    want = vehicle_lib.step(ego, 0.2, -1.0, 0.2, state.static.config.vehicle)
+    np.testing.assert_allclose(nxt.ego_pose, [want.x, want.y, want.yaw])
+    assert nxt.time == pytest.approx(0.2)
+    assert nxt.ego_accel == pytest.approx(-1.0)
+
+
+def test_scene_holds_static_boxes_cars_and_pedestrians_not_the_ego(town):
+    state = world_lib.reset(town, 0, world_lib.WorldConfig(density="regular"))
+    sc = world_lib.scene(state)
+    n_static = len(town.static_boxes)
+    assert len(sc.boxes) == n_static + len(state.cars) + len(state.pedestrians)
+    assert np.sum(sc.kinds == scene_lib.KIND_CAR) == len(state.cars)
+    assert np.sum(sc.kinds == scene_lib.KIND_PEDESTRIAN) == len(state.pedestrians)
+    ego = world_lib.ego_box(state)
+    assert not world_lib.boxes_overlap(ego, sc.boxes).any()
+
+
+def test_boxes_overlap_matches_opencv():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        a = np.array([0, 0, 0, rng.uniform(-3, 3), rng.uniform(1, 5), rng.uniform(1, 3), 1.0])
+        b = np.array(
+            [
+                *rng.uniform(-5, 5, 2),
+                0,
+                rng.uniform(-3, 3),
+                rng.uniform(1, 5),
+                rng.uniform(1, 3),
+                1.0,
+            ]
+        )
+        rect = lambda x: ((x[0], x[1]), (x[4], x[5]), np.degrees(x[3]))  # noqa: E731
+        kind, region = cv2.rotatedRectangleIntersection(rect(a), rect(b))
+        area = 0.0 if region is None else cv2.contourArea(cv2.convexHull(region))
+        ours = bool(world_lib.boxes_overlap(a, b[None])[0])
+        if area > 1e-3:
+            assert ours
+        elif kind == cv2.INTERSECT_NONE:
+            assert not ours
+
+
+def test_collision_lane_departure_and_route_completion(town):
+    state = world_lib.reset(town, 0, world_lib.WorldConfig(density="empty"))
+    assert not world_lib.collided(state)
+    assert not world_lib.lane_departure(state)
+    assert not world_lib.route_completed(state)
+    # Put the ego's body onto a parked car.
+    parked = town.static_boxes[town.static_kinds == scene_lib.KIND_PARKED_CAR][0]
+    c = state.static.config.vehicle.centre_offset
+    ego = vehicle_lib.VehicleState(
+        x=parked[0] - c * np.cos(parked[3]),
+        y=parked[1] - c * np.sin(parked[3]),
+        yaw=parked[3],
+        v=0.0,
+    )
+    assert world_lib.collided(dataclasses.replace(state, ego=ego))
+    # Two metres to the left of the lane centre: the other lane.
+    yaw = float(state.ego.yaw)
+    shifted = dataclasses.replace(
+        state.ego, x=state.ego.x - 2 * np.sin(yaw), y=state.ego.y + 2 * np.cos(yaw)
+    )
+    assert world_lib.lane_departure(dataclasses.replace(state, ego=shifted))
+    end = state.static.route.length - 1.0
+    assert world_lib.route_completed(dataclasses.replace(state, route_s=end))
+
+
+def test_expert_completes_a_short_route(town):
+    config = world_lib.WorldConfig(density="empty", route_min_length=120.0)
+    state = world_lib.reset(town, 7, config)
+    for _ in range(1200):
+        control, state = world_lib.expert_control(state)
+        state = world_lib.step(state, control)
+        if world_lib.route_completed(state):
+            break
+    assert world_lib.route_completed(state)
