@@ -251,8 +251,21 @@ def gaussian_kernel_1d(sigma_px: float) -> np.ndarray:
     return cv2.getGaussianKernel(size, sigma_px, cv2.CV_32F)[:, 0]
 
 
+def gaussian_blur_matrix(size: int, sigma_px: float) -> np.ndarray:
+    """(size, size) float32 matrix ``B`` such that ``B @ x`` blurs a length-``size`` signal
+    with :func:`gaussian_kernel_1d` and a zero border (``cv2.BORDER_CONSTANT``)."""
+    k = gaussian_kernel_1d(sigma_px)
+    half = len(k) // 2
+    offsets = np.arange(size)[None, :] - np.arange(size)[:, None]  # column - row
+    inside = np.abs(offsets) <= half
+    return np.where(inside, k[np.clip(offsets + half, 0, len(k) - 1)], 0.0).astype(np.float32)
+
+
 def smooth_jnp(goal, sigma_px: float = 2.0):
     """Differentiable :func:`smooth`: separable Gaussian, zero border, clipped to [0, 1].
+
+    Written as two banded matrix products (rows, then columns): on CPU these are several
+    times faster than a one-channel convolution, forward and backward.
 
     Args:
       goal: (H, W) float goal potential.
@@ -260,17 +273,14 @@ def smooth_jnp(goal, sigma_px: float = 2.0):
       (H, W) float32.
     """
     import jax.numpy as jnp
-    from jax import lax
 
     goal = jnp.asarray(goal, jnp.float32)
     if sigma_px <= 0:
         return jnp.clip(goal, 0.0, 1.0)
-    k = jnp.asarray(gaussian_kernel_1d(sigma_px))
-    n = k.shape[0]
-    x = goal[None, None]
-    x = lax.conv_general_dilated(x, k.reshape(1, 1, n, 1), (1, 1), ((n // 2, n // 2), (0, 0)))
-    x = lax.conv_general_dilated(x, k.reshape(1, 1, 1, n), (1, 1), ((0, 0), (n // 2, n // 2)))
-    return jnp.clip(x[0, 0], 0.0, 1.0)
+    h, w = goal.shape
+    rows = jnp.asarray(gaussian_blur_matrix(h, sigma_px))
+    cols = jnp.asarray(gaussian_blur_matrix(w, sigma_px))
+    return jnp.clip(rows @ goal @ cols.T, 0.0, 1.0)
 
 
 def fuse_jnp(goal, obstacles, sigma_px: float = 2.0):

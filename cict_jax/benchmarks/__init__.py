@@ -5,4 +5,5 @@ merges them into one JSON object with the machine description.
 
 BENCHMARK_MODULES = (
     "cict_jax.benchmarks.trajectory",
+    "cict_jax.benchmarks.sensors",
 )

@@ -63,8 +63,8 @@ def random_lighting(rng: np.random.Generator) -> Lighting:
         math.cos(elevation) * math.sin(azimuth),
         math.sin(elevation),
     )
-    brightness = rng.uniform(0.75, 1.2)
-    gain = tuple(float(brightness * g) for g in rng.uniform(0.9, 1.1, size=3))
+    brightness = rng.uniform(0.8, 1.2)
+    gain = tuple(float(brightness * g) for g in rng.uniform(0.94, 1.06, size=3))
     overcast = rng.uniform(0.0, 1.0)
     zenith = np.array([92, 142, 212]) * (1 - overcast) + np.array([165, 170, 178]) * overcast
     horizon = np.array([196, 214, 232]) * (1 - overcast) + np.array([200, 202, 206]) * overcast
@@ -104,13 +104,18 @@ def render_camera(
     ego_pose = np.array(geometry.check_pose(ego_pose, "ego_pose"))
     if lighting is None:
         lighting = random_lighting(rng) if rng is not None else Lighting()
-    sky_weight, haze, ground_ok = _camera_tables(camera, lighting.haze_distance)
-    image = _render_ground(scene, ego_pose, camera)
+    sky_weight, distance, _ = _camera_tables(camera)
+    ground = _render_ground(scene, ego_pose, camera)
     horizon = np.asarray(lighting.sky_horizon, np.float32)
     zenith = np.asarray(lighting.sky_zenith, np.float32)
-    sky = horizon + sky_weight[..., None] * (zenith - horizon)
-    hazed = image.astype(np.float32) * (1 - haze[..., None]) + haze[..., None] * horizon
-    image = np.where(ground_ok[..., None], hazed, sky).astype(np.uint8)
+    haze = 1.0 - np.exp(distance * np.float32(-1.0 / lighting.haze_distance))  # 1 in the sky
+    # Ground pixels fade to the horizon colour with distance; sky pixels get the gradient
+    # (sky_weight is 0 on the ground, so one expression serves both).
+    target = horizon + sky_weight[..., None] * (zenith - horizon)
+    image = ground.astype(np.float32)
+    image *= (1.0 - haze)[..., None]
+    image += haze[..., None] * target
+    image = image.astype(np.uint8)
     _draw_boxes(image, scene, ego_pose, camera, lighting, max_distance)
     if lighting.gain != (1.0, 1.0, 1.0):
         lut = np.clip(np.arange(256)[:, None] * np.asarray(lighting.gain)[None], 0, 255)
@@ -139,15 +144,14 @@ def _render_ground(scene: Scene, ego_pose: np.ndarray, camera: geometry.Camera) 
 _TABLE_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
-def _camera_tables(
-    camera: geometry.Camera, haze_distance: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-pixel sky gradient weight, ground haze fraction and "ray meets the ground" flag.
+def _camera_tables(camera: geometry.Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-pixel sky gradient weight (0 on the ground), distance to the ground along the ray
+    (inf in the sky) and "the ray meets the ground" flag, all (H, W).
 
     Fixed per camera (cached): the world is flat and the camera rigidly mounted.
     """
     key = (camera.K.tobytes(), camera.R.tobytes(), camera.t.tobytes(), camera.height,
-           camera.width, haze_distance)
+           camera.width)
     tables = _TABLE_CACHE.get(key)
     if tables is not None:
         return tables
@@ -155,14 +159,13 @@ def _camera_tables(
     rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
     height = camera.position_ego[2]
     ground_ok = rays[..., 2] < -1e-6
-    with np.errstate(divide="ignore"):
-        distance = np.where(ground_ok, height / np.maximum(-rays[..., 2], 1e-6), np.inf)
-    haze = (1.0 - np.exp(-distance / haze_distance)).astype(np.float32)
-    sky_weight = np.sqrt(np.clip(rays[..., 2], 0.0, 1.0)).astype(np.float32)
+    distance = np.where(ground_ok, height / np.maximum(-rays[..., 2], 1e-6), np.inf)
+    sky_weight = np.where(ground_ok, 0.0, np.sqrt(np.clip(rays[..., 2], 0.0, 1.0)))
     if len(_TABLE_CACHE) >= 16:
         _TABLE_CACHE.pop(next(iter(_TABLE_CACHE)))
-    _TABLE_CACHE[key] = (sky_weight, haze, ground_ok)
-    return sky_weight, haze, ground_ok
+    tables = (sky_weight.astype(np.float32), distance.astype(np.float32), ground_ok)
+    _TABLE_CACHE[key] = tables
+    return tables
 
 
 def _draw_boxes(
@@ -232,16 +235,17 @@ def _draw_boxes(
     face_colors = np.clip(face_colors, 0, 255)
 
     scale = float(1 << _SHIFT)
+    pts_all = np.round(np.stack([u, v], -1) * scale).astype(np.int32)  # (N, 8, 2)
     for n in np.flatnonzero(draw)[np.argsort(-distance[draw], kind="stable")]:
+        front = bool(all_front[n])
+        colors = face_colors[n].tolist()
         for f in np.flatnonzero(visible[n]):
-            quad = corners_cam[n, _FACES[f]]
-            if all_front[n]:
-                uv = np.stack([u[n, _FACES[f]], v[n, _FACES[f]]], -1)
+            if front:
+                pts = pts_all[n, _FACES[f]]
             else:
-                quad = geometry.clip_polygon_near(quad)
+                quad = geometry.clip_polygon_near(corners_cam[n, _FACES[f]])
                 if len(quad) < 3:
                     continue
-                uv = geometry.project_camera_points(camera, quad)
-            pts = np.round(uv * scale).astype(np.int32)
-            color = tuple(float(x) for x in face_colors[n, f])
-            cv2.fillConvexPoly(image, pts, color, lineType=cv2.LINE_AA, shift=_SHIFT)
+                pts = np.round(geometry.project_camera_points(camera, quad) * scale).astype(
+                    np.int32)
+            cv2.fillConvexPoly(image, pts, colors[f], lineType=cv2.LINE_AA, shift=_SHIFT)
