@@ -14,6 +14,8 @@ BUILDERS = {
     "toy_trajectories": "data_pipelines.toy_trajectories.toy_trajectories_dataset_builder",
     "kitti_odometry": "data_pipelines.kitti_odometry.kitti_odometry_dataset_builder",
     "cict_recording": "data_pipelines.cict_recording.cict_recording_dataset_builder",
+    "synthetic_driving": "data_pipelines.synthetic_driving.synthetic_driving_dataset_builder",
+    "kitti_raw": "data_pipelines.kitti_raw.kitti_raw_dataset_builder",
 }
 
 

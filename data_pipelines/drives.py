@@ -128,6 +128,17 @@ class BuildSummary:
     def drop(self, reason: str, count: int = 1) -> None:
         self.dropped[reason] += count
 
+    def finish(self) -> None:
+        """Prints the report; raises if the split got no example (tfds cannot write an empty
+        split, and its own message does not say why)."""
+        print(self.report(), flush=True)
+        if self.examples == 0:
+            raise ValueError(
+                f"split {self.split!r} has no examples: {self.report()}. Each example needs "
+                "K past frames and the minimum future of one continuous drive piece; use "
+                "longer drives or a config with fewer splits (e.g. all_train)."
+            )
+
     def report(self) -> str:
         """One human-readable paragraph: frames, drives, dropped (why), splits (why)."""
         dropped = sum(self.dropped.values())

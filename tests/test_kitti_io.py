@@ -152,3 +152,30 @@ def test_malformed_oxts_times_calibration_and_scans(tmp_path):
     scan.write_bytes(points.tobytes()[:-3])
     with pytest.raises(kitti.KittiFormatError, match="truncated"):
         kitti.read_velodyne(scan)
+
+
+def test_ego_camera_matches_the_devkit_projection(shared_data):
+    from cict_jax import geometry
+
+    day = os.path.join(shared_data, *RAW_DAY)
+    cam = kitti.read_cam_to_cam(os.path.join(day, "calib_cam_to_cam.txt"), camera=2)
+    velo = kitti.read_rigid(os.path.join(day, "calib_velo_to_cam.txt"))
+    imu = kitti.read_rigid(os.path.join(day, "calib_imu_to_velo.txt"))
+    camera = kitti.ego_camera(cam, velo, imu)
+    points_velo = np.array([[10.0, 0.0, -1.7, 0.0], [25.0, 4.0, -1.0, 0.0], [6.0, -3.0, 0.5, 0.0]])
+    # KITTI devkit: x_img = P_rect_02 @ R_rect_00 @ Tr_velo_to_cam @ x_velo.
+    rect = np.eye(4)
+    rect[:3, :3] = cam.R_rect
+    homog = np.concatenate([points_velo[:, :3], np.ones((3, 1))], 1)
+    uvw = (cam.P @ rect @ velo.matrix() @ homog.T).T
+    expected = uvw[:, :2] / uvw[:, 2:]
+    ego = kitti.velodyne_to_ego(points_velo, imu)
+    uv, depth = geometry.project_points(camera, ego[:, :3].astype(np.float64))
+    np.testing.assert_allclose(uv, expected, atol=0.05)  # float32 points, re-orthonormalised R
+    assert np.all(depth > 0)
+    # The ego origin is on the ground under the OXTS unit: the camera is ~1.65 m up, ~1.08 m
+    # ahead of it; the Velodyne's own origin is 1.73 m up.
+    assert abs(camera.position_ego[2] - 1.65) < 0.03 and abs(camera.position_ego[0] - 1.08) < 0.01
+    origin = kitti.velodyne_to_ego(np.zeros((1, 4)), imu)[0]
+    np.testing.assert_allclose(origin[:3], -imu.R.T @ imu.t + [0.0, 0.0, 0.93], atol=1e-5)
+    assert abs(origin[2] - 1.73) < 0.01  # KITTI's setup: the Velodyne 1.73 m above the ground

@@ -290,3 +290,61 @@ def sorted_frame_files(folder: str | Path, suffixes: Sequence[str]) -> list[Path
     """Data files of a KITTI folder sorted by name (zero-padded frame numbers)."""
     folder = Path(folder)
     return sorted(p for p in folder.iterdir() if p.suffix in suffixes)
+
+
+# Height of the OXTS unit above the ground, metres (KITTI setup: GPS/IMU 0.93 m). The ego
+# origin (SPEC section 2) is the OXTS origin projected to the ground.
+OXTS_HEIGHT = 0.93
+
+
+def nearest_rotation(matrix: np.ndarray) -> np.ndarray:
+    """The rotation closest to ``matrix`` (3, 3) in the Frobenius norm (SVD). KITTI prints
+    rotations to 7 digits, so they are orthonormal only to ~1e-6."""
+    u, _, vt = np.linalg.svd(np.asarray(matrix, dtype=np.float64))
+    rot = u @ vt
+    if np.linalg.det(rot) < 0:
+        u[:, -1] *= -1
+        rot = u @ vt
+    return rot
+
+
+def ego_to_velodyne(
+    imu_to_velo: RigidTransform, oxts_height: float = OXTS_HEIGHT
+) -> RigidTransform:
+    """Ego frame (x forward, y left, z up; origin on the ground below the OXTS unit) ->
+    Velodyne frame."""
+    rot = nearest_rotation(imu_to_velo.R)
+    return RigidTransform(R=rot, t=imu_to_velo.t - rot @ np.array([0.0, 0.0, oxts_height]))
+
+
+def velodyne_to_ego(
+    points: np.ndarray, imu_to_velo: RigidTransform, oxts_height: float = OXTS_HEIGHT
+) -> np.ndarray:
+    """(N, 4) Velodyne points (x, y, z, reflectance) -> (N, 4) float32 in the ego frame."""
+    ego = ego_to_velodyne(imu_to_velo, oxts_height)
+    xyz = (np.asarray(points[:, :3], np.float64) - ego.t) @ ego.R  # R^T (p - t), row-wise
+    return np.concatenate([xyz, np.asarray(points[:, 3:4], np.float64)], 1).astype(np.float32)
+
+
+def ego_camera(
+    camera: CameraCalibration,
+    velo_to_cam: RigidTransform,
+    imu_to_velo: RigidTransform,
+    oxts_height: float = OXTS_HEIGHT,
+):
+    """The rectified KITTI camera as a ``cict_jax.geometry.Camera`` on the ego frame.
+
+    A point goes ego -> Velodyne -> camera 0 (``velo_to_cam``) -> rectified camera 0
+    (``R_rect_00``) -> rectified camera N, which differs by the baseline offset
+    ``K^-1 P[:, 3]`` of ``P_rect_0N`` (KITTI devkit). Rotations are re-orthonormalised.
+    """
+    from cict_jax import geometry
+
+    ego_velo = ego_to_velodyne(imu_to_velo, oxts_height)
+    r_vc = nearest_rotation(velo_to_cam.R)
+    r_rect = nearest_rotation(camera.R_rect)
+    baseline = np.linalg.solve(camera.K, camera.P[:, 3])
+    rot = r_rect @ r_vc @ ego_velo.R
+    t = r_rect @ (r_vc @ ego_velo.t + velo_to_cam.t) + baseline
+    width, height = camera.image_size
+    return geometry.Camera(K=camera.K, R=nearest_rotation(rot), t=t, height=height, width=width)

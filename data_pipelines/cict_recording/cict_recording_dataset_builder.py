@@ -203,7 +203,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                 drive, lo, hi, folder.name if whole else f"{folder.name}[{lo}:{hi}]", config,
                 summary,
             )
-        print(summary.report(), flush=True)
+        summary.finish()
 
 
 def _block_examples(drive: _Drive, lo: int, hi: int, name: str, config, summary):

@@ -204,7 +204,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                     name += f"#{p}"
                 yield from _piece_examples(name, times[idx], xy[idx], yaw[idx], idx, settings,
                                            summary)
-        print(summary.report(), flush=True)
+        summary.finish()
 
 
 def _piece_examples(name, times, xy, yaw, frame_ids, settings, summary):
