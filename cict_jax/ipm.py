@@ -19,6 +19,8 @@ and scatters image pixels into the map; :func:`ipm_scatter_parity` keeps that fo
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import jax
 import jax.numpy as jnp
@@ -205,7 +207,9 @@ def potential_map_from_sensors(
       sigma_px: goal smoothing, map pixels.
       min_height, max_height: the height band (metres above ground) of obstacle returns.
     Returns:
-      (MAP_HEIGHT, MAP_WIDTH) uint8 in {0} U [127, 255].
+      (MAP_HEIGHT, MAP_WIDTH) uint8 in {0} U [127, 255]. The zero set is exactly
+      :func:`cict_jax.potential_map.obstacle_mask_from_lidar` of the sweep (the intention only
+      raises values above 127).
     """
     intention_mask = check_intention_mask(intention_mask, camera, "intention_mask")
     lidar_points = check_lidar_points(lidar_points, "lidar_points")
@@ -335,6 +339,28 @@ def potential_map_jnp(
     Returns:
       (MAP_HEIGHT, MAP_WIDTH) float32 in [-1, 1] (the network input scale: 0 -> -1, 255 -> 1).
     """
+    intention = jnp.asarray(intention)
+    image_shape = tuple(grid.image_shape)
+    if intention.shape not in (image_shape, image_shape + (1,)):
+        raise ValueError(
+            f"intention: expected shape {image_shape} or {image_shape + (1,)} (the generator's "
+            f"one-channel output at the camera's image size), got {intention.shape}"
+        )
+    obstacles = jnp.asarray(obstacles)
+    if obstacles.shape != (pm.MAP_HEIGHT, pm.MAP_WIDTH):
+        raise ValueError(
+            f"obstacles: expected shape {(pm.MAP_HEIGHT, pm.MAP_WIDTH)} bool (see "
+            f"potential_map.obstacle_mask_from_lidar), got {obstacles.shape}"
+        )
     goal = ipm_jnp(intention_to_unit(intention), grid)
     cmap = pm.fuse_jnp(goal, obstacles, sigma_px)
     return jnp.clip(cmap / 127.5 - 1.0, -1.0, 1.0)
+
+
+def potential_maps_jnp(
+    intentions: jax.Array, obstacles: jax.Array, grid: IpmGrid, *, sigma_px: float = 2.0
+) -> jax.Array:
+    """Batched :func:`potential_map_jnp`: (B, H, W[, 1]) intentions and (B, MAP_HEIGHT,
+    MAP_WIDTH) obstacles -> (B, MAP_HEIGHT, MAP_WIDTH) float32 in [-1, 1]."""
+    fn = functools.partial(potential_map_jnp, sigma_px=sigma_px)
+    return jax.vmap(fn, in_axes=(0, 0, None))(intentions, obstacles, grid)

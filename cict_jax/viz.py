@@ -81,9 +81,11 @@ def draw_lidar_on_image(
     if min_height is not None:
         points = points[points[:, 2] > min_height]
     uv, depth = geometry.project_points(camera, points[:, :3])
-    u = np.round(uv[:, 0]).astype(np.int64, copy=False) if len(uv) else np.zeros(0, np.int64)
-    v = np.round(uv[:, 1]).astype(np.int64, copy=False) if len(uv) else np.zeros(0, np.int64)
-    ok = (depth > 0.5) & (u >= 0) & (u < out.shape[1]) & (v >= 0) & (v < out.shape[0])
+    front = depth > 0.5
+    uv, depth = uv[front], depth[front]
+    u = np.round(uv[:, 0]).astype(np.int64)
+    v = np.round(uv[:, 1]).astype(np.int64)
+    ok = (u >= 0) & (u < out.shape[1]) & (v >= 0) & (v < out.shape[0])
     order = np.argsort(-depth[ok])  # far first, near points drawn on top
     u, v, depth = u[ok][order], v[ok][order], depth[ok][order]
     level = np.clip(depth / max_depth * 255, 0, 255).astype(np.uint8)

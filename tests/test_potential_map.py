@@ -256,6 +256,13 @@ def test_potential_map_jnp_matches_numpy_and_is_differentiable(grid4):
     grad = jax.grad(lambda i: jnp.sum(fn(i, obstacles, grid4)))(jnp.asarray(intention))
     assert np.abs(np.asarray(grad)).sum() > 0
     assert np.all(np.asarray(grad)[:64] == 0)
+    # The batched helper equals the per-sample map.
+    batch = jax.jit(ipm.potential_maps_jnp)(
+        jnp.stack([intention, -intention])[..., None], jnp.stack([obstacles, obstacles]), grid4)
+    assert batch.shape == (2, H, W)
+    np.testing.assert_allclose(np.asarray(batch[0]), out, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(batch[1]), np.asarray(fn(-intention, obstacles, grid4)),
+                               atol=1e-6)
 
 
 def test_parity_scatter_path_agrees_in_the_near_field():
@@ -288,6 +295,10 @@ def test_bad_inputs_raise_clear_errors(grid1):
         ipm.potential_map_from_sensors(good, np.zeros((5, 2)), CAM)
     with pytest.raises(ValueError, match="mask: expected shape"):
         ipm.ipm_jnp(jnp.zeros((128, 256, 3)), grid1)
+    with pytest.raises(ValueError, match=r"intention: expected shape \(128, 256\)"):
+        ipm.potential_map_jnp(jnp.zeros((128, 256, 3)), jnp.zeros((H, W), bool), grid1)
+    with pytest.raises(ValueError, match="obstacles: expected shape"):
+        ipm.potential_map_jnp(jnp.zeros((128, 256)), jnp.zeros((H, W, 1), bool), grid1)
     with pytest.raises(ValueError, match="fuse_jnp"):
         pm.fuse_jnp(jnp.zeros((10, 10)), jnp.zeros((H, W), bool))
     with pytest.raises(ValueError, match="supersample"):
