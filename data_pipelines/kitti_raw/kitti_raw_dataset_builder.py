@@ -37,8 +37,9 @@ Conventions converted once, here:
   * LiDAR: Velodyne -> ego through ``calib_imu_to_velo``; the camera: ego -> Velodyne ->
     camera 0 -> rectified camera 2 (``P_rect_02``), see ``cict_jax.io.kitti.ego_camera``;
   * route map R: KITTI has no route plan, so R draws the drive's own path (the route the
-    driver followed), 2.5 m wide, in a heading-up crop 25 m wide and 20 m ahead (SPEC
-    section 4), like the original's route raster with perfect GPS.
+    driver followed) with ``cict_jax.route_map.draw_route_map`` (2.5 m wide, heading-up crop
+    25 m wide and 20 m ahead, SPEC section 4), i.e. the original's route raster with the
+    recorded GPS/INS pose.
 
 Splits: 70 / 10 / 20 % contiguous time blocks of every drive (paper); each block is labelled
 as its own drive. Cleaning, counted in the summary printed per split: a frame whose OXTS
@@ -58,7 +59,7 @@ import cv2
 import numpy as np
 import tensorflow_datasets as tfds
 
-from cict_jax import geometry, intention, ipm
+from cict_jax import intention, ipm, route_map
 from cict_jax import labels as lb
 from cict_jax.io import kitti
 from data_pipelines import drives
@@ -78,8 +79,6 @@ then run: cict build-dataset kitti_raw --manual-dir MANUAL_DIR --data-dir DATA_D
 """
 
 IMAGE_SIZE = (128, 256)  # H x W of the generator input (SPEC section 3)
-ROUTE_PX_PER_M = 12.0  # the original's route raster
-ROUTE_WIDTH_M, ROUTE_AHEAD_M, ROUTE_LINE_M = 25.0, 20.0, 2.5
 
 
 @dataclasses.dataclass(eq=False)
@@ -95,27 +94,6 @@ class KittiRawConfig(tfds.core.BuilderConfig):
     with_lidar: bool = False
     camera: int = 2
     labels: LabelSettings = dataclasses.field(default_factory=LabelSettings)
-
-
-def route_map(path_xy: np.ndarray) -> np.ndarray:
-    """Heading-up route crop of an ego-frame route polyline.
-
-    Args:
-      path_xy: (N, 2) metres, ego frame (the whole route; the crop keeps 25 m x 20 m ahead).
-    Returns:
-      (128, 256, 3) uint8 RGB: the route white on black.
-    """
-    h, w = int(ROUTE_AHEAD_M * ROUTE_PX_PER_M), int(ROUTE_WIDTH_M * ROUTE_PX_PER_M)
-    canvas = np.zeros((h, w), np.uint8)
-    rows = (ROUTE_AHEAD_M - path_xy[:, 0]) * ROUTE_PX_PER_M
-    cols = (ROUTE_WIDTH_M / 2 - path_xy[:, 1]) * ROUTE_PX_PER_M  # the left on the left
-    keep = np.abs(path_xy).max(axis=1) < 2 * ROUTE_AHEAD_M + ROUTE_WIDTH_M  # near the crop
-    pts = np.round(np.stack([cols, rows], -1)[keep] * 16).astype(np.int32)
-    if len(pts) >= 2:
-        thickness = int(round(ROUTE_LINE_M * ROUTE_PX_PER_M))
-        cv2.polylines(canvas, [pts.reshape(-1, 1, 2)], False, 255, thickness, cv2.LINE_AA, 4)
-    small = cv2.resize(canvas, IMAGE_SIZE[::-1], interpolation=cv2.INTER_AREA)
-    return np.repeat(small[..., None], 3, axis=-1)
 
 
 def _drive_dirs(root: Path) -> list[Path]:
@@ -311,10 +289,10 @@ class _FrameReader:
         image = cv2.resize(image, IMAGE_SIZE[::-1], interpolation=cv2.INTER_AREA)[..., ::-1]
         i = int(self.pose_index[f])
         pose = np.array([self.xy[i, 0], self.xy[i, 1], self.yaw[i]], np.float64)
-        route = geometry.world_to_ego(self.xy, pose)
+        route = route_map.draw_route_map(self.xy, self.xy[i], self.yaw[i], output_shape=IMAGE_SIZE)
         out = {
             "image": ft.png_bytes(np.ascontiguousarray(image)),
-            "route": ft.png_bytes(route_map(route)),
+            "route": ft.png_bytes(route),
             "intention": ft.png_bytes(self.current["mask"]),
             "world_pose": pose,
         }

@@ -143,10 +143,10 @@ def test_timestamp_file_shorter_than_the_data_fails_cleanly(tmp_path):
     assert not build.is_built("kitti_raw/default", tmp_path / "data")
 
 
-def test_route_map_is_heading_up():
-    straight = np.stack([np.linspace(-5, 40, 50), np.zeros(50)], -1)
-    image = kr.route_map(straight)[..., 0]
-    cols = np.nonzero(image[64] > 128)[0]
-    assert abs(cols.mean() - 127.5) < 1.0 and 24 <= len(cols) <= 28  # 2.5 m of 25 m = 25.6 px
-    left = kr.route_map(straight + [0.0, 5.0])[..., 0]  # 5 m to the left: drawn on the left
-    assert abs(np.nonzero(left[64] > 128)[0].mean() - (127.5 - 5 * 256 / 25)) < 1.0
+def test_route_map_is_the_drive_path_heading_up(built):
+    _, train = built
+    route = train[0]["route"][..., 0]
+    # A straight drive: a vertical band at the centre, 2.5 m of the 25 m crop (25.6 px) wide.
+    cols = np.nonzero(route[64] > 128)[0]
+    assert abs(cols.mean() - 127.5) < 1.5 and 22 <= len(cols) <= 30
+    assert np.all(route[:, :90] == 0) and np.all(route[:, 166:] == 0)
