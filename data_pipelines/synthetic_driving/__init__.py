@@ -1,0 +1,1 @@
+"""The synthetic_driving dataset builder (see synthetic_driving_dataset_builder)."""

@@ -1,0 +1,327 @@
+"""synthetic_driving: expert drives in generated towns, with every input and label CICT uses.
+
+No download: everything is generated (``cict_jax.sim``). Build and load::
+
+    cict build-dataset synthetic_driving --config tiny  --data-dir ~/tensorflow_datasets
+    cict build-dataset synthetic_driving --config small --data-dir ~/tensorflow_datasets
+
+    from data_pipelines import build
+    train = build.data_source("synthetic_driving/small", "train", data_dir)
+    example = train[0]   # dict of NumPy arrays, images decoded
+
+How it is made: each split has its own towns (seeds ``SPLIT_TOWN_SEEDS[split] + i``; train,
+validation and test never share a town, as the paper tests in a town it did not train in).
+In each town several drives are recorded at 10 Hz with the expert driver
+(``cict_jax.sim.expert``; a fresh route, driver style, lighting and traffic density per
+drive). Every frame is rendered (camera, LiDAR), its intention mask I_gt (next 30 m driven)
+and potential map C (IPM of I_gt plus LiDAR obstacles) are built, and its 3 s trajectory
+label is cut (``cict_jax.labels``) and relabelled where the recorded future drives into an
+obstacle of C (``cict_jax.relabel``; ``relabelled`` says so). The first K - 1 frames of a
+drive only serve as history and the last 3 s only as future, so every example has K real
+past frames and a complete label.
+
+Features: ``data_pipelines.features.trajectory_features`` (``past_maps``: the K = 10 potential
+maps of frames t0-9 .. t0, each in its own ego frame; ``v0``; ``trajectory``; ``relabelled``;
+``command`` from the route; ``drive``; ``frame``; ``timestamp``) plus:
+
+  * ``image``: camera RGB at t0, 128 x 256 x 3 PNG (CARLA rig: HFOV 120 deg, 2.5 m high,
+    0.5 m ahead of the rear axle, level);
+  * ``past_images``: the K camera images of frames t0-9 .. t0 (oldest first, the last equals
+    ``image``), JPEG quality 90, for the "no intention" baselines. They are stored inside
+    every example (not as references to other records) so that any record can be read alone
+    after tfds' shuffling; JPEG keeps them ~5 kB each;
+  * ``route_map``: route map R at t0, 128 x 256 x 3 PNG, cropped with the noisy GPS / yaw;
+  * ``intention``: I_gt at t0, 128 x 256 x 1 PNG (255 on the path band);
+  * ``lidar``: (N, 4) float32 ego-frame (x, y, z, intensity), 32 beams, 360 deg,
+    ``LIDAR_AZIMUTH_STEPS`` rays per beam, range 50 m;
+  * ``gps``: (2,) float64 noisy world position, m; ``imu_yaw``: noisy yaw, rad;
+  * ``pose``: (3,) float64 true rear-axle (x, y, yaw) in the town frame;
+  * ``accel``, ``steer``: the expert's longitudinal acceleration (m/s^2) and steering angle
+    (rad) over the next 0.1 s; ``town``: the town seed; ``density``: traffic density.
+
+Size on disk: about 200 kB per example (LiDAR ~140 kB, the ten past maps ~40 kB, the ten
+past images ~50 kB); ``small`` (11,000 examples) is about 2.2 GB, ``tiny`` about 10 MB.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import multiprocessing
+from collections.abc import Iterator
+
+import cv2
+import numpy as np
+import tensorflow_datasets as tfds
+
+from cict_jax import route_map as route_map_lib
+from cict_jax.sim import camera as camera_lib
+from cict_jax.sim import drive as drive_lib
+from cict_jax.sim import lidar as lidar_lib
+from cict_jax.sim import routing, traffic
+from cict_jax.sim import town as town_lib
+from cict_jax.sim import world as world_lib
+from data_pipelines import features as ft
+
+SPLIT_TOWN_SEEDS = {"train": 100_000, "validation": 200_000, "test": 300_000}
+LIDAR_AZIMUTH_STEPS = 360
+JPEG_QUALITY = 90
+HORIZON_FRAMES = 30  # 3 s at 10 Hz after the last example of a drive
+IMAGE_SHAPE = (128, 256)
+
+
+@dataclasses.dataclass(eq=False)
+class SyntheticDrivingConfig(tfds.core.BuilderConfig):
+    """What a config generates.
+
+    Attributes:
+      town: the town generator parameters.
+      towns: (split, number of towns) pairs.
+      drives_per_town: expert drives recorded per town.
+      examples_per_drive: examples per drive (frames recorded: this plus K - 1 + 30).
+      densities: (traffic density, weight) pairs drawn per drive.
+      num_frames: K, past frames per example.
+      workers: generator processes (0: in the building process).
+    """
+
+    town: town_lib.TownConfig = dataclasses.field(default_factory=town_lib.TownConfig)
+    towns: tuple[tuple[str, int], ...] = (("train", 8), ("validation", 2), ("test", 2))
+    drives_per_town: int = 4
+    examples_per_drive: int = 250
+    densities: tuple[tuple[str, float], ...] = (("empty", 0.2), ("regular", 0.5), ("dense", 0.3))
+    num_frames: int = ft.DEFAULT_NUM_FRAMES
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        for split, n in self.towns:
+            if split not in SPLIT_TOWN_SEEDS:
+                raise ValueError(
+                    f"SyntheticDrivingConfig.towns: unknown split {split!r}; expected one of "
+                    f"{sorted(SPLIT_TOWN_SEEDS)}"
+                )
+            if n < 1:
+                raise ValueError(f"SyntheticDrivingConfig.towns: {split} needs >= 1 town, got {n}")
+        for density, _ in self.densities:
+            traffic.check_density(density)
+        if self.drives_per_town < 1 or self.examples_per_drive < 1 or self.num_frames < 1:
+            raise ValueError(
+                "SyntheticDrivingConfig: drives_per_town, examples_per_drive and num_frames "
+                "must be >= 1"
+            )
+
+
+TINY_TOWN = town_lib.TownConfig(num_blocks_x=2, num_blocks_y=2, link_removal=0.0)
+
+
+class Builder(tfds.core.GeneratorBasedBuilder):
+    """Synthetic driving: camera, LiDAR, GPS/IMU, route maps, intention and potential maps,
+    and 3 s trajectory labels of an expert driver in generated towns."""
+
+    VERSION = tfds.core.Version("1.0.0")
+    RELEASE_NOTES = {"1.0.0": "Initial release."}
+    BUILDER_CONFIGS = [
+        SyntheticDrivingConfig(
+            name="tiny",
+            description="for tests: one small town per split, a few dozen examples",
+            town=TINY_TOWN,
+            towns=(("train", 1), ("validation", 1), ("test", 1)),
+            drives_per_town=1,
+            examples_per_drive=12,
+            densities=(("regular", 1.0),),
+            workers=0,
+        ),
+        SyntheticDrivingConfig(
+            name="small",
+            description="the demo: 44 drives in 11 towns (8 / 1.5 / 1.5), 11,000 examples",
+            towns=(("train", 8), ("validation", 2), ("test", 2)),
+            drives_per_town=4,
+            examples_per_drive=250,
+        ),
+        SyntheticDrivingConfig(
+            name="full",
+            description="40 train, 5 validation, 5 test towns, 8 drives each, 400 examples a drive",
+            towns=(("train", 40), ("validation", 5), ("test", 5)),
+            drives_per_town=8,
+            examples_per_drive=400,
+        ),
+    ]
+    DEFAULT_CONFIG_NAME = "small"
+
+    def _info(self) -> tfds.core.DatasetInfo:
+        k = self.builder_config.num_frames
+        h, w = IMAGE_SHAPE
+        features = ft.trajectory_features(k, ft.DEFAULT_NUM_TIMES)
+        features.update(
+            image=tfds.features.Image(
+                shape=(h, w, 3), encoding_format="png", doc="camera RGB at t0"
+            ),
+            past_images=tfds.features.Sequence(
+                tfds.features.Image(shape=(h, w, 3), encoding_format="jpeg"),
+                length=k,
+                doc="camera RGB of frames t0-K+1 .. t0 (JPEG), oldest first",
+            ),
+            route_map=tfds.features.Image(
+                shape=(h, w, 3), encoding_format="png", doc="route map R at t0 (noisy GPS/yaw crop)"
+            ),
+            intention=tfds.features.Image(
+                shape=(h, w, 1), encoding_format="png", doc="ground-truth intention mask I_gt at t0"
+            ),
+            lidar=tfds.features.Tensor(
+                shape=(None, 4), dtype=np.float32, doc="ego-frame x, y, z (m), intensity"
+            ),
+            gps=tfds.features.Tensor(shape=(2,), dtype=np.float64, doc="noisy x, y (m)"),
+            imu_yaw=tfds.features.Scalar(dtype=np.float64, doc="noisy yaw (rad)"),
+            pose=tfds.features.Tensor(
+                shape=(3,), dtype=np.float64, doc="true rear-axle x, y (m), yaw (rad), town frame"
+            ),
+            accel=tfds.features.Scalar(dtype=np.float32, doc="expert acceleration, m/s^2"),
+            steer=tfds.features.Scalar(dtype=np.float32, doc="expert steering angle, rad"),
+            town=tfds.features.Scalar(dtype=np.int64, doc="town seed"),
+            density=tfds.features.Text(doc="traffic density"),
+        )
+        return self.dataset_info_from_configs(
+            features=tfds.features.FeaturesDict(features),
+            homepage="https://arxiv.org/abs/2010.10393",
+            citation=(
+                "@article{wang2021cict, title={Imitation Learning of Hierarchical Driving "
+                "Model: from Continuous Intention to Continuous Trajectory}, author={Wang, "
+                "Yunkai and Zhang, Dongkun and Wang, Jingke and Chen, Zexi and Li, Yuehua and "
+                "Wang, Yue and Xiong, Rong}, journal={IEEE Robotics and Automation Letters}, "
+                "year={2021}}"
+            ),
+        )
+
+    def _split_generators(self, dl_manager: tfds.download.DownloadManager):
+        return {split: self._generate_examples(split) for split, _ in self.builder_config.towns}
+
+    def _generate_examples(self, split: str) -> Iterator[tuple[str, dict]]:
+        cfg = self.builder_config
+        tasks = [
+            DriveTask(split, town_seed, d, cfg)
+            for town_seed in split_town_seeds(split, dict(cfg.towns)[split])
+            for d in range(cfg.drives_per_town)
+        ]
+        yield from run_tasks(tasks, cfg.workers)
+
+
+def split_town_seeds(split: str, num_towns: int) -> list[int]:
+    """The town seeds of a split (disjoint between splits)."""
+    return [SPLIT_TOWN_SEEDS[split] + i for i in range(num_towns)]
+
+
+@dataclasses.dataclass(frozen=True)
+class DriveTask:
+    """One drive to generate (picklable, for worker processes)."""
+
+    split: str
+    town_seed: int
+    drive_index: int
+    config: SyntheticDrivingConfig
+
+
+def run_tasks(tasks: list[DriveTask], workers: int) -> Iterator[tuple[str, dict]]:
+    """Runs drive tasks in order, in ``workers`` processes (0: here), keeping at most
+    2 x workers drives in flight so memory stays bounded."""
+    if workers <= 0:
+        for task in tasks:
+            yield from drive_examples(task)
+        return
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        pending = collections.deque()
+        queue = list(tasks)
+        while queue or pending:
+            while queue and len(pending) < 2 * workers:
+                pending.append(pool.apply_async(_drive_examples_list, (queue.pop(0),)))
+            yield from pending.popleft().get()
+
+
+def _drive_examples_list(task: DriveTask) -> list[tuple[str, dict]]:
+    return list(drive_examples(task))
+
+
+_TOWN_CACHE: dict = {}
+
+
+def _town(seed: int, config: town_lib.TownConfig) -> town_lib.Town:
+    key = (seed, config)
+    if key not in _TOWN_CACHE:
+        _TOWN_CACHE.clear()  # one town at a time per process
+        _TOWN_CACHE[key] = town_lib.generate_town(seed, config)
+    return _TOWN_CACHE[key]
+
+
+def drive_seed(town_seed: int, drive_index: int) -> int:
+    return town_seed * 1000 + drive_index
+
+
+def drive_examples(
+    task: DriveTask, rig: drive_lib.SensorRig | None = None
+) -> Iterator[tuple[str, dict]]:
+    """Records one expert drive and yields its examples ``(key, example)`` in frame order."""
+    cfg = task.config
+    rig = rig or drive_lib.SensorRig(lidar=lidar_lib.LidarConfig(azimuth_steps=LIDAR_AZIMUTH_STEPS))
+    k = cfg.num_frames
+    seed = drive_seed(task.town_seed, task.drive_index)
+    rng = np.random.default_rng([seed, 17])
+    names = [d for d, _ in cfg.densities]
+    weights = np.array([w for _, w in cfg.densities], np.float64)
+    density = names[int(rng.choice(len(names), p=weights / weights.sum()))]
+    town = _town(task.town_seed, cfg.town)
+    log = drive_lib.record_drive(
+        town,
+        seed,
+        cfg.examples_per_drive + k - 1 + HORIZON_FRAMES,
+        world_lib.WorldConfig(density=density),
+    )
+    lighting = camera_lib.random_lighting(rng)
+    gps, imu_yaw = drive_lib.gnss_track(log, rng)
+    raster = drive_lib.route_raster(log)
+    name = f"{task.split}/town{task.town_seed}/drive{task.drive_index}"
+    last = len(log) - HORIZON_FRAMES  # examples need 3 s of recorded future
+    map_png = collections.deque(maxlen=k)
+    image_jpeg = collections.deque(maxlen=k)
+    for i in range(last):
+        sensors = drive_lib.frame_sensors(log, i, rig, rng, lighting)
+        map_png.append(ft.png_bytes(sensors["potential_map"]))
+        image_jpeg.append(_jpeg_bytes(sensors["camera"]))
+        if i < k - 1:
+            continue
+        lab, relabelled = drive_lib.frame_labels(log, i, sensors["potential_map"])
+        route_img = route_map_lib.crop_route_map(raster, gps[i], imu_yaw[i])
+        example = {
+            "past_maps": list(map_png),
+            "v0": np.float32(log.speeds[i]),
+            "trajectory": {
+                "times": lab["times"].astype(np.float32),
+                "positions": lab["positions"].astype(np.float32),
+                "velocities": lab["velocities"].astype(np.float32),
+                "accelerations": lab["accelerations"].astype(np.float32),
+                "valid": lab["valid"].astype(np.bool_),
+            },
+            "relabelled": bool(relabelled),
+            "command": routing.COMMAND_NAMES[int(log.commands[i])],
+            "drive": name,
+            "frame": i,
+            "timestamp": float(log.times[i]),
+            "image": ft.png_bytes(sensors["camera"]),
+            "past_images": list(image_jpeg),
+            "route_map": ft.png_bytes(route_img),
+            "intention": ft.png_bytes(sensors["intention"]),
+            "lidar": sensors["lidar"],
+            "gps": gps[i].astype(np.float64),
+            "imu_yaw": float(imu_yaw[i]),
+            "pose": log.poses[i].astype(np.float64),
+            "accel": np.float32(log.accel[i]),
+            "steer": np.float32(log.steer[i]),
+            "town": task.town_seed,
+            "density": density,
+        }
+        yield f"{name}/{i:05d}", example
+
+
+def _jpeg_bytes(rgb: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not ok:
+        raise ValueError(f"could not JPEG-encode an image of shape {rgb.shape}")
+    return buf.tobytes()
