@@ -6,4 +6,5 @@ merges them into one JSON object with the machine description.
 BENCHMARK_MODULES = (
     "cict_jax.benchmarks.trajectory",
     "cict_jax.benchmarks.sensors",
+    "cict_jax.benchmarks.builders",
 )
