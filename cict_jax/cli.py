@@ -15,6 +15,7 @@ COMMAND_MODULES = (
     "train_trajectory",
     "eval",
     "bench",
+    "show_sample",
 )
 
 

@@ -130,3 +130,45 @@ def test_interrupted_build_leaves_no_complete_looking_dataset(tmp_path, monkeypa
     assert not list(Path(tmp_path).rglob("dataset_info.json"))
     with pytest.raises(FileNotFoundError, match="not built"):
         build.data_source(NAME, "train", tmp_path)
+
+
+def test_show_sample_writes_a_panel(data_dir, tmp_path, capsys):
+    from cict_jax import cli
+
+    out = tmp_path / "panel.png"
+    args = [
+        "show-sample",
+        "--dataset",
+        NAME,
+        "--split",
+        "train",
+        "--index",
+        "2",
+        "--out",
+        str(out),
+        "--data-dir",
+        str(data_dir),
+    ]
+    assert cli.main(args) == 0
+    panel = cv2.imread(str(out))
+    assert panel is not None and panel.shape[0] >= 200 and panel.shape[1] > 3 * 390
+    # The magenta intention tint is on the camera cell.
+    rgb = panel[..., ::-1].astype(int)
+    magenta = (rgb[..., 0] > 120) & (rgb[..., 2] > 120) & (rgb[..., 1] < 90)
+    assert magenta.sum() > 200
+    bad = [
+        "show-sample",
+        "--dataset",
+        NAME,
+        "--split",
+        "train",
+        "--index",
+        "999",
+        "--out",
+        str(tmp_path / "x.png"),
+        "--data-dir",
+        str(data_dir),
+    ]
+    assert cli.main(bad) == 2
+    assert "--index 999" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()

@@ -72,6 +72,20 @@ class DriveLog:
     def __len__(self) -> int:
         return len(self.times)
 
+    def future_path_world(self, index: int, length: float) -> np.ndarray:
+        """The path driven from frame ``index`` on, (M, 2) world metres, at least ``length``
+        metres long where the route allows: the recorded positions, continued along the
+        route's lane centre beyond the end of the recording (where the expert would drive)."""
+        xy = self.poses[index:, :2]
+        seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+        driven = float(seg.sum())
+        if driven >= length:
+            return xy
+        route = self.route
+        s_end = self.route_s[-1]
+        more = (route.s > s_end + 0.25) & (route.s <= s_end + (length - driven) + 1.0)
+        return np.concatenate([xy, route.points[more]])
+
     def scene(self, index: int) -> scene_lib.Scene:
         """The Scene of frame ``index`` (static town boxes plus that frame's moving boxes)."""
         town = self.town
@@ -184,7 +198,8 @@ def frame_sensors(
 
     Returns a dict with ``camera`` (H, W, 3) uint8 RGB, ``lidar`` (N, 4) float32 ego-frame
     (x, y, z, intensity), ``intention`` (H, W) uint8 I_gt (255 on the path band),
-    ``potential_map`` (200, 400) uint8 C, ``path`` (M, 2) the next metres driven, ego frame.
+    ``potential_map`` (200, 400) uint8 C, ``path`` (M, 2) the next ``rig.intention_length``
+    metres driven, ego frame (:meth:`DriveLog.future_path_world`).
     """
     sc = log.scene(index)
     pose = log.poses[index]
@@ -192,7 +207,9 @@ def frame_sensors(
         sc, pose, rig.camera, lighting=lighting or camera_lib.Lighting()
     )
     points = lidar_lib.cast_lidar(sc, pose, rng, config=rig.lidar)
-    path = labels.future_path(log.poses[:, :2], log.poses[:, 2], index, rig.intention_length)
+    path = intention.path_ahead(
+        log.future_path_world(index, rig.intention_length), pose, rig.intention_length
+    )
     mask = intention.intention_mask(path, rig.camera, length=rig.intention_length)
     cmap = ipm.potential_map_from_sensors(mask, points, rig.camera, supersample=rig.ipm_supersample)
     return {
