@@ -15,6 +15,18 @@ H, W = pm.MAP_HEIGHT, pm.MAP_WIDTH
 CAM = g.carla_camera()
 
 
+def pitched_camera():
+    """A KITTI-like rig: 1.65 m high, 1.3 m ahead, 0.5 m left, pitched 3 deg down, rolled
+    0.5 deg, narrower field of view (f = 150 px at 256 wide), off-centre principal point."""
+    pitch, roll = np.radians(3.0), np.radians(0.5)
+    c, s = np.cos(pitch), np.sin(pitch)
+    rx = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    rz = np.array([[np.cos(roll), -np.sin(roll), 0], [np.sin(roll), np.cos(roll), 0], [0, 0, 1]])
+    r = rz @ rx @ g.EGO_TO_CAMERA_AXES
+    k = np.array([[150.0, 0, 131.0], [0, 150.0, 60.0], [0, 0, 1]])
+    return g.Camera(k, r, -r @ np.array([1.3, 0.5, 1.65]), 128, 256)
+
+
 @pytest.fixture(scope="module")
 def grid4():
     return ipm.make_ipm_grid(CAM, 4)
@@ -138,10 +150,11 @@ def bilinear_reference(image, u, v):
     return out
 
 
-def test_ipm_opencv_point_sampling_matches_reference():
+@pytest.mark.parametrize("camera", [CAM, pitched_camera()], ids=["carla", "pitched"])
+def test_ipm_opencv_point_sampling_matches_reference(camera):
     mask = smooth_mask(0)
-    out = ipm.ipm_opencv(mask, CAM, supersample=1)
-    uv, depth = g.ground_to_image(CAM, pm.pixel_centres_ego())
+    out = ipm.ipm_opencv(mask, camera, supersample=1)
+    uv, depth = g.ground_to_image(camera, pm.pixel_centres_ego())
     ref = bilinear_reference(mask, uv[..., 0], uv[..., 1]) * (depth > g.NEAR_PLANE)
     # OpenCV quantises interpolation weights to 1/32.
     assert np.max(np.abs(out - ref)) < 1.5 / 32
@@ -194,6 +207,16 @@ def test_ipm_returns_ground_points_to_their_place(supersample, grid1, grid4):
         tol = 0.01 if supersample == 1 else 0.05  # OpenCV's 1/32 weights; sub-pixel averaging
         assert err_px.max() < 0.5 and err_m.max() < 0.1, (path, err_px.max(), err_m.max())
         assert np.median(err_px) < tol + 0.05
+
+
+def test_ipm_jnp_equals_opencv_for_a_pitched_camera():
+    camera = pitched_camera()
+    grid = ipm.make_ipm_grid(camera, 2)
+    mask = smooth_mask(4)
+    ref = ipm.ipm_opencv(mask, camera, supersample=2)
+    out = np.asarray(ipm.ipm_jnp(mask, grid))
+    assert ref.max() > 0.3
+    assert np.max(np.abs(out - ref)) < 1.5 / 32 and np.mean(np.abs(out - ref)) < 1e-3
 
 
 def test_ipm_jnp_jit_equals_eager_and_vmaps(grid4):
