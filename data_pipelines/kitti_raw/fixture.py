@@ -92,7 +92,8 @@ def write_drive(
       speed: m/s along ``heading`` (radians, world frame, 0 east).
       car_ahead: metres along the road from the start to a stopped car, or None.
       glitches: name -> frame: ``bad_oxts`` (29 fields), ``missing_oxts``, ``truncated_bin``,
-        ``missing_bin``, ``undecodable_png``.
+        ``missing_bin``, ``undecodable_png``, ``repeated_time`` (the previous frame's
+        timestamp), ``backward_time`` (0.5 s earlier than the previous frame).
     Returns:
       The drive folder.
     """
@@ -111,6 +112,13 @@ def write_drive(
         (start + _dt.timedelta(seconds=float(v))).strftime("%Y-%m-%d %H:%M:%S.%f") + "000"
         for v in t
     ]
+    if "repeated_time" in glitches:
+        stamps[glitches["repeated_time"]] = stamps[glitches["repeated_time"] - 1]
+    if "backward_time" in glitches:
+        k = glitches["backward_time"]
+        stamps[k] = (start + _dt.timedelta(seconds=float(t[k - 1]) - 0.5)).strftime(
+            "%Y-%m-%d %H:%M:%S.%f"
+        ) + "000"
     for sub in ("oxts", "image_02", "velodyne_points"):
         (folder / sub / "timestamps.txt").write_text("\n".join(stamps) + "\n")
 

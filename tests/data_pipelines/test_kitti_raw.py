@@ -112,12 +112,14 @@ def test_lidar_feature_is_in_the_ego_frame(built):
 
 
 def test_malformed_frames_are_dropped_and_counted(tmp_path, capsys):
-    glitches = {"bad_oxts": 12, "truncated_bin": 15, "undecodable_png": 10, "missing_bin": 21}
+    glitches = {"bad_oxts": 12, "truncated_bin": 15, "undecodable_png": 10, "missing_bin": 21,
+                "repeated_time": 24, "backward_time": 26}
     fixture.write_drive(tmp_path / "manual", frames=30, car_ahead=None, glitches=glitches)
     build.build("kitti_raw/all_train", tmp_path / "data", tmp_path / "manual")
     out = capsys.readouterr().out
     for reason in ("OXTS record with the wrong field count: 1", "truncated point cloud: 1",
-                   "undecodable camera image: 1", "missing point cloud: 1"):
+                   "undecodable camera image: 1", "missing point cloud: 1",
+                   "duplicate timestamp: 1", "timestamp out of order: 1"):
         assert reason in out
     assert "0000000012.txt:1: expected 30 numbers" in out
     frames = [e["frame"] for e in read_all("kitti_raw/all_train", "train", tmp_path / "data")]
