@@ -127,8 +127,8 @@ class TrajectoryConfig:
 
     @property
     def condition_dim(self) -> int:
-        """D: the size of the condition vector [r, v0 / max_speed] passed to the head."""
-        return self.gru_hidden + 1
+        """D: the size of the condition vector [r, v0 / max_speed] (r alone without v0)."""
+        return self.gru_hidden + int(self.use_v0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -67,10 +67,13 @@ def check_maps(maps: Any, config: TrajectoryConfig, name: str = "maps") -> None:
         )
     if _is_concrete(maps):
         arr = np.asarray(maps)
-        if arr.size and not (np.all(np.isfinite(arr)) and arr.min() >= -1.0 and arr.max() <= 1.0):
+        finite = np.isfinite(arr)
+        if arr.size and not (finite.all() and arr.min() >= -1.0 and arr.max() <= 1.0):
+            seen = arr[finite]
+            span = f"min {seen.min():.3g}, max {seen.max():.3g}, " if seen.size else ""
             raise ValueError(
-                f"{name}: expected values in [-1, 1], got min {np.nanmin(arr):.3g}, "
-                f"max {np.nanmax(arr):.3g} (non-finite: {int(np.sum(~np.isfinite(arr)))})"
+                f"{name}: expected values in [-1, 1], got {span}"
+                f"{int((~finite).sum())} non-finite values"
             )
 
 

@@ -33,3 +33,13 @@ def shared_data():
     if not os.path.isdir(SHARED_DATA):
         pytest.skip(f"real data not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def toy_data_dir(tmp_path_factory):
+    """A tfds data dir holding toy_trajectories/tiny (built once per session, ~1 s)."""
+    from data_pipelines import build
+
+    data_dir = tmp_path_factory.mktemp("tfds")
+    build.build("toy_trajectories/tiny", data_dir)
+    return data_dir

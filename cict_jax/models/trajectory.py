@@ -75,7 +75,7 @@ class SingleChannelConv(nn.Module):
             ],
             axis=-1,
         )
-        return patches @ kernel.reshape(k * k, self.features) + bias
+        return patches @ kernel.reshape(k * k, self.features) + bias.reshape(1, 1, 1, -1)
 
 
 class FrameCNN(nn.Module):
@@ -117,12 +117,12 @@ class TorchGRULayer(nn.Module):
         w_hh = self.param("w_hh", shifted, (hdim, 3 * hdim))
         b_ih = self.param("b_ih", shifted, (3 * hdim,))
         b_hh = self.param("b_hh", shifted, (3 * hdim,))
-        gates_x = (inputs.reshape(b * k, f) @ w_ih + b_ih).reshape(b, k, 3 * hdim)
+        gates_x = (inputs.reshape(b * k, f) @ w_ih + b_ih[None]).reshape(b, k, 3 * hdim)
         h = jnp.zeros((b, hdim), inputs.dtype)
         outputs = []
         for step in range(k):  # K is small (10): unrolling compiles and runs faster than scan
             gx = gates_x[:, step]
-            gh = h @ w_hh + b_hh
+            gh = h @ w_hh + b_hh[None]
             r = jax.nn.sigmoid(gx[:, :hdim] + gh[:, :hdim])
             z = jax.nn.sigmoid(gx[:, hdim : 2 * hdim] + gh[:, hdim : 2 * hdim])
             n = jnp.tanh(gx[:, 2 * hdim :] + r * gh[:, 2 * hdim :])

@@ -77,15 +77,16 @@ def curve(kappa0: float, dkappa: float, s_min: float, s_max: float, ds: float = 
 
     Returns (s (M,), xy (M, 2), heading (M,), kappa (M,)) sampled every ``ds`` metres.
     """
-    s = np.arange(s_min, s_max + ds, ds)
+    n_back = int(np.ceil(max(-s_min, 0.0) / ds))
+    n_fwd = int(np.ceil(max(s_max, 0.0) / ds))
+    s = ds * np.arange(-n_back, n_fwd + 1)  # holds s = 0 exactly, at index n_back
     kappa = kappa0 + dkappa * s
     heading = kappa0 * s + 0.5 * dkappa * s**2
-    # Midpoint integration of (cos, sin) from s = 0 in both directions.
+    # Midpoint integration of (cos, sin) outwards from s = 0.
     mid = 0.5 * (heading[1:] + heading[:-1])
     steps = np.stack([np.cos(mid), np.sin(mid)], -1) * ds
     xy = np.concatenate([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
-    zero = int(np.argmin(np.abs(s)))
-    xy = xy - xy[zero]
+    xy = xy - xy[n_back]
     return s, xy, heading, kappa
 
 

@@ -1,0 +1,51 @@
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cict_jax.io import checkpoints
+
+
+def state(value):
+    return {"w": jnp.full((3, 2), value), "step": jnp.asarray(int(value))}
+
+
+def test_save_restore_and_max_to_keep(tmp_path):
+    with checkpoints.create_manager(tmp_path, max_to_keep=2) as m:
+        for step in (1, 2, 3):
+            checkpoints.save(m, step, state(step), {"lr": 0.1}, {"model": "x"})
+    assert checkpoints.latest_step(tmp_path) == 3
+    assert sorted(p.name for p in checkpoints.checkpoint_dir(tmp_path).iterdir() if p.name.isdigit()) == ["2", "3"]
+    step, restored = checkpoints.restore(tmp_path, state(0))
+    assert step == 3
+    np.testing.assert_array_equal(restored["w"], np.full((3, 2), 3.0))
+    assert checkpoints.read_json_items(tmp_path)[1:] == ({"lr": 0.1}, {"model": "x"})
+
+
+def test_missing_and_corrupt_checkpoints_raise_clear_errors(tmp_path):
+    with pytest.raises(checkpoints.CheckpointError, match="no checkpoints"):
+        checkpoints.restore(tmp_path / "nothing", state(0))
+    with checkpoints.create_manager(tmp_path) as m:
+        checkpoints.save(m, 5, state(5.0), {}, {"model": "x"})
+    with pytest.raises(checkpoints.CheckpointError, match="step 7 not found"):
+        checkpoints.restore(tmp_path, state(0), step=7)
+    with pytest.raises(checkpoints.CheckpointError, match="another model"):
+        checkpoints.restore(tmp_path, {"w": jnp.zeros((4, 4)), "step": jnp.asarray(0)})
+    shutil.rmtree(checkpoints.checkpoint_dir(tmp_path) / "5" / "state" / "d")
+    with pytest.raises(checkpoints.CheckpointError, match="corrupt"):
+        checkpoints.restore(tmp_path, state(0))
+    (checkpoints.checkpoint_dir(tmp_path) / "5" / "config" / "metadata").write_text("{not json")
+    with pytest.raises(checkpoints.CheckpointError, match="corrupt"):
+        checkpoints.read_json_items(tmp_path)
+
+
+def test_a_failed_save_leaves_the_previous_checkpoint_intact(tmp_path):
+    with checkpoints.create_manager(tmp_path) as m:
+        checkpoints.save(m, 1, state(1.0), {}, {"model": "x"})
+        with pytest.raises(Exception):
+            checkpoints.save(m, 2, {"w": object()}, {}, {"model": "x"})
+    assert checkpoints.latest_step(tmp_path) == 1
+    step, restored = checkpoints.restore(tmp_path, state(0))
+    assert step == 1 and float(restored["w"][0, 0]) == 1.0

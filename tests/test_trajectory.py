@@ -1,0 +1,157 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax import enable_x64
+
+from cict_jax import trajectory as traj
+from cict_jax.config import ConfigError, TrajectoryConfig
+
+CONFIG = TrajectoryConfig()
+
+
+@pytest.fixture(scope="module")
+def params():
+    return traj.init(jax.random.key(0), CONFIG)
+
+
+@pytest.fixture(scope="module")
+def inputs():
+    rng = np.random.default_rng(0)
+    maps = rng.uniform(-1, 1, (2, CONFIG.num_frames, 200, 400)).astype(np.float32)
+    return jnp.asarray(maps), jnp.asarray([3.0, 9.5], jnp.float32)
+
+
+def test_parameter_count_matches_the_original(params):
+    assert traj.num_params(params) == 3_065_858
+
+
+def test_ablation_variants_build():
+    relu = TrajectoryConfig(activation="relu")
+    no_v0 = TrajectoryConfig(use_v0=False)
+    p = traj.init(jax.random.key(1), no_v0)
+    assert p["head"]["fc1"]["kernel"].shape == (257, 512)
+    assert no_v0.condition_dim == 256
+    cond = jnp.zeros((relu.condition_dim,))
+    pr = traj.init(jax.random.key(1), relu)
+    out = traj.kinematics(pr, cond, jnp.linspace(0, 3, 5), relu, order=2)
+    assert out.acceleration.shape == (5, 2)
+    with pytest.raises(ConfigError, match="activation"):
+        TrajectoryConfig(activation="sine")
+
+
+def test_derivatives_match_central_finite_differences_in_float64(params, inputs):
+    maps, v0 = inputs
+    cond = traj.encode(params, maps, v0, CONFIG)[1]
+    with enable_x64():
+        p64 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), params)
+        c64 = jnp.asarray(cond, jnp.float64)
+        t = jnp.asarray(np.linspace(0.2, 2.8, 7), jnp.float64)
+        kin = traj.kinematics(p64, c64, t, CONFIG, order=3)
+        assert kin.position.dtype == jnp.float64
+        h = 1e-3
+        f = lambda s: np.asarray(traj.position(p64, c64, s, CONFIG))
+        fd = lambda g: (g(t + h) - g(t - h)) / (2 * h)
+        vel = lambda s: np.asarray(traj.kinematics(p64, c64, s, CONFIG, 1).velocity)
+        acc = lambda s: np.asarray(traj.kinematics(p64, c64, s, CONFIG, 2).acceleration)
+        scale = lambda a: np.abs(a).max()
+        for got, ref in [(kin.velocity, fd(f)), (kin.acceleration, fd(vel)), (kin.jerk, fd(acc))]:
+            np.testing.assert_allclose(np.asarray(got), ref, rtol=0, atol=1e-6 * scale(ref) + 1e-9)
+
+
+def test_chain_rule_through_the_normalisation(params, inputs):
+    """d/dt (max_dist * head(c, t / max_t)) = max_dist / max_t^k * d^k head / d tau^k."""
+    maps, v0 = inputs
+    cond = traj.encode(params, maps, v0, CONFIG)[0]
+    model = traj.model(CONFIG)
+    head = lambda tau: model.apply({"params": params}, cond, tau, method=lambda m, c, s: m.head(c, s))
+    tau = jnp.asarray(0.4)
+    d1 = jax.jacfwd(head)(tau)
+    d2 = jax.jacfwd(jax.jacfwd(head))(tau)
+    kin = traj.kinematics(params, cond, tau * CONFIG.max_t, CONFIG, order=2)
+    np.testing.assert_allclose(kin.position, CONFIG.max_dist * head(tau), rtol=1e-5)
+    np.testing.assert_allclose(kin.velocity, CONFIG.max_dist / CONFIG.max_t * d1, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(kin.acceleration, CONFIG.max_dist / CONFIG.max_t**2 * d2, rtol=1e-4, atol=1e-6)
+
+
+def test_eager_jit_vmap_agree(params, inputs):
+    maps, v0 = inputs
+    eager = traj.encode(params, maps, v0, CONFIG)
+    jitted = jax.jit(lambda p, m, v: traj.encode(p, m, v, CONFIG))(params, maps, v0)
+    np.testing.assert_allclose(eager, jitted, rtol=1e-5, atol=1e-5)
+    assert eager.shape == (2, CONFIG.condition_dim)
+    t = jnp.linspace(0.0, 3.0, 8)
+    one = [traj.kinematics(params, c, t, CONFIG) for c in eager]
+    batched = traj.batch_kinematics(params, eager, jnp.broadcast_to(t, (2, 8)), CONFIG)
+    jit_one = jax.jit(lambda c: traj.kinematics(params, c, t, CONFIG))(eager[1])
+    for field in ("position", "velocity", "acceleration", "jerk"):
+        stacked = np.stack([getattr(k, field) for k in one])
+        np.testing.assert_allclose(getattr(batched, field), stacked, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(getattr(jit_one, field), stacked[1], rtol=1e-5, atol=1e-5)
+
+
+def test_encode_once_equals_per_query_recompute(params, inputs):
+    maps, v0 = inputs
+    t = jnp.linspace(0.0, 3.0, 5)
+    cond = traj.encode(params, maps, v0, CONFIG)
+    once = traj.batch_kinematics(params, cond, jnp.broadcast_to(t, (2, 5)), CONFIG, order=0)
+    model = traj.model(CONFIG)
+    for k in range(5):
+        recomputed = model.apply({"params": params}, maps, v0, jnp.full((2, 1), t[k]))
+        np.testing.assert_allclose(once.position[:, k], recomputed[:, 0], rtol=1e-5, atol=1e-5)
+
+
+def test_queries_do_not_run_the_encoder(params):
+    cond = jnp.zeros((CONFIG.condition_dim,))
+    jaxpr = str(jax.make_jaxpr(lambda c: traj.kinematics(params, c, jnp.zeros(33), CONFIG))(cond))
+    assert "conv_general_dilated" not in jaxpr and "dot_general" in jaxpr
+
+
+def test_streaming_features_equal_full_encode(params, inputs):
+    maps, v0 = inputs
+    b, k = maps.shape[:2]
+    feats = traj.frame_features(params, maps.reshape(b * k, 200, 400), CONFIG)
+    streamed = traj.encode_features(params, feats.reshape(b, k, -1), v0, CONFIG)
+    np.testing.assert_allclose(streamed, traj.encode(params, maps, v0, CONFIG), rtol=1e-5, atol=1e-5)
+
+
+def test_fast_layers_equal_reference_ops():
+    import flax.linen as nn
+    from jax import lax
+
+    from cict_jax.models.trajectory import SingleChannelConv, max_pool_2x2
+
+    x = jax.random.normal(jax.random.key(0), (2, 37, 53))
+    fast = SingleChannelConv(8, kernel=5, stride=3, padding=2)
+    p = fast.init(jax.random.key(1), x)
+    ref = nn.Conv(8, (5, 5), strides=3, padding=2).apply(p, x[..., None])
+    np.testing.assert_allclose(fast.apply(p, x), ref, rtol=1e-5, atol=1e-5)
+    y = jax.random.normal(jax.random.key(2), (2, 9, 7, 3))
+    pooled = lax.reduce_window(y, -jnp.inf, lax.max, (1, 2, 2, 1), (1, 2, 2, 1), "VALID")
+    np.testing.assert_array_equal(max_pool_2x2(y), pooled)
+
+
+@pytest.mark.parametrize(
+    "maps, match",
+    [
+        (np.zeros((1, 10, 100, 400), np.float32), "shape"),
+        (np.zeros((1, 10, 200, 400), np.uint8), "dtype"),
+        (np.full((1, 10, 200, 400), 127.0, np.float32), r"\[-1, 1\]"),
+        (np.full((1, 10, 200, 400), np.nan, np.float32), r"\[-1, 1\]"),
+    ],
+)
+def test_bad_maps_are_rejected(params, maps, match):
+    with pytest.raises(ValueError, match=match):
+        traj.encode(params, maps, np.zeros(1, np.float32), CONFIG)
+
+
+def test_bad_queries_are_rejected(params):
+    cond = jnp.zeros((CONFIG.condition_dim,))
+    with pytest.raises(ValueError, match=">= 0"):
+        traj.kinematics(params, cond, jnp.asarray([-0.1, 1.0]), CONFIG)
+    with pytest.raises(ValueError, match="finite"):
+        traj.kinematics(params, cond, jnp.asarray([np.inf]), CONFIG)
+    with pytest.raises(ValueError, match="condition"):
+        traj.kinematics(params, jnp.zeros((2, CONFIG.condition_dim)), jnp.zeros(3), CONFIG)
+    with pytest.raises(ValueError, match="v0"):
+        traj.encode(params, np.zeros((2, 10, 200, 400), np.float32), np.zeros(3, np.float32), CONFIG)

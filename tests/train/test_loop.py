@@ -1,0 +1,55 @@
+import jax
+import numpy as np
+import pytest
+
+from cict_jax import config as config_lib
+from cict_jax.config import TrajectoryTrainConfig
+from cict_jax.io import checkpoints, writers
+from cict_jax.train import loop
+
+CONFIG = config_lib.replace(
+    TrajectoryTrainConfig(),
+    {
+        "dataset": "toy_trajectories/tiny",
+        "batch_size": 4,
+        "num_steps": 4,
+        "checkpoint_every": 2,
+        "log_every": 1,
+        "eval_every": 0,
+    },
+)
+
+
+def leaves(params):
+    return [np.asarray(x) for x in jax.tree.leaves(params)]
+
+
+def test_resume_after_stop_is_bit_identical(toy_data_dir, tmp_path):
+    straight = tmp_path / "straight"
+    loop.train_and_evaluate(CONFIG, straight, data_dir=toy_data_dir, progress=False)
+    resumed = tmp_path / "resumed"
+    first = loop.train_and_evaluate(
+        CONFIG, resumed, data_dir=toy_data_dir, progress=False, stop_after=2
+    )
+    assert first["step"] == 2 and checkpoints.latest_step(resumed) == 2
+    second = loop.train_and_evaluate(CONFIG, resumed, data_dir=toy_data_dir, progress=False)
+    assert second["start_step"] == 2 and second["step"] == 4
+    _, params_a, step_a = loop.load_trajectory_checkpoint(straight)
+    config_b, params_b, step_b = loop.load_trajectory_checkpoint(resumed)
+    assert step_a == step_b == 4 and config_b == CONFIG
+    for a, b in zip(leaves(params_a), leaves(params_b)):
+        np.testing.assert_array_equal(a, b)
+    records = writers.read_jsonl(resumed / "metrics.jsonl")
+    losses_resumed = {r["step"]: r["loss"] for r in records if r["split"] == "train"}
+    losses_straight = {
+        r["step"]: r["loss"] for r in writers.read_jsonl(straight / "metrics.jsonl")
+    }
+    assert losses_resumed == losses_straight
+    assert (straight / "tensorboard" / "train").is_dir()
+
+
+def test_checkpoint_of_another_model_config_is_refused(toy_data_dir, tmp_path):
+    loop.train_and_evaluate(CONFIG, tmp_path, data_dir=toy_data_dir, progress=False, stop_after=2)
+    other = config_lib.replace(CONFIG, {"model.activation": "relu"})
+    with pytest.raises(checkpoints.CheckpointError, match="differs"):
+        loop.train_and_evaluate(other, tmp_path, data_dir=toy_data_dir, progress=False)
