@@ -12,6 +12,7 @@ Boxes whose footprint contains the ego origin (the ego vehicle itself) are ignor
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -110,15 +111,11 @@ def cast_lidar(
         )
     ego_pose = np.array(geometry.check_pose(ego_pose, "ego_pose"))
     origin = np.asarray(config.position, np.float64)
-    slope = np.tan(config.elevations())  # (B,) dz per metre of horizontal travel
-    az = config.azimuths()
-    dir_xy = np.stack([np.cos(az), np.sin(az)], -1)  # (A, 2)
-    nb, na = len(slope), len(az)
-    # Horizontal distance travelled along each ray (inf: no hit yet) and what was hit.
-    horiz = np.full((nb, na), np.inf)
+    slope, dir_xy, ground = _sweep_tables(config)
+    nb, na = len(slope), len(dir_xy)
+    # Horizontal distance travelled along each ray (inf: no hit) and the surface's intensity.
+    horiz = ground.copy()
     intensity = np.full((nb, na), GROUND_INTENSITY)
-    down = slope < 0
-    horiz[down, :] = (origin[2] / -slope[down])[:, None]
 
     if len(scene.boxes):
         boxes = geometry.boxes_world_to_ego(scene.boxes, ego_pose)
@@ -129,57 +126,85 @@ def cast_lidar(
         near = (np.hypot(d[:, 0], d[:, 1]) - radius <= reach) & ~is_ego
         idx = np.flatnonzero(near)
         if len(idx):
-            s_in, s_out = _footprint_slabs(origin[:2], dir_xy, boxes[idx])  # (A, M)
-            a_i, m_i = np.nonzero((s_in <= s_out) & (s_out > 0) & (s_in <= reach))
+            a_i, m_i = _candidate_pairs(origin[:2], boxes[idx], na)
+            s_in, s_out = _footprint_slabs(origin[:2], dir_xy[a_i], boxes[idx[m_i]])  # (P,)
+            hit2d = (s_in <= s_out) & (s_out > 0) & (s_in <= reach)
+            a_i, m_i, s_in, s_out = a_i[hit2d], m_i[hit2d], s_in[hit2d], s_out[hit2d]
             if len(a_i):
-                s_lo = np.maximum(s_in[a_i, m_i], 0.0)  # (P,)
-                s_hi = s_out[a_i, m_i]
+                s_lo = np.maximum(s_in, 0.0)  # (P,)
+                s_hi = s_out
                 b = boxes[idx[m_i]]
                 z_lo = b[:, 2] - origin[2]
                 z_hi = b[:, 2] + b[:, 6] - origin[2]
-                # Heights crossed inside the footprint: z(s) = slope * s for s in [s_lo, s_hi].
-                m = slope[:, None]  # (B, 1)
+                # A beam of slope m crosses heights z = m s for s in [s_lo, s_hi]; it can hit
+                # the box only if m lies in [min z_lo / s, max z_hi / s] over that interval,
+                # which selects a contiguous run of beams per pair.
                 with np.errstate(divide="ignore", invalid="ignore"):
-                    t1 = z_lo[None] / m
-                    t2 = z_hi[None] / m
+                    m_min = np.where(z_lo < 0, z_lo / s_lo, z_lo / s_hi)
+                    m_max = np.where(z_hi > 0, z_hi / s_lo, z_hi / s_hi)
+                m_min = np.where(s_lo > 0, m_min - 1e-9, -np.inf)  # margin: rounding only
+                m_max = np.where(s_lo > 0, m_max + 1e-9, np.inf)
+                ascending = slope[::-1]
+                first_beam = nb - np.searchsorted(ascending, m_max, side="right")
+                last_beam = nb - 1 - np.searchsorted(ascending, m_min, side="left")
+                counts = np.maximum(last_beam - first_beam + 1, 0)
+                pair = np.repeat(np.arange(len(a_i)), counts)
+                offset = np.arange(len(pair)) - np.repeat(np.cumsum(counts) - counts, counts)
+                beam = np.repeat(first_beam, counts) + offset
+                m = slope[beam]
+                zl, zh = z_lo[pair], z_hi[pair]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    t1 = zl / m
+                    t2 = zh / m
                 flat = m == 0
-                enter = np.where(flat, -np.inf, np.minimum(t1, t2))
+                enter = np.where(flat, np.where((zl <= 0) & (zh >= 0), -np.inf, np.inf),
+                                 np.minimum(t1, t2))
                 leave = np.where(flat, np.inf, np.maximum(t1, t2))
-                inside_flat = (z_lo <= 0) & (z_hi >= 0)
-                enter = np.where(flat & ~inside_flat[None], np.inf, enter)
-                hit_s = np.maximum(s_lo[None], enter)  # (B, P)
-                hit = hit_s <= np.minimum(s_hi[None], leave)
-                hit_s = np.where(hit, hit_s, np.inf)
-                ray = (np.arange(nb)[:, None] * na + a_i[None]).reshape(-1)
-                dist = hit_s.reshape(-1)
-                kind = np.broadcast_to(scene.kinds[idx[m_i]][None], hit_s.shape).reshape(-1)
-                finite = np.isfinite(dist)
-                ray, dist, kind = ray[finite], dist[finite], kind[finite]
-                # Nearest box hit per ray: sort by (ray, distance), keep each ray's first.
-                order = np.lexsort((dist, ray))
-                ray, dist, kind = ray[order], dist[order], kind[order]
-                first = np.ones(len(ray), bool)
-                first[1:] = ray[1:] != ray[:-1]
-                ray, dist, kind = ray[first], dist[first], kind[first]
+                hit_s = np.maximum(s_lo[pair], enter)
+                hit = hit_s <= np.minimum(s_hi[pair], leave)
+                ray = beam[hit] * na + a_i[pair][hit]
+                dist = hit_s[hit]
+                kind = scene.kinds[idx[m_i]][pair][hit]
+                # Nearest hit per ray, boxes and ground together.
                 horiz_flat = horiz.reshape(-1)
-                closer = dist < horiz_flat[ray]
-                horiz_flat[ray[closer]] = dist[closer]
-                intensity.reshape(-1)[ray[closer]] = _kind_intensity(kind[closer])
+                np.minimum.at(horiz_flat, ray, dist)
+                won = dist <= horiz_flat[ray]
+                intensity.reshape(-1)[ray[won]] = _kind_intensity(kind[won])
 
     rng_range = horiz * np.sqrt(1.0 + slope[:, None] ** 2)
+    valid = np.flatnonzero(rng_range.reshape(-1) <= config.max_range)  # inf: no return
+    beam, az_index = np.divmod(valid, na)
+    ranges = rng_range.reshape(-1)[valid]
     if rng is not None and config.range_noise > 0:
-        rng_range = rng_range + rng.normal(0.0, config.range_noise, size=rng_range.shape)
-    valid = np.isfinite(rng_range) & (rng_range > 0) & (rng_range <= config.max_range)
-    cos_e = 1.0 / np.sqrt(1.0 + slope**2)
-    h = np.where(valid, rng_range, 0.0) * cos_e[:, None]
-    x = origin[0] + h * dir_xy[None, :, 0]
-    y = origin[1] + h * dir_xy[None, :, 1]
-    z = origin[2] + h * slope[:, None]
-    inten = intensity
+        ranges = ranges + config.range_noise * rng.standard_normal(len(valid), dtype=np.float32)
+        keep = (ranges > 0) & (ranges <= config.max_range)
+        valid, beam, az_index, ranges = valid[keep], beam[keep], az_index[keep], ranges[keep]
+    h = ranges / np.sqrt(1.0 + slope[beam] ** 2)
+    points = np.empty((len(valid), 4), np.float32)
+    points[:, 0] = origin[0] + h * dir_xy[az_index, 0]
+    points[:, 1] = origin[1] + h * dir_xy[az_index, 1]
+    points[:, 2] = origin[2] + h * slope[beam]
+    inten = intensity.reshape(-1)[valid]
     if rng is not None and config.intensity_noise > 0:
-        inten = np.clip(inten + rng.normal(0.0, config.intensity_noise, inten.shape), 0.0, 1.0)
-    points = np.stack([x[valid], y[valid], z[valid], inten[valid]], axis=-1)
-    return points.astype(np.float32)
+        inten = np.clip(inten + config.intensity_noise * rng.standard_normal(
+            len(valid), dtype=np.float32), 0.0, 1.0)
+    points[:, 3] = inten
+    return points
+
+
+@functools.lru_cache(maxsize=8)
+def _sweep_tables(config: LidarConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Beam slopes (B,), azimuth directions (A, 2) and the flat ground's horizontal hit
+    distances (B, A) (inf for beams at or above the horizon): fixed per sensor."""
+    slope = np.tan(config.elevations())
+    az = config.azimuths()
+    dir_xy = np.stack([np.cos(az), np.sin(az)], -1)
+    ground = np.full((len(slope), len(az)), np.inf)
+    down = slope < 0
+    ground[down, :] = (config.position[2] / -slope[down])[:, None]
+    for table in (slope, dir_xy, ground):
+        table.flags.writeable = False
+    return slope, dir_xy, ground
 
 
 def _kind_intensity(kinds: np.ndarray) -> np.ndarray:
@@ -189,31 +214,62 @@ def _kind_intensity(kinds: np.ndarray) -> np.ndarray:
     return np.where(known, table[np.clip(kinds, 0, len(table) - 1)], 0.5)
 
 
+def _candidate_pairs(
+    origin_xy: np.ndarray, boxes: np.ndarray, azimuth_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The (azimuth index, box index) pairs whose ray may cross the box's footprint: the
+    azimuths inside the angular interval the box's corners subtend from the sensor (all
+    azimuths for a box around the sensor).
+
+    Returns:
+      (P,) int azimuth indices into :meth:`LidarConfig.azimuths` and (P,) int box indices.
+    """
+    corners = geometry.box_corners(boxes)[:, :4, :2] - origin_xy  # (M, 4, 2)
+    rel = boxes[:, :2] - origin_xy
+    centre = np.arctan2(rel[:, 1], rel[:, 0])
+    spread = geometry.wrap_angle(np.arctan2(corners[..., 1], corners[..., 0]) - centre[:, None])
+    lo = centre + spread.min(axis=1)
+    hi = centre + spread.max(axis=1)
+    around = geometry.points_in_footprints(origin_xy[None], boxes)[0]
+    step = 2 * np.pi / azimuth_steps
+    k_lo = np.ceil((lo + np.pi) / step).astype(np.int64)
+    k_hi = np.floor((hi + np.pi) / step).astype(np.int64)
+    k_lo = np.where(around, 0, k_lo)
+    k_hi = np.where(around, azimuth_steps - 1, k_hi)
+    counts = np.clip(k_hi - k_lo + 1, 0, azimuth_steps)
+    m_i = np.repeat(np.arange(len(boxes)), counts)
+    start = np.repeat(np.cumsum(counts) - counts, counts)
+    a_i = (np.repeat(k_lo, counts) + np.arange(len(m_i)) - start) % azimuth_steps
+    return a_i, m_i
+
+
 def _footprint_slabs(
     origin_xy: np.ndarray, dir_xy: np.ndarray, boxes: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """2-D slab test of rays ``origin + s * dir`` against box footprints.
+    """2-D slab test of rays ``origin + s * dir`` against box footprints, pair by pair.
 
+    Args:
+      origin_xy: (2,) ray origin; dir_xy: (P, 2) unit directions; boxes: (P, 7).
     Returns:
-      s_in, s_out: (A, M) entry and exit distances (s_in > s_out: the ray misses).
+      s_in, s_out: (P,) entry and exit distances (s_in > s_out: the ray misses).
     """
     c, s = np.cos(boxes[:, 3]), np.sin(boxes[:, 3])
-    rel = origin_xy[None] - boxes[:, :2]  # (M, 2)
+    rel = origin_xy[None] - boxes[:, :2]
     o_a = rel[:, 0] * c + rel[:, 1] * s  # along the box's length
     o_b = -rel[:, 0] * s + rel[:, 1] * c
-    d_a = dir_xy[:, 0:1] * c[None] + dir_xy[:, 1:2] * s[None]  # (A, M)
-    d_b = -dir_xy[:, 0:1] * s[None] + dir_xy[:, 1:2] * c[None]
+    d_a = dir_xy[:, 0] * c + dir_xy[:, 1] * s
+    d_b = -dir_xy[:, 0] * s + dir_xy[:, 1] * c
     hl, hw = boxes[:, 4] / 2, boxes[:, 5] / 2
     with np.errstate(divide="ignore", invalid="ignore"):
-        ta1 = (-hl - o_a)[None] / d_a
-        ta2 = (hl - o_a)[None] / d_a
-        tb1 = (-hw - o_b)[None] / d_b
-        tb2 = (hw - o_b)[None] / d_b
+        ta1 = (-hl - o_a) / d_a
+        ta2 = (hl - o_a) / d_a
+        tb1 = (-hw - o_b) / d_b
+        tb2 = (hw - o_b) / d_b
     # A ray parallel to a slab is inside it for all s or for none.
     par_a = d_a == 0
     par_b = d_b == 0
-    in_a = (np.abs(o_a) <= hl)[None]
-    in_b = (np.abs(o_b) <= hw)[None]
+    in_a = np.abs(o_a) <= hl
+    in_b = np.abs(o_b) <= hw
     lo_a = np.where(par_a, np.where(in_a, -np.inf, np.inf), np.minimum(ta1, ta2))
     hi_a = np.where(par_a, np.where(in_a, np.inf, -np.inf), np.maximum(ta1, ta2))
     lo_b = np.where(par_b, np.where(in_b, -np.inf, np.inf), np.minimum(tb1, tb2))
