@@ -7,4 +7,5 @@ BENCHMARK_MODULES = (
     "cict_jax.benchmarks.trajectory",
     "cict_jax.benchmarks.sensors",
     "cict_jax.benchmarks.builders",
+    "cict_jax.benchmarks.synthetic",
 )

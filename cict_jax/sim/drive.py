@@ -16,7 +16,7 @@ import dataclasses
 
 import numpy as np
 
-from cict_jax import geometry, intention, ipm, labels, relabel
+from cict_jax import intention, ipm, labels, relabel
 from cict_jax import route_map as route_map_lib
 from cict_jax.sim import camera as camera_lib
 from cict_jax.sim import expert as expert_lib
@@ -169,22 +169,7 @@ def record_drive(
     )
 
 
-@dataclasses.dataclass(frozen=True)
-class SensorRig:
-    """The ego's sensors.
-
-    Attributes:
-      camera: the front camera (default: the CARLA rig, 128 x 256, HFOV 120 deg, 2.5 m high,
-        0.5 m ahead of the rear axle).
-      lidar: the LiDAR.
-      ipm_supersample: IPM sub-samples per potential-map pixel side.
-      intention_length: metres of future path in I_gt.
-    """
-
-    camera: geometry.Camera = dataclasses.field(default_factory=geometry.carla_camera)
-    lidar: lidar_lib.LidarConfig = dataclasses.field(default_factory=lidar_lib.LidarConfig)
-    ipm_supersample: int = 2
-    intention_length: float = intention.INTENTION_LENGTH
+SensorRig = world_lib.SensorRig
 
 
 def frame_sensors(
@@ -265,17 +250,5 @@ def gnss_track(
 
 
 def route_raster(log: DriveLog) -> route_map_lib.RouteRaster:
-    """The offline raster of the drive's planned route over the town's roads (SPEC section 4),
-    covering the town's ground texture."""
-    town = log.town
-    g = town.ground
-    h, w = g.image.shape[:2]
-    x0, y0 = g.origin
-    bounds = (x0, y0, x0 + (w - 1) * g.resolution, y0 + (h - 1) * g.resolution)
-    roads = tuple(town.nodes[[a, b]] for a, b in town.links)
-    return route_map_lib.route_raster(
-        log.route.points,
-        bounds=bounds,
-        roads=roads,
-        road_width=2 * town.config.lane_width,
-    )
+    """The offline raster of the drive's planned route (``world.route_raster``)."""
+    return world_lib.route_raster(log.town, log.route)

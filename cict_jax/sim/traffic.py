@@ -281,20 +281,40 @@ def leader_gaps(
       (distance (C,) to the nearest agent's rear along the path, inf if none; its speed (C,)).
     """
     c, m = path_x.shape[0], agents_xy.shape[0]
+    best = np.full(c, np.inf)
+    speed = np.zeros(c)
     if c == 0 or m == 0:
-        return np.full(c, np.inf), np.zeros(c)
-    dx = path_x[:, :, None] - agents_xy[None, None, :, 0]
-    dy = path_y[:, :, None] - agents_xy[None, None, :, 1]
-    inside = dx**2 + dy**2 < (corridor**2)[None, None, :]
-    hit = inside.any(1)
-    first = np.argmax(inside, axis=1)  # first path point near each agent
-    dist = path_d[first] - agents_half_length[None, :]
-    dist = np.where(hit, dist, np.inf)
+        return best, speed
+    # Only (follower, agent) pairs whose agent lies within the reach of the path's bounding
+    # circle can hit it; testing those alone keeps dense traffic cheap.
+    centre_x, centre_y = path_x.mean(1), path_y.mean(1)
+    radius = np.sqrt(
+        ((path_x - centre_x[:, None]) ** 2 + (path_y - centre_y[:, None]) ** 2).max(1)
+    )
+    reach = radius[:, None] + corridor[None, :]
+    near = (centre_x[:, None] - agents_xy[None, :, 0]) ** 2 + (
+        centre_y[:, None] - agents_xy[None, :, 1]
+    ) ** 2 < reach**2
     if exclude is not None:
-        dist = np.where(exclude, np.inf, dist)
-    k = np.argmin(dist, axis=1)
-    best = dist[np.arange(c), k]
-    return best, np.where(np.isfinite(best), agents_v[k], 0.0)
+        near &= ~exclude
+    ci, mi = np.nonzero(near)
+    if len(ci) == 0:
+        return best, speed
+    dx = path_x[ci] - agents_xy[mi, 0][:, None]
+    dy = path_y[ci] - agents_xy[mi, 1][:, None]
+    inside = dx**2 + dy**2 < (corridor[mi] ** 2)[:, None]
+    hit = inside.any(1)
+    ci, mi = ci[hit], mi[hit]
+    if len(ci) == 0:
+        return best, speed
+    dist = path_d[np.argmax(inside[hit], axis=1)] - agents_half_length[mi]
+    # Nearest agent per follower: sort pairs by (follower, distance), keep the first of each.
+    order = np.lexsort((dist, ci))
+    ci, mi, dist = ci[order], mi[order], dist[order]
+    first = np.concatenate([[True], ci[1:] != ci[:-1]])
+    best[ci[first]] = dist[first]
+    speed[ci[first]] = agents_v[mi[first]]
+    return best, speed
 
 
 def idm_accel(v, v0, gap, v_lead, *, a_max, b, headway, s0):

@@ -22,7 +22,12 @@ import dataclasses
 
 import numpy as np
 
+from cict_jax import geometry, intention
+from cict_jax import route_map as route_map_lib
+from cict_jax.sim import camera as camera_lib
 from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import gnss as gnss_lib
+from cict_jax.sim import lidar as lidar_lib
 from cict_jax.sim import routing
 from cict_jax.sim import scene as scene_lib
 from cict_jax.sim import town as town_lib
@@ -35,6 +40,26 @@ EGO_START_S = 4.0  # metres into the route where the ego starts
 
 
 @dataclasses.dataclass(frozen=True)
+class SensorRig:
+    """The ego's sensors.
+
+    Attributes:
+      camera: the front camera (default: the CARLA rig, 128 x 256, HFOV 120 deg, 2.5 m high,
+        0.5 m ahead of the rear axle, level).
+      lidar: the LiDAR (32 beams, 360 deg, 50 m).
+      gnss: GPS and IMU yaw noise.
+      ipm_supersample: IPM sub-samples per potential-map pixel side (datasets).
+      intention_length: metres of future path in I_gt (datasets).
+    """
+
+    camera: geometry.Camera = dataclasses.field(default_factory=geometry.carla_camera)
+    lidar: lidar_lib.LidarConfig = dataclasses.field(default_factory=lidar_lib.LidarConfig)
+    gnss: gnss_lib.GnssConfig = dataclasses.field(default_factory=gnss_lib.GnssConfig)
+    ipm_supersample: int = 2
+    intention_length: float = intention.INTENTION_LENGTH
+
+
+@dataclasses.dataclass(frozen=True)
 class WorldConfig:
     """Settings of a world (the town itself is generated separately).
 
@@ -44,6 +69,7 @@ class WorldConfig:
       route_min_length: metres of route planned for the ego.
       vehicle: ego vehicle geometry and limits.
       pedestrian_cross_rate: probability per second that a walking pedestrian wants to cross.
+      sensors: what :func:`observe` renders.
     """
 
     density: str = "regular"
@@ -53,6 +79,7 @@ class WorldConfig:
         default_factory=vehicle_lib.VehicleParams
     )
     pedestrian_cross_rate: float = 0.02
+    sensors: SensorRig = dataclasses.field(default_factory=SensorRig)
 
     def __post_init__(self) -> None:
         traffic_lib.check_density(self.density)
@@ -76,6 +103,8 @@ class WorldStatic:
     driver: expert_lib.DriverParams
     connector_route_index: np.ndarray  # (len(route.lanes),) True for connectors
     route_lane_start: np.ndarray  # (len(route.lanes),) route arc length at each lane start
+    route_raster: route_map_lib.RouteRaster  # the offline route map of the town
+    lighting: camera_lib.Lighting
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +122,7 @@ class WorldState:
       ego_granted: index into ``static.route.lanes`` of the connector the ego holds, -1 none.
       cars, pedestrians: the other road users.
       expert: the expert driver's memory (used when the expert drives).
+      gnss: the correlated GPS / IMU yaw errors.
     """
 
     static: WorldStatic
@@ -106,6 +136,7 @@ class WorldState:
     cars: traffic_lib.Cars
     pedestrians: traffic_lib.Pedestrians
     expert: expert_lib.ExpertMemory
+    gnss: gnss_lib.GnssState
 
     @property
     def ego_pose(self) -> np.ndarray:
@@ -144,6 +175,8 @@ def reset(town: town_lib.Town, seed: int, config: WorldConfig | None = None) -> 
         driver=driver,
         connector_route_index=is_conn,
         route_lane_start=route.lane_start_s(),
+        route_raster=route_raster(town, route),
+        lighting=camera_lib.random_lighting(rng),
     )
     return WorldState(
         static=static,
@@ -157,6 +190,7 @@ def reset(town: town_lib.Town, seed: int, config: WorldConfig | None = None) -> 
         cars=cars,
         pedestrians=peds,
         expert=expert_lib.initial_memory(driver),
+        gnss=gnss_lib.init_gnss(rng, config.sensors.gnss),
     )
 
 
@@ -283,6 +317,9 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
         cars=new_cars,
         pedestrians=new_peds,
         ego_granted=ego_granted,
+        gnss=gnss_lib.step_gnss(
+            state.gnss, dt, _rng(st.seed, state.step_index, 5), st.config.sensors.gnss
+        ),
     )
     # Release the ego's junction once it is a few metres past the connector.
     if ego_granted >= 0:
@@ -448,3 +485,48 @@ def lane_departure(state: WorldState) -> bool:
 def route_completed(state: WorldState) -> bool:
     """True when the ego is within ``ROUTE_END_MARGIN`` metres of its route end."""
     return state.route_s >= state.static.route.length - ROUTE_END_MARGIN
+
+
+def route_raster(town: town_lib.Town, route: routing.Route) -> route_map_lib.RouteRaster:
+    """The offline raster of a planned route over the town's roads (SPEC section 4), covering
+    the town's ground texture."""
+    g = town.ground
+    h, w = g.image.shape[:2]
+    x0, y0 = g.origin
+    bounds = (x0, y0, x0 + (w - 1) * g.resolution, y0 + (h - 1) * g.resolution)
+    roads = tuple(town.nodes[[a, b]] for a, b in town.links)
+    return route_map_lib.route_raster(
+        route.points, bounds=bounds, roads=roads, road_width=2 * town.config.lane_width
+    )
+
+
+def observe(state: WorldState) -> dict:
+    """What the ego's sensors read now (deterministic given the world seed).
+
+    Returns a dict: ``camera`` (H, W, 3) uint8 RGB; ``lidar`` (N, 4) float32 ego-frame
+    (x, y, z, intensity); ``gps`` (2,) noisy world position, m; ``imu_yaw`` noisy yaw, rad;
+    ``route_map`` (H, W, 3) uint8 R cropped with the noisy GPS / yaw; ``speed`` m/s;
+    ``time`` s; ``command`` the route command at the ego (``routing.COMMAND_*``); and
+    ``true_pose`` (3,) for evaluation only (a driving policy must not use it).
+    """
+    st = state.static
+    rig = st.config.sensors
+    sc = scene(state)
+    pose = state.ego_pose
+    rng = _rng(st.seed, state.step_index, 4)
+    image = camera_lib.render_camera(sc, pose, rig.camera, lighting=st.lighting)
+    points = lidar_lib.cast_lidar(sc, pose, rng, config=rig.lidar)
+    reading = gnss_lib.read_gnss(state.gnss, pose, rng, rig.gnss)
+    route_img = route_map_lib.crop_route_map(st.route_raster, reading.position, reading.yaw)
+    i = min(int(np.searchsorted(st.route.s, state.route_s)), len(st.route.s) - 1)
+    return {
+        "camera": image,
+        "lidar": points.astype(np.float32),
+        "gps": reading.position,
+        "imu_yaw": reading.yaw,
+        "route_map": route_img,
+        "speed": float(state.ego.v),
+        "time": state.time,
+        "command": int(st.route.commands[i]),
+        "true_pose": pose,
+    }

@@ -128,3 +128,22 @@ def test_expert_completes_a_short_route(town):
         if world_lib.route_completed(state):
             break
     assert world_lib.route_completed(state)
+
+
+def test_observe_returns_the_sensors_deterministically(town):
+    state = world_lib.reset(town, 3, world_lib.WorldConfig(density="regular"))
+    for _ in range(20):
+        control, state = world_lib.expert_control(state)
+        state = world_lib.step(state, control)
+    obs = world_lib.observe(state)
+    again = world_lib.observe(state)
+    assert obs["camera"].shape == (128, 256, 3) and obs["camera"].dtype == np.uint8
+    assert obs["route_map"].shape == (128, 256, 3) and (obs["route_map"] == 255).any()
+    assert obs["lidar"].ndim == 2 and obs["lidar"].shape[1] == 4
+    assert obs["lidar"].dtype == np.float32
+    assert np.linalg.norm(obs["lidar"][:, :3], axis=1).max() <= 50.5
+    np.testing.assert_array_equal(obs["camera"], again["camera"])
+    np.testing.assert_array_equal(obs["lidar"], again["lidar"])
+    assert np.linalg.norm(obs["gps"] - state.ego_pose[:2]) < 10.0
+    assert abs(obs["imu_yaw"] - state.ego_pose[2]) < 0.2
+    assert obs["speed"] == pytest.approx(float(state.ego.v))
