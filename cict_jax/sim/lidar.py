@@ -59,6 +59,10 @@ class LidarConfig:
     intensity_noise: float = 0.03
 
     def __post_init__(self) -> None:
+        position = tuple(float(v) for v in self.position)
+        if len(position) != 3:
+            raise ValueError(f"LidarConfig.position: expected (x, y, z) metres, got {position}")
+        object.__setattr__(self, "position", position)
         if self.beams < 1 or self.azimuth_steps < 1:
             raise ValueError(
                 f"LidarConfig: beams and azimuth_steps must be >= 1, got {self.beams}, "

@@ -119,3 +119,8 @@ def test_config_validation():
         LidarConfig(beams=0)
     with pytest.raises(ValueError, match="pose"):
         cast_lidar(make_scene([]), np.zeros(2), None)
+    with pytest.raises(ValueError, match="position"):
+        LidarConfig(position=(0.0, 2.0))
+    # A list position is accepted (and the config stays hashable for the cached tables).
+    points = cast_lidar(make_scene([]), np.zeros(3), None, config=LidarConfig(position=[0, 0, 1.8]))
+    np.testing.assert_allclose(points[:, 2], 0.0, atol=1e-5)
