@@ -22,7 +22,7 @@ import optax
 from flax import struct
 from flax.training import train_state
 
-from cict_jax.config import GANLossConfig, GANOptimizerConfig, IntentionConfig
+from cict_jax.config import GANOptimizerConfig, IntentionConfig
 from cict_jax.losses import (
     gan_discriminator_loss,
     intention_generator_loss,
@@ -32,23 +32,25 @@ from cict_jax.models.patchgan import PatchDiscriminator
 from cict_jax.models.unet import GeneratorUNet
 
 BATCH_KEYS = ("camera", "route", "intention")
+DEFAULT_CONFIG = IntentionConfig()
 
 
 @struct.dataclass
 class GANState:
-    """Generator and discriminator TrainStates, the dropout key and the (static) loss settings.
+    """Generator and discriminator TrainStates, the dropout key and the (static) config.
 
     Attributes:
       generator: TrainState of G (``apply_fn`` = GeneratorUNet.apply).
       discriminator: TrainState of D (``apply_fn`` = PatchDiscriminator.apply).
       rng: typed PRNG key; split once per step for G's dropout.
-      loss_config: GANLossConfig (not a pytree leaf: part of the compiled step).
+      config: IntentionConfig the state was created for (not a pytree leaf: image size and
+        losses are part of the compiled step).
     """
 
     generator: train_state.TrainState
     discriminator: train_state.TrainState
     rng: jax.Array
-    loss_config: GANLossConfig = struct.field(pytree_node=False, default=GANLossConfig())
+    config: IntentionConfig = struct.field(pytree_node=False, default=DEFAULT_CONFIG)
 
     @property
     def step(self) -> jax.Array:
@@ -83,7 +85,7 @@ def gan_optimizer(config: GANOptimizerConfig) -> optax.GradientTransformation:
     )
 
 
-def create_gan_state(rng: jax.Array, config: IntentionConfig = IntentionConfig()) -> GANState:
+def create_gan_state(rng: jax.Array, config: IntentionConfig = DEFAULT_CONFIG) -> GANState:
     """Fresh G and D parameters (PyTorch's default initialisation) and Adam states.
 
     Args:
@@ -104,18 +106,33 @@ def create_gan_state(rng: jax.Array, config: IntentionConfig = IntentionConfig()
             apply_fn=discriminator.apply, params=d_params, tx=tx
         ),
         rng=step_rng,
-        loss_config=config.loss,
+        config=config,
     )
 
 
-def _unpack_batch(batch: Mapping[str, jax.Array]) -> tuple[jax.Array, jax.Array, jax.Array]:
+def _unpack_batch(
+    batch: Mapping[str, jax.Array], config: IntentionConfig
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     missing = [key for key in BATCH_KEYS if key not in batch]
     if missing:
         raise KeyError(
             f"batch: missing key(s) {missing}; expected {list(BATCH_KEYS)} with camera and "
             "route (B, H, W, 3) and intention (B, H, W, 1), float in [-1, 1]"
         )
-    return batch["camera"], batch["route"], batch["intention"]
+    camera, route, intention = batch["camera"], batch["route"], batch["intention"]
+    size = (config.image_height, config.image_width)
+    if camera.ndim != 4 or tuple(camera.shape[1:]) != (*size, 3):
+        raise ValueError(
+            f"batch['camera']: expected shape (B, {size[0]}, {size[1]}, 3), float in [-1, 1], "
+            f"got {camera.shape}"
+        )
+    for name, value, channels in (("route", route, 3), ("intention", intention, 1)):
+        expected = (camera.shape[0], *size, channels)
+        if tuple(value.shape) != expected:
+            raise ValueError(
+                f"batch['{name}']: expected shape {expected} (B as camera), got {value.shape}"
+            )
+    return camera, route, intention
 
 
 def gan_train_step(
@@ -132,8 +149,8 @@ def gan_train_step(
       ``g_loss``, ``g_adversarial``, ``g_l1``, and the global norms ``g_grad_norm``,
       ``d_grad_norm``, ``g_param_norm``, ``d_param_norm`` (after the update); all () float32.
     """
-    config = state.loss_config
-    camera, route, intention = _unpack_batch(batch)
+    config = state.config.loss
+    camera, route, intention = _unpack_batch(batch, state.config)
     batch_size = camera.shape[0]
     rng, dropout_rng = jax.random.split(state.rng)
 
