@@ -16,6 +16,7 @@ BUILDERS = {
     "cict_recording": "data_pipelines.cict_recording.cict_recording_dataset_builder",
     "synthetic_driving": "data_pipelines.synthetic_driving.synthetic_driving_dataset_builder",
     "kitti_raw": "data_pipelines.kitti_raw.kitti_raw_dataset_builder",
+    "robotcar": "data_pipelines.robotcar.robotcar_dataset_builder",
 }
 
 

@@ -56,6 +56,7 @@ def drive_examples(
     frame_pose_index: np.ndarray | None = None,
     obstacle_map: Callable[[np.ndarray], np.ndarray] | None = None,
     extras: Callable[[int], dict[str, Any] | None] | None = None,
+    time_origin: float = 0.0,
 ) -> Iterator[tuple[str, dict]]:
     """Yields ``(key, example)`` for every usable frame of one continuous drive.
 
@@ -76,6 +77,10 @@ def drive_examples(
         obstacles are encoded otherwise); default: the map itself.
       extras: f -> extra features of the example at frame f, or None to drop it (counted by
         the callee).
+      time_origin: seconds subtracted from ``times`` for the ``timestamp`` feature. tfds
+        stores float64 features as float32 (protobuf float lists), which cannot hold
+        Unix times; so ``timestamp`` is seconds since the drive's first record and
+        ``source_time_us`` (int64, exact) is the dataset's own time in microseconds.
     """
     times = np.asarray(times, dtype=np.float64)
     if velocities is None or accelerations is None:
@@ -134,7 +139,8 @@ def drive_examples(
             "command": command,
             "drive": drive,
             "frame": int(frame_ids[f]),
-            "timestamp": float(times[i]),
+            "timestamp": float(times[i] - time_origin),
+            "source_time_us": int(round(times[i] * 1e6)),
         }
         example.update(extra)
         summary.examples += 1

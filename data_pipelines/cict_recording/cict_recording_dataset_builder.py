@@ -133,6 +133,8 @@ class _Drive:
         self.folder = folder
         state = folder / "state"
         self.times, pos = rec.read_state(state / "pos.txt", "pos")
+        finite = self.times[np.isfinite(self.times)]
+        self.time_origin = float(finite.min()) if len(finite) else 0.0
         sign = -1.0 if config.world_left_handed else 1.0
         self.xy = np.stack([pos[:, 0], sign * pos[:, 1]], -1)
         self.yaw = sign * np.deg2rad(pos[:, 4]) if pos.shape[1] == 6 else None
@@ -171,6 +173,9 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             route=image(3),
             intention=image(1),
             world_pose=tfds.features.Tensor(shape=(3,), dtype=np.float64),
+            source_time_us=tfds.features.Scalar(
+                dtype=np.int64, doc="the dataset's own timestamp of t0, microseconds"
+            ),
         )
         return self.dataset_info_from_configs(
             features=tfds.features.FeaturesDict(features),
@@ -259,6 +264,7 @@ def _block_examples(drive: _Drive, lo: int, hi: int, name: str, config, summary)
                     np.uint8
                 ),
                 extras=_extras_reader(frame_paths, xy, yaw, pose_of_frame[run], summary),
+                time_origin=drive.time_origin,
             )
     summary.drop("frame without a state record within 1 ms", int(np.sum(~matched)))
 

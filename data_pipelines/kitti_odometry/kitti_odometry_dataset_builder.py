@@ -168,6 +168,9 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         features["world_pose"] = tfds.features.Tensor(
             shape=(3,), dtype=np.float64, doc="x, y (m), yaw (rad) of t0 in the sequence frame"
         )
+        features["source_time_us"] = tfds.features.Scalar(
+            dtype=np.int64, doc="times.txt time of t0, microseconds"
+        )
         return self.dataset_info_from_configs(
             features=tfds.features.FeaturesDict(features),
             homepage="https://www.cvlibs.net/datasets/kitti/eval_odometry.php",

@@ -176,6 +176,9 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             route=image(3),
             intention=image(1),
             world_pose=tfds.features.Tensor(shape=(3,), dtype=np.float64),
+            source_time_us=tfds.features.Scalar(
+                dtype=np.int64, doc="the dataset's own timestamp of t0, microseconds"
+            ),
         )
         if config.with_lidar:
             features["lidar"] = tfds.features.Tensor(shape=(None, 4), dtype=np.float32)
@@ -242,6 +245,7 @@ def _block_examples(drive: _Drive, block, name, calib: _Calibration, config, sum
                 accelerations=drive.acc[idx],
                 frame_pose_index=run,
                 extras=reader.extras,
+                time_origin=float(drive.times[0]),
             )
 
 

@@ -103,6 +103,9 @@ def test_left_handed_world_becomes_the_ego_convention(built):
     np.testing.assert_allclose(e["trajectory"]["accelerations"][0], [0, -SPEED**2 / RADIUS],
                                atol=1e-4)
     assert ft.COMMANDS[e["command"]] == "right"
+    # Frame 19 of a drive whose first record is at 1000.0 s (the state files' clock).
+    assert e["timestamp"] == pytest.approx(1.9, abs=1e-6)
+    assert e["source_time_us"] == 1_001_900_000
     assert e["v0"] == pytest.approx(SPEED)
     assert not e["relabelled"]
     assert e["image"].shape == (128, 256, 3) and e["route"].shape == (128, 256, 3)

@@ -51,6 +51,9 @@ def test_fixture_builds_end_to_end(built):
     assert e["image"].shape == (128, 256, 3) and e["route"].shape == (128, 256, 3)
     assert e["intention"].shape == (128, 256, 1) and len(e["past_maps"]) == 10
     assert e["lidar"].dtype == np.float32 and e["lidar"].shape[1] == 4
+    # Frame 9 is 0.9 s after the drive's first record, which was 2011-09-26 13:02:25 UTC.
+    assert e["timestamp"] == pytest.approx(0.9, abs=1e-6)
+    assert e["source_time_us"] == 1317042145_900000
     # The fixture's image is a left-to-right gradient: resized, it still grows along u.
     assert np.all(np.diff(e["image"][64, ::16, 0].astype(int)) > 0)
 
