@@ -106,6 +106,8 @@ def test_potential_map_zero_exactly_at_dilated_lidar_obstacles():
     assert np.all(cmap[rc[inside, 0], rc[inside, 1]] == 0)
     assert np.all(cmap[dist <= radius - 1] == 0)
     assert np.all(cmap[dist > radius + 1] >= 127)
+    # And exactly: the zero set is the dilated raster of the above-ground returns.
+    np.testing.assert_array_equal(cmap == 0, pm.obstacle_mask_from_lidar(points))
 
 
 def test_obstacle_height_band():
