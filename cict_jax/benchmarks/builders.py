@@ -8,7 +8,8 @@ PNG encoding and tfds array_record writing), in frames read per second.
   drive (``data_pipelines.kitti_raw.fixture``: 1242 x 375 images, ~3,000-point scans, LiDAR
   obstacles, IPM); writing the fixture is not timed.
 
-Each build goes to a fresh temporary directory; the median of the repeats is reported.
+Each build goes to a fresh temporary directory (module imports are done before timing); the
+median of the repeats (1 with ``--quick``, else 3) is reported.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ def _timed_builds(dataset: str, manual: Path, repeats: int) -> tuple[float, int]
     from data_pipelines import build
 
     tfds.disable_progress_bar()
+    build.builder_class(dataset.partition("/")[0])  # imports (JAX, OpenCV, ...) not timed
     seconds, examples = [], 0
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as data_dir:
