@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+from cict_jax import potential_map as pm
+
 # Closest distance in front of the camera that is still rendered / projected, metres.
 NEAR_PLANE = 0.05
 
@@ -369,8 +371,6 @@ def map_pixel_to_ego_matrix() -> np.ndarray:
 
     Matches :func:`cict_jax.potential_map.pixel_to_ego`.
     """
-    from cict_jax import potential_map as pm
-
     res = pm.RESOLUTION
     return np.array(
         [

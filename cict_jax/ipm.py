@@ -40,7 +40,9 @@ GROUND_THRESHOLD = 0.2  # metres above the ground that make a LiDAR return an ob
 # --------------------------------------------------------------------------------------------
 
 
-def check_intention_mask(mask: np.ndarray, camera: geometry.Camera, name: str = "intention_mask"):
+def check_intention_mask(
+    mask: np.ndarray, camera: geometry.Camera, name: str = "intention_mask"
+) -> np.ndarray:
     """Validates an intention mask and returns it as (H, W) float32 in [0, 1].
 
     Accepts (H, W) or (H, W, 1) of the camera's image size; uint8 in [0, 255] or float in
