@@ -113,3 +113,16 @@ def test_demosaic_recovers_a_flat_colour():
     np.testing.assert_array_equal(rc.demosaic(raw)[4:12, 4:12], np.full((8, 8, 3), COLOUR))
     with pytest.raises(ValueError, match="Bayer"):
         rc.demosaic(np.zeros((4, 4, 3), np.uint8))
+
+
+def test_radar_rate_poses_are_interpolated_to_camera_frames():
+    from data_pipelines.robotcar import robotcar_dataset_builder as rb
+
+    pose_t = np.array([0.0, 0.25, 0.5, 0.75, 2.5, 2.75])  # 4 Hz radar odometry, a 1.75 s hole
+    xy = np.stack([10.0 * pose_t, np.zeros(6)], -1)
+    yaw = 0.2 * pose_t
+    query = np.array([0.0, 0.125, 0.6, 1.0, 2.6, 3.0])
+    out_xy, out_yaw, ok = rb.interpolate_poses(pose_t, xy, yaw, query)
+    np.testing.assert_array_equal(ok, [True, True, True, False, True, False])
+    np.testing.assert_allclose(out_xy[ok, 0], 10.0 * query[ok])
+    np.testing.assert_allclose(out_yaw[ok], 0.2 * query[ok])
