@@ -47,6 +47,8 @@ def write_drive(folder, motion, n=60, cmap=None, glitches=()):
         pos_rows[20] = f"{stamps[20]}\tnan\t0.0\t0.0\t0.0\t0.0\t0.0"
     if "duplicate" in glitches:
         pos_rows.insert(31, pos_rows[30])
+    if "no_attitude" in glitches:
+        pos_rows = ["\t".join(row.split("\t")[:4]) for row in pos_rows]
     (folder / "state").mkdir(parents=True)
     (folder / "state" / "pos.txt").write_text("\n".join(pos_rows) + "\n")
     for name, values in (("vel", vel), ("acc", acc)):
@@ -182,3 +184,15 @@ def test_state_parser_errors(tmp_path):
     np.testing.assert_array_equal(
         rec.match_times(np.array([0.0, 0.1004, 0.25]), np.array([0.0, 0.1, 0.2]), 1e-3), [0, 1, -1]
     )
+
+
+def test_yaw_from_motion_without_attitude(tmp_path):
+    manual = tmp_path / "manual"
+    write_drive(manual / "1", carla_right_turn, glitches=("no_attitude",))
+    assert len((manual / "1" / "state" / "pos.txt").read_text().splitlines()[0].split()) == 4
+    build.build("cict_recording/all_train", tmp_path / "data", manual)
+    e = read_all("cict_recording/all_train", "train", tmp_path / "data")[10]
+    # The heading comes from the direction of motion: the same right turn as with attitude.
+    pos = e["trajectory"]["positions"]
+    np.testing.assert_allclose(np.linalg.norm(pos - [0.0, -RADIUS], axis=-1), RADIUS, atol=0.02)
+    np.testing.assert_allclose(e["world_pose"][2], -SPEED / RADIUS * 1.9, atol=2e-3)
