@@ -118,10 +118,10 @@ def test_unknown_config_and_bad_settings_are_clear_errors():
 def test_interrupted_build_leaves_no_complete_looking_dataset(tmp_path, monkeypatch):
     real = sd.drive_examples
 
-    def failing(task, rig=None):
+    def failing(task, rig=None, stats=None):
         if task.split == "test":
             raise RuntimeError("interrupted")
-        yield from real(task, rig)
+        yield from real(task, rig, stats)
 
     monkeypatch.setattr(sd, "drive_examples", failing)
     with pytest.raises(RuntimeError, match="interrupted"):
@@ -172,3 +172,30 @@ def test_show_sample_writes_a_panel(data_dir, tmp_path, capsys):
     assert cli.main(bad) == 2
     assert "--index 999" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_drive_stats_count_a_clean_expert_drive():
+    cfg = build.get_builder(NAME).builder_config
+    stats = sd.DriveStats()
+    task = sd.DriveTask("train", sd.split_town_seeds("train", 1)[0], 0, cfg)
+    n = sum(1 for _ in sd.drive_examples(task, stats=stats))
+    assert stats.drives == 1 and stats.examples == n == cfg.examples_per_drive
+    assert stats.frames == n + cfg.num_frames - 1 + sd.HORIZON_FRAMES
+    assert stats.collisions == 0 and stats.lane_departures == 0 and stats.emergencies == 0
+
+
+def test_splits_larger_than_the_memory_buffer_spill_to_disk_without_tensorflow(
+    data_dir, tmp_path, monkeypatch
+):
+    # A 10 kB buffer makes every split spill into tfds' bucket files.
+    monkeypatch.setattr(sd, "SHUFFLE_BUFFER_BYTES", 10_000)
+    build.build(NAME, tmp_path)
+    assert build.is_built(NAME, tmp_path)
+    spilled = build.data_source(NAME, "test", tmp_path)
+    reference = build.data_source(NAME, "test", data_dir)
+    assert len(spilled) == len(reference)
+    for i in range(len(reference)):
+        a, b = spilled[i], reference[i]
+        assert a["frame"] == b["frame"]
+        np.testing.assert_array_equal(a["image"], b["image"])
+    assert not list(Path(tmp_path).rglob("bucket_*.tmp"))

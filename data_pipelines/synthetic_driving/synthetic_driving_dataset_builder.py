@@ -53,6 +53,7 @@ from collections.abc import Iterator
 import cv2
 import numpy as np
 import tensorflow_datasets as tfds
+from tensorflow_datasets.core import shuffle as tfds_shuffle
 
 from cict_jax import route_map as route_map_lib
 from cict_jax.sim import camera as camera_lib
@@ -62,12 +63,14 @@ from cict_jax.sim import routing, traffic
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 from data_pipelines import features as ft
+from data_pipelines import tfds_compat
 
 SPLIT_TOWN_SEEDS = {"train": 100_000, "validation": 200_000, "test": 300_000}
 LIDAR_AZIMUTH_STEPS = 360
 JPEG_QUALITY = 90
 HORIZON_FRAMES = 30  # 3 s at 10 Hz after the last example of a drive
 IMAGE_SHAPE = (128, 256)
+SHUFFLE_BUFFER_BYTES = 256 << 20
 
 
 @dataclasses.dataclass(eq=False)
@@ -201,7 +204,18 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             for town_seed in split_town_seeds(split, dict(cfg.towns)[split])
             for d in range(cfg.drives_per_town)
         ]
-        yield from run_tasks(tasks, cfg.workers)
+        # tfds' shuffler keeps up to 1 GB of examples in memory before it spills to disk
+        # (which without TensorFlow needs data_pipelines.tfds_compat); with the worker
+        # processes that would pass the 2 GiB budget of a build, so it spills earlier.
+        tfds_compat.install()
+        saved = tfds_shuffle.MAX_MEM_BUFFER_SIZE
+        tfds_shuffle.MAX_MEM_BUFFER_SIZE = min(saved, SHUFFLE_BUFFER_BYTES)
+        stats = DriveStats()
+        try:
+            yield from run_tasks(tasks, cfg.workers, stats)
+        finally:
+            tfds_shuffle.MAX_MEM_BUFFER_SIZE = saved
+        print(f"synthetic_driving {split}: {stats.report()}", flush=True)
 
 
 def split_town_seeds(split: str, num_towns: int) -> list[int]:
@@ -219,12 +233,35 @@ class DriveTask:
     config: SyntheticDrivingConfig
 
 
-def run_tasks(tasks: list[DriveTask], workers: int) -> Iterator[tuple[str, dict]]:
+@dataclasses.dataclass
+class DriveStats:
+    """What the drives of a split held (a clean expert has no collisions or departures)."""
+
+    drives: int = 0
+    frames: int = 0
+    examples: int = 0
+    relabelled: int = 0
+    collisions: int = 0
+    lane_departures: int = 0
+    emergencies: int = 0
+
+    def add(self, other: DriveStats) -> None:
+        for field in dataclasses.fields(self):
+            setattr(self, field.name, getattr(self, field.name) + getattr(other, field.name))
+
+    def report(self) -> str:
+        return ", ".join(f"{f.name} {getattr(self, f.name)}" for f in dataclasses.fields(self))
+
+
+def run_tasks(
+    tasks: list[DriveTask], workers: int, stats: DriveStats | None = None
+) -> Iterator[tuple[str, dict]]:
     """Runs drive tasks in order, in ``workers`` processes (0: here), keeping at most
-    2 x workers drives in flight so memory stays bounded."""
+    2 x workers drives in flight so memory stays bounded; adds their counts to ``stats``."""
+    stats = stats if stats is not None else DriveStats()
     if workers <= 0:
         for task in tasks:
-            yield from drive_examples(task)
+            yield from drive_examples(task, stats=stats)
         return
     ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(workers) as pool:
@@ -233,11 +270,14 @@ def run_tasks(tasks: list[DriveTask], workers: int) -> Iterator[tuple[str, dict]
         while queue or pending:
             while queue and len(pending) < 2 * workers:
                 pending.append(pool.apply_async(_drive_examples_list, (queue.pop(0),)))
-            yield from pending.popleft().get()
+            examples, drive_stats = pending.popleft().get()
+            stats.add(drive_stats)
+            yield from examples
 
 
-def _drive_examples_list(task: DriveTask) -> list[tuple[str, dict]]:
-    return list(drive_examples(task))
+def _drive_examples_list(task: DriveTask) -> tuple[list[tuple[str, dict]], DriveStats]:
+    stats = DriveStats()
+    return list(drive_examples(task, stats=stats)), stats
 
 
 _TOWN_CACHE: dict = {}
@@ -256,9 +296,10 @@ def drive_seed(town_seed: int, drive_index: int) -> int:
 
 
 def drive_examples(
-    task: DriveTask, rig: drive_lib.SensorRig | None = None
+    task: DriveTask, rig: drive_lib.SensorRig | None = None, stats: DriveStats | None = None
 ) -> Iterator[tuple[str, dict]]:
-    """Records one expert drive and yields its examples ``(key, example)`` in frame order."""
+    """Records one expert drive and yields its examples ``(key, example)`` in frame order;
+    adds the drive's counts to ``stats`` once it is done."""
     cfg = task.config
     rig = rig or drive_lib.SensorRig(lidar=lidar_lib.LidarConfig(azimuth_steps=LIDAR_AZIMUTH_STEPS))
     k = cfg.num_frames
@@ -281,6 +322,7 @@ def drive_examples(
     last = len(log) - HORIZON_FRAMES  # examples need 3 s of recorded future
     map_png = collections.deque(maxlen=k)
     image_jpeg = collections.deque(maxlen=k)
+    relabelled_count = 0
     for i in range(last):
         sensors = drive_lib.frame_sensors(log, i, rig, rng, lighting)
         map_png.append(ft.png_bytes(sensors["potential_map"]))
@@ -317,7 +359,20 @@ def drive_examples(
             "town": task.town_seed,
             "density": density,
         }
+        relabelled_count += bool(relabelled)
         yield f"{name}/{i:05d}", example
+    if stats is not None:
+        stats.add(
+            DriveStats(
+                drives=1,
+                frames=len(log),
+                examples=max(0, last - (k - 1)),
+                relabelled=relabelled_count,
+                collisions=log.collisions,
+                lane_departures=log.lane_departures,
+                emergencies=log.emergencies,
+            )
+        )
 
 
 def _jpeg_bytes(rgb: np.ndarray) -> bytes:
