@@ -196,6 +196,20 @@ def trajectory_labels(
     }
 
 
+def _frames_ahead(xy: np.ndarray, index: int, length: float) -> np.ndarray:
+    """``xy[index:end]`` for the smallest window (doubling from 64 frames) whose path reaches
+    ``length`` metres, or the rest of the drive: labelling every frame of a long drive stays
+    O(T) instead of O(T^2)."""
+    window = 64
+    while True:
+        ahead = xy[index : index + window]
+        if index + window >= len(xy):
+            return ahead
+        if np.sum(np.linalg.norm(np.diff(ahead, axis=0), axis=-1)) > length:
+            return ahead
+        window *= 2
+
+
 def future_path(
     xy: np.ndarray, yaw: np.ndarray, index: int, length: float = DEFAULT_PATH_LENGTH
 ) -> np.ndarray:
@@ -221,7 +235,7 @@ def future_path(
             f"expected xy (T, 2) metres and yaw (T,) radians, got {xy.shape}, {yaw.shape}"
         )
     index = _check_index(index, len(xy))
-    ahead = xy[index:]
+    ahead = _frames_ahead(xy, index, length)
     if not np.all(np.isfinite(ahead)):
         raise ValueError(f"xy: non-finite position after index {index}")
     seg = np.linalg.norm(np.diff(ahead, axis=0), axis=-1)
@@ -244,7 +258,7 @@ def heading_change(
     xy = np.asarray(xy, dtype=np.float64)
     yaw = np.asarray(yaw, dtype=np.float64)
     index = _check_index(index, len(xy))
-    seg = np.linalg.norm(np.diff(xy[index:], axis=0), axis=-1)
+    seg = np.linalg.norm(np.diff(_frames_ahead(xy, index, length), axis=0), axis=-1)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     end = index + min(int(np.searchsorted(arc, length)), len(arc) - 1)
     return float((yaw[end] - yaw[index] + np.pi) % (2 * np.pi) - np.pi)
