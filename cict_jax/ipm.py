@@ -356,7 +356,7 @@ def potential_map_jnp(
         )
     goal = ipm_jnp(intention_to_unit(intention), grid)
     cmap = pm.fuse_jnp(goal, obstacles, sigma_px)
-    return jnp.clip(cmap / 127.5 - 1.0, -1.0, 1.0)
+    return pm.clip_straight_through(cmap / 127.5 - 1.0, -1.0, 1.0)
 
 
 def potential_maps_jnp(

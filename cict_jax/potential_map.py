@@ -261,8 +261,22 @@ def gaussian_blur_matrix(size: int, sigma_px: float) -> np.ndarray:
     return np.where(inside, k[np.clip(offsets + half, 0, len(k) - 1)], 0.0).astype(np.float32)
 
 
+def clip_straight_through(x, lo: float, hi: float):
+    """``clip(x, lo, hi)`` in value with the identity's gradient.
+
+    The jnp potential map clips only to absorb float rounding (a normalised blur of values in
+    [0, 1] can come out at 1 + 1e-7); a plain clip would zero the gradient on such saturated
+    pixels, i.e. exactly where the intention is confident.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    return x + jax.lax.stop_gradient(jnp.clip(x, lo, hi) - x)
+
+
 def smooth_jnp(goal, sigma_px: float = 2.0):
-    """Differentiable :func:`smooth`: separable Gaussian, zero border, clipped to [0, 1].
+    """Differentiable :func:`smooth`: separable Gaussian, zero border, clipped to [0, 1]
+    (:func:`clip_straight_through`: the gradient is not cut at the clip).
 
     Written as two banded matrix products (rows, then columns): on CPU these are several
     times faster than a one-channel convolution, forward and backward.
@@ -276,11 +290,11 @@ def smooth_jnp(goal, sigma_px: float = 2.0):
 
     goal = jnp.asarray(goal, jnp.float32)
     if sigma_px <= 0:
-        return jnp.clip(goal, 0.0, 1.0)
+        return clip_straight_through(goal, 0.0, 1.0)
     h, w = goal.shape
     rows = jnp.asarray(gaussian_blur_matrix(h, sigma_px))
     cols = jnp.asarray(gaussian_blur_matrix(w, sigma_px))
-    return jnp.clip(rows @ goal @ cols.T, 0.0, 1.0)
+    return clip_straight_through(rows @ goal @ cols.T, 0.0, 1.0)
 
 
 def fuse_jnp(goal, obstacles, sigma_px: float = 2.0):

@@ -281,6 +281,11 @@ def test_potential_map_jnp_matches_numpy_and_is_differentiable(grid4):
     grad = jax.grad(lambda i: jnp.sum(fn(i, obstacles, grid4)))(jnp.asarray(intention))
     assert np.abs(np.asarray(grad)).sum() > 0
     assert np.all(np.asarray(grad)[:64] == 0)
+    # Saturated pixels (the intention's interior, C = 255) still pass gradient to I.
+    g = np.asarray(grad)
+    interior = np.zeros((128, 256), bool)
+    interior[90:120, 120:136] = True
+    assert np.all(g[interior] != 0)
     # The batched helper equals the per-sample map.
     batch = jax.jit(ipm.potential_maps_jnp)(
         jnp.stack([intention, -intention])[..., None], jnp.stack([obstacles, obstacles]), grid4)
@@ -328,3 +333,11 @@ def test_bad_inputs_raise_clear_errors(grid1):
         pm.fuse_jnp(jnp.zeros((10, 10)), jnp.zeros((H, W), bool))
     with pytest.raises(ValueError, match="supersample"):
         ipm.make_ipm_grid(CAM, 0)
+
+
+def test_clip_straight_through_keeps_the_gradient():
+    x = jnp.array([-0.5, 0.0, 0.5, 1.0, 1.0000001, 2.0])
+    np.testing.assert_array_equal(np.asarray(pm.clip_straight_through(x, 0.0, 1.0)),
+                                  np.clip(np.asarray(x), 0.0, 1.0))
+    grad = jax.grad(lambda v: jnp.sum(pm.clip_straight_through(v, 0.0, 1.0) * 3.0))(x)
+    np.testing.assert_array_equal(np.asarray(grad), np.full(6, 3.0))
