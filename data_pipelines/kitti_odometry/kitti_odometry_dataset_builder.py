@@ -55,7 +55,7 @@ import tensorflow_datasets as tfds
 from cict_jax import labels as lb
 from cict_jax import potential_map as pm
 from cict_jax.io import kitti
-from data_pipelines import drives
+from data_pipelines import drives, tfds_compat
 from data_pipelines import features as ft
 from data_pipelines.trajectory_examples import LabelSettings, drive_examples
 
@@ -182,6 +182,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         )
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
+        # Splits over 1 GB spill to tfds' shuffle buckets, which need this without TensorFlow.
+        tfds_compat.install()
         root = Path(dl_manager.manual_dir)
         return {
             split: self._generate_examples(root, split, blocks)

@@ -62,7 +62,7 @@ import tensorflow_datasets as tfds
 from cict_jax import intention, ipm, route_map
 from cict_jax import labels as lb
 from cict_jax.io import kitti
-from data_pipelines import drives
+from data_pipelines import drives, tfds_compat
 from data_pipelines import features as ft
 from data_pipelines.trajectory_examples import LabelSettings, drive_examples
 
@@ -188,6 +188,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         )
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
+        # Splits over 1 GB spill to tfds' shuffle buckets, which need this without TensorFlow.
+        tfds_compat.install()
         root = Path(dl_manager.manual_dir)
         config = self.builder_config
         if abs(sum(f for _, f in config.blocks) - 1.0) > 1e-9:

@@ -176,3 +176,14 @@ def test_missing_files_name_the_expected_layout(tmp_path):
     (tmp_path / "manual" / "poses" / "README").write_text("empty\n")
     with pytest.raises(FileNotFoundError, match=r"(?s)poses/04\.txt not found.*MANUAL_DIR/poses"):
         build.build("kitti_odometry/seq04", tmp_path / "data", tmp_path / "manual")
+
+
+def test_splits_larger_than_the_shuffle_buffer_spill_to_disk(shared_data, tmp_path, monkeypatch):
+    from tensorflow_datasets.core import shuffle as tfds_shuffle
+
+    monkeypatch.setattr(tfds_shuffle, "MAX_MEM_BUFFER_SIZE", 100_000)  # ~5 examples
+    manual = os.path.join(shared_data, "kitti_odometry")
+    build.build("kitti_odometry/seq04", tmp_path, manual)
+    examples = read_split("kitti_odometry/seq04", "test", tmp_path)
+    assert [e["frame"] for e in examples] == list(range(9, 261))
+    assert not list(tmp_path.rglob("bucket_*.tmp"))  # the spilled buckets are cleaned up
