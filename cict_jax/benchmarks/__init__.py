@@ -8,4 +8,5 @@ BENCHMARK_MODULES = (
     "cict_jax.benchmarks.sensors",
     "cict_jax.benchmarks.builders",
     "cict_jax.benchmarks.synthetic",
+    "cict_jax.benchmarks.gan",
 )
