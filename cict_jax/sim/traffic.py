@@ -24,7 +24,7 @@ LOOKAHEAD_STEP = 1.0
 REQUEST_DISTANCE = 35.0  # metres before a junction at which right of way is requested
 RELEASE_DISTANCE = 4.0  # metres into the exit lane at which a junction is released
 VEHICLE_CORRIDOR = 2.0  # lateral distance (m) at which a vehicle counts as on one's path
-PEDESTRIAN_CORRIDOR = 2.4
+PEDESTRIAN_CORRIDOR = 6.0  # a crossing pedestrian anywhere on the road ahead makes drivers wait
 LATERAL_ACCEL = 2.0  # m/s^2, curvature speed limit of traffic cars
 SPEED_LIMIT = 30.0 / 3.6
 
@@ -278,7 +278,8 @@ def leader_gaps(
       corridor: (M,) an agent is on a path when it comes within this distance of a point.
       exclude: (C, M) bool, True where agent m must be ignored by follower c (itself).
     Returns:
-      (distance (C,) to the nearest agent's rear along the path, inf if none; its speed (C,)).
+      (distance (C,) along the path to the nearest agent's rear (the agent's place on the
+      path is the path point nearest to it), inf if none; its speed (C,)).
     """
     c, m = path_x.shape[0], agents_xy.shape[0]
     best = np.full(c, np.inf)
@@ -302,12 +303,13 @@ def leader_gaps(
         return best, speed
     dx = path_x[ci] - agents_xy[mi, 0][:, None]
     dy = path_y[ci] - agents_xy[mi, 1][:, None]
-    inside = dx**2 + dy**2 < (corridor[mi] ** 2)[:, None]
-    hit = inside.any(1)
+    d2 = dx**2 + dy**2
+    hit = (d2 < (corridor[mi] ** 2)[:, None]).any(1)
     ci, mi = ci[hit], mi[hit]
     if len(ci) == 0:
         return best, speed
-    dist = path_d[np.argmax(inside[hit], axis=1)] - agents_half_length[mi]
+    # The agent's place along the path: the path point nearest to it.
+    dist = path_d[np.argmin(d2[hit], axis=1)] - agents_half_length[mi]
     # Nearest agent per follower: sort pairs by (follower, distance), keep the first of each.
     order = np.lexsort((dist, ci))
     ci, mi, dist = ci[order], mi[order], dist[order]

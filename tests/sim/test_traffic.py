@@ -42,9 +42,8 @@ def test_leader_gaps_constructed_case():
         np.array([2.0, 2.0, 2.0]),
         np.full(3, 2.0),
     )
-    # First path point within 2 m of (20, 0.5) is x = 19 (distance 0.5... ) -> 19 - 2.
-    first = d[np.hypot(d - 20.0, 0.5) < 2.0][0]
-    assert gap[0] == pytest.approx(first - 2.0)
+    # Nearest path point to (20, 0.5) is x = 20; minus the agent's half length 2.
+    assert gap[0] == pytest.approx(20.0 - 2.0)
     assert v[0] == 3.0
 
 
