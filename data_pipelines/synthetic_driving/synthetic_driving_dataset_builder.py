@@ -39,8 +39,16 @@ maps of frames t0-9 .. t0, each in its own ego frame; ``v0``; ``trajectory``; ``
   * ``accel``, ``steer``: the expert's longitudinal acceleration (m/s^2) and steering angle
     (rad) over the next 0.1 s; ``town``: the town seed; ``density``: traffic density.
 
-Size on disk: about 200 kB per example (LiDAR ~140 kB, the ten past maps ~40 kB, the ten
-past images ~50 kB); ``small`` (11,000 examples) is about 2.2 GB, ``tiny`` about 10 MB.
+Size on disk: about 260 kB per example (LiDAR ~150 kB, the ten past maps ~55 kB, the ten
+past images ~50 kB, camera ~15 kB, route map ~6 kB); ``small`` (12,000 examples) takes 3.0 GB,
+``tiny`` (36 examples) 8 MB, ``full`` (100,000 examples) about 26 GB.
+
+Float64 features (``pose``, ``gps``, ``imu_yaw``, ``timestamp``) are stored by tfds as 32-bit
+floats (its example format has no 64-bit float list): town coordinates keep ~0.1 mm.
+
+Building streams: at most 2 x ``workers`` drives are in flight and tfds' shuffler spills to
+disk beyond ``SHUFFLE_BUFFER_BYTES`` (``data_pipelines.tfds_compat`` makes that work without
+TensorFlow), so a build stays under ~1.5 GB of memory for every config.
 """
 
 from __future__ import annotations
@@ -135,16 +143,16 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         ),
         SyntheticDrivingConfig(
             name="small",
-            description="the demo: 44 drives in 11 towns (8 / 1.5 / 1.5), 11,000 examples",
+            description="the demo: 48 drives in 12 towns (8 / 2 / 2), 12,000 examples",
             towns=(("train", 8), ("validation", 2), ("test", 2)),
             drives_per_town=4,
             examples_per_drive=250,
         ),
         SyntheticDrivingConfig(
             name="full",
-            description="40 train, 5 validation, 5 test towns, 8 drives each, 400 examples a drive",
+            description="40 / 5 / 5 towns, 5 drives each, 400 examples a drive: 100,000 examples",
             towns=(("train", 40), ("validation", 5), ("test", 5)),
-            drives_per_town=8,
+            drives_per_town=5,
             examples_per_drive=400,
         ),
     ]
