@@ -119,13 +119,17 @@ def test_fast_layers_equal_reference_ops():
     import flax.linen as nn
     from jax import lax
 
-    from cict_jax.models.trajectory import SingleChannelConv, max_pool_2x2
+    from cict_jax.models.trajectory import PatchConv, max_pool_2x2
 
-    x = jax.random.normal(jax.random.key(0), (2, 37, 53))
-    fast = SingleChannelConv(8, kernel=5, stride=3, padding=2)
-    p = fast.init(jax.random.key(1), x)
-    ref = nn.Conv(8, (5, 5), strides=3, padding=2).apply(p, x[..., None])
-    np.testing.assert_allclose(fast.apply(p, x), ref, rtol=1e-5, atol=1e-5)
+    for shape, k, s, p in [((2, 37, 53, 1), 5, 3, 2), ((2, 33, 67, 3), 5, 4, 2), ((2, 4, 8, 5), 3, 2, 1), ((2, 1, 2, 4), 3, 2, 1)]:
+        x = jax.random.normal(jax.random.key(0), shape)
+        fast = PatchConv(8, kernel=k, stride=s, padding=p)
+        params = fast.init(jax.random.key(1), x)
+        ref = lambda v: nn.Conv(8, (k, k), strides=s, padding=p).apply(params, v)
+        np.testing.assert_allclose(fast.apply(params, x), ref(x), rtol=1e-5, atol=1e-5)
+        g_fast = jax.grad(lambda v: (fast.apply(params, v) ** 2).sum())(x)
+        g_ref = jax.grad(lambda v: (ref(v) ** 2).sum())(x)
+        np.testing.assert_allclose(g_fast, g_ref, rtol=1e-4, atol=1e-4)
     y = jax.random.normal(jax.random.key(2), (2, 9, 7, 3))
     pooled = lax.reduce_window(y, -jnp.inf, lax.max, (1, 2, 2, 1), (1, 2, 2, 1), "VALID")
     np.testing.assert_array_equal(max_pool_2x2(y), pooled)

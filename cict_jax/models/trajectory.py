@@ -10,8 +10,8 @@ LeakyReLU uses PyTorch's default slope 0.01. The spatial size that reaches the f
 1 x 1 for 200 x 400 maps (67x134 -> pool 33x67 -> 9x17 -> pool 4x8 -> 2x4 -> pool 1x2 -> 1x1),
 so no global pooling is needed; other map sizes are max-pooled globally to a 256-vector.
 
-Two XLA:CPU slow spots are rewritten into equivalent fast forms: the 1-channel strided first
-convolution becomes patch extraction by strided slices plus one matmul, and max-pooling is a
+XLA:CPU slow spots are rewritten into equivalent fast forms: every strided convolution becomes
+patch extraction from stride x stride blocks plus one matmul (:class:`PatchConv`), and max-pooling is a
 maximum of its four strided phases instead of ``reduce_window`` (whose gradient is slow on CPU); LeakyReLU is applied after the pool (it is
 monotonic, so max-pool and LeakyReLU commute), on a 4x smaller tensor.
 """
@@ -46,10 +46,31 @@ def conv_output_size(size: int, kernel: int, stride: int, padding: int) -> int:
     return (size + 2 * padding - kernel) // stride + 1
 
 
-class SingleChannelConv(nn.Module):
-    """``nn.Conv(features, (k, k), strides=s, padding=p)`` for a 1-channel input, computed as
-    k*k strided slices stacked into patches and one matmul (fast on CPU, same parameters: the
-    kernel has flax's (k, k, 1, features) shape)."""
+def block_patches(x: jax.Array, kernel: int, stride: int, padding: int) -> jax.Array:
+    """Convolution patches (N, Ho, Wo, k, k, C) of x (N, H, W, C) for stride < k <= 2 * stride.
+
+    Built from the stride x stride blocks of the padded input with reshapes, contiguous slices
+    and concatenations only (no strided slicing), so the patches and their gradient (the
+    col2im of the input gradient) are cheap memory moves on CPU.
+    """
+    k, s, p = kernel, stride, padding
+    if not s <= k <= 2 * s:
+        raise ValueError(f"block_patches: needs stride <= kernel <= 2 * stride, got k={k}, s={s}")
+    n, h, w, c = x.shape
+    ho, wo = conv_output_size(h, k, s, p), conv_output_size(w, k, s, p)
+    hb, wb = ho + 1, wo + 1
+    xp = jnp.pad(x, ((0, 0), (p, max(hb * s - h - p, 0)), (p, max(wb * s - w - p, 0)), (0, 0)))
+    blocks = xp[:, : hb * s, : wb * s].reshape(n, hb, s, wb, s, c)
+    rows = jnp.concatenate([blocks[:, :ho], blocks[:, 1 : ho + 1, : k - s]], axis=2)
+    cols = jnp.concatenate([rows[:, :, :, :wo], rows[:, :, :, 1 : wo + 1, : k - s]], axis=4)
+    return cols.transpose(0, 1, 3, 2, 4, 5)
+
+
+class PatchConv(nn.Module):
+    """``nn.Conv(features, (k, k), strides=s, padding=p)`` with the same (k, k, C, features)
+    kernel and bias, computed as :func:`block_patches` and one matmul. XLA:CPU runs strided
+    convolutions of these shapes (1 input channel; stride 4; 4 x 8 and 2 x 4 inputs) and
+    especially their gradients far below its matmul speed; this form stays on the fast path."""
 
     features: int
     kernel: int
@@ -58,24 +79,16 @@ class SingleChannelConv(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        # x: (N, H, W) float32.
-        k, s, p = self.kernel, self.stride, self.padding
+        k = self.kernel
+        c = x.shape[-1]
         kernel = self.param(
-            "kernel", nn.initializers.lecun_normal(), (k, k, 1, self.features), jnp.float32
+            "kernel", nn.initializers.lecun_normal(), (k, k, c, self.features), jnp.float32
         )
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
-        n, h, w = x.shape
-        ho, wo = conv_output_size(h, k, s, p), conv_output_size(w, k, s, p)
-        xp = jnp.pad(x, ((0, 0), (p, p), (p, p)))
-        patches = jnp.stack(
-            [
-                xp[:, di : di + s * (ho - 1) + 1 : s, dj : dj + s * (wo - 1) + 1 : s]
-                for di in range(k)
-                for dj in range(k)
-            ],
-            axis=-1,
-        )
-        return patches @ kernel.reshape(k * k, self.features) + bias.reshape(1, 1, 1, -1)
+        patches = block_patches(x, k, self.stride, self.padding)
+        n, ho, wo = patches.shape[:3]
+        out = patches.reshape(n * ho * wo, k * k * c) @ kernel.reshape(k * k * c, self.features)
+        return (out + bias[None]).reshape(n, ho, wo, self.features)
 
 
 class FrameCNN(nn.Module):
@@ -86,13 +99,13 @@ class FrameCNN(nn.Module):
     @nn.compact
     def __call__(self, frames: jax.Array) -> jax.Array:
         f1, f2, f3, f4 = self.config.conv_features
-        x = SingleChannelConv(f1, kernel=5, stride=3, padding=2, name="conv1")(frames)
+        x = PatchConv(f1, kernel=5, stride=3, padding=2, name="conv1")(frames[..., None])
         x = leaky_relu(max_pool_2x2(x))
-        x = nn.Conv(f2, (5, 5), strides=4, padding=2, name="conv2")(x)
+        x = PatchConv(f2, kernel=5, stride=4, padding=2, name="conv2")(x)
         x = leaky_relu(max_pool_2x2(x))
-        x = nn.Conv(f3, (3, 3), strides=2, padding=1, name="conv3")(x)
+        x = PatchConv(f3, kernel=3, stride=2, padding=1, name="conv3")(x)
         x = leaky_relu(max_pool_2x2(x))
-        x = nn.Conv(f4, (3, 3), strides=2, padding=1, name="conv4")(x)
+        x = PatchConv(f4, kernel=3, stride=2, padding=1, name="conv4")(x)
         x = leaky_relu(x)
         if x.shape[1:3] != (1, 1):
             x = jnp.max(x, axis=(1, 2), keepdims=True)
