@@ -40,7 +40,7 @@ C_in * 16, for kernels and biases), which is what the original release trains fr
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import flax.linen as nn
 import jax
@@ -91,32 +91,54 @@ def depth_to_space(x: jax.Array) -> jax.Array:
     return x.transpose(0, 1, 3, 2, 4, 5).reshape(b, 2 * h, 2 * w, c)
 
 
-def conv_stride1(x: jax.Array, kernel: jax.Array, impl: Impl = "auto") -> jax.Array:
+def conv_stride1(
+    x: jax.Array, kernel: jax.Array, impl: Impl = "auto", compute_dtype: Any = None
+) -> jax.Array:
     """VALID stride-1 convolution (cross-correlation), x (B, H, W, C), kernel (kh, kw, C, O).
 
     ``impl="matmul"`` computes it as one matmul over the kh * kw shifted views of ``x``
     concatenated along channels; ``"conv"`` calls ``lax.conv_general_dilated``; ``"auto"``
     picks the matmul unless there are few output channels (see ``_MATMUL_MIN_OUTPUTS``).
+    ``compute_dtype`` (e.g. ``jnp.bfloat16``) casts both operands before the product, which
+    still accumulates and returns ``x.dtype``; None computes in ``x.dtype``.
     """
+    out_dtype = x.dtype
+    compute_dtype = x.dtype if compute_dtype is None else compute_dtype
+    x, kernel = x.astype(compute_dtype), kernel.astype(compute_dtype)
     kh, kw, c, o = kernel.shape
     b, h, w, _ = x.shape
     out_h, out_w = h - kh + 1, w - kw + 1
     if impl == "auto":
         impl = "matmul" if o >= _MATMUL_MIN_OUTPUTS else "conv"
     if impl == "conv":
-        return lax.conv_general_dilated(x, kernel, (1, 1), "VALID", dimension_numbers=_DIMENSIONS)
+        return lax.conv_general_dilated(
+            x,
+            kernel,
+            (1, 1),
+            "VALID",
+            dimension_numbers=_DIMENSIONS,
+            preferred_element_type=out_dtype,
+        )
     if impl != "matmul":
         raise ValueError(f"impl: expected 'auto', 'conv' or 'matmul', got {impl!r}")
     views = [x[:, i : i + out_h, j : j + out_w, :] for i in range(kh) for j in range(kw)]
     columns = jnp.concatenate(views, axis=-1) if len(views) > 1 else views[0]
-    return jnp.einsum("bhwk,ko->bhwo", columns, kernel.reshape(kh * kw * c, o))
+    # A plain 2-D matmul: the form XLA:CPU hands to its fastest GEMM (also for bfloat16).
+    product = jnp.dot(
+        columns.reshape(b * out_h * out_w, kh * kw * c),
+        kernel.reshape(kh * kw * c, o),
+        preferred_element_type=out_dtype,
+    )
+    return product.reshape(b, out_h, out_w, o)
 
 
 def _pad_hw(x: jax.Array, top: int, bottom: int, left: int, right: int) -> jax.Array:
     return jnp.pad(x, ((0, 0), (top, bottom), (left, right), (0, 0)))
 
 
-def conv4x4s2(x: jax.Array, kernel: jax.Array, impl: Impl = "auto") -> jax.Array:
+def conv4x4s2(
+    x: jax.Array, kernel: jax.Array, impl: Impl = "auto", compute_dtype: Any = None
+) -> jax.Array:
     """PyTorch ``Conv2d(k=4, s=2, p=1)`` (no bias) with a kernel in ``Conv4x4S2``'s layout.
 
     Args:
@@ -128,10 +150,12 @@ def conv4x4s2(x: jax.Array, kernel: jax.Array, impl: Impl = "auto") -> jax.Array
     _check_nhwc(x, "x")
     if x.shape[1] % 2 or x.shape[2] % 2:
         raise ValueError(f"x: height and width must be even for a stride-2 conv, got {x.shape}")
-    return conv_stride1(space_to_depth(_pad_hw(x, 1, 1, 1, 1)), kernel, impl)
+    return conv_stride1(space_to_depth(_pad_hw(x, 1, 1, 1, 1)), kernel, impl, compute_dtype)
 
 
-def conv_transpose4x4s2(x: jax.Array, kernel: jax.Array, impl: Impl = "auto") -> jax.Array:
+def conv_transpose4x4s2(
+    x: jax.Array, kernel: jax.Array, impl: Impl = "auto", compute_dtype: Any = None
+) -> jax.Array:
     """PyTorch ``ConvTranspose2d(k=4, s=2, p=1)`` (no bias), kernel in ``ConvTranspose4x4S2``'s
     layout.
 
@@ -142,7 +166,7 @@ def conv_transpose4x4s2(x: jax.Array, kernel: jax.Array, impl: Impl = "auto") ->
       (B, 2 H, 2 W, O).
     """
     _check_nhwc(x, "x")
-    phases = conv_stride1(_pad_hw(x, 1, 1, 1, 1), kernel, impl)  # (B, H+1, W+1, 4 O)
+    phases = conv_stride1(_pad_hw(x, 1, 1, 1, 1), kernel, impl, compute_dtype)  # (B, H+1, W+1, 4 O)
     return depth_to_space(phases)[:, 1:-1, 1:-1, :]
 
 
@@ -165,12 +189,18 @@ def upsample_conv_phase_kernel(kernel: jax.Array) -> jax.Array:
 
 
 def upsample_conv4x4(
-    x: jax.Array, kernel: jax.Array, bias: jax.Array | None = None, impl: Impl = "auto"
+    x: jax.Array,
+    kernel: jax.Array,
+    bias: jax.Array | None = None,
+    impl: Impl = "auto",
+    compute_dtype: Any = None,
 ) -> jax.Array:
     """PyTorch ``Sequential(Upsample(scale_factor=2), ZeroPad2d((1, 0, 1, 0)),
     Conv2d(C, O, 4, padding=1))`` on x (B, H, W, C), kernel (4, 4, C, O) -> (B, 2 H, 2 W, O)."""
     _check_nhwc(x, "x")
-    phases = conv_stride1(_pad_hw(x, 1, 1, 1, 1), upsample_conv_phase_kernel(kernel), impl)
+    phases = conv_stride1(
+        _pad_hw(x, 1, 1, 1, 1), upsample_conv_phase_kernel(kernel), impl, compute_dtype
+    )
     out = depth_to_space(phases)
     if bias is not None:
         out = out + bias.reshape(1, 1, 1, -1)
@@ -257,6 +287,7 @@ class Conv4x4S2(nn.Module):
     features: int
     use_bias: bool = False
     impl: Impl = "auto"
+    compute_dtype: Any = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -264,7 +295,7 @@ class Conv4x4S2(nn.Module):
         kernel = self.param(
             "kernel", torch_uniform_init(16 * c), (2, 2, 4 * c, self.features), jnp.float32
         )
-        y = conv4x4s2(x, kernel.astype(x.dtype), self.impl)
+        y = conv4x4s2(x, kernel, self.impl, self.compute_dtype)
         if self.use_bias:
             bias = self.param("bias", torch_uniform_init(16 * c), (self.features,), jnp.float32)
             y = y + bias.astype(x.dtype).reshape(1, 1, 1, -1)
@@ -277,6 +308,7 @@ class ConvTranspose4x4S2(nn.Module):
 
     features: int
     impl: Impl = "auto"
+    compute_dtype: Any = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -284,7 +316,7 @@ class ConvTranspose4x4S2(nn.Module):
         kernel = self.param(
             "kernel", torch_uniform_init(16 * c), (2, 2, c, 4 * self.features), jnp.float32
         )
-        return conv_transpose4x4s2(x, kernel.astype(x.dtype), self.impl)
+        return conv_transpose4x4s2(x, kernel, self.impl, self.compute_dtype)
 
 
 class UpsampleConv4x4(nn.Module):
@@ -293,6 +325,7 @@ class UpsampleConv4x4(nn.Module):
 
     features: int
     impl: Impl = "auto"
+    compute_dtype: Any = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -300,7 +333,7 @@ class UpsampleConv4x4(nn.Module):
         init = torch_uniform_init(16 * c)
         kernel = self.param("kernel", init, (4, 4, c, self.features), jnp.float32)
         bias = self.param("bias", init, (self.features,), jnp.float32)
-        return upsample_conv4x4(x, kernel.astype(x.dtype), bias.astype(x.dtype), self.impl)
+        return upsample_conv4x4(x, kernel, bias.astype(x.dtype), self.impl, self.compute_dtype)
 
 
 class PadConv4x4(nn.Module):
@@ -310,6 +343,7 @@ class PadConv4x4(nn.Module):
 
     features: int
     impl: Impl = "auto"
+    compute_dtype: Any = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -317,4 +351,4 @@ class PadConv4x4(nn.Module):
         kernel = self.param(
             "kernel", torch_uniform_init(16 * c), (4, 4, c, self.features), jnp.float32
         )
-        return conv_stride1(_pad_hw(x, 2, 1, 2, 1), kernel.astype(x.dtype), self.impl)
+        return conv_stride1(_pad_hw(x, 2, 1, 2, 1), kernel, self.impl, self.compute_dtype)

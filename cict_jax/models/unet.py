@@ -10,6 +10,8 @@ its PyTorch weights.
 
 from __future__ import annotations
 
+from typing import Any
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -55,6 +57,10 @@ class GeneratorUNet(nn.Module):
       out_channels: channels of I (1).
       dropout_rate: dropout on down blocks 4-7 and up blocks 1-3 (0.5).
       impl: how the convolutions are computed (models/layers.py); all are exact.
+      compute_dtype: None (float32, exact) or ``jnp.bfloat16``: the convolutions' operands in
+        bfloat16 with float32 accumulation (parameters, normalisation and outputs stay
+        float32); ~4x the matmul throughput on CPUs with AMX / AVX512-BF16, at bfloat16's
+        ~3 significant digits. For fast inference; train in float32.
     """
 
     image_height: int = 128
@@ -63,6 +69,7 @@ class GeneratorUNet(nn.Module):
     out_channels: int = 1
     dropout_rate: float = 0.5
     impl: Impl = "auto"
+    compute_dtype: Any = None
 
     @nn.compact
     def __call__(
@@ -90,7 +97,13 @@ class GeneratorUNet(nn.Module):
 
         skips = []
         for index, (multiplier, normalize, dropout) in enumerate(DOWN_BLOCKS, start=1):
-            x = Conv4x4S2(self.features * multiplier, impl=self.impl, name=f"down{index}")(x)
+            down = Conv4x4S2(
+                self.features * multiplier,
+                impl=self.impl,
+                compute_dtype=self.compute_dtype,
+                name=f"down{index}",
+            )
+            x = down(x)
             if normalize:
                 x = instance_norm(x)
             x = nn.leaky_relu(x, 0.2)
@@ -100,12 +113,20 @@ class GeneratorUNet(nn.Module):
 
         skips.pop()  # the bottleneck is the input of up1, not a skip
         for index, (multiplier, dropout) in enumerate(UP_BLOCKS, start=1):
-            up = ConvTranspose4x4S2(self.features * multiplier, impl=self.impl, name=f"up{index}")
+            up = ConvTranspose4x4S2(
+                self.features * multiplier,
+                impl=self.impl,
+                compute_dtype=self.compute_dtype,
+                name=f"up{index}",
+            )
             x = up(x)
             x = nn.relu(instance_norm(x))
             if dropout:
                 x = nn.Dropout(self.dropout_rate)(x, deterministic=deterministic)
             x = jnp.concatenate([x, skips.pop()], axis=-1)
 
-        x = UpsampleConv4x4(self.out_channels, impl=self.impl, name="final")(x)
+        final = UpsampleConv4x4(
+            self.out_channels, impl=self.impl, compute_dtype=self.compute_dtype, name="final"
+        )
+        x = final(x)
         return jnp.tanh(x)

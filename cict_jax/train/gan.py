@@ -58,14 +58,25 @@ class GANState:
         return self.generator.step
 
 
-def generator_model(config: IntentionConfig) -> GeneratorUNet:
-    """G for ``config`` (image size, width, dropout)."""
+def generator_model(config: IntentionConfig, compute_dtype: Any = None) -> GeneratorUNet:
+    """G for ``config`` (image size, width, dropout).
+
+    ``compute_dtype=jnp.bfloat16`` gives the fast inference variant (bfloat16 operands, float32
+    accumulation; see GeneratorUNet); apply it to :func:`inference_params` for full speed.
+    """
     return GeneratorUNet(
         image_height=config.image_height,
         image_width=config.image_width,
         features=config.generator_features,
         dropout_rate=config.dropout_rate,
+        compute_dtype=compute_dtype,
     )
+
+
+def inference_params(params: Any, dtype: Any = jnp.bfloat16) -> Any:
+    """G's parameters cast once to ``dtype`` for a ``compute_dtype=dtype`` generator (casting
+    41.8 M float32 weights inside every call would cost more than the bfloat16 saves)."""
+    return jax.tree.map(lambda p: p.astype(dtype), params)
 
 
 def discriminator_model(config: IntentionConfig) -> PatchDiscriminator:

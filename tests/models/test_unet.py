@@ -162,3 +162,18 @@ def test_bad_input_names_the_argument_and_the_expected_shape(camera_shape, route
 def test_image_size_must_be_a_multiple_of_128():
     with pytest.raises(ValueError, match="multiples of 128"):
         _abstract_params(GeneratorUNet(image_height=96), height=96)
+
+
+def test_bfloat16_inference_is_close_to_float32(small_unet):
+    """compute_dtype=bfloat16 (with bfloat16 parameters) stays within bfloat16 rounding of the
+    float32 generator and returns float32."""
+    from cict_jax.train.gan import inference_params
+
+    model, params, camera, route = small_unet
+    fast = GeneratorUNet(image_height=128, image_width=128, features=4, compute_dtype=jnp.bfloat16)
+    apply = jax.jit(lambda m, p: m.apply({"params": p}, camera, route), static_argnums=0)
+    exact = apply(model, params)
+    approx = apply(fast, inference_params(params))
+    assert approx.dtype == jnp.float32
+    assert float(jnp.max(jnp.abs(approx - exact))) < 0.05
+    assert float(jnp.mean(jnp.abs(approx - exact))) < 0.01
