@@ -10,11 +10,17 @@ import statistics
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from cict_jax.benchmarks.common import block, median_seconds, peak_rss_bytes
+from cict_jax.benchmarks.common import block, peak_rss_bytes
 from cict_jax.config import GANLossConfig, IntentionConfig
-from cict_jax.train.gan import create_gan_state, gan_train_step, generator_model
+from cict_jax.train.gan import (
+    create_gan_state,
+    gan_train_step,
+    generator_model,
+    inference_params,
+)
 
 
 def host_batch(batch: int, config: IntentionConfig, seed: int = 0) -> dict[str, np.ndarray]:
@@ -28,36 +34,59 @@ def host_batch(batch: int, config: IntentionConfig, seed: int = 0) -> dict[str, 
     }
 
 
-def bench_generator_forward(quick: bool) -> dict:
-    """G(V, R) at batch 1 in eval mode (what planning runs), jitted."""
-    config = IntentionConfig()
-    model = generator_model(config)
-    batch = jax.device_put(host_batch(1, config))
-    params = jax.jit(model.init)(jax.random.key(0), batch["camera"], batch["route"])
-    forward = jax.jit(lambda p, v, r: model.apply(p, v, r))
-    times = []
+def _forward_times(forward, params, batch, repeats: int) -> tuple[list[float], list[float]]:
+    """Wall and process-CPU seconds of each of ``repeats`` calls (after one warm-up call). CPU
+    time counts the work of every thread: on a CPU shared with other jobs it varies far less
+    than wall time, and CPU / cores is the wall time the machine would give when idle."""
     block(forward(params, batch["camera"], batch["route"]))
-    for _ in range(20 if quick else 100):
-        start = time.perf_counter()
+    wall, cpu = [], []
+    for _ in range(repeats):
+        start, start_cpu = time.perf_counter(), time.process_time()
         block(forward(params, batch["camera"], batch["route"]))
-        times.append(time.perf_counter() - start)
-    return {
-        "generator_forward_ms": 1e3 * statistics.median(times),
-        "generator_forward_min_ms": 1e3 * min(times),
-    }
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return wall, cpu
 
 
-def _train_step_seconds(batch_size: int, loss: GANLossConfig, repeats: int) -> float:
+def bench_generator_forward(quick: bool) -> dict:
+    """G(V, R) at batch 1 in eval mode (what planning runs), jitted: float32 (exact) and the
+    bfloat16-compute inference variant on bfloat16 parameters."""
+    config = IntentionConfig()
+    batch = jax.device_put(host_batch(1, config))
+    model = generator_model(config)
+    params = jax.jit(model.init)(jax.random.key(0), batch["camera"], batch["route"])
+    repeats = 20 if quick else 100
+    out = {}
+    variants = (
+        ("", model, params),
+        ("_bf16", generator_model(config, jnp.bfloat16), inference_params(params)),
+    )
+    for suffix, variant, variant_params in variants:
+        forward = jax.jit(lambda p, v, r, m=variant: m.apply(p, v, r))
+        wall, cpu = _forward_times(forward, variant_params, batch, repeats)
+        out[f"generator_forward{suffix}_ms"] = 1e3 * statistics.median(wall)
+        out[f"generator_forward{suffix}_min_ms"] = 1e3 * min(wall)
+        out[f"generator_forward{suffix}_cpu_ms"] = 1e3 * statistics.median(cpu)
+    return out
+
+
+def _train_step_seconds(batch_size: int, loss: GANLossConfig, repeats: int) -> tuple[float, float]:
+    """Median wall and process-CPU seconds of one jitted GAN step (state donated)."""
     config = IntentionConfig(loss=loss)
-    holder = {"state": create_gan_state(jax.random.key(0), config)}
+    state = create_gan_state(jax.random.key(0), config)
     batch = jax.device_put(host_batch(batch_size, config))
     step = jax.jit(gan_train_step, donate_argnums=0)
-
-    def run():
-        holder["state"], metrics = step(holder["state"], batch)
+    for _ in range(2):  # compilation, then one more warm-up
+        state, metrics = step(state, batch)
         block(metrics)
-
-    return median_seconds(run, repeats=repeats, warmup=2)
+    wall, cpu = [], []
+    for _ in range(repeats):
+        start, start_cpu = time.perf_counter(), time.process_time()
+        state, metrics = step(state, batch)
+        block(metrics)
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def bench_gan_train_step(quick: bool) -> dict:
@@ -65,15 +94,17 @@ def bench_gan_train_step(quick: bool) -> dict:
     and the unpaired route (G runs on 2 B inputs, D on 3 B); ``paired`` is the original's
     ``train_cGAN.py`` (G on B, D on 2 B)."""
     repeats = 3 if quick else 7
-    paper = GANLossConfig()
-    paired = GANLossConfig(unpaired_route=False)
-    out = {
-        "gan_train_step_s": _train_step_seconds(4, paper, repeats),
-        "gan_train_step_paired_s": _train_step_seconds(4, paired, repeats),
-    }
+    cases = [("", 4, GANLossConfig()), ("_paired", 4, GANLossConfig(unpaired_route=False))]
     if not quick:
-        out["gan_train_step_b24_s"] = _train_step_seconds(24, paper, 3)
-        out["gan_train_step_paired_b24_s"] = _train_step_seconds(24, paired, 3)
+        cases += [
+            ("_b24", 24, GANLossConfig()),
+            ("_paired_b24", 24, GANLossConfig(unpaired_route=False)),
+        ]
+    out = {}
+    for suffix, batch_size, loss in cases:
+        wall, cpu = _train_step_seconds(batch_size, loss, repeats if batch_size < 24 else 3)
+        out[f"gan_train_step{suffix}_s"] = wall
+        out[f"gan_train_step{suffix}_cpu_s"] = cpu
     out["gan_train_peak_rss_bytes"] = peak_rss_bytes()
     return out
 
