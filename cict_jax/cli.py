@@ -11,6 +11,7 @@ import sys
 
 # Modules under cict_jax.commands, in the order `cict --help` lists them.
 COMMAND_MODULES = (
+    "demo",
     "build_dataset",
     "train_trajectory",
     "eval",

@@ -1,0 +1,31 @@
+"""`cict demo --workdir DIR`: the main job end to end on built-in data."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "demo",
+        help="main job: build the toy dataset, train, evaluate, print the table, write a figure",
+        description=(
+            "Build toy_trajectories/small if missing, train the trajectory model, evaluate it "
+            "on the test split next to a constant-velocity baseline, print the metrics table "
+            "and write workdir/trajectories.png."
+        ),
+    )
+    p.add_argument("--workdir", default="runs/demo")
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--data-dir", default=None)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from experiments import toy_trajectory
+
+    toy_trajectory.main(
+        args.workdir, steps=args.steps, batch_size=args.batch_size, data_dir=args.data_dir
+    )
+    return 0
