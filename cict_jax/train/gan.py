@@ -4,7 +4,9 @@
     step = jax.jit(gan_train_step, donate_argnums=0)      # callers jit (or parallel.jit_sharded)
     state, metrics = step(state, {"camera": V, "route": R, "intention": I_gt})
 
-The step follows the original release (``scripts/carla/train_cGAN.py``; with the unpaired route,
+The pieces (:func:`generator_inputs`, :func:`discriminator_update`, :func:`generator_loss_at`)
+are public so that a combined step can add other losses of G's output. The step follows the
+original release (``scripts/carla/train_cGAN.py``; with the unpaired route,
 ``train_GAN_unpaired.py``) and pix2pix: G runs once on the paired and the unpaired inputs
 together, D takes an Adam step on the detached fakes, then G takes one on its adversarial loss
 under the updated D plus l1_weight * L_int. G's forward is not recomputed for its gradient:
@@ -22,7 +24,7 @@ import optax
 from flax import struct
 from flax.training import train_state
 
-from cict_jax.config import GANOptimizerConfig, IntentionConfig
+from cict_jax.config import GANLossConfig, GANOptimizerConfig, IntentionConfig
 from cict_jax.losses import (
     gan_discriminator_loss,
     intention_generator_loss,
@@ -121,9 +123,11 @@ def create_gan_state(rng: jax.Array, config: IntentionConfig = DEFAULT_CONFIG) -
     )
 
 
-def _unpack_batch(
+def check_batch(
     batch: Mapping[str, jax.Array], config: IntentionConfig
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(camera, route, intention) of ``batch`` after checking keys and shapes against
+    ``config``'s image size; errors name the field and the expected shape."""
     missing = [key for key in BATCH_KEYS if key not in batch]
     if missing:
         raise KeyError(
@@ -146,6 +150,91 @@ def _unpack_batch(
     return camera, route, intention
 
 
+def generator_inputs(
+    camera: jax.Array, route: jax.Array, config: GANLossConfig
+) -> tuple[jax.Array, jax.Array]:
+    """G's inputs for a batch: (V, R), followed with the unpaired route by (V, R') (paper
+    eq. 3), so that one G pass makes both fakes. (B, H, W, 3) each -> (B or 2 B, H, W, 3)."""
+    if not config.unpaired_route:
+        return camera, route
+    return (
+        jnp.concatenate([camera, camera], axis=0),
+        jnp.concatenate([route, unpaired_routes(route)], axis=0),
+    )
+
+
+def _split_fakes(logits: jax.Array, batch_size: int, config: GANLossConfig):
+    if config.unpaired_route:
+        return logits[:batch_size], logits[batch_size:]
+    return logits, None
+
+
+def discriminator_update(
+    discriminator: train_state.TrainState,
+    batch: tuple[jax.Array, jax.Array, jax.Array],
+    g_inputs: tuple[jax.Array, jax.Array],
+    fakes: jax.Array,
+    config: GANLossConfig,
+) -> tuple[train_state.TrainState, jax.Array, dict[str, jax.Array], Any]:
+    """One optimizer step of D on real (V, R, I_gt) and the detached fakes.
+
+    Args:
+      discriminator: D's TrainState.
+      batch: (camera, route, intention), (B, H, W, 3 / 3 / 1).
+      g_inputs: (camera, route) that G was applied to (:func:`generator_inputs`).
+      fakes: G(g_inputs), (B or 2 B, H, W, 1); gradients do not flow into it.
+      config: loss settings.
+    Returns:
+      (updated TrainState, loss, loss terms, gradients).
+    """
+    camera, route, intention = batch
+    batch_size = camera.shape[0]
+
+    def loss_fn(params: Any) -> tuple[jax.Array, dict[str, jax.Array]]:
+        # One D pass over [real; fakes]: better matmul shapes than separate passes.
+        logits = discriminator.apply_fn(
+            {"params": params},
+            jnp.concatenate([intention, jax.lax.stop_gradient(fakes)], axis=0),
+            jnp.concatenate([camera, g_inputs[0]], axis=0),
+            jnp.concatenate([route, g_inputs[1]], axis=0),
+        )
+        fake, fake_unpaired = _split_fakes(logits[batch_size:], batch_size, config)
+        return gan_discriminator_loss(
+            logits[:batch_size], fake, fake_unpaired, gan_form=config.gan_form
+        )
+
+    (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(discriminator.params)
+    return discriminator.apply_gradients(grads=grads), loss, terms, grads
+
+
+def generator_loss_at(
+    discriminator: train_state.TrainState,
+    fakes: jax.Array,
+    g_inputs: tuple[jax.Array, jax.Array],
+    intention: jax.Array,
+    config: GANLossConfig,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """G's loss (adversarial under ``discriminator`` + l1_weight * L_int) as a function of the
+    fakes, so that callers differentiate it w.r.t. ``fakes`` and pull back through G's VJP
+    (adding other losses of the fakes, e.g. a trajectory loss through the potential map).
+
+    Args:
+      discriminator: D's TrainState (normally just updated by :func:`discriminator_update`).
+      fakes: G(g_inputs), (B or 2 B, H, W, 1); the first B are G(V, R).
+      g_inputs: (camera, route) of :func:`generator_inputs`.
+      intention: I_gt, (B, H, W, 1).
+      config: loss settings.
+    Returns:
+      (loss, terms) as :func:`cict_jax.losses.intention_generator_loss`.
+    """
+    batch_size = intention.shape[0]
+    logits = discriminator.apply_fn({"params": discriminator.params}, fakes, *g_inputs)
+    fake, fake_unpaired = _split_fakes(logits, batch_size, config)
+    return intention_generator_loss(
+        fakes[:batch_size], intention, fake, fake_unpaired, config=config
+    )
+
+
 def gan_train_step(
     state: GANState, batch: Mapping[str, jax.Array]
 ) -> tuple[GANState, dict[str, jax.Array]]:
@@ -161,59 +250,23 @@ def gan_train_step(
       ``d_grad_norm``, ``g_param_norm``, ``d_param_norm`` (after the update); all () float32.
     """
     config = state.config.loss
-    camera, route, intention = _unpack_batch(batch, state.config)
-    batch_size = camera.shape[0]
+    camera, route, intention = check_batch(batch, state.config)
     rng, dropout_rng = jax.random.split(state.rng)
-
-    # G's inputs: the paired routes, then (paper eq. 3) each camera with another sample's route.
-    if config.unpaired_route:
-        g_camera = jnp.concatenate([camera, camera], axis=0)
-        g_route = jnp.concatenate([route, unpaired_routes(route)], axis=0)
-    else:
-        g_camera, g_route = camera, route
+    g_inputs = generator_inputs(camera, route, config)
 
     def generate(params: Any) -> jax.Array:
         return state.generator.apply_fn(
-            {"params": params},
-            g_camera,
-            g_route,
-            deterministic=False,
-            rngs={"dropout": dropout_rng},
+            {"params": params}, *g_inputs, deterministic=False, rngs={"dropout": dropout_rng}
         )
 
+    # G's forward runs once; its VJP gives G's gradient after D's update.
     fakes, generator_vjp = jax.vjp(generate, state.generator.params)
-
-    def split(logits: jax.Array) -> tuple[jax.Array, jax.Array | None]:
-        if config.unpaired_route:
-            return logits[:batch_size], logits[batch_size:]
-        return logits, None
-
-    def discriminator_loss(params: Any) -> tuple[jax.Array, dict[str, jax.Array]]:
-        # One D pass over [real; fakes]: better matmul shapes than separate passes.
-        logits = state.discriminator.apply_fn(
-            {"params": params},
-            jnp.concatenate([intention, jax.lax.stop_gradient(fakes)], axis=0),
-            jnp.concatenate([camera, g_camera], axis=0),
-            jnp.concatenate([route, g_route], axis=0),
-        )
-        fake, fake_unpaired = split(logits[batch_size:])
-        return gan_discriminator_loss(
-            logits[:batch_size], fake, fake_unpaired, gan_form=config.gan_form
-        )
-
-    (d_loss, d_terms), d_grads = jax.value_and_grad(discriminator_loss, has_aux=True)(
-        state.discriminator.params
+    discriminator, d_loss, d_terms, d_grads = discriminator_update(
+        state.discriminator, (camera, route, intention), g_inputs, fakes, config
     )
-    discriminator = state.discriminator.apply_gradients(grads=d_grads)
-
-    def generator_loss(fakes: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
-        logits = discriminator.apply_fn({"params": discriminator.params}, fakes, g_camera, g_route)
-        fake, fake_unpaired = split(logits)
-        return intention_generator_loss(
-            fakes[:batch_size], intention, fake, fake_unpaired, config=config
-        )
-
-    (g_loss, g_terms), d_fakes = jax.value_and_grad(generator_loss, has_aux=True)(fakes)
+    (g_loss, g_terms), d_fakes = jax.value_and_grad(
+        lambda f: generator_loss_at(discriminator, f, g_inputs, intention, config), has_aux=True
+    )(fakes)
     (g_grads,) = generator_vjp(d_fakes)
     generator = state.generator.apply_gradients(grads=g_grads)
 
