@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 
 from cict_jax import potential_map as pm
+from cict_jax.sim.lidar import LidarConfig
 from data_pipelines import build
 from data_pipelines.synthetic_driving import synthetic_driving_dataset_builder as sd
 
 NAME = "synthetic_driving/tiny"
+SENSOR = np.array(LidarConfig().position)  # LiDAR origin in the ego frame
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +43,7 @@ def test_tiny_builds_with_documented_features(data_dir):
     assert len(ex["past_maps"]) == k and ex["past_maps"][0].shape == (200, 400, 1)
     assert len(ex["past_images"]) == k and ex["past_images"][0].shape == (128, 256, 3)
     assert ex["lidar"].ndim == 2 and ex["lidar"].shape[1] == 4 and ex["lidar"].dtype == np.float32
-    assert np.linalg.norm(ex["lidar"][:, :3], axis=1).max() <= 50.0 + 0.5
+    assert np.linalg.norm(ex["lidar"][:, :3] - SENSOR, axis=1).max() <= 50.0 + 0.2
     assert ex["gps"].shape == (2,) and ex["pose"].shape == (3,)
     traj = ex["trajectory"]
     assert traj["positions"].shape == (31, 2) and traj["valid"].all()
@@ -199,3 +201,15 @@ def test_splits_larger_than_the_memory_buffer_spill_to_disk_without_tensorflow(
         assert a["frame"] == b["frame"]
         np.testing.assert_array_equal(a["image"], b["image"])
     assert not list(Path(tmp_path).rglob("bucket_*.tmp"))
+
+
+def test_grain_training_batches_from_the_data_source(data_dir):
+    from cict_jax.io import input_pipeline
+
+    source = build.data_source(NAME, "train", data_dir)
+    batches = input_pipeline.train_iterator(source, 4, seed=0)
+    batch = next(batches)
+    assert batch["maps"].shape == (4, 10, 200, 400) and batch["maps"].dtype == np.uint8
+    assert batch["positions"].shape == (4, 31, 2)
+    again = next(input_pipeline.train_iterator(source, 4, seed=0))
+    np.testing.assert_array_equal(batch["positions"], again["positions"])

@@ -102,6 +102,8 @@ def record_drive(
     seed: int,
     num_frames: int,
     config: world_lib.WorldConfig | None = None,
+    *,
+    warmup_frames: int = 0,
 ) -> DriveLog:
     """Drives the expert for ``num_frames`` frames (or until its route ends) and records it.
 
@@ -110,13 +112,20 @@ def record_drive(
       seed: the world seed (route, driver, traffic).
       num_frames: frames to record, ``config.dt`` apart (10 Hz by default).
       config: world settings.
+      warmup_frames: steps driven before recording starts, so that the ego is under way and
+        the traffic has left its random initial placement (times still count from the reset).
     Returns:
       The :class:`DriveLog` (fewer frames when the route was completed earlier).
     """
     if num_frames < 1:
         raise ValueError(f"record_drive: num_frames must be >= 1, got {num_frames}")
+    if warmup_frames < 0:
+        raise ValueError(f"record_drive: warmup_frames must be >= 0, got {warmup_frames}")
     config = config or world_lib.WorldConfig()
     state = world_lib.reset(town, seed, config)
+    for _ in range(warmup_frames):
+        control, state = world_lib.expert_control(state)
+        state = world_lib.step(state, control)
     route = state.static.route
     rec = {k: [] for k in ("t", "pose", "v", "a", "steer", "s", "boxes")}
     collisions = departures = 0

@@ -13,12 +13,13 @@ How it is made: each split has its own towns (seeds ``SPLIT_TOWN_SEEDS[split] + 
 validation and test never share a town, as the paper tests in a town it did not train in).
 In each town several drives are recorded at 10 Hz with the expert driver
 (``cict_jax.sim.expert``; a fresh route, driver style, lighting and traffic density per
-drive). Every frame is rendered (camera, LiDAR), its intention mask I_gt (next 30 m driven)
-and potential map C (IPM of I_gt plus LiDAR obstacles) are built, and its 3 s trajectory
-label is cut (``cict_jax.labels``) and relabelled where the recorded future drives into an
-obstacle of C (``cict_jax.relabel``; ``relabelled`` says so). The first K - 1 frames of a
-drive only serve as history and the last 3 s only as future, so every example has K real
-past frames and a complete label.
+drive; recording starts after ``WARMUP_FRAMES`` (10 s) of driving, once the ego is under way
+and the traffic has left its random initial placement). Every frame is rendered (camera,
+LiDAR), its intention mask I_gt (next 30 m driven) and potential map C (IPM of I_gt plus
+LiDAR obstacles) are built, and its 3 s trajectory label is cut (``cict_jax.labels``) and
+relabelled where the recorded future drives into an obstacle of C (``cict_jax.relabel``;
+``relabelled`` says so). The first K - 1 frames of a recording only serve as history and the
+last 3 s only as future, so every example has K real past frames and a complete label.
 
 Features: ``data_pipelines.features.trajectory_features`` (``past_maps``: the K = 10 potential
 maps of frames t0-9 .. t0, each in its own ego frame; ``v0``; ``trajectory``; ``relabelled``;
@@ -77,6 +78,7 @@ SPLIT_TOWN_SEEDS = {"train": 100_000, "validation": 200_000, "test": 300_000}
 LIDAR_AZIMUTH_STEPS = 360
 JPEG_QUALITY = 90
 HORIZON_FRAMES = 30  # 3 s at 10 Hz after the last example of a drive
+WARMUP_FRAMES = 100  # 10 s driven before a recording starts
 IMAGE_SHAPE = (128, 256)
 SHUFFLE_BUFFER_BYTES = 256 << 20
 
@@ -322,6 +324,7 @@ def drive_examples(
         seed,
         cfg.examples_per_drive + k - 1 + HORIZON_FRAMES,
         world_lib.WorldConfig(density=density),
+        warmup_frames=WARMUP_FRAMES,
     )
     lighting = camera_lib.random_lighting(rng)
     gps, imu_yaw = drive_lib.gnss_track(log, rng)

@@ -11,6 +11,9 @@ from cict_jax.sim import scene as scene_lib
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import vehicle as vehicle_lib
 from cict_jax.sim import world as world_lib
+from cict_jax.sim.lidar import LidarConfig
+
+SENSOR = np.array(LidarConfig().position)  # LiDAR origin in the ego frame
 
 
 @pytest.fixture(scope="module")
@@ -141,7 +144,7 @@ def test_observe_returns_the_sensors_deterministically(town):
     assert obs["route_map"].shape == (128, 256, 3) and (obs["route_map"] == 255).any()
     assert obs["lidar"].ndim == 2 and obs["lidar"].shape[1] == 4
     assert obs["lidar"].dtype == np.float32
-    assert np.linalg.norm(obs["lidar"][:, :3], axis=1).max() <= 50.5
+    assert np.linalg.norm(obs["lidar"][:, :3] - SENSOR, axis=1).max() <= 50.2
     np.testing.assert_array_equal(obs["camera"], again["camera"])
     np.testing.assert_array_equal(obs["lidar"], again["lidar"])
     assert np.linalg.norm(obs["gps"] - state.ego_pose[:2]) < 10.0
