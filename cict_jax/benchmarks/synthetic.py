@@ -1,6 +1,7 @@
 """Benchmarks of the synthetic driving data: examples generated per second in one process
 (simulate + render camera and LiDAR + intention and potential maps + labels + PNG/JPEG encode +
-tfds feature encoding) and, unless quick, the wall time of building ``synthetic_driving/small``.
+tfds feature encoding; one 'regular' density drive, best of 3 runs) and, unless quick, the
+wall time of building ``synthetic_driving/small`` (2 worker processes) and its size on disk.
 """
 
 from __future__ import annotations
@@ -31,18 +32,21 @@ def bench_frames_per_s(quick: bool) -> dict:
         start = time.perf_counter()
         sd._town(town_seed, cfg.town)
         town_s = time.perf_counter() - start
-        rates = []
-        for _ in range(1 if quick else 2):
-            start = time.perf_counter()
+        rates, cpu_rates = [], []
+        for _ in range(1 if quick else 3):
+            start, cpu_start = time.perf_counter(), time.process_time()
             n = 0
             for _, example in sd.drive_examples(task):
                 features.encode_example(example)
                 n += 1
             rates.append(n / (time.perf_counter() - start))
+            cpu_rates.append(n / (time.process_time() - cpu_start))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return {
         "synthetic_frames_per_s": max(rates),
+        # Per CPU-second of this process: less sensitive to other load on a shared machine.
+        "synthetic_frames_per_cpu_s": max(cpu_rates),
         "synthetic_frames_measured": n,
         "synthetic_town_generation_s": town_s,
         "synthetic_peak_rss_bytes": peak_rss_bytes(),
