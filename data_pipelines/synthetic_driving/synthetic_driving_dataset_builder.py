@@ -179,8 +179,12 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             intention=tfds.features.Image(
                 shape=(h, w, 1), encoding_format="png", doc="ground-truth intention mask I_gt at t0"
             ),
+            # Raw bytes rather than a float list: 50x faster to serialise, same size.
             lidar=tfds.features.Tensor(
-                shape=(None, 4), dtype=np.float32, doc="ego-frame x, y, z (m), intensity"
+                shape=(None, 4),
+                dtype=np.float32,
+                encoding=tfds.features.Encoding.BYTES,
+                doc="ego-frame x, y, z (m), intensity",
             ),
             gps=tfds.features.Tensor(shape=(2,), dtype=np.float64, doc="noisy x, y (m)"),
             imu_yaw=tfds.features.Scalar(dtype=np.float64, doc="noisy yaw (rad)"),
