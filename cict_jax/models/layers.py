@@ -22,17 +22,20 @@ matmuls that XLA:CPU runs near peak; both are exact.
 
 Kernel layouts. Kernels are stored in the layout the fast form consumes, so no weight
 shuffling happens in the hot path (at the bottleneck, shuffling an 8 M-entry kernel costs more
-than the convolution). Each layout is a permutation of PyTorch's kernel (the same parameter
-count); ``conv_kernel_from_torch`` / ``conv_transpose_kernel_from_torch`` and their inverses
-convert, so the original's checkpoints can be imported:
+than the convolution). They are output-major, (O, kh, kw, C) ("OHWI"), because XLA:CPU's GEMM
+runs the few-row products of the small bottleneck layers at batch 1 up to 2x faster with the
+weight matrix as (O, K) than as (K, O) (no difference at large batch). Each layout is a
+permutation of PyTorch's kernel (the same parameter count); ``conv_kernel_from_torch`` /
+``conv_transpose_kernel_from_torch`` and their inverses convert, so the original's
+checkpoints can be imported:
 
-* ``Conv4x4S2`` kernel ``(2, 2, 4 * C_in, C_out)``:
-  ``k[i, j, (2 a + b) * C_in + c, o] = torch_weight[o, c, 2 i + a, 2 j + b]``.
-* ``ConvTranspose4x4S2`` kernel ``(2, 2, C_in, 4 * C_out)``:
-  ``k[i, j, c, (2 p + q) * C_out + o] = torch_weight[c, o, TAP[p, i], TAP[q, j]]`` with
+* ``Conv4x4S2`` kernel ``(C_out, 2, 2, 4 * C_in)``:
+  ``k[o, i, j, (2 a + b) * C_in + c] = torch_weight[o, c, 2 i + a, 2 j + b]``.
+* ``ConvTranspose4x4S2`` kernel ``(4 * C_out, 2, 2, C_in)``:
+  ``k[(2 p + q) * C_out + o, i, j, c] = torch_weight[c, o, TAP[p, i], TAP[q, j]]`` with
   ``TAP = [[2, 0], [3, 1]]`` (output phase p, window tap i -> kernel row).
-* ``UpsampleConv4x4`` kernel: Flax's ``(4, 4, C_in, C_out)``,
-  ``k[u, v, c, o] = torch_weight[o, c, u, v]``, and a bias ``(C_out,)``.
+* ``UpsampleConv4x4`` and ``PadConv4x4`` kernels ``(C_out, 4, 4, C_in)``:
+  ``k[o, u, v, c] = torch_weight[o, c, u, v]`` (plus a bias ``(C_out,)`` for the former).
 
 Initialisation is PyTorch's default for these layers (uniform in +-1 / sqrt(fan_in), fan_in =
 C_in * 16, for kernels and biases), which is what the original release trains from.
@@ -50,7 +53,7 @@ from jax import lax
 
 Impl = Literal["auto", "conv", "matmul"]
 
-_DIMENSIONS = ("NHWC", "HWIO", "NHWC")
+_DIMENSIONS = ("NHWC", "OHWI", "NHWC")
 # Convolutions with at least this many output channels use the matmul form: forward plus
 # backward it was 1.2-5x faster than lax's convolution for every U-Net and PatchGAN layer
 # (2-core CPU, batch 4); with 1-4 outputs (the final layers) the matmul is a matrix-vector
@@ -94,7 +97,7 @@ def depth_to_space(x: jax.Array) -> jax.Array:
 def conv_stride1(
     x: jax.Array, kernel: jax.Array, impl: Impl = "auto", compute_dtype: Any = None
 ) -> jax.Array:
-    """VALID stride-1 convolution (cross-correlation), x (B, H, W, C), kernel (kh, kw, C, O).
+    """VALID stride-1 convolution (cross-correlation), x (B, H, W, C), kernel (O, kh, kw, C).
 
     ``impl="matmul"`` computes it as one matmul over the kh * kw shifted views of ``x``
     concatenated along channels; ``"conv"`` calls ``lax.conv_general_dilated``; ``"auto"``
@@ -105,7 +108,7 @@ def conv_stride1(
     out_dtype = x.dtype
     compute_dtype = x.dtype if compute_dtype is None else compute_dtype
     x, kernel = x.astype(compute_dtype), kernel.astype(compute_dtype)
-    kh, kw, c, o = kernel.shape
+    o, kh, kw, c = kernel.shape
     b, h, w, _ = x.shape
     out_h, out_w = h - kh + 1, w - kw + 1
     if impl == "auto":
@@ -124,9 +127,10 @@ def conv_stride1(
     views = [x[:, i : i + out_h, j : j + out_w, :] for i in range(kh) for j in range(kw)]
     columns = jnp.concatenate(views, axis=-1) if len(views) > 1 else views[0]
     # A plain 2-D matmul: the form XLA:CPU hands to its fastest GEMM (also for bfloat16).
-    product = jnp.dot(
+    product = lax.dot_general(
         columns.reshape(b * out_h * out_w, kh * kw * c),
-        kernel.reshape(kh * kw * c, o),
+        kernel.reshape(o, kh * kw * c),
+        (((1,), (1,)), ((), ())),
         preferred_element_type=out_dtype,
     )
     return product.reshape(b, out_h, out_w, o)
@@ -143,7 +147,7 @@ def conv4x4s2(
 
     Args:
       x: (B, H, W, C) with H, W even.
-      kernel: (2, 2, 4 C, O).
+      kernel: (O, 2, 2, 4 C).
     Returns:
       (B, H/2, W/2, O).
     """
@@ -161,7 +165,7 @@ def conv_transpose4x4s2(
 
     Args:
       x: (B, H, W, C).
-      kernel: (2, 2, C, 4 O).
+      kernel: (4 O, 2, 2, C).
     Returns:
       (B, 2 H, 2 W, O).
     """
@@ -171,9 +175,9 @@ def conv_transpose4x4s2(
 
 
 def upsample_conv_phase_kernel(kernel: jax.Array) -> jax.Array:
-    """The 3 x 3 low-resolution kernel (3, 3, C, 4 O) equivalent to nearest-upsampling x2,
+    """The 3 x 3 low-resolution kernel (4 O, 3, 3, C) equivalent to nearest-upsampling x2,
     zero-padding (left 1, top 1) and a 4 x 4 convolution with padding 1 by ``kernel``
-    (4, 4, C, O). Output channel (2 p + q) * O + o is output phase (p, q)."""
+    (O, 4, 4, C). Output channel (2 p + q) * O + o is output phase (p, q)."""
     # Along one axis: even outputs read low-res taps (m-1, m) with kernel rows (0+1, 2+3); odd
     # outputs read (m-1, m, m+1) with rows (0, 1+2, 3). Rows of M: phase * 3 + tap.
     mix = np.zeros((2, 3, 4), np.float32)
@@ -183,9 +187,9 @@ def upsample_conv_phase_kernel(kernel: jax.Array) -> jax.Array:
     mix[1, 1, [1, 2]] = 1.0
     mix[1, 2, 3] = 1.0
     mix = jnp.asarray(mix, kernel.dtype)
-    k = jnp.einsum("pau,qbv,uvco->abcpqo", mix, mix, kernel)
-    c, o = kernel.shape[2], kernel.shape[3]
-    return k.reshape(3, 3, c, 4 * o)
+    k = jnp.einsum("pau,qbv,ouvc->pqoabc", mix, mix, kernel)
+    o, c = kernel.shape[0], kernel.shape[3]
+    return k.reshape(4 * o, 3, 3, c)
 
 
 def upsample_conv4x4(
@@ -196,7 +200,7 @@ def upsample_conv4x4(
     compute_dtype: Any = None,
 ) -> jax.Array:
     """PyTorch ``Sequential(Upsample(scale_factor=2), ZeroPad2d((1, 0, 1, 0)),
-    Conv2d(C, O, 4, padding=1))`` on x (B, H, W, C), kernel (4, 4, C, O) -> (B, 2 H, 2 W, O)."""
+    Conv2d(C, O, 4, padding=1))`` on x (B, H, W, C), kernel (O, 4, 4, C) -> (B, 2 H, 2 W, O)."""
     _check_nhwc(x, "x")
     phases = conv_stride1(
         _pad_hw(x, 1, 1, 1, 1), upsample_conv_phase_kernel(kernel), impl, compute_dtype
@@ -213,46 +217,46 @@ def upsample_conv4x4(
 
 
 def conv_kernel_from_torch(weight: np.ndarray) -> np.ndarray:
-    """``Conv2d(k=4, s=2)`` weight (O, C, 4, 4) -> ``Conv4x4S2`` kernel (2, 2, 4 C, O)."""
+    """``Conv2d(k=4, s=2)`` weight (O, C, 4, 4) -> ``Conv4x4S2`` kernel (O, 2, 2, 4 C)."""
     weight = np.asarray(weight)
     o, c = weight.shape[:2]
     if weight.shape[2:] != (4, 4):
         raise ValueError(f"weight: expected (O, C, 4, 4), got {weight.shape}")
-    k = weight.transpose(2, 3, 1, 0).reshape(2, 2, 2, 2, c, o)  # (i, a, j, b, c, o)
-    return k.transpose(0, 2, 1, 3, 4, 5).reshape(2, 2, 4 * c, o)
+    k = weight.reshape(o, c, 2, 2, 2, 2)  # (o, c, i, a, j, b)
+    return k.transpose(0, 2, 4, 3, 5, 1).reshape(o, 2, 2, 4 * c)
 
 
 def conv_kernel_to_torch(kernel: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`conv_kernel_from_torch`: (2, 2, 4 C, O) -> (O, C, 4, 4)."""
+    """Inverse of :func:`conv_kernel_from_torch`: (O, 2, 2, 4 C) -> (O, C, 4, 4)."""
     kernel = np.asarray(kernel)
-    c, o = kernel.shape[2] // 4, kernel.shape[3]
-    k = kernel.reshape(2, 2, 2, 2, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(4, 4, c, o)
-    return k.transpose(3, 2, 0, 1)
+    o, c = kernel.shape[0], kernel.shape[3] // 4
+    k = kernel.reshape(o, 2, 2, 2, 2, c)  # (o, i, j, a, b, c)
+    return k.transpose(0, 5, 1, 3, 2, 4).reshape(o, c, 4, 4)
 
 
 def conv_transpose_kernel_from_torch(weight: np.ndarray) -> np.ndarray:
     """``ConvTranspose2d(k=4, s=2, p=1)`` weight (C, O, 4, 4) -> ``ConvTranspose4x4S2`` kernel
-    (2, 2, C, 4 O)."""
+    (4 O, 2, 2, C)."""
     weight = np.asarray(weight)
     c, o = weight.shape[:2]
     if weight.shape[2:] != (4, 4):
         raise ValueError(f"weight: expected (C, O, 4, 4), got {weight.shape}")
     # taps[p, i, q, j, c, o] = weight[c, o, TAP[p, i], TAP[q, j]]
     taps = weight.transpose(2, 3, 0, 1)[_TAP][:, :, _TAP]
-    return taps.transpose(1, 3, 4, 0, 2, 5).reshape(2, 2, c, 4 * o)
+    return taps.transpose(0, 2, 5, 1, 3, 4).reshape(4 * o, 2, 2, c)
 
 
 def conv_transpose_kernel_to_torch(kernel: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`conv_transpose_kernel_from_torch`: (2, 2, C, 4 O) -> (C, O, 4, 4)."""
+    """Inverse of :func:`conv_transpose_kernel_from_torch`: (4 O, 2, 2, C) -> (C, O, 4, 4)."""
     kernel = np.asarray(kernel)
-    c, o = kernel.shape[2], kernel.shape[3] // 4
-    taps = kernel.reshape(2, 2, c, 2, 2, o)  # (i, j, c, p, q, o)
+    o, c = kernel.shape[0] // 4, kernel.shape[3]
+    taps = kernel.reshape(2, 2, o, 2, 2, c)  # (p, q, o, i, j, c)
     weight = np.zeros((c, o, 4, 4), kernel.dtype)
     for p in range(2):
         for i in range(2):
             for q in range(2):
                 for j in range(2):
-                    weight[:, :, _TAP[p, i], _TAP[q, j]] = taps[i, j, :, p, q, :]
+                    weight[:, :, _TAP[p, i], _TAP[q, j]] = taps[p, q, :, i, j, :].T
     return weight
 
 
@@ -293,7 +297,7 @@ class Conv4x4S2(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         c = x.shape[-1]
         kernel = self.param(
-            "kernel", torch_uniform_init(16 * c), (2, 2, 4 * c, self.features), jnp.float32
+            "kernel", torch_uniform_init(16 * c), (self.features, 2, 2, 4 * c), jnp.float32
         )
         y = conv4x4s2(x, kernel, self.impl, self.compute_dtype)
         if self.use_bias:
@@ -314,7 +318,7 @@ class ConvTranspose4x4S2(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         c = x.shape[-1]
         kernel = self.param(
-            "kernel", torch_uniform_init(16 * c), (2, 2, c, 4 * self.features), jnp.float32
+            "kernel", torch_uniform_init(16 * c), (4 * self.features, 2, 2, c), jnp.float32
         )
         return conv_transpose4x4s2(x, kernel, self.impl, self.compute_dtype)
 
@@ -331,15 +335,15 @@ class UpsampleConv4x4(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         c = x.shape[-1]
         init = torch_uniform_init(16 * c)
-        kernel = self.param("kernel", init, (4, 4, c, self.features), jnp.float32)
+        kernel = self.param("kernel", init, (self.features, 4, 4, c), jnp.float32)
         bias = self.param("bias", init, (self.features,), jnp.float32)
         return upsample_conv4x4(x, kernel, bias.astype(x.dtype), self.impl, self.compute_dtype)
 
 
 class PadConv4x4(nn.Module):
     """PatchGAN's head: ``ZeroPad2d((1, 0, 1, 0))`` then ``Conv2d(C, features, 4, padding=1,
-    bias=False)``, a stride-1 4 x 4 convolution that keeps H and W. Kernel (4, 4, C, features),
-    Flax's layout: ``k[u, v, c, o] = torch_weight[o, c, u, v]``."""
+    bias=False)``, a stride-1 4 x 4 convolution that keeps H and W. Kernel (features, 4, 4, C):
+    ``k[o, u, v, c] = torch_weight[o, c, u, v]``."""
 
     features: int
     impl: Impl = "auto"
@@ -349,6 +353,6 @@ class PadConv4x4(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         c = x.shape[-1]
         kernel = self.param(
-            "kernel", torch_uniform_init(16 * c), (4, 4, c, self.features), jnp.float32
+            "kernel", torch_uniform_init(16 * c), (self.features, 4, 4, c), jnp.float32
         )
         return conv_stride1(_pad_hw(x, 2, 1, 2, 1), kernel, self.impl, self.compute_dtype)

@@ -103,12 +103,12 @@ def test_conv_transpose_equals_flax_conv_transpose():
 def test_upsample_conv_equals_upsample_pad_conv(impl):
     rng = np.random.default_rng(3)
     x = _rand(rng, 2, 3, 5, 6)
-    kernel = _rand(rng, 4, 4, 6, 2)
+    kernel = _rand(rng, 2, 4, 4, 6)  # (O, kh, kw, C)
     bias = _rand(rng, 2)
     out = layers.upsample_conv4x4(jnp.asarray(x), jnp.asarray(kernel), jnp.asarray(bias), impl)
     up = np.repeat(np.repeat(x, 2, axis=1), 2, axis=2)  # nn.Upsample(scale_factor=2), nearest
     up = np.pad(up, ((0, 0), (1, 0), (1, 0), (0, 0)))  # ZeroPad2d((1, 0, 1, 0))
-    expected = torch_conv_reference(up, kernel.transpose(3, 2, 0, 1), 1, 1) + bias
+    expected = torch_conv_reference(up, kernel.transpose(0, 3, 1, 2), 1, 1) + bias
     assert out.shape == (2, 6, 10, 2)
     np.testing.assert_allclose(out, expected, rtol=1e-5, atol=1e-5)
 
@@ -117,10 +117,10 @@ def test_upsample_conv_equals_upsample_pad_conv(impl):
 def test_pad_conv_head_equals_zero_pad_then_conv(impl):
     rng = np.random.default_rng(4)
     x = jnp.asarray(_rand(rng, 2, 4, 6, 5))
-    kernel = _rand(rng, 4, 4, 5, 1)
+    kernel = _rand(rng, 1, 4, 4, 5)  # (O, kh, kw, C)
     out = layers.PadConv4x4(1, impl=impl).apply({"params": {"kernel": kernel}}, x)
     padded = np.pad(np.asarray(x), ((0, 0), (1, 0), (1, 0), (0, 0)))
-    expected = torch_conv_reference(padded, kernel.transpose(3, 2, 0, 1), 1, 1)
+    expected = torch_conv_reference(padded, kernel.transpose(0, 3, 1, 2), 1, 1)
     assert out.shape == (2, 4, 6, 1)
     np.testing.assert_allclose(out, expected, rtol=1e-5, atol=1e-5)
 
@@ -176,11 +176,11 @@ def test_kernel_conversions_are_inverse_permutations():
     rng = np.random.default_rng(6)
     w = _rand(rng, 3, 5, 4, 4)
     k = layers.conv_kernel_from_torch(w)
-    assert k.shape == (2, 2, 20, 3)
+    assert k.shape == (3, 2, 2, 20)
     np.testing.assert_array_equal(layers.conv_kernel_to_torch(k), w)
     np.testing.assert_array_equal(np.sort(k.ravel()), np.sort(w.ravel()))
     kt = layers.conv_transpose_kernel_from_torch(w)
-    assert kt.shape == (2, 2, 3, 20)
+    assert kt.shape == (20, 2, 2, 3)
     np.testing.assert_array_equal(layers.conv_transpose_kernel_to_torch(kt), w)
     np.testing.assert_array_equal(np.sort(kt.ravel()), np.sort(w.ravel()))
     with pytest.raises(ValueError, match=r"\(O, C, 4, 4\)"):
@@ -209,8 +209,8 @@ def test_modules_have_pytorch_parameter_counts():
 
 def test_bad_input_rank_names_the_argument():
     with pytest.raises(ValueError, match=r"x: expected an NHWC array"):
-        layers.conv4x4s2(jnp.zeros((8, 8, 3)), jnp.zeros((2, 2, 12, 4)))
+        layers.conv4x4s2(jnp.zeros((8, 8, 3)), jnp.zeros((4, 2, 2, 12)))
     with pytest.raises(ValueError, match=r"x: height and width must be even"):
-        layers.conv4x4s2(jnp.zeros((1, 7, 8, 3)), jnp.zeros((2, 2, 12, 4)))
+        layers.conv4x4s2(jnp.zeros((1, 7, 8, 3)), jnp.zeros((4, 2, 2, 12)))
     with pytest.raises(ValueError, match="impl"):
-        layers.conv_stride1(jnp.zeros((1, 4, 4, 3)), jnp.zeros((2, 2, 3, 4)), "fft")
+        layers.conv_stride1(jnp.zeros((1, 4, 4, 3)), jnp.zeros((4, 2, 2, 3)), "fft")

@@ -25,10 +25,10 @@ def test_parameter_count_and_bias_convention_are_the_originals():
     params, _ = _abstract(PatchDiscriminator())
     assert sum(p.size for p in jax.tree.leaves(params)) == 2_768_832
     for i, (c, o) in enumerate([(7, 64), (64, 128), (128, 256), (256, 512)], start=1):
-        assert params[f"block{i}"]["kernel"].shape == (2, 2, 4 * c, o)
+        assert params[f"block{i}"]["kernel"].shape == (o, 2, 2, 4 * c)
         assert params[f"block{i}"]["bias"].shape == (o,)  # PyTorch's default bias=True
     assert set(params["head"]) == {"kernel"}  # bias=False
-    assert params["head"]["kernel"].shape == (4, 4, 512, 1)
+    assert params["head"]["kernel"].shape == (1, 4, 4, 512)
 
 
 @pytest.mark.parametrize("height, width", [(128, 256), (64, 128), (32, 48)])
@@ -66,7 +66,11 @@ def test_equals_plain_port_of_the_original():
         x = jnp.where(x > 0, x, 0.2 * x)
     x = jnp.pad(x, ((0, 0), (1, 0), (1, 0), (0, 0)))
     expected = lax.conv_general_dilated(
-        x, params["head"]["kernel"], (1, 1), ((1, 1), (1, 1)), dimension_numbers=DIMS
+        x,
+        params["head"]["kernel"].transpose(1, 2, 3, 0),
+        (1, 1),
+        ((1, 1), (1, 1)),
+        dimension_numbers=DIMS,
     )
     assert out.shape == (2, 4, 8, 1)
     np.testing.assert_allclose(out, expected, rtol=1e-4, atol=1e-5)

@@ -31,12 +31,12 @@ def test_layer_shapes_follow_the_architecture_table():
     params = _abstract_params(GeneratorUNet())
     downs = [(6, 64), (64, 128), (128, 256), (256, 512), (512, 512), (512, 512), (512, 512)]
     for i, (c, o) in enumerate(downs, start=1):
-        assert params[f"down{i}"]["kernel"].shape == (2, 2, 4 * c, o)  # torch (o, c, 4, 4)
+        assert params[f"down{i}"]["kernel"].shape == (o, 2, 2, 4 * c)  # torch (o, c, 4, 4)
         assert set(params[f"down{i}"]) == {"kernel"}  # bias=False
     ups = [(512, 512), (1024, 512), (1024, 512), (1024, 256), (512, 128), (256, 64)]
     for i, (c, o) in enumerate(ups, start=1):
-        assert params[f"up{i}"]["kernel"].shape == (2, 2, c, 4 * o)  # torch (c, o, 4, 4)
-    assert params["final"]["kernel"].shape == (4, 4, 128, 1)
+        assert params[f"up{i}"]["kernel"].shape == (4 * o, 2, 2, c)  # torch (c, o, 4, 4)
+    assert params["final"]["kernel"].shape == (1, 4, 4, 128)
     assert params["final"]["bias"].shape == (1,)
 
 
@@ -95,7 +95,11 @@ def reference_unet(weights, camera, route):
     x = jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)
     x = jnp.pad(x, ((0, 0), (1, 0), (1, 0), (0, 0)))
     x = lax.conv_general_dilated(
-        x, weights["final"]["kernel"], (1, 1), ((1, 1), (1, 1)), dimension_numbers=DIMS
+        x,
+        weights["final"]["kernel"].transpose(1, 2, 3, 0),
+        (1, 1),
+        ((1, 1), (1, 1)),
+        dimension_numbers=DIMS,
     )
     return jnp.tanh(x + weights["final"]["bias"].reshape(1, 1, 1, -1))
 
