@@ -2,9 +2,10 @@
 
 Pure interface for closed-loop use::
 
-    state = world.reset(town, seed=0, config=WorldConfig())
+    state = world.reset(town, seed=0, config=WorldConfig(density="regular"))
     while not world.route_completed(state):
-        control = my_policy(world.observe(state))         # or expert_control(state)
+        control = my_policy(world.observe(state))  # Control(steer=rad, accel=m/s^2)
+        # or, to let the expert drive: control, state = world.expert_control(state)
         state = world.step(state, control)
         if world.collided(state) or world.lane_departure(state): ...
 
