@@ -14,7 +14,9 @@ COMMAND_MODULES = (
     "demo",
     "build_dataset",
     "train_trajectory",
+    "train",
     "eval",
+    "plan",
     "bench",
     "show_sample",
 )

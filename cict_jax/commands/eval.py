@@ -29,7 +29,45 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _write_json(path: Path, result: dict) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    os.replace(tmp, path)
+
+
+def run_hierarchical(args: argparse.Namespace) -> int:
+    """The hierarchical model (``cict train``): CI+CT, CT on I_gt maps, constant velocity,
+    plus the intention-mask IoU of G; markdown printed, JSON (and a .md copy) written."""
+    from cict_jax import metrics
+    from cict_jax.train import cict_loop
+    from data_pipelines import build
+
+    config, params, step = cict_loop.load_cict_checkpoint(args.workdir)
+    dataset = args.dataset or config.dataset
+    source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
+    rows = cict_loop.evaluate_cict(params, config, source, batch_size=args.batch_size,
+                                   limit=args.limit)
+    table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
+    header = (f"{dataset} {args.split}, step {step}, mode {config.mode}; S = mean |jerk| (exact "
+              "for CICT, 0 for CV); IoU = intention mask of G vs I_gt")
+    print(header + "\n")
+    print(table)
+    result = {"dataset": dataset, "split": args.split, "step": step, "mode": config.mode,
+              "metrics": rows}
+    out = Path(args.workdir) / f"eval_{args.split}.json"
+    _write_json(out, result)
+    md = out.with_suffix(".md")
+    tmp = md.with_suffix(".md.tmp")
+    tmp.write_text(header + "\n\n" + table + "\n")
+    os.replace(tmp, md)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    from cict_jax.train import cict_loop
+
+    if cict_loop.checkpoint_kind(args.workdir) == cict_loop.MODEL_KIND:
+        return run_hierarchical(args)
     from cict_jax import metrics, plots
     from cict_jax.evaluate import evaluate
     from cict_jax.train.loop import load_trajectory_checkpoint
@@ -43,10 +81,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"{dataset} {args.split}, step {step}; S = mean |jerk| (exact for CICT, 0 for CV)\n")
     print(table)
     result = {"dataset": dataset, "split": args.split, "step": step, "metrics": rows}
-    out = Path(args.workdir) / f"eval_{args.split}.json"
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, out)
+    _write_json(Path(args.workdir) / f"eval_{args.split}.json", result)
     if args.figure:
         plots.trajectory_figure(params, config.model, source, args.figure)
         print(f"figure: {args.figure}")

@@ -1,0 +1,113 @@
+"""`cict plan --workdir DIR (--sample SPLIT:INDEX | --camera V.png --route R.png --lidar L.npy
+--v0 SPEED) [--out DIR]`: run the trained pipeline once and write the trajectory."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "plan",
+        help="plan one trajectory with a trained hierarchical model",
+        description=(
+            "Camera + route map + LiDAR -> trajectory with the checkpoint in --workdir. Input: a "
+            "dataset sample (--sample test:0) or saved files (--camera, --route: RGB PNG of the "
+            "model's image size; --lidar: .npy (N, 4) ego-frame points; --v0 m/s). Writes "
+            "plan.json (times, positions, velocities, accelerations, jerk) and plan.png (the "
+            "trajectory on the potential map and in the camera image) to --out."
+        ),
+    )
+    p.add_argument("--workdir", required=True)
+    p.add_argument("--sample", default=None, help="SPLIT:INDEX of the dataset, e.g. test:0")
+    p.add_argument("--dataset", default=None, help="default: the dataset the model trained on")
+    p.add_argument("--data-dir", default=None)
+    p.add_argument("--camera", default=None, help="camera RGB PNG")
+    p.add_argument("--route", default=None, help="route map RGB PNG")
+    p.add_argument("--lidar", default=None, help=".npy (N, 4) LiDAR points, ego frame, metres")
+    p.add_argument("--v0", type=float, default=None, help="current speed, m/s")
+    p.add_argument("--out", default=None, help="output directory (default: workdir/plan)")
+    p.set_defaults(func=run)
+
+
+def _read_rgb(path: str, what: str) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"--{what} {path}: not a readable image")
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"--{what} {path}: expected an RGB image (3 channels), got {img.shape}")
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+def _sample_inputs(args, config):
+    from data_pipelines import build
+
+    split, sep, index = args.sample.partition(":")
+    if not sep or not index.isdigit():
+        raise ValueError(f"--sample {args.sample!r}: expected SPLIT:INDEX, e.g. test:0")
+    dataset = args.dataset or config.dataset
+    source = build.data_source(dataset, split, args.data_dir, build_missing=True)
+    if int(index) >= len(source):
+        raise ValueError(f"--sample {args.sample}: {dataset} {split} has {len(source)} examples")
+    ex = source[int(index)]
+    maps = np.stack([np.asarray(m)[..., 0] for m in ex["past_maps"]]).astype(np.uint8)
+    label = {k: np.asarray(v) for k, v in ex["trajectory"].items()}
+    return (ex.get("image"), ex.get("route_map"), ex.get("lidar"), float(ex["v0"]), maps[:-1],
+            label)
+
+
+def run(args: argparse.Namespace) -> int:
+    from cict_jax import geometry, planner, viz
+    from cict_jax.train import cict_loop
+
+    config, params, step = cict_loop.load_cict_checkpoint(args.workdir)
+    label = None
+    if args.sample:
+        camera, route, lidar, v0, past_maps, label = _sample_inputs(args, config)
+    else:
+        missing = [n for n in ("camera", "route", "lidar", "v0") if getattr(args, n) is None]
+        if missing:
+            raise ValueError(f"give --sample, or all of --camera --route --lidar --v0 "
+                             f"(missing {', '.join('--' + m for m in missing)})")
+        camera, route = _read_rgb(args.camera, "camera"), _read_rgb(args.route, "route")
+        lidar, v0, past_maps = np.load(args.lidar), args.v0, None
+    result = planner.plan_from_sensors(params, config, camera, route, lidar, v0,
+                                       past_maps=past_maps)
+    out_dir = Path(args.out or Path(args.workdir) / "plan")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    record = {
+        "checkpoint_step": step,
+        "v0": v0,
+        **{k: result[k].tolist() for k in ("times", "positions", "velocities", "accelerations",
+                                           "jerk")},
+        "units": {"times": "s", "positions": "m", "velocities": "m/s",
+                  "accelerations": "m/s^2", "jerk": "m/s^3"},
+        "frame": "ego at t0: x forward, y left",
+    }
+    tmp = out_dir / "plan.json.tmp"
+    tmp.write_text(json.dumps(record, indent=2))
+    os.replace(tmp, out_dir / "plan.json")
+    camera_model = geometry.carla_camera(config.intention.image_height,
+                                         config.intention.image_width)
+    on_map = viz.potential_map_rgb(result["potential_map"])
+    on_image = viz.overlay_mask(camera, result["intention"])
+    if label is not None:
+        valid = label["valid"].astype(bool)
+        on_map = viz.draw_trajectory_on_map(on_map, label["positions"][valid], (0, 200, 0))
+        on_image = viz.draw_trajectory_on_image(on_image, label["positions"][valid],
+                                                camera_model, (0, 200, 0))
+    on_map = viz.draw_trajectory_on_map(on_map, result["positions"], (230, 0, 0))
+    on_image = viz.draw_trajectory_on_image(on_image, result["positions"], camera_model,
+                                            (230, 0, 0))
+    panel = viz.compose_panel([("camera + I (planned red, label green)", on_image),
+                               ("potential map C", on_map)], columns=2, cell_height=200)
+    cict_loop._write_png(out_dir / "plan.png", panel)
+    print(f"plan: {out_dir / 'plan.json'}, figure: {out_dir / 'plan.png'}")
+    return 0

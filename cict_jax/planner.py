@@ -1,0 +1,182 @@
+"""The trained pipeline: camera V + route map R + LiDAR -> continuous trajectory (SPEC section 1).
+
+    plan = jax.jit(make_plan_fn(config))                      # pure; jit once per config
+    out = plan(params, camera, route, obstacles, past_features, v0, times)
+    result = plan_from_sensors(params, config, camera, route, lidar, v0, past_maps=maps)
+
+G turns (V, R) into the intention mask I, the fixed IPM grid of the camera maps I to the bird's
+eye view, it is fused with the LiDAR obstacle raster into the current potential map C(t0), the
+trajectory model's CNN encodes this one new frame, and its GRU runs over the cached features of
+the K - 1 previous frames plus the new one (streaming: a planner keeps the last K - 1 frame
+features, so each plan runs the CNN once). The condition is then queried at any times, with
+exact velocity, acceleration and jerk.
+
+Without a history (``past_features=None``, e.g. the first plan of a drive or a single saved
+camera image), the new frame's features fill all K slots, as if the car had been standing in
+front of the same scene.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cict_jax import ipm
+from cict_jax import potential_map as pm
+from cict_jax import trajectory as traj
+from cict_jax.cict_config import CICTTrainConfig
+from cict_jax.train import combined
+from cict_jax.train.gan import generator_model
+
+DEFAULT_QUERY_TIMES = np.linspace(0.0, 3.0, 33, dtype=np.float32)  # 33 queries over 3 s
+
+
+class PlannerInputError(ValueError):
+    """A sensor input does not have the documented form."""
+
+
+def check_image(image: Any, config: CICTTrainConfig, name: str) -> np.ndarray:
+    """(H, W, 3) uint8 RGB at the configured size, else PlannerInputError naming ``name``."""
+    if image is None:
+        raise PlannerInputError(f"{name}: missing; expected a (H, W, 3) uint8 RGB image")
+    image = np.asarray(image)
+    expected = (config.intention.image_height, config.intention.image_width, 3)
+    if image.shape != expected or image.dtype != np.uint8:
+        raise PlannerInputError(
+            f"{name}: expected a uint8 RGB image of shape {expected}, got {image.dtype} "
+            f"{image.shape}"
+        )
+    return image
+
+
+def obstacles_from_lidar(points: Any, name: str = "lidar") -> np.ndarray:
+    """(N, 4) or (N, 3) ego-frame LiDAR points (metres, finite) -> (200, 400) bool obstacle
+    raster (returns above the ground threshold, dilated by the vehicle half-width)."""
+    if points is None:
+        raise PlannerInputError(f"{name}: missing; expected (N, 4) ego-frame points, metres")
+    try:
+        ipm.check_lidar_points(np.asarray(points), name)
+        return pm.obstacle_mask_from_lidar(np.asarray(points))
+    except ValueError as err:
+        raise PlannerInputError(str(err)) from err
+
+
+def check_past_maps(maps: Any, config: CICTTrainConfig, name: str = "past_maps") -> np.ndarray:
+    """(K - 1, 200, 400) uint8 potential maps of the previous frames, oldest first."""
+    maps = np.asarray(maps)
+    m = config.trajectory
+    expected = (m.num_frames - 1, m.map_height, m.map_width)
+    if maps.shape != expected or maps.dtype != np.uint8:
+        raise PlannerInputError(
+            f"{name}: expected uint8 potential maps of shape {expected} (the K - 1 frames before "
+            f"t0, oldest first), got {maps.dtype} {maps.shape}"
+        )
+    return maps
+
+
+def make_plan_fn(config: CICTTrainConfig, grid: ipm.IpmGrid | None = None) -> Callable:
+    """plan(params, camera, route, obstacles, past_features, v0, times) -> dict; pure.
+
+    Args of the returned function:
+      params: ``cict_loop.CICTParams`` (``generator``, ``trajectory``).
+      camera, route: (H, W, 3) uint8 RGB.
+      obstacles: (200, 400) bool obstacle raster (:func:`obstacles_from_lidar`).
+      past_features: (K - 1, F) float32 cached CNN features of the previous frames, or None.
+      v0: () float32 speed at t0, m/s.
+      times: (N,) float32 seconds after t0.
+    Returns:
+      ``intention`` (H, W, 1) in (-1, 1); ``potential_map`` (200, 400) in [-1, 1];
+      ``frame_features`` (F,) of the new frame (push it into the cache); ``condition`` (D,);
+      ``kinematics``: Kinematics (N, 2) position m, velocity m/s, acceleration m/s^2,
+      jerk m/s^3.
+    """
+    grid = grid if grid is not None else combined.camera_ipm_grid(config)
+    g_model = generator_model(config.intention)
+    m = config.trajectory
+
+    def plan(params, camera, route, obstacles, past_features, v0, times):
+        v = jnp.asarray(camera)[None].astype(jnp.float32) / 127.5 - 1.0
+        r = jnp.asarray(route)[None].astype(jnp.float32) / 127.5 - 1.0
+        intention = g_model.apply({"params": params.generator}, v, r, deterministic=True)[0]
+        cmap = ipm.potential_map_jnp(intention, obstacles, grid)
+        feature = traj.frame_features(params.trajectory, cmap[None], m)[0]
+        if past_features is None:
+            past = jnp.broadcast_to(feature, (m.num_frames - 1, feature.shape[0]))
+        else:
+            past = jnp.asarray(past_features)
+        features = jnp.concatenate([past, feature[None]], axis=0)
+        condition = traj.encode_features(
+            params.trajectory, features[None], jnp.reshape(jnp.asarray(v0, jnp.float32), (1,)), m
+        )[0]
+        kin = traj.kinematics(params.trajectory, condition, jnp.asarray(times, jnp.float32), m,
+                              order=3)
+        return {
+            "intention": intention,
+            "potential_map": cmap,
+            "frame_features": feature,
+            "condition": condition,
+            "kinematics": kin,
+        }
+
+    return plan
+
+
+def past_frame_features(params, maps: np.ndarray, config: CICTTrainConfig) -> jax.Array:
+    """(K - 1, F) CNN features of the previous frames' uint8 maps (K - 1, 200, 400): fills the
+    streaming cache from recorded maps."""
+    maps = check_past_maps(maps, config)
+    return traj.frame_features(params.trajectory, jnp.asarray(pm.to_network_input(maps)),
+                               config.trajectory)
+
+
+def plan_from_sensors(
+    params,
+    config: CICTTrainConfig,
+    camera: Any,
+    route: Any,
+    lidar: Any,
+    v0: float,
+    *,
+    past_maps: Any = None,
+    times: Any = DEFAULT_QUERY_TIMES,
+    plan_fn: Callable | None = None,
+) -> dict[str, np.ndarray]:
+    """Checks the sensor inputs and plans once (host arrays in, NumPy out).
+
+    Args:
+      camera, route: (H, W, 3) uint8 RGB at the configured size.
+      lidar: (N, 4) or (N, 3) finite ego-frame points, metres.
+      v0: speed at t0, m/s (finite, >= 0).
+      past_maps: (K - 1, 200, 400) uint8 maps of the previous frames, or None (no history).
+      times: (N,) query times, seconds in [0, ...).
+      plan_fn: a jitted :func:`make_plan_fn` to reuse across calls.
+    Returns:
+      ``times`` (N,), ``positions``, ``velocities``, ``accelerations``, ``jerk`` (N, 2),
+      ``intention`` (H, W) uint8, ``potential_map`` (200, 400) uint8.
+    """
+    camera = check_image(camera, config, "camera")
+    route = check_image(route, config, "route")
+    obstacles = obstacles_from_lidar(lidar)
+    if not np.isfinite(v0) or v0 < 0:
+        raise PlannerInputError(f"v0: expected a finite speed >= 0 m/s, got {v0}")
+    times = np.asarray(times, np.float32)
+    traj.check_times(times, "times")
+    past = None if past_maps is None else past_frame_features(params, past_maps, config)
+    fn = plan_fn or jax.jit(make_plan_fn(config))
+    out = jax.device_get(fn(params, camera, route, obstacles, past, np.float32(v0), times))
+    kin = out["kinematics"]
+    intention = np.clip((out["intention"][..., 0] + 1.0) * 127.5, 0, 255).round()
+    cmap = np.clip((out["potential_map"] + 1.0) * 127.5, 0, 255).round()
+    return {
+        "times": times,
+        "positions": np.asarray(kin.position),
+        "velocities": np.asarray(kin.velocity),
+        "accelerations": np.asarray(kin.acceleration),
+        "jerk": np.asarray(kin.jerk),
+        "intention": intention.astype(np.uint8),
+        "potential_map": cmap.astype(np.uint8),
+    }

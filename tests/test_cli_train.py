@@ -1,0 +1,145 @@
+"""`cict train`, `cict eval` and `cict plan` on synthetic_driving/tiny: logs, sample panels and
+checkpoints are written; a run stopped and resumed ends exactly like one that never stopped;
+the hierarchical table has the model, the oracle-map and the constant-velocity rows plus the
+intention IoU; a plan's velocities are the derivatives of its positions; bad inputs and another
+model config give clear errors and write nothing."""
+
+import json
+
+import cv2
+import jax
+import numpy as np
+import pytest
+
+from cict_jax import cli
+from cict_jax import config as config_lib
+from cict_jax.cict_config import preset
+from cict_jax.io import checkpoints, writers
+from cict_jax.train import cict_loop
+from data_pipelines import build
+
+NAME = "synthetic_driving/tiny"
+STEPS = 4
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    path = tmp_path_factory.mktemp("synthetic")
+    build.build(NAME, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, data_dir):
+    workdir = tmp_path_factory.mktemp("cict_train")
+    rc = cli.main([
+        "train", "--config", "tiny", "--workdir", str(workdir), "--data-dir", str(data_dir),
+        "--no-progress", "--set", f"num_steps={STEPS}", "--set", "checkpoint_every=2",
+        "--set", "sample_every=2",
+    ])
+    assert rc == 0
+    return workdir
+
+
+def _config():
+    return config_lib.replace(
+        preset("tiny"), {"num_steps": STEPS, "checkpoint_every": 2, "sample_every": 2}
+    )
+
+
+def test_train_writes_logs_samples_and_checkpoints(trained):
+    rows = writers.read_jsonl(trained / "metrics.jsonl")
+    train_rows = [r for r in rows if "g_l1" in r]
+    assert train_rows and train_rows[-1]["step"] == STEPS
+    for key in ("d_loss", "g_l1", "traj_loss", "samples_per_s"):
+        assert np.isfinite(train_rows[-1][key])
+    assert any(trained.glob("**/events.out.tfevents*"))
+    panels = sorted((trained / "samples").glob("step_*.png"))
+    assert [p.name for p in panels] == ["step_000002.png", "step_000004.png"]
+    panel = cv2.imread(str(panels[-1]))
+    assert panel is not None and panel.shape[0] > 300 and panel.shape[1] > 300
+    assert not list((trained / "samples").glob("*.tmp*"))
+    assert checkpoints.latest_step(trained) == STEPS
+    step, saved, meta = checkpoints.read_json_items(trained)
+    assert meta["model"] == "cict" and meta["data_position"] == STEPS
+    assert saved == config_lib.to_dict(_config())
+
+
+def test_stopped_and_resumed_run_equals_an_uninterrupted_one(trained, tmp_path, data_dir):
+    first = cict_loop.train_and_evaluate(_config(), tmp_path, data_dir=data_dir,
+                                         progress=False, stop_after=2)
+    assert first["step"] == 2
+    second = cict_loop.train_and_evaluate(_config(), tmp_path, data_dir=data_dir,
+                                          progress=False)
+    assert second["start_step"] == 2 and second["step"] == STEPS
+    _, resumed, _ = cict_loop.load_cict_checkpoint(tmp_path)
+    _, straight, _ = cict_loop.load_cict_checkpoint(trained)
+    for a, b in zip(jax.tree.leaves(resumed), jax.tree.leaves(straight), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
+def test_another_model_config_in_the_workdir_is_an_error(trained, data_dir):
+    other = config_lib.replace(_config(), {"trajectory.gru_hidden": 16})
+    with pytest.raises(checkpoints.CheckpointError, match="differs"):
+        cict_loop.train_and_evaluate(other, trained, data_dir=data_dir, progress=False)
+
+
+def test_eval_table_has_model_oracle_baseline_and_iou(trained, data_dir, capsys):
+    rc = cli.main(["eval", "--workdir", str(trained), "--data-dir", str(data_dir),
+                   "--batch-size", "4"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "| CICT (CI+CT) |" in out and "| constant velocity |" in out and "IoU" in out
+    result = json.loads((trained / "eval_test.json").read_text())
+    rows = result["metrics"]
+    assert set(rows) == {"CICT (CI+CT)", "CT on I_gt maps", "constant velocity"}
+    test_size = len(build.data_source(NAME, "test", data_dir))
+    for row in rows.values():
+        assert row["num_samples"] == test_size
+        assert row["ADE"] >= 0 and row["FDE"] >= 0
+    assert 0.0 <= rows["CICT (CI+CT)"]["IoU"] <= 1.0
+    assert (trained / "eval_test.md").read_text().count("|") > 10
+
+
+def _check_plan(path):
+    plan = json.loads((path / "plan.json").read_text())
+    t = np.asarray(plan["times"])
+    pos, vel = np.asarray(plan["positions"]), np.asarray(plan["velocities"])
+    acc = np.asarray(plan["accelerations"])
+    assert t.shape == (33,) and pos.shape == vel.shape == acc.shape == (33, 2)
+    assert np.asarray(plan["jerk"]).shape == (33, 2)
+    # Exact derivatives agree with finite differences of the planned positions.
+    fd = np.gradient(pos, t, axis=0)
+    scale = np.abs(vel).max() + 1e-3
+    assert np.abs(fd[1:-1] - vel[1:-1]).max() < 0.05 * scale
+    assert cv2.imread(str(path / "plan.png")) is not None
+    return plan
+
+
+def test_plan_on_a_sample_and_on_saved_files(trained, data_dir, tmp_path):
+    rc = cli.main(["plan", "--workdir", str(trained), "--sample", "test:1", "--data-dir",
+                   str(data_dir), "--out", str(tmp_path / "a")])
+    assert rc == 0
+    _check_plan(tmp_path / "a")
+    ex = build.data_source(NAME, "test", data_dir)[1]
+    cv2.imwrite(str(tmp_path / "v.png"), ex["image"][..., ::-1])
+    cv2.imwrite(str(tmp_path / "r.png"), ex["route_map"][..., ::-1])
+    np.save(tmp_path / "l.npy", ex["lidar"])
+    args = ["plan", "--workdir", str(trained), "--camera", str(tmp_path / "v.png"), "--route",
+            str(tmp_path / "r.png"), "--lidar", str(tmp_path / "l.npy"), "--v0",
+            str(float(ex["v0"]))]
+    assert cli.main([*args, "--out", str(tmp_path / "b")]) == 0
+    _check_plan(tmp_path / "b")
+    # LiDAR with NaN rows: an error naming them, nothing written.
+    bad = np.array(ex["lidar"])
+    bad[[3, 7], 1] = np.nan
+    np.save(tmp_path / "l.npy", bad)
+    with pytest.raises(ValueError, match=r"lidar.*not finite.*\[3, 7\]"):
+        cli.main([*args, "--out", str(tmp_path / "c")])
+    assert not (tmp_path / "c" / "plan.json").exists()
+    # A camera image of the wrong size.
+    cv2.imwrite(str(tmp_path / "v.png"), ex["image"][:64, :, ::-1])
+    np.save(tmp_path / "l.npy", ex["lidar"])
+    with pytest.raises(ValueError, match=r"camera.*\(128, 256, 3\)"):
+        cli.main([*args, "--out", str(tmp_path / "d")])
+    assert not (tmp_path / "d" / "plan.json").exists()

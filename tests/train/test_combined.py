@@ -1,0 +1,160 @@
+"""The combined G + D + trajectory step on synthetic_driving/tiny: a few steps lower L_int and
+L_T; in end_to_end mode L_T reaches G (and only G), in staged mode G and D take exactly the GAN
+module's own step; bad batches and examples give errors that name the field."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cict_jax import config as config_lib
+from cict_jax.cict_config import CICTTrainConfig, preset
+from cict_jax.config import ConfigError
+from cict_jax.io.input_pipeline import ExampleError
+from cict_jax.train import cict_loop, combined
+from cict_jax.train.gan import gan_train_step
+from data_pipelines import build
+
+NAME = "synthetic_driving/tiny"
+# A larger learning rate than the paper's so that a few steps show the trend of the losses.
+FAST = {"intention.optimizer.learning_rate": 2e-3, "optimizer.learning_rate": 2e-3}
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    path = tmp_path_factory.mktemp("synthetic")
+    build.build(NAME, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def host_batch(data_dir):
+    src = build.data_source(NAME, "train", data_dir)
+    return next(cict_loop.eval_batches(src, 4))
+
+
+@pytest.fixture(scope="module")
+def configs():
+    staged = config_lib.replace(preset("tiny"), FAST)
+    return staged, config_lib.replace(staged, {"mode": "end_to_end"})
+
+
+@pytest.fixture(scope="module")
+def grid(configs):
+    return combined.camera_ipm_grid(configs[0])
+
+
+@pytest.fixture(scope="module")
+def fresh_state(configs):
+    return cict_loop.create_state(configs[0])
+
+
+@pytest.fixture(scope="module")
+def staged_step(configs, grid):
+    return jax.jit(combined.make_cict_train_step(configs[0], grid))
+
+
+@pytest.fixture(scope="module")
+def end_to_end_step(configs, grid):
+    return jax.jit(combined.make_cict_train_step(configs[1], grid))
+
+
+def _copy(tree):
+    return jax.tree.map(lambda x: x.copy() if hasattr(x, "copy") else x, tree)
+
+
+def _assert_trees_close(a, b, **kw):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), **kw)
+
+
+def test_a_few_steps_lower_intention_and_trajectory_losses(fresh_state, staged_step, host_batch):
+    state = fresh_state
+    history = []
+    for _ in range(6):
+        state, metrics = staged_step(state, host_batch)
+        history.append({k: float(v) for k, v in metrics.items()})
+    assert all(np.isfinite(list(h.values())).all() for h in history)
+    assert history[-1]["g_l1"] < 0.8 * history[0]["g_l1"]
+    assert history[-1]["traj_loss"] < history[0]["traj_loss"]
+    assert int(state.step) == 6 and int(state.gan.step) == 6
+
+
+def test_staged_updates_g_and_d_exactly_like_the_gan_step(fresh_state, staged_step, host_batch):
+    new, metrics = staged_step(fresh_state, host_batch)
+    camera, route, intention = combined.images_from_host(host_batch)
+    gan, gan_metrics = jax.jit(gan_train_step)(
+        fresh_state.gan, {"camera": camera, "route": route, "intention": intention}
+    )
+    _assert_trees_close(new.gan.generator.params, gan.generator.params, rtol=1e-5, atol=1e-6)
+    _assert_trees_close(new.gan.discriminator.params, gan.discriminator.params, rtol=1e-5,
+                        atol=1e-6)
+    np.testing.assert_allclose(float(metrics["g_l1"]), float(gan_metrics["g_l1"]), rtol=1e-5)
+    assert float(metrics["intention_cotangent_norm"]) == 0.0
+
+
+def test_end_to_end_sends_the_trajectory_loss_into_g_only(
+    fresh_state, staged_step, end_to_end_step, host_batch
+):
+    staged, m_staged = staged_step(fresh_state, host_batch)
+    joint, m_joint = end_to_end_step(fresh_state, host_batch)
+    assert float(m_joint["intention_cotangent_norm"]) > 0.0
+    assert float(m_staged["intention_cotangent_norm"]) == 0.0
+    # Same forward pass: identical losses, D and trajectory updates ...
+    for key in ("traj_loss", "g_l1", "d_loss"):
+        np.testing.assert_allclose(float(m_joint[key]), float(m_staged[key]), rtol=1e-6)
+    _assert_trees_close(joint.trajectory.params, staged.trajectory.params, rtol=1e-5, atol=1e-7)
+    _assert_trees_close(joint.gan.discriminator.params, staged.gan.discriminator.params,
+                        rtol=1e-5, atol=1e-7)
+    # ... but G's differs: L_T reached it.
+    moved = [
+        float(np.abs(np.asarray(a) - np.asarray(b)).max())
+        for a, b in zip(jax.tree.leaves(joint.gan.generator.params),
+                        jax.tree.leaves(staged.gan.generator.params), strict=True)
+    ]
+    assert max(moved) > 1e-6
+
+
+def test_the_jnp_map_of_i_gt_matches_the_dataset_map(configs, grid, host_batch):
+    """The current map the trajectory model sees, built from I_gt through the jnp IPM with the
+    sample's obstacle raster, equals the dataset's map (same IPM sampling, same fusion)."""
+    intention = jnp.asarray(host_batch["intention"], jnp.float32) / 127.5 - 1.0
+    obstacles = combined.obstacles_from_maps(jnp.asarray(host_batch["maps"]))
+    from cict_jax import ipm
+
+    maps = np.asarray(ipm.potential_maps_jnp(intention, obstacles, grid))
+    dataset = host_batch["maps"][:, -1].astype(np.float32) / 127.5 - 1.0
+    diff = np.abs(maps - dataset)
+    assert np.median(diff) < 1e-2
+    assert np.mean(diff > 0.1) < 0.01  # a few interpolation differences at the mask's edge
+
+
+def test_bad_batches_and_examples_name_the_field(configs, host_batch, data_dir):
+    config = configs[0]
+    small = dict(host_batch, camera=host_batch["camera"][:, :64])
+    with pytest.raises(ValueError, match=r"batch\['camera'\].*\(4, 128, 256, 3\)"):
+        combined.check_host_batch(small, config)
+    gray = dict(host_batch, route=host_batch["route"][..., :1])
+    with pytest.raises(ValueError, match=r"batch\['route'\]"):
+        combined.check_host_batch(gray, config)
+    src = build.data_source(NAME, "train", data_dir)
+    example = dict(src[0])
+    del example["route_map"]
+    with pytest.raises(ExampleError, match="route_map"):
+        cict_loop.decode_cict_example(example)
+    example = dict(src[0])
+    example["image"] = example["image"][..., :1]
+    with pytest.raises(ExampleError, match=r"'image'.*\(128, 256, 3\)"):
+        cict_loop.decode_cict_example(example)
+
+
+def test_config_rejects_unknown_keys_and_inconsistent_modes():
+    with pytest.raises(ConfigError, match="unknown"):
+        config_lib.replace(CICTTrainConfig(), {"intention.widht": 3})
+    with pytest.raises(ConfigError, match="end_to_end"):
+        CICTTrainConfig(mode="end_to_end", trajectory_maps="dataset")
+    with pytest.raises(ConfigError, match="mode"):
+        CICTTrainConfig(mode="joint")
+    with pytest.raises(ConfigError, match="unknown config"):
+        preset("huge")
+    assert preset("paper") == CICTTrainConfig()
