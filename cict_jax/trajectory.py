@@ -24,7 +24,7 @@ import numpy as np
 from cict_jax import kinematics as kin_lib
 from cict_jax.config import TrajectoryConfig
 from cict_jax.datatypes import Kinematics
-from cict_jax.models.trajectory import TrajectoryModel
+from cict_jax.models.trajectory import TrajectoryModel, head_taylor
 
 Params = Any
 
@@ -161,7 +161,7 @@ def kinematics(
     config: TrajectoryConfig = TrajectoryConfig(),
     order: int = 3,
     *,
-    method: str = "jvp",
+    method: str = "taylor",
 ) -> Kinematics:
     """Position and its exact time derivatives for one condition.
 
@@ -170,7 +170,9 @@ def kinematics(
       condition: (D,) one row of :func:`encode`'s output (``jax.vmap`` for a batch).
       t: (*S) float32 seconds after t0 (>= 0), any shape.
       order: 0 position only, 1 + velocity, 2 + acceleration, 3 + jerk.
-      method: ``"jvp"`` (default) or ``"jet"`` (not with the relu ablation).
+      method: ``"taylor"`` (default: forward Taylor-mode propagation through the head,
+        :func:`cict_jax.models.trajectory.head_taylor`), ``"jvp"`` (nested ``jax.jvp`` of the
+        position function) or ``"jet"`` (``jax.experimental.jet``; not with relu).
     Returns:
       :class:`Kinematics` with arrays (*S, 2) in m, m/s, m/s^2, m/s^3 (None above ``order``).
     """
@@ -185,8 +187,12 @@ def kinematics(
     t = jnp.asarray(t)
     if not jnp.issubdtype(t.dtype, jnp.floating):
         t = t.astype(jnp.float32)
-    fn = lambda s: position(params, condition, s, config)
-    values = kin_lib.time_derivatives(fn, t, order, method=method)
+    if method == "taylor":
+        derivs = head_taylor(params["head"], condition, t / config.max_t, config, order)
+        values = [config.max_dist / config.max_t**k * d for k, d in enumerate(derivs)]
+    else:
+        fn = lambda s: position(params, condition, s, config)
+        values = kin_lib.time_derivatives(fn, t, order, method=method)
     values = list(values) + [None] * (4 - len(values))
     return Kinematics(*values)
 
@@ -198,7 +204,7 @@ def batch_kinematics(
     config: TrajectoryConfig = TrajectoryConfig(),
     order: int = 3,
     *,
-    method: str = "jvp",
+    method: str = "taylor",
 ) -> Kinematics:
     """:func:`kinematics` vmapped over conditions (B, D) with per-condition times t (B, *S)
     (``jnp.broadcast_to`` shared times first). Returns Kinematics with arrays (B, *S, 2)."""

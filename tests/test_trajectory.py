@@ -59,6 +59,22 @@ def test_derivatives_match_central_finite_differences_in_float64(params, inputs)
             np.testing.assert_allclose(np.asarray(got), ref, rtol=0, atol=1e-6 * scale(ref) + 1e-9)
 
 
+@pytest.mark.parametrize("activation", ["cos", "relu"])
+def test_taylor_mode_equals_nested_jvp_and_jet(activation, inputs):
+    config = TrajectoryConfig(activation=activation)
+    p = traj.init(jax.random.key(3), config)
+    maps, v0 = inputs
+    cond = traj.encode(p, maps, v0, config)[0]
+    t = jnp.linspace(0.05, 3.0, 9).reshape(3, 3)
+    ref = traj.kinematics(p, cond, t, config, order=3, method="jvp")
+    methods = ["taylor", "jet"] if activation == "cos" else ["taylor"]
+    for method in methods:
+        got = traj.kinematics(p, cond, t, config, order=3, method=method)
+        for field in ("position", "velocity", "acceleration", "jerk"):
+            a, b = np.asarray(getattr(got, field)), np.asarray(getattr(ref, field))
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4 * np.abs(b).max() + 1e-6)
+
+
 def test_chain_rule_through_the_normalisation(params, inputs):
     """d/dt (max_dist * head(c, t / max_t)) = max_dist / max_t^k * d^k head / d tau^k."""
     maps, v0 = inputs

@@ -229,6 +229,73 @@ class TrajectoryHead(nn.Module):
         return nn.Dense(2, name=f"fc{len(widths) + 2}")(activation(x))
 
 
+def _activation_derivatives(name: str, z: jax.Array, order: int) -> tuple[jax.Array, ...]:
+    """(sigma(z), sigma'(z), ..., sigma^(order)(z)) of tanh, cos or relu."""
+    if name == "tanh":
+        y = jnp.tanh(z)
+        d1 = 1.0 - y * y
+        out = [y, d1, -2.0 * y * d1, -2.0 * d1 * (d1 - 2.0 * y * y)]
+    elif name == "cos":
+        sin, cos = jnp.sin(z), jnp.cos(z)
+        out = [cos, -sin, -cos, sin]
+    else:  # relu: piecewise linear, higher derivatives vanish almost everywhere
+        zero = jnp.zeros_like(z)
+        out = [jax.nn.relu(z), (z > 0).astype(z.dtype), zero, zero]
+    return tuple(out[: order + 1])
+
+
+def _compose(sigma: tuple[jax.Array, ...], z: list[jax.Array]) -> list[jax.Array]:
+    """Time derivatives of sigma(z(t)) up to order 3 (Faa di Bruno)."""
+    out = [sigma[0]]
+    if len(z) > 1:
+        out.append(sigma[1] * z[1])
+    if len(z) > 2:
+        out.append(sigma[2] * z[1] * z[1] + sigma[1] * z[2])
+    if len(z) > 3:
+        out.append(sigma[3] * z[1] ** 3 + 3.0 * sigma[2] * z[1] * z[2] + sigma[1] * z[3])
+    return out
+
+
+def head_taylor(
+    head_params, condition: jax.Array, tau: jax.Array, config: TrajectoryConfig, order: int
+) -> tuple[jax.Array, ...]:
+    """Exact derivatives of the head's output with respect to tau, by forward (Taylor-mode)
+    propagation through the MLP: each Dense maps the stack of input derivatives with one
+    matmul, each activation composes them by Faa di Bruno's formula. The same numbers as nested
+    ``jax.jvp`` or ``jet`` (tested), at (order + 1) matmuls per layer instead of ~2^order.
+
+    Args:
+      head_params: the ``head`` subtree of the model parameters.
+      condition: (D,); tau: (*S) normalised time.
+      order: 0 to 3.
+    Returns:
+      order + 1 arrays (*S, 2): d^k y_hat / d tau^k (normalised output).
+    """
+    if not 0 <= order <= 3:
+        raise ValueError(f"order: expected 0 to 3, got {order}")
+    hidden = config.gru_hidden
+    fc1 = head_params["fc1"]
+    kernel = fc1["kernel"]
+    width = kernel.shape[1]
+    base = condition[:hidden] @ kernel[:hidden] + fc1["bias"]
+    if config.use_v0:
+        base = base + condition[hidden] * kernel[hidden + 1]
+    expand = (1,) * tau.ndim + (width,)
+    w_t = kernel[hidden].reshape(expand)
+    z0 = base.reshape(expand) + tau[..., None] * w_t
+    ones = jnp.ones(tau.shape + (1,), z0.dtype)
+    z = [z0, ones * w_t] + [jnp.zeros_like(z0)] * (order - 1)
+    z = z[: order + 1]
+    names = ["tanh"] * len(config.head_hidden) + [config.activation]
+    for i, name in enumerate(names):
+        x = _compose(_activation_derivatives(name, z[0], order), z)
+        dense = head_params[f"fc{i + 2}"]
+        stacked = jnp.stack(x) @ dense["kernel"]
+        bias = dense["bias"].reshape((1,) * (stacked.ndim - 1) + (-1,))
+        z = [stacked[0] + bias[0]] + [stacked[k] for k in range(1, order + 1)]
+    return tuple(z)
+
+
 class TrajectoryModel(nn.Module):
     """Encoder + head; used for ``init`` and as the ``apply`` target of every method."""
 
