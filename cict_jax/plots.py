@@ -45,7 +45,9 @@ def trajectory_figure(
         if i == 0:
             ax.legend(loc="upper left", fontsize=7)
         ax = axes[1, i]
-        ax.plot(ex["times"][ex["valid"]], np.linalg.norm(ex["velocities"], axis=-1)[ex["valid"]], "g.")
+        ax.plot(
+            ex["times"][ex["valid"]], np.linalg.norm(ex["velocities"], axis=-1)[ex["valid"]], "g."
+        )
         ax.plot(np.asarray(t), np.linalg.norm(np.asarray(kin.velocity), axis=-1), "r-")
         ax.set_xlabel("t (s)")
         ax.set_ylabel("speed (m/s)")

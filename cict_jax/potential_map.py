@@ -91,9 +91,7 @@ def rasterize_points(points_xy: np.ndarray) -> np.ndarray:
     """
     points_xy = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
     rc = np.floor(ego_to_pixel(points_xy) + 0.5).astype(np.int64)
-    inside = (
-        (rc[:, 0] >= 0) & (rc[:, 0] < MAP_HEIGHT) & (rc[:, 1] >= 0) & (rc[:, 1] < MAP_WIDTH)
-    )
+    inside = (rc[:, 0] >= 0) & (rc[:, 0] < MAP_HEIGHT) & (rc[:, 1] >= 0) & (rc[:, 1] < MAP_WIDTH)
     mask = np.zeros((MAP_HEIGHT, MAP_WIDTH), bool)
     mask[rc[inside, 0], rc[inside, 1]] = True
     return mask
@@ -111,7 +109,10 @@ def rasterize_boxes(boxes: np.ndarray) -> np.ndarray:
     mask = np.zeros((MAP_HEIGHT, MAP_WIDTH), np.uint8)
     for cx, cy, yaw, length, width in boxes:
         c, s = np.cos(yaw), np.sin(yaw)
-        corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], np.float64) * [length / 2, width / 2]
+        corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], np.float64) * [
+            length / 2,
+            width / 2,
+        ]
         xy = corners @ np.array([[c, s], [-s, c]]) + [cx, cy]
         rc = ego_to_pixel(xy)
         pts = np.round(rc[:, ::-1] * 16).astype(np.int32).reshape(-1, 1, 2)

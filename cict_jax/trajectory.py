@@ -129,9 +129,7 @@ def frame_features(
 ) -> jax.Array:
     """Per-frame CNN features: frames (N, H, W) in [-1, 1] -> (N, F) (streaming cache)."""
     check_maps(frames[:, None], config, name="frames")
-    return model(config).apply(
-        {"params": params}, frames, method=TrajectoryModel.frame_features
-    )
+    return model(config).apply({"params": params}, frames, method=TrajectoryModel.frame_features)
 
 
 def encode_features(
@@ -148,7 +146,10 @@ def encode_features(
 
 
 def position(
-    params: Params, condition: jax.Array, t: jax.Array, config: TrajectoryConfig = TrajectoryConfig()
+    params: Params,
+    condition: jax.Array,
+    t: jax.Array,
+    config: TrajectoryConfig = TrajectoryConfig(),
 ) -> jax.Array:
     """Positions (*S, 2) metres of one condition (D,) at times t (*S) seconds."""
     return model(config).apply({"params": params}, condition, t, method=TrajectoryModel.position)

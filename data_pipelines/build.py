@@ -73,7 +73,9 @@ def build(
     return builder
 
 
-def data_source(dataset: str, split: str, data_dir: str | Path | None = None, *, build_missing=False):
+def data_source(
+    dataset: str, split: str, data_dir: str | Path | None = None, *, build_missing=False
+):
     """Random-access source of one split (``len``, ``__getitem__``), no TensorFlow needed."""
     builder = get_builder(dataset, data_dir)
     if build_missing and not is_built(dataset, data_dir):

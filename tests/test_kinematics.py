@@ -28,7 +28,7 @@ def test_closed_form_derivatives(method, order):
     got = time_derivatives(analytic, jnp.asarray(t), order, method=method)
     want = analytic_derivs(t)
     assert len(got) == order + 1
-    for g, w in zip(got, want):
+    for g, w in zip(got, want, strict=False):
         np.testing.assert_allclose(np.asarray(g), w, rtol=1e-5, atol=1e-5)
 
 
@@ -36,7 +36,7 @@ def test_any_time_shape_and_jit():
     t = jnp.linspace(0.0, 2.0, 12).reshape(3, 4)
     eager = time_derivatives(analytic, t, 3)
     jitted = jax.jit(lambda s: time_derivatives(analytic, s, 3))(t)
-    for e, j in zip(eager, jitted):
+    for e, j in zip(eager, jitted, strict=False):
         assert e.shape == (3, 4, 2)
         np.testing.assert_allclose(e, j, rtol=1e-6, atol=1e-6)
 

@@ -24,7 +24,13 @@ def test_hos_loss_hand_worked():
     assert float(terms["acceleration"]) == pytest.approx(1.0)
     assert float(loss) == pytest.approx(0.005 + 0.2 * 0.5 + 0.05 * 1.0)
     big, _ = hos_loss(
-        pred, zeros, zeros, zeros, valid, max_dist=25.0, max_t=3.0,
+        pred,
+        zeros,
+        zeros,
+        zeros,
+        valid,
+        max_dist=25.0,
+        max_t=3.0,
         config=HOSLossConfig(lambda_velocity=1.0, lambda_acceleration=0.5),
     )
     assert float(big) == pytest.approx(0.005 + 0.5 + 0.5)

@@ -41,7 +41,9 @@ def test_padding_is_masked_and_fde_uses_the_last_valid_time():
     assert float(out["ADE"][0]) == pytest.approx(T[:11].mean())
     lateral = pred_pos.copy()
     lateral[..., 1] += 0.5
-    assert float(metrics.displacement_errors(lateral, pred_pos, valid)["E_y"][0]) == pytest.approx(0.5)
+    assert float(metrics.displacement_errors(lateral, pred_pos, valid)["E_y"][0]) == pytest.approx(
+        0.5
+    )
 
 
 def test_aggregate_skips_samples_without_labels():

@@ -8,8 +8,10 @@ from data_pipelines.toy_trajectories import toy_world
 
 
 def test_builds_and_decodes(toy_data_dir):
-    sources = {s: build.data_source("toy_trajectories/tiny", s, toy_data_dir) for s in
-               ("train", "validation", "test")}
+    sources = {
+        s: build.data_source("toy_trajectories/tiny", s, toy_data_dir)
+        for s in ("train", "validation", "test")
+    }
     assert {s: len(v) for s, v in sources.items()} == {"train": 48, "validation": 16, "test": 16}
     ex = decode_trajectory_example(sources["train"][0])
     assert ex["maps"].shape == (10, pm.MAP_HEIGHT, pm.MAP_WIDTH) and ex["maps"].dtype == np.uint8
@@ -25,7 +27,9 @@ def test_labels_are_consistent_kinematics(seed):
     t = s.times.astype(np.float64)
     # positions integrate velocities (trapezoid), velocities integrate accelerations
     dt = np.diff(t)[:, None]
-    pos_int = np.concatenate([[[0, 0]], np.cumsum(0.5 * (s.velocities[1:] + s.velocities[:-1]) * dt, 0)])
+    pos_int = np.concatenate(
+        [[[0, 0]], np.cumsum(0.5 * (s.velocities[1:] + s.velocities[:-1]) * dt, 0)]
+    )
     np.testing.assert_allclose(s.positions, pos_int, atol=0.08 + 0.01 * np.abs(s.positions).max())
     vel_int = s.velocities[0] + np.concatenate(
         [[[0, 0]], np.cumsum(0.5 * (s.accelerations[1:] + s.accelerations[:-1]) * dt, 0)]

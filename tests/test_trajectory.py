@@ -80,14 +80,20 @@ def test_chain_rule_through_the_normalisation(params, inputs):
     maps, v0 = inputs
     cond = traj.encode(params, maps, v0, CONFIG)[0]
     model = traj.model(CONFIG)
-    head = lambda tau: model.apply({"params": params}, cond, tau, method=lambda m, c, s: m.head(c, s))
+    head = lambda tau: model.apply(
+        {"params": params}, cond, tau, method=lambda m, c, s: m.head(c, s)
+    )
     tau = jnp.asarray(0.4)
     d1 = jax.jacfwd(head)(tau)
     d2 = jax.jacfwd(jax.jacfwd(head))(tau)
     kin = traj.kinematics(params, cond, tau * CONFIG.max_t, CONFIG, order=2)
     np.testing.assert_allclose(kin.position, CONFIG.max_dist * head(tau), rtol=1e-5)
-    np.testing.assert_allclose(kin.velocity, CONFIG.max_dist / CONFIG.max_t * d1, rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(kin.acceleration, CONFIG.max_dist / CONFIG.max_t**2 * d2, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(
+        kin.velocity, CONFIG.max_dist / CONFIG.max_t * d1, rtol=1e-4, atol=1e-6
+    )
+    np.testing.assert_allclose(
+        kin.acceleration, CONFIG.max_dist / CONFIG.max_t**2 * d2, rtol=1e-4, atol=1e-6
+    )
 
 
 def test_eager_jit_vmap_agree(params, inputs):
@@ -128,7 +134,9 @@ def test_streaming_features_equal_full_encode(params, inputs):
     b, k = maps.shape[:2]
     feats = traj.frame_features(params, maps.reshape(b * k, 200, 400), CONFIG)
     streamed = traj.encode_features(params, feats.reshape(b, k, -1), v0, CONFIG)
-    np.testing.assert_allclose(streamed, traj.encode(params, maps, v0, CONFIG), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        streamed, traj.encode(params, maps, v0, CONFIG), rtol=1e-5, atol=1e-5
+    )
 
 
 def test_fast_layers_equal_reference_ops():
@@ -137,7 +145,12 @@ def test_fast_layers_equal_reference_ops():
 
     from cict_jax.models.trajectory import PatchConv, max_pool_2x2
 
-    for shape, k, s, p in [((2, 37, 53, 1), 5, 3, 2), ((2, 33, 67, 3), 5, 4, 2), ((2, 4, 8, 5), 3, 2, 1), ((2, 1, 2, 4), 3, 2, 1)]:
+    for shape, k, s, p in [
+        ((2, 37, 53, 1), 5, 3, 2),
+        ((2, 33, 67, 3), 5, 4, 2),
+        ((2, 4, 8, 5), 3, 2, 1),
+        ((2, 1, 2, 4), 3, 2, 1),
+    ]:
         x = jax.random.normal(jax.random.key(0), shape)
         fast = PatchConv(8, kernel=k, stride=s, padding=p)
         params = fast.init(jax.random.key(1), x)
@@ -174,4 +187,6 @@ def test_bad_queries_are_rejected(params):
     with pytest.raises(ValueError, match="condition"):
         traj.kinematics(params, jnp.zeros((2, CONFIG.condition_dim)), jnp.zeros(3), CONFIG)
     with pytest.raises(ValueError, match="v0"):
-        traj.encode(params, np.zeros((2, 10, 200, 400), np.float32), np.zeros(3, np.float32), CONFIG)
+        traj.encode(
+            params, np.zeros((2, 10, 200, 400), np.float32), np.zeros(3, np.float32), CONFIG
+        )

@@ -43,7 +43,9 @@ def run(args: argparse.Namespace) -> int:
     names = list(benches) if not args.only else [n.strip() for n in args.only.split(",")]
     unknown = [n for n in names if n not in benches]
     if unknown:
-        raise ValueError(f"--only: unknown benchmark(s) {unknown}; expected some of {sorted(benches)}")
+        raise ValueError(
+            f"--only: unknown benchmark(s) {unknown}; expected some of {sorted(benches)}"
+        )
     result = {"machine": machine(), "quick": bool(args.quick)}
     for name in names:
         if not args.json:

@@ -45,15 +45,23 @@ def run_hierarchical(args: argparse.Namespace) -> int:
     config, params, step = cict_loop.load_cict_checkpoint(args.workdir)
     dataset = args.dataset or config.dataset
     source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
-    rows = cict_loop.evaluate_cict(params, config, source, batch_size=args.batch_size,
-                                   limit=args.limit)
+    rows = cict_loop.evaluate_cict(
+        params, config, source, batch_size=args.batch_size, limit=args.limit
+    )
     table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
-    header = (f"{dataset} {args.split}, step {step}, mode {config.mode}; S = mean |jerk| (exact "
-              "for CICT, 0 for CV); IoU = intention mask of G vs I_gt")
+    header = (
+        f"{dataset} {args.split}, step {step}, mode {config.mode}; S = mean |jerk| (exact "
+        "for CICT, 0 for CV); IoU = intention mask of G vs I_gt"
+    )
     print(header + "\n")
     print(table)
-    result = {"dataset": dataset, "split": args.split, "step": step, "mode": config.mode,
-              "metrics": rows}
+    result = {
+        "dataset": dataset,
+        "split": args.split,
+        "step": step,
+        "mode": config.mode,
+        "metrics": rows,
+    }
     out = Path(args.workdir) / f"eval_{args.split}.json"
     _write_json(out, result)
     md = out.with_suffix(".md")

@@ -36,7 +36,10 @@ def register(subparsers) -> None:
     p.add_argument("--batch-size", type=int, default=None, help="default 32 (paper)")
     p.add_argument("--data-dir", default=None, help="tfds data dir (built if missing)")
     p.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE",
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
         help="config override, e.g. --set model.activation=relu --set loss.lambda_velocity=1.0",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -52,9 +52,7 @@ class _Decode(grain.transforms.Map):
 def train_dataset(source: Sequence, batch_size: int, *, seed: int) -> grain.MapDataset:
     """Infinite, reshuffled-per-epoch batches; ``ds[i]`` is batch ``i``."""
     if len(source) < batch_size:
-        raise ValueError(
-            f"dataset has {len(source)} examples, fewer than batch_size={batch_size}"
-        )
+        raise ValueError(f"dataset has {len(source)} examples, fewer than batch_size={batch_size}")
     return (
         grain.MapDataset.source(source)
         .shuffle(seed=seed)
@@ -92,7 +90,9 @@ def eval_batches(
     with ``valid`` all False, so padded rows drop out of every metric."""
     n = len(source) if limit is None else min(limit, len(source))
     for start in range(0, n, batch_size):
-        rows = [decode_trajectory_example(source[i]) for i in range(start, min(start + batch_size, n))]
+        rows = [
+            decode_trajectory_example(source[i]) for i in range(start, min(start + batch_size, n))
+        ]
         pad = batch_size - len(rows)
         if pad:
             filler = dict(rows[-1])

@@ -11,9 +11,10 @@ LeakyReLU uses PyTorch's default slope 0.01. The spatial size that reaches the f
 so no global pooling is needed; other map sizes are max-pooled globally to a 256-vector.
 
 XLA:CPU slow spots are rewritten into equivalent fast forms: every strided convolution becomes
-patch extraction from stride x stride blocks plus one matmul (:class:`PatchConv`), and max-pooling is a
-maximum of its four strided phases instead of ``reduce_window`` (whose gradient is slow on CPU); LeakyReLU is applied after the pool (it is
-monotonic, so max-pool and LeakyReLU commute), on a 4x smaller tensor.
+patch extraction from stride x stride blocks plus one matmul (:class:`PatchConv`); max-pooling
+is the maximum of its four strided phases instead of ``reduce_window`` (whose gradient is slow
+on CPU); LeakyReLU runs after the pool (it is monotonic, so the two commute), on a 4x smaller
+tensor. Query-time derivatives propagate through the head in Taylor mode (:func:`head_taylor`).
 """
 
 from __future__ import annotations

@@ -119,11 +119,17 @@ def train_and_evaluate(
                 last_train["steps_per_s"] = rate
                 last_train["samples_per_s"] = rate * config.batch_size
                 log.write_scalars(step, last_train)
-                bar.set_postfix(loss=f"{last_train['loss']:.4f}", sps=f"{rate * config.batch_size:.1f}")
+                bar.set_postfix(
+                    loss=f"{last_train['loss']:.4f}", sps=f"{rate * config.batch_size:.1f}"
+                )
             if config.eval_every > 0 and (step % config.eval_every == 0 or step == end):
                 last_val = evaluate(
-                    state.params, config, val_src, batch_size=config.batch_size,
-                    limit=eval_limit, eval_step=eval_step,
+                    state.params,
+                    config,
+                    val_src,
+                    batch_size=config.batch_size,
+                    limit=eval_limit,
+                    eval_step=eval_step,
                 )["CICT (CT)"]
                 val_log.write_scalars(step, last_val)
             if step % config.checkpoint_every == 0 or step == end:
@@ -137,7 +143,13 @@ def train_and_evaluate(
         val_log.close()
         manager.close()
     summary.update(
-        {"step": step, "train": last_train, "validation": last_val, "params_finite": bool(
-            all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(state.params)))}
+        {
+            "step": step,
+            "train": last_train,
+            "validation": last_val,
+            "params_finite": bool(
+                all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(state.params))
+            ),
+        }
     )
     return summary

@@ -7,7 +7,9 @@ import optax
 from cict_jax.config import OptimizerConfig
 
 
-def trajectory_optimizer(config: OptimizerConfig = OptimizerConfig()) -> optax.GradientTransformation:
+def trajectory_optimizer(
+    config: OptimizerConfig = OptimizerConfig(),
+) -> optax.GradientTransformation:
     """The original's ``torch.optim.Adam(lr, weight_decay)`` after ``clip_grad_value_``:
     gradients are clipped by value, then the L2 term weight_decay * params is added (PyTorch's
     coupled weight decay), then Adam."""

@@ -1,7 +1,7 @@
 """Pure train and eval steps of the trajectory model. The caller jits them:
 
-    step = jax.jit(make_trajectory_train_step(config), donate_argnums=0)
-    state, metrics = step(state, batch)
+step = jax.jit(make_trajectory_train_step(config), donate_argnums=0)
+state, metrics = step(state, batch)
 """
 
 from __future__ import annotations
@@ -12,7 +12,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from cict_jax import losses, metrics as metrics_lib, trajectory as traj
+from cict_jax import losses
+from cict_jax import metrics as metrics_lib
+from cict_jax import trajectory as traj
 from cict_jax.config import TrajectoryTrainConfig
 from cict_jax.datatypes import TrajectoryBatch
 from cict_jax.train.state import TrajectoryTrainState

@@ -45,7 +45,9 @@ class ToySample:
     curve: str
 
 
-def speed_profile(v0: float, accel: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def speed_profile(
+    v0: float, accel: float, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Constant acceleration from v0 clipped at zero speed: (s(t), v(t), a(t)) for t >= or < 0.
 
     Before t0 the same law runs backwards (a vehicle that accelerated from rest was at rest
@@ -101,7 +103,9 @@ def to_frame(points: np.ndarray, origin: np.ndarray, heading: float) -> np.ndarr
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
 
 
-def sample(rng: np.random.Generator, num_frames: int = 10, num_times: int = 31, horizon: float = 3.0) -> ToySample:
+def sample(
+    rng: np.random.Generator, num_frames: int = 10, num_times: int = 31, horizon: float = 3.0
+) -> ToySample:
     """Draws one toy sample."""
     v0 = float(rng.uniform(0.0, 12.0))
     profile = PROFILES[int(rng.integers(len(PROFILES)))]

@@ -1,6 +1,5 @@
 import shutil
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -17,7 +16,9 @@ def test_save_restore_and_max_to_keep(tmp_path):
         for step in (1, 2, 3):
             checkpoints.save(m, step, state(step), {"lr": 0.1}, {"model": "x"})
     assert checkpoints.latest_step(tmp_path) == 3
-    assert sorted(p.name for p in checkpoints.checkpoint_dir(tmp_path).iterdir() if p.name.isdigit()) == ["2", "3"]
+    assert sorted(
+        p.name for p in checkpoints.checkpoint_dir(tmp_path).iterdir() if p.name.isdigit()
+    ) == ["2", "3"]
     step, restored = checkpoints.restore(tmp_path, state(0))
     assert step == 3
     np.testing.assert_array_equal(restored["w"], np.full((3, 2), 3.0))
@@ -44,7 +45,7 @@ def test_missing_and_corrupt_checkpoints_raise_clear_errors(tmp_path):
 def test_a_failed_save_leaves_the_previous_checkpoint_intact(tmp_path):
     with checkpoints.create_manager(tmp_path) as m:
         checkpoints.save(m, 1, state(1.0), {}, {"model": "x"})
-        with pytest.raises(Exception):
+        with pytest.raises(ValueError):
             checkpoints.save(m, 2, {"w": object()}, {}, {"model": "x"})
     assert checkpoints.latest_step(tmp_path) == 1
     step, restored = checkpoints.restore(tmp_path, state(0))

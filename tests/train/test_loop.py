@@ -37,13 +37,11 @@ def test_resume_after_stop_is_bit_identical(toy_data_dir, tmp_path):
     _, params_a, step_a = loop.load_trajectory_checkpoint(straight)
     config_b, params_b, step_b = loop.load_trajectory_checkpoint(resumed)
     assert step_a == step_b == 4 and config_b == CONFIG
-    for a, b in zip(leaves(params_a), leaves(params_b)):
+    for a, b in zip(leaves(params_a), leaves(params_b), strict=False):
         np.testing.assert_array_equal(a, b)
     records = writers.read_jsonl(resumed / "metrics.jsonl")
     losses_resumed = {r["step"]: r["loss"] for r in records if r["split"] == "train"}
-    losses_straight = {
-        r["step"]: r["loss"] for r in writers.read_jsonl(straight / "metrics.jsonl")
-    }
+    losses_straight = {r["step"]: r["loss"] for r in writers.read_jsonl(straight / "metrics.jsonl")}
     assert losses_resumed == losses_straight
     assert (straight / "tensorboard" / "train").is_dir()
 
