@@ -47,9 +47,11 @@ past images ~50 kB, camera ~15 kB, route map ~6 kB); ``small`` (12,000 examples)
 Float64 features (``pose``, ``gps``, ``imu_yaw``, ``timestamp``) are stored by tfds as 32-bit
 floats (its example format has no 64-bit float list): town coordinates keep ~0.1 mm.
 
-Building streams: at most 2 x ``workers`` drives are in flight and tfds' shuffler spills to
-disk beyond ``SHUFFLE_BUFFER_BYTES`` (``data_pipelines.tfds_compat`` makes that work without
-TensorFlow), so a build stays under ~1.5 GB of memory for every config.
+``small`` and ``full`` generate in worker processes (spawned): a script that builds them must
+do so under ``if __name__ == "__main__":``; ``cict build-dataset`` does. Building streams: at
+most 2 x ``workers`` drives are in flight and tfds' shuffler spills to disk beyond
+``SHUFFLE_BUFFER_BYTES`` (``data_pipelines.tfds_compat`` makes that work without TensorFlow),
+so a build stays under ~1.5 GB of memory (all processes together) for every config.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import multiprocessing
+import os
 from collections.abc import Iterator
 
 import cv2
@@ -81,6 +84,7 @@ HORIZON_FRAMES = 30  # 3 s at 10 Hz after the last example of a drive
 WARMUP_FRAMES = 100  # 10 s driven before a recording starts
 IMAGE_SHAPE = (128, 256)
 SHUFFLE_BUFFER_BYTES = 256 << 20
+MAX_WORKERS = 8
 
 
 @dataclasses.dataclass(eq=False)
@@ -94,7 +98,8 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
       examples_per_drive: examples per drive (frames recorded: this plus K - 1 + 30).
       densities: (traffic density, weight) pairs drawn per drive.
       num_frames: K, past frames per example.
-      workers: generator processes (0: in the building process).
+      workers: generator processes: 0 generates in the building process, -1 one per CPU core
+        (at most ``MAX_WORKERS``). The examples do not depend on it.
     """
 
     town: town_lib.TownConfig = dataclasses.field(default_factory=town_lib.TownConfig)
@@ -103,7 +108,7 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
     examples_per_drive: int = 250
     densities: tuple[tuple[str, float], ...] = (("empty", 0.2), ("regular", 0.5), ("dense", 0.3))
     num_frames: int = ft.DEFAULT_NUM_FRAMES
-    workers: int = 2
+    workers: int = -1
 
     def __post_init__(self) -> None:
         for split, n in self.towns:
@@ -226,7 +231,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         tfds_shuffle.MAX_MEM_BUFFER_SIZE = min(saved, SHUFFLE_BUFFER_BYTES)
         stats = DriveStats()
         try:
-            yield from run_tasks(tasks, cfg.workers, stats)
+            yield from run_tasks(tasks, resolve_workers(cfg.workers), stats)
         finally:
             tfds_shuffle.MAX_MEM_BUFFER_SIZE = saved
         print(f"synthetic_driving {split}: {stats.report()}", flush=True)
@@ -265,6 +270,13 @@ class DriveStats:
 
     def report(self) -> str:
         return ", ".join(f"{f.name} {getattr(self, f.name)}" for f in dataclasses.fields(self))
+
+
+def resolve_workers(workers: int) -> int:
+    """The number of generator processes for a config's ``workers`` setting."""
+    if workers < 0:
+        return max(1, min(os.cpu_count() or 1, MAX_WORKERS))
+    return workers
 
 
 def run_tasks(
