@@ -51,3 +51,45 @@ def test_checkpoint_of_another_model_config_is_refused(toy_data_dir, tmp_path):
     other = config_lib.replace(CONFIG, {"model.activation": "relu"})
     with pytest.raises(checkpoints.CheckpointError, match="differs"):
         loop.train_and_evaluate(other, tmp_path, data_dir=toy_data_dir, progress=False)
+
+
+def test_resume_after_the_process_is_killed(toy_data_dir, tmp_path):
+    """A training process killed with SIGKILL resumes from its last complete checkpoint and
+    ends with the same parameters as an uninterrupted run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    killed = tmp_path / "killed"
+    cmd = [
+        sys.executable, "-m", "cict_jax.cli", "train-trajectory",
+        "--dataset", "toy_trajectories/tiny", "--data-dir", str(toy_data_dir),
+        "--workdir", str(killed), "--steps", "400", "--batch-size", "4",
+        "--set", "checkpoint_every=2", "--set", "eval_every=0", "--set", "log_every=1",
+        "--no-progress",
+    ]
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    try:
+        while checkpoints.latest_step(killed) is None or checkpoints.latest_step(killed) < 4:
+            assert proc.poll() is None, "training exited before it was killed"
+            assert time.time() < deadline, "no checkpoint within 300 s"
+            time.sleep(0.5)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    saved = checkpoints.latest_step(killed)
+    assert saved is not None and saved >= 4
+    target = saved + 2
+    resumed_cfg = config_lib.replace(CONFIG, {"num_steps": target})
+    summary = loop.train_and_evaluate(resumed_cfg, killed, data_dir=toy_data_dir, progress=False)
+    assert summary["start_step"] == saved and summary["step"] == target
+    straight = tmp_path / "straight"
+    loop.train_and_evaluate(resumed_cfg, straight, data_dir=toy_data_dir, progress=False)
+    _, params_a, _ = loop.load_trajectory_checkpoint(straight)
+    _, params_b, _ = loop.load_trajectory_checkpoint(killed)
+    for a, b in zip(leaves(params_a), leaves(params_b), strict=True):
+        np.testing.assert_array_equal(a, b)
