@@ -63,9 +63,21 @@ def _copy(tree):
     return jax.tree.map(lambda x: x.copy() if hasattr(x, "copy") else x, tree)
 
 
-def _assert_trees_close(a, b, **kw):
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), **kw)
+def _kernels(tree):
+    """The kernels only: D's biases before an InstanceNorm have an exactly zero gradient in
+    exact arithmetic, so Adam's normalised first step turns float noise into their update."""
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return [v for path, v in leaves if "bias" not in jax.tree_util.keystr(path)]
+
+
+def _assert_updates_agree(a, b, atol=2e-5):
+    """Adam's first step moves each parameter by ~lr * sign(gradient) (lr = 2e-3), so a
+    gradient within float noise of zero can flip its update: all but a handful of the values
+    must agree within 1% of the step."""
+    x = np.concatenate([np.ravel(v) for v in _kernels(a)])
+    y = np.concatenate([np.ravel(v) for v in _kernels(b)])
+    assert x.shape == y.shape
+    assert np.mean(np.abs(x - y) > atol) < 1e-4
 
 
 def test_a_few_steps_lower_intention_and_trajectory_losses(fresh_state, staged_step, host_batch):
@@ -86,9 +98,8 @@ def test_staged_updates_g_and_d_exactly_like_the_gan_step(fresh_state, staged_st
     gan, gan_metrics = jax.jit(gan_train_step)(
         fresh_state.gan, {"camera": camera, "route": route, "intention": intention}
     )
-    _assert_trees_close(new.gan.generator.params, gan.generator.params, rtol=1e-5, atol=1e-6)
-    _assert_trees_close(new.gan.discriminator.params, gan.discriminator.params, rtol=1e-5,
-                        atol=1e-6)
+    _assert_updates_agree(new.gan.generator.params, gan.generator.params)
+    _assert_updates_agree(new.gan.discriminator.params, gan.discriminator.params)
     np.testing.assert_allclose(float(metrics["g_l1"]), float(gan_metrics["g_l1"]), rtol=1e-5)
     assert float(metrics["intention_cotangent_norm"]) == 0.0
 
@@ -103,16 +114,14 @@ def test_end_to_end_sends_the_trajectory_loss_into_g_only(
     # Same forward pass: identical losses, D and trajectory updates ...
     for key in ("traj_loss", "g_l1", "d_loss"):
         np.testing.assert_allclose(float(m_joint[key]), float(m_staged[key]), rtol=1e-6)
-    _assert_trees_close(joint.trajectory.params, staged.trajectory.params, rtol=1e-5, atol=1e-7)
-    _assert_trees_close(joint.gan.discriminator.params, staged.gan.discriminator.params,
-                        rtol=1e-5, atol=1e-7)
-    # ... but G's differs: L_T reached it.
-    moved = [
-        float(np.abs(np.asarray(a) - np.asarray(b)).max())
-        for a, b in zip(jax.tree.leaves(joint.gan.generator.params),
-                        jax.tree.leaves(staged.gan.generator.params), strict=True)
-    ]
-    assert max(moved) > 1e-6
+    _assert_updates_agree(joint.trajectory.params, staged.trajectory.params)
+    _assert_updates_agree(joint.gan.discriminator.params, staged.gan.discriminator.params)
+    # ... but G's differs: L_T reached it. Adam's first step is ~lr * sign(gradient), so L_T
+    # shows where it flips the sign of G's (much larger) GAN gradient: moves of ~2 lr, far
+    # beyond the float noise of the test above.
+    g_joint = np.concatenate([np.ravel(v) for v in jax.tree.leaves(joint.gan.generator.params)])
+    g_staged = np.concatenate([np.ravel(v) for v in jax.tree.leaves(staged.gan.generator.params)])
+    assert np.sum(np.abs(g_joint - g_staged) > 1e-3) > 100
 
 
 def test_the_jnp_map_of_i_gt_matches_the_dataset_map(configs, grid, host_batch):
