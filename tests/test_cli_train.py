@@ -5,6 +5,7 @@ intention IoU; a plan's velocities are the derivatives of its positions; bad inp
 model config give clear errors and write nothing."""
 
 import json
+import re
 
 import cv2
 import jax
@@ -116,7 +117,7 @@ def _check_plan(path):
     return plan
 
 
-def test_plan_on_a_sample_and_on_saved_files(trained, data_dir, tmp_path):
+def test_plan_on_a_sample_and_on_saved_files(trained, data_dir, tmp_path, capsys):
     rc = cli.main(["plan", "--workdir", str(trained), "--sample", "test:1", "--data-dir",
                    str(data_dir), "--out", str(tmp_path / "a")])
     assert rc == 0
@@ -134,12 +135,12 @@ def test_plan_on_a_sample_and_on_saved_files(trained, data_dir, tmp_path):
     bad = np.array(ex["lidar"])
     bad[[3, 7], 1] = np.nan
     np.save(tmp_path / "l.npy", bad)
-    with pytest.raises(ValueError, match=r"lidar.*not finite.*\[3, 7\]"):
-        cli.main([*args, "--out", str(tmp_path / "c")])
+    assert cli.main([*args, "--out", str(tmp_path / "c")]) != 0
+    assert re.search(r"lidar.*not finite.*\[3, 7\]", capsys.readouterr().err)
     assert not (tmp_path / "c" / "plan.json").exists()
     # A camera image of the wrong size.
     cv2.imwrite(str(tmp_path / "v.png"), ex["image"][:64, :, ::-1])
     np.save(tmp_path / "l.npy", ex["lidar"])
-    with pytest.raises(ValueError, match=r"camera.*\(128, 256, 3\)"):
-        cli.main([*args, "--out", str(tmp_path / "d")])
+    assert cli.main([*args, "--out", str(tmp_path / "d")]) != 0
+    assert re.search(r"camera.*\(128, 256, 3\)", capsys.readouterr().err)
     assert not (tmp_path / "d" / "plan.json").exists()

@@ -157,9 +157,8 @@ def create_state(config: CICTTrainConfig) -> combined.CICTState:
 def restore_or_create(config: CICTTrainConfig, workdir: str | Path):
     """(state, start_step): the newest checkpoint of ``workdir`` if any, else a fresh state.
     A checkpoint of another model or model config is a CheckpointError."""
-    state = create_state(config)
     if checkpoints.latest_step(workdir) is None:
-        return state, 0
+        return create_state(config), 0
     step, saved, meta = checkpoints.read_json_items(workdir)
     _check_model_kind(workdir, meta)
     wanted = _model_sections(config_lib.to_dict(config))
@@ -168,7 +167,8 @@ def restore_or_create(config: CICTTrainConfig, workdir: str | Path):
             f"{workdir}: checkpoint model config {_model_sections(saved)} differs from the "
             f"requested {wanted}; use another workdir"
         )
-    step, state = checkpoints.restore(workdir, state, step)
+    abstract = jax.eval_shape(lambda: combined.create_cict_state(jax.random.key(0), config))
+    step, state = checkpoints.restore(workdir, abstract, step)
     return state, step
 
 
