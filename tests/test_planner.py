@@ -1,0 +1,119 @@
+"""The planner pipeline: its potential map equals the OpenCV dataset path applied to G's mask
+and the LiDAR; streaming (cached features + one new frame) equals encoding all K maps; exact
+derivatives equal finite differences; bad sensor inputs name the input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cict_jax import geometry, ipm, planner
+from cict_jax import potential_map as pm
+from cict_jax import trajectory as traj
+from cict_jax.cict_config import preset
+from cict_jax.train import cict_loop
+from data_pipelines import build
+
+NAME = "synthetic_driving/tiny"
+
+
+@pytest.fixture(scope="module")
+def sample(tmp_path_factory):
+    path = tmp_path_factory.mktemp("synthetic")
+    build.build(NAME, path)
+    return build.data_source(NAME, "test", path)[2]
+
+
+@pytest.fixture(scope="module")
+def setup():
+    config = preset("tiny")
+    state = cict_loop.create_state(config)
+    params = cict_loop.CICTParams(state.gan.generator.params, state.trajectory.params)
+    return config, params, jax.jit(planner.make_plan_fn(config))
+
+
+def _past_maps(example):
+    return np.stack([np.asarray(m)[..., 0] for m in example["past_maps"]]).astype(np.uint8)
+
+
+def _plan(setup, sample, **kw):
+    config, params, fn = setup
+    return planner.plan_from_sensors(
+        params, config, sample["image"], sample["route_map"], sample["lidar"],
+        float(sample["v0"]), plan_fn=fn, **kw,
+    )
+
+
+def test_potential_map_equals_the_opencv_path_on_gs_mask(setup, sample):
+    out = _plan(setup, sample)
+    camera = geometry.carla_camera()
+    # G's own mask in (0, 1) through the dataset's NumPy/OpenCV path (same supersampling).
+    mask = out["intention"].astype(np.float32) / 255.0
+    expected = ipm.potential_map_from_sensors(mask, sample["lidar"], camera, supersample=2)
+    diff = np.abs(out["potential_map"].astype(np.int32) - expected.astype(np.int32))
+    np.testing.assert_array_equal(out["potential_map"] == 0, expected == 0)
+    assert np.median(diff) <= 1 and np.mean(diff > 8) < 0.01
+
+
+def test_streaming_equals_encoding_all_k_maps(setup, sample):
+    config, params, fn = setup
+    past = _past_maps(sample)[:-1]
+    times = np.linspace(0.0, 3.0, 33, dtype=np.float32)
+    out = _plan(setup, sample, past_maps=past, times=times)
+    # Independent: the batch encoder over the K maps (past ones + the plan's current map).
+    obstacles = planner.obstacles_from_lidar(sample["lidar"])
+    raw = fn(params, sample["image"], sample["route_map"], obstacles,
+             planner.past_frame_features(params, past, config), np.float32(sample["v0"]), times)
+    maps = jnp.concatenate(
+        [jnp.asarray(pm.to_network_input(past)), raw["potential_map"][None]], axis=0
+    )[None]
+
+    @jax.jit
+    def encode_all(maps):
+        cond = traj.encode(params.trajectory, maps, jnp.asarray([sample["v0"]]),
+                           config.trajectory)
+        return traj.kinematics(params.trajectory, cond[0], jnp.asarray(times), config.trajectory)
+
+    kin = encode_all(maps)
+    np.testing.assert_allclose(out["positions"], np.asarray(kin.position), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(out["jerk"], np.asarray(kin.jerk), rtol=1e-3, atol=1e-3)
+    # Without a history the new frame fills the K slots: a different plan.
+    alone = _plan(setup, sample, times=times)
+    assert np.abs(alone["positions"] - out["positions"]).max() > 1e-6
+
+
+def test_derivatives_match_finite_differences(setup, sample):
+    t = np.linspace(0.0, 3.0, 301, dtype=np.float32)
+    out = _plan(setup, sample, times=t)
+    for lower, higher in (("positions", "velocities"), ("velocities", "accelerations"),
+                          ("accelerations", "jerk")):
+        fd = np.gradient(out[lower].astype(np.float64), t.astype(np.float64), axis=0)[2:-2]
+        exact = out[higher][2:-2]
+        assert np.abs(fd - exact).max() < 0.02 * (np.abs(exact).max() + 1e-2), (lower, higher)
+
+
+def test_bad_sensor_inputs_name_the_input(setup, sample):
+    config, params, fn = setup
+    args = dict(camera=sample["image"], route=sample["route_map"], lidar=sample["lidar"],
+                v0=float(sample["v0"]))
+
+    def run(**change):
+        kw = {**args, **change}
+        return planner.plan_from_sensors(params, config, kw["camera"], kw["route"], kw["lidar"],
+                                         kw["v0"], plan_fn=fn)
+
+    with pytest.raises(planner.PlannerInputError, match=r"camera.*\(128, 256, 3\)"):
+        run(camera=sample["image"][..., :1])
+    with pytest.raises(planner.PlannerInputError, match=r"camera.*\(128, 256, 3\)"):
+        run(camera=sample["image"][:, :128])
+    with pytest.raises(planner.PlannerInputError, match="route: missing"):
+        run(route=None)
+    bad = np.array(sample["lidar"])
+    bad[5, 2] = np.nan
+    with pytest.raises(planner.PlannerInputError, match=r"lidar.*not finite.*\[5\]"):
+        run(lidar=bad)
+    with pytest.raises(planner.PlannerInputError, match="v0"):
+        run(v0=float("nan"))
+    with pytest.raises(planner.PlannerInputError, match="past_maps"):
+        planner.plan_from_sensors(params, config, **args, past_maps=_past_maps(sample),
+                                  plan_fn=fn)
