@@ -78,8 +78,14 @@ def check_past_maps(maps: Any, config: CICTTrainConfig, name: str = "past_maps")
     return maps
 
 
-def make_plan_fn(config: CICTTrainConfig, grid: ipm.IpmGrid | None = None) -> Callable:
+def make_plan_fn(
+    config: CICTTrainConfig, grid: ipm.IpmGrid | None = None, *, generator_dtype: Any = None
+) -> Callable:
     """plan(params, camera, route, obstacles, past_features, v0, times) -> dict; pure.
+
+    ``generator_dtype=jnp.bfloat16`` runs G with bfloat16 operands (float32 accumulation; see
+    ``cict_jax.train.gan.generator_model``); pass ``params.generator`` cast once with
+    ``gan.inference_params`` for full speed.
 
     Args of the returned function:
       params: ``cict_loop.CICTParams`` (``generator``, ``trajectory``).
@@ -95,13 +101,14 @@ def make_plan_fn(config: CICTTrainConfig, grid: ipm.IpmGrid | None = None) -> Ca
       jerk m/s^3.
     """
     grid = grid if grid is not None else combined.camera_ipm_grid(config)
-    g_model = generator_model(config.intention)
+    g_model = generator_model(config.intention, generator_dtype)
     m = config.trajectory
 
     def plan(params, camera, route, obstacles, past_features, v0, times):
         v = jnp.asarray(camera)[None].astype(jnp.float32) / 127.5 - 1.0
         r = jnp.asarray(route)[None].astype(jnp.float32) / 127.5 - 1.0
         intention = g_model.apply({"params": params.generator}, v, r, deterministic=True)[0]
+        intention = intention.astype(jnp.float32)
         cmap = ipm.potential_map_jnp(intention, obstacles, grid)
         feature = traj.frame_features(params.trajectory, cmap[None], m)[0]
         if past_features is None:
@@ -156,7 +163,8 @@ def plan_from_sensors(
       plan_fn: a jitted :func:`make_plan_fn` to reuse across calls.
     Returns:
       ``times`` (N,), ``positions``, ``velocities``, ``accelerations``, ``jerk`` (N, 2),
-      ``intention`` (H, W) uint8, ``potential_map`` (200, 400) uint8.
+      ``intention`` (H, W) uint8, ``potential_map`` (200, 400) uint8, ``condition`` (D,)
+      (query more times with ``trajectory.kinematics``).
     """
     camera = check_image(camera, config, "camera")
     route = check_image(route, config, "route")
@@ -179,4 +187,5 @@ def plan_from_sensors(
         "jerk": np.asarray(kin.jerk),
         "intention": intention.astype(np.uint8),
         "potential_map": cmap.astype(np.uint8),
+        "condition": np.asarray(out["condition"]),
     }

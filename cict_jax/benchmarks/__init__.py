@@ -9,4 +9,5 @@ BENCHMARK_MODULES = (
     "cict_jax.benchmarks.builders",
     "cict_jax.benchmarks.synthetic",
     "cict_jax.benchmarks.gan",
+    "cict_jax.benchmarks.pipeline",
 )

@@ -1,0 +1,41 @@
+"""experiments/notebooks/quickstart.ipynb runs top to bottom on a tiny trained checkpoint (so
+it cannot rot): it plans, prints a vmapped batch of kinematics and draws its figure."""
+
+import os
+from pathlib import Path
+
+import pytest
+
+nbformat = pytest.importorskip("nbformat")
+nbclient = pytest.importorskip("nbclient")
+
+from cict_jax import config as config_lib  # noqa: E402
+from cict_jax.cict_config import preset  # noqa: E402
+from cict_jax.train import cict_loop  # noqa: E402
+from data_pipelines import build  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTEBOOK = ROOT / "experiments" / "notebooks" / "quickstart.ipynb"
+
+
+def test_quickstart_notebook_runs(tmp_path, monkeypatch):
+    data_dir = tmp_path / "data"
+    build.build("synthetic_driving/tiny", data_dir)
+    workdir = tmp_path / "model"
+    config = config_lib.replace(preset("tiny"), {"num_steps": 2, "sample_every": 0})
+    cict_loop.train_and_evaluate(config, workdir, data_dir=data_dir, progress=False)
+    monkeypatch.setenv("CICT_WORKDIR", str(workdir))
+    monkeypatch.setenv("CICT_DATA_DIR", str(data_dir))
+    # Share the test suite's compilation cache with the kernel.
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
+    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    client = nbclient.NotebookClient(nb, timeout=240, kernel_name="python3",
+                                     resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()
+    outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
+    assert not [o for o in outputs if o.get("output_type") == "error"]
+    text = "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
+    assert "step 2" in text and "positions (3, 6, 2)" in text
+    assert any("image/png" in o.get("data", {}) for o in outputs)
+    assert os.environ["CICT_WORKDIR"] == str(workdir)
