@@ -144,3 +144,21 @@ def test_plan_on_a_sample_and_on_saved_files(trained, data_dir, tmp_path, capsys
     assert cli.main([*args, "--out", str(tmp_path / "d")]) != 0
     assert re.search(r"camera.*\(128, 256, 3\)", capsys.readouterr().err)
     assert not (tmp_path / "d" / "plan.json").exists()
+
+
+def test_eval_of_a_trajectory_only_checkpoint_keeps_its_table(toy_data_dir, tmp_path, capsys):
+    from cict_jax.config import TrajectoryTrainConfig
+    from cict_jax.train import loop
+
+    config = config_lib.replace(TrajectoryTrainConfig(), {
+        "dataset": "toy_trajectories/tiny", "batch_size": 4, "num_steps": 2,
+        "checkpoint_every": 2, "eval_every": 0, "model.gru_layers": 1, "model.gru_hidden": 32,
+        "model.conv_features": [8, 16, 32, 32], "model.head_hidden": [32, 32, 32],
+        "model.basis_width": 16,
+    })
+    loop.train_and_evaluate(config, tmp_path, data_dir=toy_data_dir, progress=False)
+    assert cli.main(["eval", "--workdir", str(tmp_path), "--data-dir", str(toy_data_dir),
+                     "--batch-size", "4"]) == 0
+    assert "| CICT (CT) |" in capsys.readouterr().out
+    rows = json.loads((tmp_path / "eval_test.json").read_text())["metrics"]
+    assert set(rows) == {"CICT (CT)", "constant velocity"}
