@@ -12,6 +12,7 @@ import sys
 # Modules under cict_jax.commands, in the order `cict --help` lists them.
 COMMAND_MODULES = (
     "demo",
+    "demo_pipeline",
     "build_dataset",
     "train_trajectory",
     "train",

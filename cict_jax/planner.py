@@ -189,3 +189,26 @@ def plan_from_sensors(
         "potential_map": cmap.astype(np.uint8),
         "condition": np.asarray(out["condition"]),
     }
+
+
+def plan_panel(
+    camera_image: np.ndarray,
+    result: dict[str, np.ndarray],
+    config: CICTTrainConfig,
+    label_positions: np.ndarray | None = None,
+) -> np.ndarray:
+    """(rows, cols, 3) uint8 figure of one plan: the camera image with G's intention and the
+    trajectory projected into it, and the potential map C(t0) with the trajectory (planned in
+    red, the label's positions (T, 2) m in green when given)."""
+    from cict_jax import geometry, viz
+
+    camera = geometry.carla_camera(config.intention.image_height, config.intention.image_width)
+    on_map = viz.potential_map_rgb(result["potential_map"])
+    on_image = viz.overlay_mask(camera_image, result["intention"])
+    if label_positions is not None:
+        on_map = viz.draw_trajectory_on_map(on_map, label_positions, (0, 200, 0))
+        on_image = viz.draw_trajectory_on_image(on_image, label_positions, camera, (0, 200, 0))
+    on_map = viz.draw_trajectory_on_map(on_map, result["positions"], (230, 0, 0))
+    on_image = viz.draw_trajectory_on_image(on_image, result["positions"], camera, (230, 0, 0))
+    return viz.compose_panel([("camera + I (planned red, label green)", on_image),
+                              ("potential map C", on_map)], columns=2, cell_height=200)

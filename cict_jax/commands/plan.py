@@ -64,7 +64,7 @@ def _sample_inputs(args, config):
 
 
 def run(args: argparse.Namespace) -> int:
-    from cict_jax import geometry, planner, viz
+    from cict_jax import planner
     from cict_jax.train import cict_loop
 
     config, params, step = cict_loop.load_cict_checkpoint(args.workdir)
@@ -94,20 +94,8 @@ def run(args: argparse.Namespace) -> int:
     tmp = out_dir / "plan.json.tmp"
     tmp.write_text(json.dumps(record, indent=2))
     os.replace(tmp, out_dir / "plan.json")
-    camera_model = geometry.carla_camera(config.intention.image_height,
-                                         config.intention.image_width)
-    on_map = viz.potential_map_rgb(result["potential_map"])
-    on_image = viz.overlay_mask(camera, result["intention"])
-    if label is not None:
-        valid = label["valid"].astype(bool)
-        on_map = viz.draw_trajectory_on_map(on_map, label["positions"][valid], (0, 200, 0))
-        on_image = viz.draw_trajectory_on_image(on_image, label["positions"][valid],
-                                                camera_model, (0, 200, 0))
-    on_map = viz.draw_trajectory_on_map(on_map, result["positions"], (230, 0, 0))
-    on_image = viz.draw_trajectory_on_image(on_image, result["positions"], camera_model,
-                                            (230, 0, 0))
-    panel = viz.compose_panel([("camera + I (planned red, label green)", on_image),
-                               ("potential map C", on_map)], columns=2, cell_height=200)
-    cict_loop._write_png(out_dir / "plan.png", panel)
+    label_positions = None if label is None else label["positions"][label["valid"].astype(bool)]
+    panel = planner.plan_panel(camera, result, config, label_positions)
+    cict_loop.write_png(out_dir / "plan.png", panel)
     print(f"plan: {out_dir / 'plan.json'}, figure: {out_dir / 'plan.png'}")
     return 0

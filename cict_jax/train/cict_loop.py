@@ -225,7 +225,9 @@ def evaluate_cict(
     }
 
 
-def _write_png(path: Path, rgb: np.ndarray) -> None:
+def write_png(path: str | Path, rgb: np.ndarray) -> None:
+    """Writes an RGB uint8 image as PNG atomically (temporary file, then rename)."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.png")
     if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[..., ::-1])):
@@ -329,7 +331,7 @@ def train_and_evaluate(
                 g_params = state.gan.generator.params
                 out = jax.device_get(predict(g_params, state.trajectory.params, sample_host,
                                              sample_host["times"]))
-                _write_png(workdir / "samples" / f"step_{step:06d}.png",
+                write_png(workdir / "samples" / f"step_{step:06d}.png",
                            sample_panel(sample_host, out))
             if every(config.eval_every, step):
                 params = CICTParams(state.gan.generator.params, state.trajectory.params)

@@ -1,0 +1,31 @@
+"""`cict demo-pipeline --workdir DIR`: the hierarchical model's main job end to end."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "demo-pipeline",
+        help="main job of the full pipeline: build synthetic_driving/small, train, evaluate",
+        description=(
+            "Build synthetic_driving/small if missing, train the `small` configuration of the "
+            "hierarchical model, evaluate it on the test towns next to a constant-velocity "
+            "baseline, print the table and write figures (workdir/plans, workdir/samples)."
+        ),
+    )
+    p.add_argument("--workdir", default="runs/cict_small")
+    p.add_argument("--data-dir", default=None)
+    p.add_argument("--steps", type=int, default=None, help="default: the small preset's")
+    p.add_argument("--mode", default="staged", choices=("staged", "end_to_end"))
+    p.add_argument("--eval-limit", type=int, default=None, help="test examples (default all)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from experiments import cict_pipeline
+
+    cict_pipeline.main(args.workdir, data_dir=args.data_dir, steps=args.steps, mode=args.mode,
+                       eval_limit=args.eval_limit)
+    return 0

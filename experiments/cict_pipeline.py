@@ -1,0 +1,83 @@
+"""The main job of the hierarchical model: build ``synthetic_driving/small`` if missing, train
+the ``small`` configuration (G + D + trajectory model, one combined step), evaluate CI+CT on
+the test towns next to the trajectory model on I_gt maps and a constant-velocity baseline,
+write figures and print the SPEC section 10 table.
+
+    cict demo-pipeline --workdir runs/cict_small [--data-dir D] [--steps N] [--mode staged]
+
+Writes: ``workdir/eval_test.json`` and ``.md`` (the table), ``workdir/samples/`` (training
+panels: V, R, I, I_gt, C, trajectory), ``workdir/plans/plan_N.png`` (plans on test samples:
+the trajectory on C(t0) and in the camera image), logs and checkpoints.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from cict_jax import config as config_lib
+from cict_jax import metrics, planner
+from cict_jax.cict_config import preset
+from cict_jax.train import cict_loop
+from data_pipelines import build
+
+
+def main(
+    workdir: str | Path,
+    *,
+    data_dir=None,
+    steps: int | None = None,
+    mode: str = "staged",
+    eval_limit: int | None = None,
+    num_plans: int = 4,
+) -> dict:
+    workdir = Path(workdir)
+    start = time.perf_counter()
+    overrides = {"mode": mode}
+    if steps is not None:
+        overrides["num_steps"] = steps
+    config = config_lib.replace(preset("small"), overrides)
+    if not build.is_built(config.dataset, data_dir):
+        print(f"building {config.dataset} ...", flush=True)
+        build.build(config.dataset, data_dir)
+    built = time.perf_counter()
+    cict_loop.train_and_evaluate(config, workdir, data_dir=data_dir)
+    trained = time.perf_counter()
+    config, params, step = cict_loop.load_cict_checkpoint(workdir)
+    test = build.data_source(config.dataset, "test", data_dir)
+    rows = cict_loop.evaluate_cict(params, config, test, batch_size=config.batch_size,
+                                   limit=eval_limit)
+    table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
+    header = (f"{config.dataset} test towns, step {step}, mode {config.mode} (S: exact jerk of "
+              "the neural trajectory, 0 for CV; IoU: G's intention mask vs I_gt)")
+    print(f"\n{header}\n\n{table}")
+    result = {"dataset": config.dataset, "split": "test", "step": step, "mode": config.mode,
+              "metrics": rows}
+    (workdir / "eval_test.json").write_text(json.dumps(result, indent=2))
+    (workdir / "eval_test.md").write_text(f"{header}\n\n{table}\n")
+    plan_fn = jax.jit(planner.make_plan_fn(config))
+    stride = max(len(test) // max(num_plans, 1), 1)
+    for n in range(num_plans):
+        ex = test[n * stride]
+        past = np.stack([np.asarray(m)[..., 0] for m in ex["past_maps"]]).astype(np.uint8)[:-1]
+        out = planner.plan_from_sensors(params, config, ex["image"], ex["route_map"],
+                                        ex["lidar"], float(ex["v0"]), past_maps=past,
+                                        plan_fn=plan_fn)
+        label = ex["trajectory"]["positions"][ex["trajectory"]["valid"].astype(bool)]
+        cict_loop.write_png(workdir / "plans" / f"plan_{n}.png",
+                            planner.plan_panel(ex["image"], out, config, label))
+    end = time.perf_counter()
+    timing = {"build_s": built - start, "train_s": trained - built, "eval_s": end - trained,
+              "total_s": end - start}
+    print(f"\nfigures: {workdir / 'plans'}, {workdir / 'samples'}\ntimes: "
+          + ", ".join(f"{k} {v:.0f}" for k, v in timing.items()))
+    return {"metrics": rows, "timing": timing}
+
+
+if __name__ == "__main__":
+    main(sys.argv[1] if len(sys.argv) > 1 else "runs/cict_small")
