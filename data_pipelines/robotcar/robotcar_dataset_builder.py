@@ -1,5 +1,6 @@
 """Oxford RobotCar / Radar RobotCar traversals: odometry ground-truth paths and the centre
-stereo camera, with intention-only potential maps.
+stereo camera (undistorted with the SDK camera models when given), with potential maps of
+the intention fused with ``velodyne_left`` LiDAR obstacles where the traversal has them.
 
 Download (Oxford Robotics Institute, CC BY-NC-SA 4.0; cite Maddern et al., IJRR 2017 and
 Barnes et al., ICRA 2020) from https://robotcar-dataset.robots.ox.ac.uk (or
@@ -10,33 +11,56 @@ with their ``vo`` (or radar odometry) and ``stereo_centre`` archives::
       vo/vo.csv                       (or radar_odometry.csv, gt/radar_odometry.csv)
       stereo.timestamps               (optional: otherwise the image names are used)
       stereo/centre/TIMESTAMP.png     (Bayer GBRG, 1280 x 960)
+      velodyne_left.timestamps        (optional, Radar RobotCar: otherwise the file names)
+      velodyne_left/TIMESTAMP.bin     (optional, Radar RobotCar: float32 4 x N x, y, z, i)
+    MANUAL_DIR/models/                (optional: the SDK's camera models of the centre camera)
+      stereo_narrow_left.txt          (fx fy cx cy, then the 4 x 4 G_camera_image)
+      stereo_narrow_left_distortion_lut.bin
+    MANUAL_DIR/extrinsics/velodyne_left.txt   (optional: SDK extrinsics, x y z roll pitch yaw)
 
 Build and load::
 
     cict build-dataset robotcar --manual-dir MANUAL_DIR --data-dir ~/tensorflow_datasets
+    cict build-dataset robotcar --config with_lidar --manual-dir MANUAL_DIR
 
     from data_pipelines import build
     train = build.data_source("robotcar/default", "train", data_dir)
 
 What an example holds (``data_pipelines.features`` plus ``image``: the centre camera
-demosaiced with OpenCV and resized to 128 x 256 RGB, and ``world_pose``): as in
-``kitti_odometry``, the potential maps hold the intention only (the 30 m future path of each
-past frame in its own ego frame); the K = 10 past maps are every second frame of the 16 Hz
-camera (0.125 s apart, close to the original's 0.11 s); labels over 3 s.
+demosaiced with OpenCV, undistorted and resized to 128 x 256 RGB, ``world_pose`` and, in
+``with_lidar``, ``lidar``: the (N, 4) float32 scan of the frame in the ego frame, empty for
+traversals without ``velodyne_left``): the potential maps hold the intention drawn directly
+on the ground grid (the 30 m future path of each past frame in its own ego frame, as
+``kitti_odometry``; no camera projection is needed, so the intrinsics are only checked)
+fused with the LiDAR obstacles of the frame's nearest ``velodyne_left`` scan
+(``cict_jax.potential_map.obstacle_mask_from_lidar``: returns over 0.2 m, grown by the
+vehicle half-width); labels that drive into those obstacles are relabelled
+(``cict_jax.relabel``). The K = 10 past maps are every second frame of the 16 Hz camera
+(0.125 s apart, close to the original's 0.11 s); labels over 3 s.
+
+Undistortion: when ``MANUAL_DIR/models`` holds the centre camera's model
+(``stereo_narrow_left``, as the SDK's ``CameraModel`` picks for ``stereo/centre``), every
+demosaiced image is remapped through its distortion LUT (bilinear, ``cv2.remap``) before the
+resize; a LUT whose size is not the image's is an error naming it. Without models the images
+are kept as recorded, and the summary says how many.
 
 Conventions converted once, here: the odometry relative poses are chained as the RobotCar
 SDK does (``cict_jax.io.robotcar``) and converted from RobotCar axes (x forward, y right,
 z down) to SPEC section 2 (y left); poses are interpolated linearly (positions and yaw) to
 the image timestamps. Positions are those of the odometry frame (the stereo camera);
-``camera_ahead_of_rear_axle`` (metres, default 0) moves them back along the heading. Not
-done here: undistorting the images with the SDK's camera models (the LUTs are not read) and
-LiDAR obstacles from ``velodyne_left`` (the maps have no obstacles, so nothing is
-relabelled).
+``camera_ahead_of_rear_axle`` (metres, default 0) moves them back along the heading. LiDAR:
+sensor -> stereo frame by ``MANUAL_DIR/extrinsics/velodyne_left.txt`` when present, else the
+SDK's published values (``cict_jax.io.robotcar.DEFAULT_VELODYNE_LEFT_EXTRINSICS``), then to
+the ego frame with the stereo camera ``stereo_height`` metres above the ground (default
+1.5 m, an estimate of the roof mount: set it for your vehicle) and
+``camera_ahead_of_rear_axle`` ahead of the origin.
 
 Splits: 70 / 10 / 20 % contiguous time blocks of each traversal (paper; ``default``) or
 all in train (``all_train``). Cleaning, counted in the summary printed per split: frames
 outside the odometry's time range or in an odometry gap over 1 s, with a missing or
-undecodable image, or with non-finite, repeated or backward timestamps are dropped; gaps over
+undecodable image, with non-finite, repeated or backward timestamps, or (traversals with
+``velodyne_left``) with no scan within ``lidar_tolerance`` (0.05 s) or a truncated scan
+(a warning names the file) are dropped; gaps over
 0.5 s and jumps over 70 m/s split the drive (``data_pipelines.drives``). A malformed
 odometry row is an error naming the file and line.
 """
@@ -64,6 +88,13 @@ MANUAL_DIR/TRAVERSAL/ keeping the dataset's tree:
 
   MANUAL_DIR/TRAVERSAL/vo/vo.csv  (or radar_odometry.csv, gt/radar_odometry.csv)
   MANUAL_DIR/TRAVERSAL/stereo/centre/TIMESTAMP.png   [stereo.timestamps]
+  MANUAL_DIR/TRAVERSAL/velodyne_left/TIMESTAMP.bin   [velodyne_left.timestamps]  (optional)
+
+Optionally, to undistort the images and place the LiDAR, copy from the RobotCar SDK
+(https://github.com/ori-mrg/robotcar-dataset-sdk):
+
+  MANUAL_DIR/models/stereo_narrow_left.txt, stereo_narrow_left_distortion_lut.bin
+  MANUAL_DIR/extrinsics/velodyne_left.txt
 
 then run: cict build-dataset robotcar --manual-dir MANUAL_DIR --data-dir DATA_DIR
 """
@@ -71,6 +102,7 @@ then run: cict build-dataset robotcar --manual-dir MANUAL_DIR --data-dir DATA_DI
 IMAGE_SIZE = (128, 256)
 ODOMETRY_FILES = ("vo/vo.csv", "gt/radar_odometry.csv", "radar_odometry.csv")
 MAX_ODOMETRY_GAP = 1.0  # seconds between odometry samples that a frame may fall into
+CAMERA_MODEL = "stereo_narrow_left"  # the SDK's model of stereo/centre
 
 
 @dataclasses.dataclass(eq=False)
@@ -78,13 +110,19 @@ class RobotCarConfig(tfds.core.BuilderConfig):
     """Attributes:
     blocks: (split, fraction) contiguous time blocks of each traversal.
     camera_ahead_of_rear_axle: metres from the rear axle forward to the odometry frame.
+    stereo_height: metres from the ground up to the stereo camera (LiDAR to ego frame).
+    lidar_tolerance: seconds between a frame and the nearest ``velodyne_left`` scan kept.
+    with_lidar: store each frame's scan (ego frame) as ``lidar``.
     labels: :class:`LabelSettings` (default: past maps every second 16 Hz frame).
     """
 
     blocks: tuple[tuple[str, float], ...] = (("train", 0.7), ("validation", 0.1), ("test", 0.2))
     camera_ahead_of_rear_axle: float = 0.0
+    stereo_height: float = 1.5
+    lidar_tolerance: float = 0.05
+    with_lidar: bool = False
     labels: LabelSettings = dataclasses.field(
-        default_factory=lambda: LabelSettings(map_step=2, relabel=False)
+        default_factory=lambda: LabelSettings(map_step=2)
     )
 
 
@@ -110,6 +148,51 @@ def _frame_times(folder: Path) -> np.ndarray:
     return np.array(sorted(int(n) for n in names if n.isdigit()), np.int64)
 
 
+class _CameraModel:
+    """The centre camera's SDK model: intrinsics checked once, the LUT read for the first
+    image size seen (an image of another size is an error naming the LUT)."""
+
+    def __init__(self, models: Path):
+        self.intrinsics_path = models / f"{CAMERA_MODEL}.txt"
+        self.lut_path = models / f"{CAMERA_MODEL}_distortion_lut.bin"
+        present = [p.is_file() for p in (self.intrinsics_path, self.lut_path)]
+        self.available = all(present)
+        if any(present) and not self.available:
+            missing = self.lut_path if present[0] else self.intrinsics_path
+            raise FileNotFoundError(
+                f"{missing}: missing; a camera model needs both {self.intrinsics_path.name} "
+                f"and {self.lut_path.name} (or neither, to keep the images distorted)"
+            )
+        self.intrinsics = rc.read_intrinsics(self.intrinsics_path) if self.available else None
+        self.maps: tuple[np.ndarray, np.ndarray] | None = None
+        self.undistorted = self.kept = 0
+
+    def apply(self, rgb: np.ndarray) -> np.ndarray:
+        if not self.available:
+            self.kept += 1
+            return rgb
+        if self.maps is None or self.maps[0].shape != rgb.shape[:2]:
+            self.maps = rc.read_distortion_lut(self.lut_path, rgb.shape[:2])
+        self.undistorted += 1
+        return rc.undistort(rgb, *self.maps)
+
+
+class _Scans:
+    """The ``velodyne_left`` scans of one traversal: timestamps and paths (read lazily)."""
+
+    def __init__(self, folder: Path):
+        self.folder = folder / "velodyne_left"
+        self.present = self.folder.is_dir()
+        listing = folder / "velodyne_left.timestamps"
+        if not self.present:
+            self.stamps = np.zeros(0, np.int64)
+        elif listing.is_file():
+            self.stamps = np.sort(rc.read_timestamps(listing))
+        else:
+            names = [p.stem for p in self.folder.glob("*.bin")]
+            self.stamps = np.array(sorted(int(n) for n in names if n.isdigit()), np.int64)
+
+
 def interpolate_poses(
     pose_times: np.ndarray, xy: np.ndarray, yaw: np.ndarray, query: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -129,13 +212,16 @@ def interpolate_poses(
 
 
 class Builder(tfds.core.GeneratorBasedBuilder):
-    """RobotCar traversals with intention-only potential maps."""
+    """RobotCar traversals with potential maps of the intention and LiDAR obstacles."""
 
     VERSION = tfds.core.Version("1.0.0")
     RELEASE_NOTES = {"1.0.0": "Initial release."}
     MANUAL_DOWNLOAD_INSTRUCTIONS = MANUAL_DOWNLOAD_INSTRUCTIONS
     BUILDER_CONFIGS = [
         RobotCarConfig(name="default", description="70 / 10 / 20 % time blocks per traversal"),
+        RobotCarConfig(
+            name="with_lidar", description="default plus the point clouds", with_lidar=True
+        ),
         RobotCarConfig(
             name="all_train", description="every frame in train", blocks=(("train", 1.0),)
         ),
@@ -152,6 +238,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                 dtype=np.int64, doc="the dataset's own timestamp of t0, microseconds"
             ),
         )
+        if self.builder_config.with_lidar:
+            features["lidar"] = tfds.features.Tensor(shape=(None, 4), dtype=np.float32)
         return self.dataset_info_from_configs(
             features=tfds.features.FeaturesDict(features),
             homepage="https://robotcar-dataset.robots.ox.ac.uk",
@@ -174,8 +262,18 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                 break
             start += fraction
         summary = drives.BuildSummary(split)
+        camera = _CameraModel(root / "models")
+        extrinsics_path = root / "extrinsics" / "velodyne_left.txt"
+        extrinsics = (
+            rc.read_extrinsics(extrinsics_path)
+            if extrinsics_path.is_file()
+            else rc.DEFAULT_VELODYNE_LEFT_EXTRINSICS
+        )
+        without_lidar = 0
         for folder, odometry in _traversals(root):
             summary.drives += 1
+            scans = _Scans(folder)
+            without_lidar += not scans.present
             stamps, rel = rc.read_relative_poses(odometry)
             pose_xy, pose_yaw = rc.planar(rc.chain_relative_poses(rel))
             pose_t = stamps / 1e6
@@ -205,35 +303,87 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             for p, piece in enumerate(clean.pieces):
                 idx = keep[piece]
                 name = base if len(clean.pieces) == 1 else f"{base}#{p}"
-                yield from _piece_examples(
-                    folder, name, block_us[idx], xy[idx], yaw[idx], lo + idx, config, summary,
+                reader = _FrameReader(
+                    folder, block_us[idx], xy[idx], yaw[idx], config, summary, camera, scans,
+                    extrinsics,
+                )
+                yield from drive_examples(
+                    name, block_us[idx] / 1e6, xy[idx], yaw[idx], lo + idx,
+                    reader.potential_map, config.labels, summary, extras=reader.extras,
                     time_origin=float(frames_us.min()) / 1e6,
                 )
+        models = (
+            f"undistorted with {camera.lut_path}: {camera.undistorted}"
+            if camera.available
+            else f"not undistorted (no camera model in {root / 'models'}): {camera.kept}"
+        )
+        print(
+            f"[{split}] images {models}; traversals without velodyne_left "
+            f"(maps without obstacles): {without_lidar}",
+            flush=True,
+        )
         summary.finish()
 
 
-def _piece_examples(folder, name, stamps_us, xy, yaw, frame_ids, config, summary, time_origin):
-    settings = config.labels
+class _FrameReader:
+    """Maps and extras of one continuous piece, read lazily in order (bounded memory)."""
 
-    def intention_map(i: int) -> np.ndarray:
-        return pm.render_potential_map(lb.future_path(xy, yaw, i, settings.path_length))
+    def __init__(self, folder, stamps_us, xy, yaw, config, summary, camera, scans, extrinsics):
+        self.folder, self.stamps_us, self.xy, self.yaw = folder, stamps_us, xy, yaw
+        self.config, self.summary, self.camera, self.scans = config, summary, camera, scans
+        self.extrinsics = extrinsics
+        tolerance = int(round(config.lidar_tolerance * 1e6))
+        self.scan_index = rc.nearest_within(stamps_us, scans.stamps, tolerance)
+        self.points: dict[int, np.ndarray] = {}
 
-    def extras(i: int) -> dict | None:
-        path = folder / "stereo" / "centre" / f"{int(stamps_us[i])}.png"
+    def _lidar(self, i: int) -> np.ndarray | None:
+        if not self.scans.present:
+            return np.zeros((0, 4), np.float32)
+        k = int(self.scan_index[i])
+        if k < 0:
+            self.summary.drop(f"no velodyne_left scan within {self.config.lidar_tolerance:g} s")
+            return None
+        path = self.scans.folder / f"{int(self.scans.stamps[k])}.bin"
+        if not path.is_file():
+            self.summary.drop("missing velodyne_left scan")
+            return None
+        try:
+            points = rc.read_velodyne(path)
+        except rc.RobotCarFormatError as err:
+            self.summary.drop("truncated velodyne_left scan")
+            print(f"warning: dropping frame {int(self.stamps_us[i])}: {err}", flush=True)
+            return None
+        return rc.velodyne_to_ego(
+            points, self.extrinsics, self.config.stereo_height,
+            self.config.camera_ahead_of_rear_axle,
+        )
+
+    def potential_map(self, i: int) -> np.ndarray | None:
+        points = self._lidar(i)
+        if points is None:
+            return None
+        if self.config.with_lidar:
+            self.points = {i: points}
+        path = lb.future_path(self.xy, self.yaw, i, self.config.labels.path_length)
+        goal = pm.draw_path(path)
+        obstacles = pm.obstacle_mask_from_lidar(points)
+        return pm.fuse(goal, obstacles)
+
+    def extras(self, i: int) -> dict | None:
+        path = self.folder / "stereo" / "centre" / f"{int(self.stamps_us[i])}.png"
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
         if raw is None or raw.ndim != 2 or raw.dtype != np.uint8:
             what = "undecodable" if path.is_file() else "missing"
-            summary.drop(f"{what} stereo/centre image")
+            self.summary.drop(f"{what} stereo/centre image")
             if path.is_file():
                 print(f"warning: dropping the frame of {path}: not an 8-bit Bayer PNG", flush=True)
             return None
-        rgb = cv2.resize(rc.demosaic(raw), IMAGE_SIZE[::-1], interpolation=cv2.INTER_AREA)
-        return {
+        rgb = self.camera.apply(rc.demosaic(raw))
+        rgb = cv2.resize(rgb, IMAGE_SIZE[::-1], interpolation=cv2.INTER_AREA)
+        out = {
             "image": ft.png_bytes(rgb),
-            "world_pose": np.array([xy[i, 0], xy[i, 1], yaw[i]], np.float64),
+            "world_pose": np.array([self.xy[i, 0], self.xy[i, 1], self.yaw[i]], np.float64),
         }
-
-    yield from drive_examples(
-        name, stamps_us / 1e6, xy, yaw, frame_ids, intention_map, settings, summary,
-        extras=extras, time_origin=time_origin,
-    )
+        if self.config.with_lidar:
+            out["lidar"] = self.points[i]
+        return out
