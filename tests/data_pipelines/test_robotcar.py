@@ -46,8 +46,11 @@ def write_traversal(folder, n=80, glitches=(), raw=None, scan=None):
         # One sweep 10 ms after every frame, in the SDK layout (float32 rows x, y, z, i).
         (folder / "velodyne_left").mkdir()
         scan_stamps = stamps + 10000
-        (folder / "velodyne_left.timestamps").write_text("".join(f"{s} 1\n" for s in scan_stamps))
+        listed = [s for k, s in enumerate(scan_stamps) if not ("scan_gap" in glitches and k == 75)]
+        (folder / "velodyne_left.timestamps").write_text("".join(f"{s} 1\n" for s in listed))
         for k, s in enumerate(scan_stamps):
+            if "missing_scan" in glitches and k == 70:
+                continue
             data = np.ascontiguousarray(scan.T, np.float32).tobytes()
             if "truncated_scan" in glitches and k == 40:
                 data = data[:-6]
@@ -271,10 +274,14 @@ def test_velodyne_to_ego_inverts_the_documented_chain():
 
 def test_box_ahead_is_an_obstacle_and_relabels(tmp_path, capsys):
     scan, _ = box_scan()
-    write_traversal(tmp_path / "manual" / "t", scan=scan, glitches=("truncated_scan",))
+    glitches = ("truncated_scan", "missing_scan", "scan_gap")
+    write_traversal(tmp_path / "manual" / "t", scan=scan, glitches=glitches)
     build.build("robotcar/all_train", tmp_path / "data", tmp_path / "manual")
     out = capsys.readouterr().out
     assert "truncated velodyne_left scan: 1" in out
+    assert "missing velodyne_left scan: 1" in out
+    # Frame 75's neighbours are 52.5 ms and 72.5 ms away from it.
+    assert "no velodyne_left scan within 0.05 s: 1" in out
     assert "velodyne_left (maps without obstacles): 0" in out
     examples = read_train(tmp_path / "data")
     frames = [e["frame"] for e in examples]
