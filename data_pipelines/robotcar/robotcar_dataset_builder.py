@@ -214,8 +214,12 @@ def interpolate_poses(
 class Builder(tfds.core.GeneratorBasedBuilder):
     """RobotCar traversals with potential maps of the intention and LiDAR obstacles."""
 
-    VERSION = tfds.core.Version("1.0.0")
-    RELEASE_NOTES = {"1.0.0": "Initial release."}
+    VERSION = tfds.core.Version("1.1.0")
+    RELEASE_NOTES = {
+        "1.0.0": "Initial release.",
+        "1.1.0": "Undistortion with the SDK camera models; velodyne_left obstacles in the "
+        "maps and relabelling; with_lidar config.",
+    }
     MANUAL_DOWNLOAD_INSTRUCTIONS = MANUAL_DOWNLOAD_INSTRUCTIONS
     BUILDER_CONFIGS = [
         RobotCarConfig(name="default", description="70 / 10 / 20 % time blocks per traversal"),
