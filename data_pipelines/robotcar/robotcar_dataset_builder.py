@@ -59,10 +59,12 @@ Splits: 70 / 10 / 20 % contiguous time blocks of each traversal (paper; ``defaul
 all in train (``all_train``). Cleaning, counted in the summary printed per split: frames
 outside the odometry's time range or in an odometry gap over 1 s, with a missing or
 undecodable image, with non-finite, repeated or backward timestamps, or (traversals with
-``velodyne_left``) with no scan within ``lidar_tolerance`` (0.05 s) or a truncated scan
-(a warning names the file) are dropped; gaps over
-0.5 s and jumps over 70 m/s split the drive (``data_pipelines.drives``). A malformed
-odometry row is an error naming the file and line.
+``velodyne_left``) with no scan within ``lidar_tolerance`` (0.05 s), a listed scan whose
+file is missing or a truncated scan (a warning names the file) are dropped; non-finite
+returns of a scan are removed (a warning names the file); gaps over 0.5 s and jumps over
+70 m/s split the drive (``data_pipelines.drives``). A malformed odometry row, intrinsics
+file, extrinsics file or a LUT of the wrong size is an error naming the file (and line); a
+camera model with only one of its two files is an error.
 """
 
 from __future__ import annotations
@@ -357,6 +359,11 @@ class _FrameReader:
             self.summary.drop("truncated velodyne_left scan")
             print(f"warning: dropping frame {int(self.stamps_us[i])}: {err}", flush=True)
             return None
+        finite = np.all(np.isfinite(points[:, :3]), axis=1)
+        if not np.all(finite):
+            print(f"warning: {path}: removing {int(np.sum(~finite))} non-finite returns",
+                  flush=True)
+            points = points[finite]
         return rc.velodyne_to_ego(
             points, self.extrinsics, self.config.stereo_height,
             self.config.camera_ahead_of_rear_axle,

@@ -51,7 +51,10 @@ def write_traversal(folder, n=80, glitches=(), raw=None, scan=None):
         for k, s in enumerate(scan_stamps):
             if "missing_scan" in glitches and k == 70:
                 continue
-            data = np.ascontiguousarray(scan.T, np.float32).tobytes()
+            points = scan.copy()
+            if "nan_point" in glitches and k == 20:
+                points[0, 1] = np.nan
+            data = np.ascontiguousarray(points.T, np.float32).tobytes()
             if "truncated_scan" in glitches and k == 40:
                 data = data[:-6]
             (folder / "velodyne_left" / f"{s}.bin").write_bytes(data)
@@ -274,7 +277,7 @@ def test_velodyne_to_ego_inverts_the_documented_chain():
 
 def test_box_ahead_is_an_obstacle_and_relabels(tmp_path, capsys):
     scan, _ = box_scan()
-    glitches = ("truncated_scan", "missing_scan", "scan_gap")
+    glitches = ("truncated_scan", "missing_scan", "scan_gap", "nan_point")
     write_traversal(tmp_path / "manual" / "t", scan=scan, glitches=glitches)
     build.build("robotcar/all_train", tmp_path / "data", tmp_path / "manual")
     out = capsys.readouterr().out
@@ -282,6 +285,7 @@ def test_box_ahead_is_an_obstacle_and_relabels(tmp_path, capsys):
     assert "missing velodyne_left scan: 1" in out
     # Frame 75's neighbours are 52.5 ms and 72.5 ms away from it.
     assert "no velodyne_left scan within 0.05 s: 1" in out
+    assert "removing 1 non-finite returns" in out
     assert "velodyne_left (maps without obstacles): 0" in out
     examples = read_train(tmp_path / "data")
     frames = [e["frame"] for e in examples]
