@@ -152,16 +152,33 @@ class CameraIntrinsics:
     cy: float
     G_camera_image: np.ndarray
 
-    def matrix(self, scale_x: float = 1.0, scale_y: float = 1.0) -> np.ndarray:
-        """(3, 3) pinhole K of the image resized by (scale_x, scale_y) (pixel-area resize:
-        pixel centres move as (u + 0.5) s - 0.5)."""
-        return np.array(
-            [
-                [self.fx * scale_x, 0.0, (self.cx + 0.5) * scale_x - 0.5],
-                [0.0, self.fy * scale_y, (self.cy + 0.5) * scale_y - 0.5],
-                [0.0, 0.0, 1.0],
-            ]
-        )
+    @property
+    def K(self) -> np.ndarray:
+        """(3, 3) pinhole intrinsics of the full-size undistorted image, pixels."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+def ego_camera(
+    intrinsics: CameraIntrinsics,
+    image_shape: tuple[int, int],
+    stereo_height: float,
+    camera_ahead_of_rear_axle: float = 0.0,
+):
+    """The undistorted centre camera as a ``cict_jax.geometry.Camera`` on the ego frame (full
+    size ``image_shape`` = (H, W); ``.resized`` scales it to the stored image).
+
+    A point goes ego (SPEC section 2) -> stereo frame (RobotCar axes, the camera
+    ``camera_ahead_of_rear_axle`` m ahead of and ``stereo_height`` m above the ego origin)
+    -> image frame (optical: x right, y down, z forward) by ``G_camera_image^-1``, as the
+    SDK's ``CameraModel.project``."""
+    from cict_jax import geometry
+
+    ego_to_stereo = np.diag([1.0, -1.0, -1.0])
+    stereo_t = np.array([-camera_ahead_of_rear_axle, 0.0, stereo_height])
+    image_from_stereo = np.linalg.inv(intrinsics.G_camera_image)
+    r = image_from_stereo[:3, :3] @ ego_to_stereo
+    t = image_from_stereo[:3, :3] @ stereo_t + image_from_stereo[:3, 3]
+    return geometry.Camera(intrinsics.K, r, t, int(image_shape[0]), int(image_shape[1]))
 
 
 def read_intrinsics(path: str | Path) -> CameraIntrinsics:

@@ -5,6 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
+from cict_jax import geometry
 from cict_jax import potential_map as pm
 from cict_jax.io import robotcar as rc
 from data_pipelines import build
@@ -208,8 +209,13 @@ def test_malformed_intrinsics_name_the_file_and_line(tmp_path):
     assert (model.fx, model.fy, model.cx, model.cy) == (400.0, 410.0, 64.5, 48.25)
     np.testing.assert_array_equal(model.G_camera_image[0], [0, 0, 1, 0])
     # Halving the image: focal lengths halve, pixel centres map (u + 0.5) / 2 - 0.5.
-    np.testing.assert_allclose(model.matrix(0.5, 0.5), [[200, 0, 32.0], [0, 205, 23.875],
-                                                        [0, 0, 1]])
+    camera = rc.ego_camera(model, (96, 128), stereo_height=1.5).resized(48, 64)
+    np.testing.assert_allclose(camera.K, [[200, 0, 32.0], [0, 205, 23.875], [0, 0, 1]])
+    # A point 10 m ahead at the camera's height is on the optical axis; one 1 m to the left
+    # and on the ground is left of and below it by f * 1 / 10 and f * 1.5 / 10.
+    uv, depth = geometry.project_points(camera, np.array([[10.0, 0.0, 1.5], [10.0, 1.0, 0.0]]))
+    np.testing.assert_allclose(depth, 10.0)
+    np.testing.assert_allclose(uv, [[32.0, 23.875], [32.0 - 20.0, 23.875 + 30.75]], atol=1e-9)
     path.write_text("400.0 410.0 64.5\n" + INTRINSICS.split("\n", 1)[1])
     with pytest.raises(rc.RobotCarFormatError, match=r"stereo_narrow_left\.txt:1: expected "
                        r"'fx fy cx cy'"):
