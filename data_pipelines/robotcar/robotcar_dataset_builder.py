@@ -29,9 +29,11 @@ Build and load::
 What an example holds (``data_pipelines.features`` plus ``image``: the centre camera
 demosaiced with OpenCV, undistorted and resized to 128 x 256 RGB, ``world_pose`` and, in
 ``with_lidar``, ``lidar``: the (N, 4) float32 scan of the frame in the ego frame, empty for
-traversals without ``velodyne_left``): the potential maps hold the intention drawn directly
-on the ground grid (the 30 m future path of each past frame in its own ego frame, as
-``kitti_odometry``; no camera projection is needed, so the intrinsics are only checked)
+traversals without ``velodyne_left``, and, in ``with_intention``, ``intention``: I_gt, 128 x
+256 x 1, the next 30 m of path, vehicle half-width either side, projected with the camera
+of the SDK model, which that config requires: ``cict_jax.intention``): the potential maps
+hold the intention drawn directly on the ground grid (the 30 m future path of each past
+frame in its own ego frame, as ``kitti_odometry``; no camera projection is needed for it)
 fused with the LiDAR obstacles of the frame's nearest ``velodyne_left`` scan
 (``cict_jax.potential_map.obstacle_mask_from_lidar``: returns over 0.2 m, grown by the
 vehicle half-width); labels that drive into those obstacles are relabelled
@@ -76,6 +78,7 @@ import cv2
 import numpy as np
 import tensorflow_datasets as tfds
 
+from cict_jax import intention as it
 from cict_jax import labels as lb
 from cict_jax import potential_map as pm
 from cict_jax.io import robotcar as rc
@@ -115,6 +118,8 @@ class RobotCarConfig(tfds.core.BuilderConfig):
     stereo_height: metres from the ground up to the stereo camera (LiDAR to ego frame).
     lidar_tolerance: seconds between a frame and the nearest ``velodyne_left`` scan kept.
     with_lidar: store each frame's scan (ego frame) as ``lidar``.
+    with_intention: store I_gt projected with the SDK camera model as ``intention`` (needs
+      ``MANUAL_DIR/models``).
     labels: :class:`LabelSettings` (default: past maps every second 16 Hz frame).
     """
 
@@ -123,6 +128,7 @@ class RobotCarConfig(tfds.core.BuilderConfig):
     stereo_height: float = 1.5
     lidar_tolerance: float = 0.05
     with_lidar: bool = False
+    with_intention: bool = False
     labels: LabelSettings = dataclasses.field(
         default_factory=lambda: LabelSettings(map_step=2)
     )
@@ -168,6 +174,13 @@ class _CameraModel:
         self.intrinsics = rc.read_intrinsics(self.intrinsics_path) if self.available else None
         self.maps: tuple[np.ndarray, np.ndarray] | None = None
         self.undistorted = self.kept = 0
+
+    def ego_camera(self, image_shape, config) -> object:
+        """The undistorted camera on the ego frame, resized to the stored image."""
+        full = rc.ego_camera(
+            self.intrinsics, image_shape, config.stereo_height, config.camera_ahead_of_rear_axle
+        )
+        return full.resized(*IMAGE_SIZE)
 
     def apply(self, rgb: np.ndarray) -> np.ndarray:
         if not self.available:
@@ -229,6 +242,11 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             name="with_lidar", description="default plus the point clouds", with_lidar=True
         ),
         RobotCarConfig(
+            name="with_intention",
+            description="default plus I_gt projected with the SDK camera model",
+            with_intention=True,
+        ),
+        RobotCarConfig(
             name="all_train", description="every frame in train", blocks=(("train", 1.0),)
         ),
     ]
@@ -246,6 +264,10 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         )
         if self.builder_config.with_lidar:
             features["lidar"] = tfds.features.Tensor(shape=(None, 4), dtype=np.float32)
+        if self.builder_config.with_intention:
+            features["intention"] = tfds.features.Image(
+                shape=(*IMAGE_SIZE, 1), encoding_format="png"
+            )
         return self.dataset_info_from_configs(
             features=tfds.features.FeaturesDict(features),
             homepage="https://robotcar-dataset.robots.ox.ac.uk",
@@ -269,6 +291,12 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             start += fraction
         summary = drives.BuildSummary(split)
         camera = _CameraModel(root / "models")
+        if config.with_intention and not camera.available:
+            raise FileNotFoundError(
+                f"{camera.intrinsics_path}, {camera.lut_path}: missing; the with_intention "
+                "config projects I_gt with the centre camera's SDK model\n"
+                + MANUAL_DOWNLOAD_INSTRUCTIONS
+            )
         extrinsics_path = root / "extrinsics" / "velodyne_left.txt"
         extrinsics = (
             rc.read_extrinsics(extrinsics_path)
@@ -397,4 +425,8 @@ class _FrameReader:
         }
         if self.config.with_lidar:
             out["lidar"] = self.points[i]
+        if self.config.with_intention:
+            path = lb.future_path(self.xy, self.yaw, i, it.INTENTION_LENGTH)
+            camera = self.camera.ego_camera(raw.shape[:2], self.config)
+            out["intention"] = ft.png_bytes(it.intention_mask(path, camera)[..., None])
         return out

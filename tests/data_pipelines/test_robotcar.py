@@ -155,7 +155,7 @@ def test_radar_rate_poses_are_interpolated_to_camera_frames():
 # Camera models: intrinsics, distortion LUT, undistortion
 # --------------------------------------------------------------------------------------------
 
-INTRINSICS = "400.0 410.0 64.5 48.25\n0 0 1 0\n1 0 0 0\n0 1 0 0\n0 0 0 1\n"
+INTRINSICS = "40.0 41.0 64.5 48.25\n0 0 1 0\n1 0 0 0\n0 1 0 0\n0 0 0 1\n"
 
 
 def pixel_grid(h, w):
@@ -206,16 +206,16 @@ def test_malformed_intrinsics_name_the_file_and_line(tmp_path):
     path = tmp_path / "stereo_narrow_left.txt"
     path.write_text(INTRINSICS)
     model = rc.read_intrinsics(path)
-    assert (model.fx, model.fy, model.cx, model.cy) == (400.0, 410.0, 64.5, 48.25)
+    assert (model.fx, model.fy, model.cx, model.cy) == (40.0, 41.0, 64.5, 48.25)
     np.testing.assert_array_equal(model.G_camera_image[0], [0, 0, 1, 0])
     # Halving the image: focal lengths halve, pixel centres map (u + 0.5) / 2 - 0.5.
     camera = rc.ego_camera(model, (96, 128), stereo_height=1.5).resized(48, 64)
-    np.testing.assert_allclose(camera.K, [[200, 0, 32.0], [0, 205, 23.875], [0, 0, 1]])
+    np.testing.assert_allclose(camera.K, [[20, 0, 32.0], [0, 20.5, 23.875], [0, 0, 1]])
     # A point 10 m ahead at the camera's height is on the optical axis; one 1 m to the left
     # and on the ground is left of and below it by f * 1 / 10 and f * 1.5 / 10.
     uv, depth = geometry.project_points(camera, np.array([[10.0, 0.0, 1.5], [10.0, 1.0, 0.0]]))
     np.testing.assert_allclose(depth, 10.0)
-    np.testing.assert_allclose(uv, [[32.0, 23.875], [32.0 - 20.0, 23.875 + 30.75]], atol=1e-9)
+    np.testing.assert_allclose(uv, [[32.0, 23.875], [32.0 - 2.0, 23.875 + 3.075]], atol=1e-9)
     path.write_text("400.0 410.0 64.5\n" + INTRINSICS.split("\n", 1)[1])
     with pytest.raises(rc.RobotCarFormatError, match=r"stereo_narrow_left\.txt:1: expected "
                        r"'fx fy cx cy'"):
@@ -328,7 +328,9 @@ def test_models_undistort_and_lidar_is_stored(tmp_path, capsys):
     scan, ego = box_scan()
     write_traversal(tmp_path / "manual" / "t", raw=bayer_gbrg(rgb), scan=scan)
     write_models(tmp_path / "manual" / "models", shift_px=16)
-    config = rb.RobotCarConfig(name="lidar_all_train", blocks=(("train", 1.0),), with_lidar=True)
+    config = rb.RobotCarConfig(
+        name="lidar_all_train", blocks=(("train", 1.0),), with_lidar=True, with_intention=True
+    )
     builder = rb.Builder(config=config, data_dir=tmp_path / "data", file_format="array_record")
     builder.download_and_prepare(
         download_config=build.tfds.download.DownloadConfig(manual_dir=str(tmp_path / "manual"))
@@ -345,6 +347,24 @@ def test_models_undistort_and_lidar_is_stored(tmp_path, capsys):
                                (20, 220, 60), atol=1)
     assert e["image"][20:100, :30].max() == 0
     np.testing.assert_allclose(e["lidar"][:, :3], ego, atol=1e-4)
+    # I_gt with the model camera resized to 256 x 128: fx = 80, fy = 41 * 4 / 3, principal
+    # point ((64.5 + 0.5) 2 - 0.5, (48.25 + 0.5) 4 / 3 - 0.5); the camera 1.5 m high.
+    fx, fy, cx, cy = 80.0, 41.0 * 4 / 3, 129.5, 64.5
+
+    def pixel(x, y):  # a ground point of the ego frame
+        return int(round(fy * 1.5 / x + cy)), int(round(cx - fx * y / x))
+
+    on_path = RADIUS - np.sqrt(RADIUS**2 - 5.0**2)  # the left turn 5 m ahead
+    mask = e["intention"][..., 0]
+    assert mask[pixel(5.0, on_path)] == 255
+    assert mask[pixel(5.0, on_path - 2.0)] == 0 and mask[pixel(5.0, on_path + 2.0)] == 0
+    assert mask[: int(cy)].max() == 0  # nothing above the horizon
+
+
+def test_with_intention_needs_the_camera_models(tmp_path):
+    write_traversal(tmp_path / "manual" / "t")
+    with pytest.raises(FileNotFoundError, match=r"stereo_narrow_left\.txt.*with_intention"):
+        build.build("robotcar/with_intention", tmp_path / "data", tmp_path / "manual")
 
 
 def test_lut_of_the_wrong_size_fails_the_build(tmp_path):
