@@ -22,6 +22,7 @@ Build and load::
 
     cict build-dataset robotcar --manual-dir MANUAL_DIR --data-dir ~/tensorflow_datasets
     cict build-dataset robotcar --config with_lidar --manual-dir MANUAL_DIR
+    cict build-dataset robotcar --config with_intention --manual-dir MANUAL_DIR  (needs models/)
 
     from data_pipelines import build
     train = build.data_source("robotcar/default", "train", data_dir)
