@@ -138,13 +138,14 @@ _SMALL = {
     "trajectory.gru_hidden": 128,
     "trajectory.head_hidden": [256, 256, 256],
     "trajectory.basis_width": 128,
+    "optimizer.learning_rate": 1e-3,
     "dataset": "synthetic_driving/small",
     "batch_size": 8,
-    "num_steps": 1500,
+    "num_steps": 400,
     "log_every": 25,
-    "checkpoint_every": 250,
-    "sample_every": 250,
-    "eval_every": 500,
+    "checkpoint_every": 100,
+    "sample_every": 100,
+    "eval_every": 0,
     "eval_limit": 128,
 }
 

@@ -323,6 +323,7 @@ def train_and_evaluate(
                 tick, tick_step = now, step
                 last_train.update(steps_per_s=rate, samples_per_s=rate * config.batch_size)
                 log.write_scalars(step, last_train)
+                log.flush()  # so that the JSONL can be followed while training runs
                 bar.set_postfix(L_int=f"{last_train['g_l1']:.3f}",
                                 L_T=f"{last_train['traj_loss']:.4f}",
                                 D=f"{last_train['d_loss']:.3f}",
