@@ -111,6 +111,8 @@ def train_and_evaluate(
     try:
         for step in range(start + 1, end + 1):
             state, metrics = train_step(state, next(batches))
+            # Wait for the step so the progress bar and throughput are real, not dispatch rates.
+            jax.block_until_ready(metrics["loss"])
             if step % config.log_every == 0 or step == end:
                 last_train = {k: float(v) for k, v in jax.device_get(metrics).items()}
                 now = time.perf_counter()
