@@ -138,7 +138,6 @@ _SMALL = {
     "trajectory.gru_hidden": 128,
     "trajectory.head_hidden": [256, 256, 256],
     "trajectory.basis_width": 128,
-    "optimizer.learning_rate": 1e-3,
     "dataset": "synthetic_driving/small",
     "batch_size": 8,
     "num_steps": 400,
