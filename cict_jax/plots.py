@@ -39,6 +39,8 @@ def trajectory_figure(
         ax.imshow(ex["maps"][-1], cmap="gray", vmin=0, vmax=255)
         ax.plot(true_rc[:, 1], true_rc[:, 0], "g.", ms=4, label="ground truth")
         ax.plot(pred_rc[:, 1], pred_rc[:, 0], "r-", lw=1.5, label="CICT")
+        ax.set_xlim(-0.5, pm.MAP_WIDTH - 0.5)
+        ax.set_ylim(pm.MAP_HEIGHT - 0.5, -0.5)
         ax.set_title(f"v0 = {ex['v0']:.1f} m/s")
         ax.set_xticks([])
         ax.set_yticks([])
