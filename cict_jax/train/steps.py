@@ -70,7 +70,11 @@ def make_trajectory_loss(config: TrajectoryTrainConfig) -> Callable:
             rngs={"dropout": dropout_rng} if train else None,
         )
         labels = _select_queries(query_rng, batch.labels, config.queries_per_sample if train else 0)
-        predicted = traj.batch_kinematics(params, conditions, labels.times, model_cfg, order=2)
+        # Nested jvp differentiates faster than the Taylor stack inside the training gradient
+        # (measured by `cict bench`); both are exact.
+        predicted = traj.batch_kinematics(
+            params, conditions, labels.times, model_cfg, order=2, method="jvp"
+        )
         loss, terms = losses.hos_loss(
             predicted,
             labels.positions,
