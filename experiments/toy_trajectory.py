@@ -4,8 +4,10 @@ the SPEC section 10 table and write a figure.
 
     cict demo --workdir runs/demo            # or: python -m experiments.toy_trajectory runs/demo
 
-Expect (2-core CPU, 300 steps at B = 32, ~10 minutes): the table on stdout, the figure at
-``runs/demo/trajectories.png``, metrics in ``runs/demo/eval_test.json``.
+Expect on a 2-core CPU: about 1 minute to build the dataset and ~2.1 s per step at B = 32 (300
+steps: ~11 minutes), then the table on stdout, the figure at ``runs/demo/trajectories.png`` and
+the metrics in ``runs/demo/eval_test.json``. After 200 steps the model's test ADE was 1.76 m
+against 2.02 m for constant velocity (FDE 4.09 vs 5.75 m).
 """
 
 from __future__ import annotations
