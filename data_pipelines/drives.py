@@ -152,3 +152,19 @@ class BuildSummary:
         if self.splits:
             text += "; split at " + ", ".join(f"{k}: {v}" for k, v in sorted(self.splits.items()))
         return text
+
+
+def check_blocks(blocks: tuple[tuple[str, float], ...]) -> None:
+    """Raises ValueError unless the (split, fraction) time blocks of a drive sum to 1."""
+    if abs(sum(f for _, f in blocks) - 1.0) > 1e-9:
+        raise ValueError(f"blocks: fractions must sum to 1, got {blocks}")
+
+
+def block_span(blocks: tuple[tuple[str, float], ...], split: str) -> tuple[float, float]:
+    """(start, fraction) of a drive's duration that the time block of ``split`` covers."""
+    start = 0.0
+    for name, fraction in blocks:
+        if name == split:
+            return start, fraction
+        start += fraction
+    raise ValueError(f"split {split!r} is not one of the blocks {[n for n, _ in blocks]}")

@@ -187,18 +187,13 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         tfds_compat.install()
         root = Path(dl_manager.manual_dir)
         config = self.builder_config
-        if abs(sum(f for _, f in config.blocks) - 1.0) > 1e-9:
-            raise ValueError(f"blocks: fractions must sum to 1, got {config.blocks}")
+        drives.check_blocks(config.blocks)
         return {split: self._generate_examples(root, split) for split, _ in config.blocks}
 
     def _generate_examples(self, root: Path, split: str):
         config = self.builder_config
         summary = drives.BuildSummary(split)
-        start = 0.0
-        for name, fraction in config.blocks:
-            if name == split:
-                break
-            start += fraction
+        start, fraction = drives.block_span(config.blocks, split)
         for folder in _drive_dirs(root):
             drive = _Drive(folder, config)
             summary.drives += 1
