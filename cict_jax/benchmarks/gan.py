@@ -113,13 +113,3 @@ BENCHMARKS = {
     "generator_forward": bench_generator_forward,
     "gan_train_step": bench_gan_train_step,
 }
-
-if __name__ == "__main__":  # python -m cict_jax.benchmarks.gan [--quick]
-    import json
-    import sys
-
-    quick = "--quick" in sys.argv
-    results = {}
-    for fn in BENCHMARKS.values():
-        results.update(fn(quick))
-    print(json.dumps(results, indent=2))

@@ -144,13 +144,3 @@ BENCHMARKS = {
     "pipeline_plan": bench_pipeline_plan,
     "combined_train_step": bench_combined_train_step,
 }
-
-if __name__ == "__main__":  # python -m cict_jax.benchmarks.pipeline [--quick]
-    import json
-    import sys
-
-    quick = "--quick" in sys.argv
-    results = {}
-    for fn in BENCHMARKS.values():
-        results.update(fn(quick))
-    print(json.dumps(results, indent=2))
