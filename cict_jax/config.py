@@ -75,6 +75,9 @@ def replace(config: T, overrides: Mapping[str, Any]) -> T:
     return from_dict(type(config), data)
 
 
+ANCHORS = ("none", "origin", "origin_velocity")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrajectoryConfig:
     """The trajectory generation model (paper appendix, table "Architecture of the Trajectory
@@ -92,6 +95,16 @@ class TrajectoryConfig:
       max_t: T, seconds; query time is fed to the head as t / max_t.
       max_dist: metres; the head's output is multiplied by it.
       max_speed: m/s; v0 is fed to the head as v0 / max_speed (the original feeds v0 / 10).
+      anchor: what the trajectory is pinned to at t = 0. ``"none"`` (the original: the head's
+        output is the position), ``"origin"`` (y(t) = f(t) - f(0), so y(0) = 0 exactly) or
+        ``"origin_velocity"`` (also y'(0) = (v0, 0): the ego frame's heading at t0 is its x
+        axis, which is how every builder labels; needs ``use_v0``). Anchoring adds no
+        parameters and leaves acceleration and jerk as the head's; it removes the offset and
+        initial-velocity error that a briefly trained head has at small t.
+      time_init_scale: multiplies the initial weights of the head's time input (PyTorch's
+        and flax's default initialisations give them std ~ 1 / sqrt(fan_in), which makes the
+        freshly initialised trajectory almost linear in t; anchored trajectories only learn
+        through its curvature). 1 is the original.
     """
 
     num_frames: int = 10
@@ -108,8 +121,19 @@ class TrajectoryConfig:
     max_t: float = 3.0
     max_dist: float = 25.0
     max_speed: float = 10.0
+    anchor: str = "none"
+    time_init_scale: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.anchor not in ANCHORS:
+            raise ConfigError(
+                f"TrajectoryConfig.anchor: expected one of {ANCHORS}, got {self.anchor!r}"
+            )
+        if self.anchor == "origin_velocity" and not self.use_v0:
+            raise ConfigError(
+                "TrajectoryConfig.anchor: 'origin_velocity' pins y'(0) to (v0, 0) and needs "
+                "use_v0=True; use 'origin' or 'none' without v0"
+            )
         if self.activation not in ("cos", "relu"):
             raise ConfigError(
                 f"TrajectoryConfig.activation: expected 'cos' or 'relu', got {self.activation!r}"
@@ -122,6 +146,8 @@ class TrajectoryConfig:
         for name in ("num_frames", "map_height", "map_width", "gru_layers", "gru_hidden"):
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"TrajectoryConfig.{name}: expected a positive integer")
+        if self.time_init_scale <= 0:
+            raise ConfigError("TrajectoryConfig.time_init_scale: expected > 0")
         if self.max_t <= 0 or self.max_dist <= 0 or self.max_speed <= 0:
             raise ConfigError("TrajectoryConfig: max_t, max_dist and max_speed must be > 0")
 

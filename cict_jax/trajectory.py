@@ -24,7 +24,7 @@ import numpy as np
 from cict_jax import kinematics as kin_lib
 from cict_jax.config import TrajectoryConfig
 from cict_jax.datatypes import Kinematics
-from cict_jax.models.trajectory import TrajectoryModel, head_taylor
+from cict_jax.models.trajectory import TrajectoryModel, position_taylor
 
 Params = Any
 
@@ -172,7 +172,7 @@ def kinematics(
       t: (*S) float32 seconds after t0 (>= 0), any shape.
       order: 0 position only, 1 + velocity, 2 + acceleration, 3 + jerk.
       method: ``"taylor"`` (default: forward Taylor-mode propagation through the head,
-        :func:`cict_jax.models.trajectory.head_taylor`), ``"jvp"`` (nested ``jax.jvp`` of the
+        :func:`cict_jax.models.trajectory.position_taylor`), ``"jvp"`` (nested ``jax.jvp`` of the
         position function) or ``"jet"`` (``jax.experimental.jet``; not with relu).
     Returns:
       :class:`Kinematics` with arrays (*S, 2) in m, m/s, m/s^2, m/s^3 (None above ``order``).
@@ -189,7 +189,7 @@ def kinematics(
     if not jnp.issubdtype(t.dtype, jnp.floating):
         t = t.astype(jnp.float32)
     if method == "taylor":
-        derivs = head_taylor(params["head"], condition, t / config.max_t, config, order)
+        derivs = position_taylor(params["head"], condition, t / config.max_t, config, order)
         values = [config.max_dist / config.max_t**k * d for k, d in enumerate(derivs)]
     else:
         fn = lambda s: position(params, condition, s, config)

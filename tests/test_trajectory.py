@@ -190,3 +190,61 @@ def test_bad_queries_are_rejected(params):
         traj.encode(
             params, np.zeros((2, 10, 200, 400), np.float32), np.zeros(3, np.float32), CONFIG
         )
+
+
+SMALL = dict(
+    conv_features=(8, 16, 32, 32), gru_layers=1, gru_hidden=32, head_hidden=(64, 64, 64),
+    basis_width=32, num_frames=2,
+)
+
+
+@pytest.mark.parametrize("anchor", ["origin", "origin_velocity"])
+def test_anchored_trajectory_starts_at_the_origin_with_the_head_s_higher_derivatives(anchor):
+    """y(t) = f(t) - f(0) (- t (f'(0) - (v0, 0))): acceleration and jerk are the raw head's,
+    y(0) = 0, and with ``origin_velocity`` y'(0) = (v0, 0); all three backends agree."""
+    config = TrajectoryConfig(anchor=anchor, **SMALL)
+    raw = TrajectoryConfig(**SMALL)
+    p = traj.init(jax.random.key(4), config)
+    maps = jnp.asarray(np.random.default_rng(1).uniform(-1, 1, (3, 2, 200, 400)), jnp.float32)
+    v0 = jnp.asarray([0.5, 4.0, 11.0])
+    cond = traj.encode(p, maps, v0, config)
+    t = jnp.broadcast_to(jnp.asarray([0.0, 0.3, 1.4, 3.0]), (3, 4))
+    got = traj.batch_kinematics(p, cond, t, config)
+    head = traj.batch_kinematics(p, cond, t, raw)
+    np.testing.assert_allclose(got.position[:, 0], 0.0, atol=1e-5)
+    if anchor == "origin_velocity":
+        expected_v = np.stack([np.asarray(v0), np.zeros(3)], -1)
+    else:
+        expected_v = np.asarray(head.velocity[:, 0])
+    np.testing.assert_allclose(got.velocity[:, 0], expected_v, rtol=1e-5, atol=1e-5)
+    # Anchoring subtracts a line in t: the position difference is affine, the rest unchanged.
+    shift = np.asarray(head.position - got.position)
+    slope = (shift[:, -1] - shift[:, 0]) / 3.0
+    np.testing.assert_allclose(shift, shift[:, :1] + np.asarray(t)[..., None] * slope[:, None],
+                               rtol=1e-4, atol=1e-4)
+    for field in ("acceleration", "jerk"):
+        np.testing.assert_allclose(getattr(got, field), getattr(head, field), rtol=1e-5,
+                                   atol=1e-6)
+    for method in ("jvp", "jet"):
+        other = traj.batch_kinematics(p, cond, t, config, method=method)
+        for field in ("position", "velocity", "acceleration", "jerk"):
+            b = np.asarray(getattr(got, field))
+            np.testing.assert_allclose(getattr(other, field), b, rtol=1e-4,
+                                       atol=1e-4 * np.abs(b).max() + 1e-6)
+    np.testing.assert_allclose(traj.position(p, cond[1], t[1], config), got.position[1],
+                               rtol=1e-5, atol=1e-5)
+
+
+def test_anchor_and_time_init_scale_are_validated_and_scale_only_the_time_row():
+    with pytest.raises(ConfigError, match="anchor"):
+        TrajectoryConfig(anchor="start")
+    with pytest.raises(ConfigError, match="use_v0"):
+        TrajectoryConfig(anchor="origin_velocity", use_v0=False)
+    with pytest.raises(ConfigError, match="time_init_scale"):
+        TrajectoryConfig(time_init_scale=0.0)
+    base = traj.init(jax.random.key(5), TrajectoryConfig(**SMALL))
+    scaled = traj.init(jax.random.key(5), TrajectoryConfig(time_init_scale=7.0, **SMALL))
+    k0, k1 = base["head"]["fc1"]["kernel"], scaled["head"]["fc1"]["kernel"]
+    time_row = SMALL["gru_hidden"]
+    np.testing.assert_allclose(k1[time_row], 7.0 * k0[time_row], rtol=1e-6)
+    np.testing.assert_array_equal(np.delete(k1, time_row, 0), np.delete(k0, time_row, 0))

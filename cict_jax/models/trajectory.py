@@ -187,11 +187,17 @@ class ConditionedDense(nn.Module):
     time column is evaluated per query time (and differentiated with respect to time)."""
 
     features: int
+    time_init_scale: float = 1.0
 
     @nn.compact
     def __call__(self, condition: jax.Array, tau: jax.Array, hidden: int, use_v0: bool):
         in_dim = hidden + 1 + int(use_v0)
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (in_dim, self.features))
+
+        def init(key, shape, dtype=jnp.float32):
+            kernel = nn.initializers.lecun_normal()(key, shape, dtype)
+            return kernel.at[hidden].multiply(self.time_init_scale)
+
+        kernel = self.param("kernel", init, (in_dim, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         base = condition[:hidden] @ kernel[:hidden] + bias
         if use_v0:
@@ -221,7 +227,7 @@ class TrajectoryHead(nn.Module):
             )
         widths = cfg.head_hidden
         x = jnp.tanh(
-            ConditionedDense(widths[0], name="fc1")(condition, tau, cfg.gru_hidden, cfg.use_v0)
+            ConditionedDense(widths[0], cfg.time_init_scale, name="fc1")(condition, tau, cfg.gru_hidden, cfg.use_v0)
         )
         for i, width in enumerate(widths[1:], start=2):
             x = jnp.tanh(nn.Dense(width, name=f"fc{i}")(x))
@@ -297,6 +303,41 @@ def head_taylor(
     return tuple(z)
 
 
+def anchor_terms(
+    head_params, condition: jax.Array, config: TrajectoryConfig
+) -> tuple[jax.Array, jax.Array]:
+    """(offset, slope), each (2,) in normalised units, such that the anchored trajectory is
+    y_hat(tau) = f(tau) - offset - tau * slope (``TrajectoryConfig.anchor``): offset = f(0) pins
+    y(0) = 0; slope = f'(0) - u0 with u0 = (v0 T / max_dist, 0) pins y'(0) = (v0, 0)."""
+    zero = jnp.zeros((2,), condition.dtype)
+    if config.anchor == "none":
+        return zero, zero
+    with_velocity = config.anchor == "origin_velocity"
+    f = head_taylor(
+        head_params, condition, jnp.zeros((), condition.dtype), config, int(with_velocity)
+    )
+    if not with_velocity:
+        return f[0], zero
+    v0 = condition[config.gru_hidden] * config.max_speed
+    u0 = jnp.stack([v0 * config.max_t / config.max_dist, jnp.zeros_like(v0)])
+    return f[0], f[1] - u0
+
+
+def position_taylor(
+    head_params, condition: jax.Array, tau: jax.Array, config: TrajectoryConfig, order: int
+) -> tuple[jax.Array, ...]:
+    """:func:`head_taylor` of the anchored trajectory: d^k y_hat / d tau^k, k = 0..order, each
+    (*S, 2) in normalised units (x max_dist / max_t^k for metres and seconds)."""
+    derivs = list(head_taylor(head_params, condition, tau, config, order))
+    if config.anchor != "none":
+        offset, slope = anchor_terms(head_params, condition, config)
+        offset, slope = (x.reshape((1,) * tau.ndim + (2,)) for x in (offset, slope))
+        derivs[0] = derivs[0] - offset - tau[..., None] * slope
+        if order >= 1:
+            derivs[1] = derivs[1] - slope
+    return tuple(derivs)
+
+
 class TrajectoryModel(nn.Module):
     """Encoder + head; used for ``init`` and as the ``apply`` target of every method."""
 
@@ -327,7 +368,12 @@ class TrajectoryModel(nn.Module):
         """Position (*S, 2) metres of one condition (D,) at physical times t (*S) seconds; the
         normalisation (t / max_t in, x max_dist out) happens here."""
         tau = t / self.config.max_t
-        return self.config.max_dist * self.head(condition, tau)
+        y_hat = self.head(condition, tau)
+        if self.config.anchor != "none":
+            offset, slope = anchor_terms(self.head.variables["params"], condition, self.config)
+            offset, slope = (x.reshape((1,) * tau.ndim + (2,)) for x in (offset, slope))
+            y_hat = y_hat - offset - tau[..., None] * slope
+        return self.config.max_dist * y_hat
 
     def __call__(self, maps: jax.Array, v0: jax.Array, t: jax.Array) -> jax.Array:
         """maps (B, K, H, W), v0 (B,), t (B, N) -> positions (B, N, 2); used by ``init``."""
