@@ -227,7 +227,9 @@ class TrajectoryHead(nn.Module):
             )
         widths = cfg.head_hidden
         x = jnp.tanh(
-            ConditionedDense(widths[0], cfg.time_init_scale, name="fc1")(condition, tau, cfg.gru_hidden, cfg.use_v0)
+            ConditionedDense(widths[0], cfg.time_init_scale, name="fc1")(
+                condition, tau, cfg.gru_hidden, cfg.use_v0
+            )
         )
         for i, width in enumerate(widths[1:], start=2):
             x = jnp.tanh(nn.Dense(width, name=f"fc{i}")(x))
