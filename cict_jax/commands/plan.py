@@ -32,6 +32,12 @@ def register(subparsers) -> None:
     p.add_argument("--lidar", default=None, help=".npy (N, 4) LiDAR points, ego frame, metres")
     p.add_argument("--v0", type=float, default=None, help="current speed, m/s")
     p.add_argument("--out", default=None, help="output directory (default: workdir/plan)")
+    p.add_argument(
+        "--bf16",
+        action="store_true",
+        help="run G with bfloat16 operands and float32 accumulation (about 2x faster on CPUs "
+        "with AVX512-BF16 / AMX; the plan differs from float32's by millimetres)",
+    )
     p.set_defaults(func=run)
 
 
@@ -78,12 +84,22 @@ def run(args: argparse.Namespace) -> int:
                              f"(missing {', '.join('--' + m for m in missing)})")
         camera, route = _read_rgb(args.camera, "camera"), _read_rgb(args.route, "route")
         lidar, v0, past_maps = np.load(args.lidar), args.v0, None
+    plan_fn = None
+    if args.bf16:
+        import jax
+        import jax.numpy as jnp
+
+        from cict_jax.train.gan import inference_params
+
+        params = params.replace(generator=inference_params(params.generator))
+        plan_fn = jax.jit(planner.make_plan_fn(config, generator_dtype=jnp.bfloat16))
     result = planner.plan_from_sensors(params, config, camera, route, lidar, v0,
-                                       past_maps=past_maps)
+                                       past_maps=past_maps, plan_fn=plan_fn)
     out_dir = Path(args.out or Path(args.workdir) / "plan")
     out_dir.mkdir(parents=True, exist_ok=True)
     record = {
         "checkpoint_step": step,
+        "generator_compute": "bfloat16" if args.bf16 else "float32",
         "v0": v0,
         **{k: result[k].tolist() for k in ("times", "positions", "velocities", "accelerations",
                                            "jerk")},
