@@ -31,6 +31,39 @@ def median_seconds(fn: Callable[[], Any], *, repeats: int, warmup: int = 1) -> f
     return statistics.median(times)
 
 
+def wall_and_cpu_seconds(
+    fn: Callable[[], Any], *, repeats: int, warmup: int = 1
+) -> tuple[list[float], list[float]]:
+    """Wall and process-CPU seconds of each of ``repeats`` blocked calls of ``fn()`` after
+    ``warmup`` calls (which include compilation). CPU time counts the work of every thread: on a
+    CPU shared with other jobs it varies far less than wall time, and CPU / cores is the wall
+    time the machine would give when idle."""
+    for _ in range(warmup):
+        block(fn())
+    wall, cpu = [], []
+    for _ in range(repeats):
+        start, start_cpu = time.perf_counter(), time.process_time()
+        block(fn())
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return wall, cpu
+
+
+def train_step_seconds(
+    step: Callable, state: Any, batch: Any, *, repeats: int
+) -> tuple[float, float]:
+    """Median wall and process-CPU seconds of ``state, metrics = step(state, batch)`` (a jitted
+    step that donates its state), after compilation and one more warm-up step."""
+    holder = [state]
+
+    def run():
+        holder[0], metrics = step(holder[0], batch)
+        return metrics
+
+    wall, cpu = wall_and_cpu_seconds(run, repeats=repeats, warmup=2)
+    return statistics.median(wall), statistics.median(cpu)
+
+
 def peak_rss_bytes() -> int:
     """Peak resident set size of this process so far, bytes (Linux reports KiB)."""
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024

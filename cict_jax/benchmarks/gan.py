@@ -7,13 +7,12 @@ generator forward at batch 1, 2.08 s per GAN step at batch 4 and 12.9 s at batch
 from __future__ import annotations
 
 import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cict_jax.benchmarks.common import block, peak_rss_bytes
+from cict_jax.benchmarks.common import peak_rss_bytes, train_step_seconds, wall_and_cpu_seconds
 from cict_jax.config import GANLossConfig, IntentionConfig
 from cict_jax.train.gan import (
     create_gan_state,
@@ -34,20 +33,6 @@ def host_batch(batch: int, config: IntentionConfig, seed: int = 0) -> dict[str, 
     }
 
 
-def _forward_times(forward, params, batch, repeats: int) -> tuple[list[float], list[float]]:
-    """Wall and process-CPU seconds of each of ``repeats`` calls (after one warm-up call). CPU
-    time counts the work of every thread: on a CPU shared with other jobs it varies far less
-    than wall time, and CPU / cores is the wall time the machine would give when idle."""
-    block(forward(params, batch["camera"], batch["route"]))
-    wall, cpu = [], []
-    for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        block(forward(params, batch["camera"], batch["route"]))
-        wall.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - start_cpu)
-    return wall, cpu
-
-
 def bench_generator_forward(quick: bool) -> dict:
     """G(V, R) at batch 1 in eval mode (what planning runs), jitted: float32 (exact) and the
     bfloat16-compute inference variant on bfloat16 parameters."""
@@ -63,30 +48,23 @@ def bench_generator_forward(quick: bool) -> dict:
     )
     for suffix, variant, variant_params in variants:
         forward = jax.jit(lambda p, v, r, m=variant: m.apply(p, v, r))
-        wall, cpu = _forward_times(forward, variant_params, batch, repeats)
+        wall, cpu = wall_and_cpu_seconds(
+            lambda f=forward, p=variant_params: f(p, batch["camera"], batch["route"]),
+            repeats=repeats,
+        )
         out[f"generator_forward{suffix}_ms"] = 1e3 * statistics.median(wall)
         out[f"generator_forward{suffix}_min_ms"] = 1e3 * min(wall)
         out[f"generator_forward{suffix}_cpu_ms"] = 1e3 * statistics.median(cpu)
     return out
 
 
-def _train_step_seconds(batch_size: int, loss: GANLossConfig, repeats: int) -> tuple[float, float]:
+def _gan_step_seconds(batch_size: int, loss: GANLossConfig, repeats: int) -> tuple[float, float]:
     """Median wall and process-CPU seconds of one jitted GAN step (state donated)."""
     config = IntentionConfig(loss=loss)
     state = create_gan_state(jax.random.key(0), config)
     batch = jax.device_put(host_batch(batch_size, config))
     step = jax.jit(gan_train_step, donate_argnums=0)
-    for _ in range(2):  # compilation, then one more warm-up
-        state, metrics = step(state, batch)
-        block(metrics)
-    wall, cpu = [], []
-    for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        state, metrics = step(state, batch)
-        block(metrics)
-        wall.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - start_cpu)
-    return statistics.median(wall), statistics.median(cpu)
+    return train_step_seconds(step, state, batch, repeats=repeats)
 
 
 def bench_gan_train_step(quick: bool) -> dict:
@@ -102,7 +80,7 @@ def bench_gan_train_step(quick: bool) -> dict:
         ]
     out = {}
     for suffix, batch_size, loss in cases:
-        wall, cpu = _train_step_seconds(batch_size, loss, repeats if batch_size < 24 else 3)
+        wall, cpu = _gan_step_seconds(batch_size, loss, repeats if batch_size < 24 else 3)
         out[f"gan_train_step{suffix}_s"] = wall
         out[f"gan_train_step{suffix}_cpu_s"] = cpu
     out["gan_train_peak_rss_bytes"] = peak_rss_bytes()

@@ -13,7 +13,6 @@ donated; ``combined_train_peak_rss_bytes``: the process's peak memory after them
 from __future__ import annotations
 
 import statistics
-import time
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +21,7 @@ import numpy as np
 from cict_jax import config as config_lib
 from cict_jax import planner
 from cict_jax import potential_map as pm
-from cict_jax.benchmarks.common import block, peak_rss_bytes
+from cict_jax.benchmarks.common import peak_rss_bytes, train_step_seconds, wall_and_cpu_seconds
 from cict_jax.cict_config import CICTTrainConfig
 from cict_jax.train import combined
 from cict_jax.train.gan import inference_params
@@ -72,17 +71,6 @@ def host_batch(config: CICTTrainConfig, batch: int, seed: int = 0) -> dict:
     }
 
 
-def _times(fn, repeats: int) -> tuple[list[float], list[float]]:
-    block(fn())
-    wall, cpu = [], []
-    for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        block(fn())
-        wall.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - start_cpu)
-    return wall, cpu
-
-
 def bench_pipeline_plan(quick: bool) -> dict:
     """One plan at the paper's size, float32 G and bfloat16-compute G."""
     from cict_jax.train.cict_loop import CICTParams, create_state
@@ -103,11 +91,13 @@ def bench_pipeline_plan(quick: bool) -> dict:
         fn = jax.jit(planner.make_plan_fn(config, generator_dtype=dtype))
         args = (variant_params, inputs["camera"], inputs["route"], obstacles, past,
                 inputs["v0"], times)
-        wall, cpu = _times(lambda fn=fn, args=args: fn(*args), repeats)
+        wall, cpu = wall_and_cpu_seconds(lambda fn=fn, args=args: fn(*args), repeats=repeats)
         out[f"pipeline_plan{suffix}_ms"] = 1e3 * statistics.median(wall)
         out[f"pipeline_plan{suffix}_min_ms"] = 1e3 * min(wall)
         out[f"pipeline_plan{suffix}_cpu_ms"] = 1e3 * statistics.median(cpu)
-    wall, _ = _times(lambda: planner.obstacles_from_lidar(inputs["lidar"]), repeats)
+    wall, _ = wall_and_cpu_seconds(
+        lambda: planner.obstacles_from_lidar(inputs["lidar"]), repeats=repeats
+    )
     out["pipeline_obstacle_raster_ms"] = 1e3 * statistics.median(wall)
     return out
 
@@ -123,18 +113,9 @@ def bench_combined_train_step(quick: bool) -> dict:
         state = create_state(config)
         batch = jax.device_put(host_batch(config, 4))
         step = jax.jit(combined.make_cict_train_step(config), donate_argnums=0)
-        for _ in range(2):  # compilation, then one more warm-up
-            state, metrics = step(state, batch)
-            block(metrics)
-        wall, cpu = [], []
-        for _ in range(repeats):
-            start, start_cpu = time.perf_counter(), time.process_time()
-            state, metrics = step(state, batch)
-            block(metrics)
-            wall.append(time.perf_counter() - start)
-            cpu.append(time.process_time() - start_cpu)
-        out[f"combined_train_step_{mode}_s"] = statistics.median(wall)
-        out[f"combined_train_step_{mode}_cpu_s"] = statistics.median(cpu)
+        wall, cpu = train_step_seconds(step, state, batch, repeats=repeats)
+        out[f"combined_train_step_{mode}_s"] = wall
+        out[f"combined_train_step_{mode}_cpu_s"] = cpu
         del state, step
     out["combined_train_peak_rss_bytes"] = peak_rss_bytes()
     return out
