@@ -8,7 +8,7 @@ that never stopped.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import grain
@@ -49,15 +49,23 @@ class _Decode(grain.transforms.Map):
         return decode_trajectory_example(example)
 
 
-def train_dataset(source: Sequence, batch_size: int, *, seed: int) -> grain.MapDataset:
-    """Infinite, reshuffled-per-epoch batches; ``ds[i]`` is batch ``i``."""
+def train_dataset(
+    source: Sequence,
+    batch_size: int,
+    *,
+    seed: int,
+    decode: grain.transforms.Map | None = None,
+) -> grain.MapDataset:
+    """Infinite, reshuffled-per-epoch batches; ``ds[i]`` is batch ``i``. ``decode`` turns one
+    example into a host dict (default: :func:`decode_trajectory_example`); a ``Map`` transform
+    so that worker processes can pickle it."""
     if len(source) < batch_size:
         raise ValueError(f"dataset has {len(source)} examples, fewer than batch_size={batch_size}")
     return (
         grain.MapDataset.source(source)
         .shuffle(seed=seed)
         .repeat(None)
-        .map(_Decode())
+        .map(decode if decode is not None else _Decode())
         .batch(batch_size, drop_remainder=True)
     )
 
@@ -84,18 +92,23 @@ def train_iterator(
 
 
 def eval_batches(
-    source: Sequence, batch_size: int, *, limit: int | None = None
+    source: Sequence,
+    batch_size: int,
+    *,
+    limit: int | None = None,
+    decode: Callable[[dict], dict] | None = None,
+    keys: Sequence[str] = HOST_KEYS,
 ) -> Iterator[dict[str, np.ndarray]]:
     """Every example once, in order; the last batch is padded by repeating its last example
-    with ``valid`` all False, so padded rows drop out of every metric."""
+    with ``valid`` all False, so padded rows drop out of every metric. ``decode`` (default
+    :func:`decode_trajectory_example`) makes each example a host dict holding ``keys``."""
+    decode = decode or decode_trajectory_example
     n = len(source) if limit is None else min(limit, len(source))
     for start in range(0, n, batch_size):
-        rows = [
-            decode_trajectory_example(source[i]) for i in range(start, min(start + batch_size, n))
-        ]
+        rows = [decode(source[i]) for i in range(start, min(start + batch_size, n))]
         pad = batch_size - len(rows)
         if pad:
             filler = dict(rows[-1])
             filler["valid"] = np.zeros_like(filler["valid"])
             rows.extend([filler] * pad)
-        yield {k: np.stack([r[k] for r in rows]) for k in HOST_KEYS}
+        yield {k: np.stack([r[k] for r in rows]) for k in keys}

@@ -34,7 +34,7 @@ from cict_jax import metrics as metrics_lib
 from cict_jax import parallel, viz
 from cict_jax.cict_config import CICTTrainConfig
 from cict_jax.evaluate import constant_velocity
-from cict_jax.io import checkpoints, writers
+from cict_jax.io import checkpoints, input_pipeline, writers
 from cict_jax.io.input_pipeline import ExampleError, decode_trajectory_example
 from cict_jax.train import combined
 
@@ -93,16 +93,8 @@ class _Decode(grain.transforms.Map):
 def train_dataset(
     source: Sequence, batch_size: int, *, seed: int, image_size: tuple[int, int]
 ) -> grain.MapDataset:
-    """Infinite, reshuffled-per-epoch batches; ``ds[i]`` is batch ``i``."""
-    if len(source) < batch_size:
-        raise ValueError(f"dataset has {len(source)} examples, fewer than batch_size={batch_size}")
-    return (
-        grain.MapDataset.source(source)
-        .shuffle(seed=seed)
-        .repeat(None)
-        .map(_Decode(image_size))
-        .batch(batch_size, drop_remainder=True)
-    )
+    """Infinite, reshuffled-per-epoch batches of ``CICT_HOST_KEYS``; ``ds[i]`` is batch ``i``."""
+    return input_pipeline.train_dataset(source, batch_size, seed=seed, decode=_Decode(image_size))
 
 
 def train_iterator(source, config: CICTTrainConfig, start_step: int = 0) -> Iterator[dict]:
@@ -116,18 +108,13 @@ def eval_batches(
     source: Sequence, batch_size: int, *, limit: int | None = None,
     image_size: tuple[int, int] = (128, 256),
 ) -> Iterator[dict[str, np.ndarray]]:
-    """Every example once, in order; the last batch is padded with copies of its last example
-    whose ``valid`` is all False (they drop out of every metric)."""
-    n = len(source) if limit is None else min(limit, len(source))
-    for start in range(0, n, batch_size):
-        rows = [decode_cict_example(source[i], image_size)
-                for i in range(start, min(start + batch_size, n))]
-        pad = batch_size - len(rows)
-        if pad:
-            filler = dict(rows[-1])
-            filler["valid"] = np.zeros_like(filler["valid"])
-            rows.extend([filler] * pad)
-        yield {k: np.stack([r[k] for r in rows]) for k in CICT_HOST_KEYS}
+    """Every example once, in order, as batches of ``CICT_HOST_KEYS``; padding as
+    ``input_pipeline.eval_batches`` (padded rows have ``valid`` all False)."""
+    return input_pipeline.eval_batches(
+        source, batch_size, limit=limit,
+        decode=functools.partial(decode_cict_example, image_size=image_size),
+        keys=CICT_HOST_KEYS,
+    )
 
 
 def checkpoint_meta(config: CICTTrainConfig, step: int) -> dict[str, Any]:
