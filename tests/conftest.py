@@ -43,3 +43,14 @@ def toy_data_dir(tmp_path_factory):
     data_dir = tmp_path_factory.mktemp("tfds")
     build.build("toy_trajectories/tiny", data_dir)
     return data_dir
+
+
+@pytest.fixture(scope="session")
+def synthetic_tiny_dir(tmp_path_factory):
+    """A tfds data dir holding synthetic_driving/tiny (built once per session, ~5 s); tests only
+    read it."""
+    from data_pipelines import build
+
+    data_dir = tmp_path_factory.mktemp("synthetic")
+    build.build("synthetic_driving/tiny", data_dir)
+    return data_dir

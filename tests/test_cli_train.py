@@ -24,10 +24,8 @@ STEPS = 4
 
 
 @pytest.fixture(scope="module")
-def data_dir(tmp_path_factory):
-    path = tmp_path_factory.mktemp("synthetic")
-    build.build(NAME, path)
-    return path
+def data_dir(synthetic_tiny_dir):
+    return synthetic_tiny_dir
 
 
 @pytest.fixture(scope="module")

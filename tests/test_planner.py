@@ -18,10 +18,8 @@ NAME = "synthetic_driving/tiny"
 
 
 @pytest.fixture(scope="module")
-def sample(tmp_path_factory):
-    path = tmp_path_factory.mktemp("synthetic")
-    build.build(NAME, path)
-    return build.data_source(NAME, "test", path)[2]
+def sample(synthetic_tiny_dir):
+    return build.data_source(NAME, "test", synthetic_tiny_dir)[2]
 
 
 @pytest.fixture(scope="module")

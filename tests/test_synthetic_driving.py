@@ -18,10 +18,8 @@ SENSOR = np.array(LidarConfig().position)  # LiDAR origin in the ego frame
 
 
 @pytest.fixture(scope="module")
-def data_dir(tmp_path_factory):
-    path = tmp_path_factory.mktemp("synthetic")
-    build.build(NAME, path)
-    return path
+def data_dir(synthetic_tiny_dir):
+    return synthetic_tiny_dir
 
 
 def _examples(data_dir, split):
