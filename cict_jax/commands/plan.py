@@ -84,9 +84,10 @@ def run(args: argparse.Namespace) -> int:
                              f"(missing {', '.join('--' + m for m in missing)})")
         camera, route = _read_rgb(args.camera, "camera"), _read_rgb(args.route, "route")
         lidar, v0, past_maps = np.load(args.lidar), args.v0, None
+    import jax
+
     plan_fn = None
     if args.bf16:
-        import jax
         import jax.numpy as jnp
 
         from cict_jax.train.gan import inference_params
@@ -99,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     record = {
         "checkpoint_step": step,
-        "generator_compute": "bfloat16" if args.bf16 else "float32",
+        "generator_compute": str(np.dtype(jax.tree.leaves(params.generator)[0].dtype)),
         "v0": v0,
         **{k: result[k].tolist() for k in ("times", "positions", "velocities", "accelerations",
                                            "jerk")},
