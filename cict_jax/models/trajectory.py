@@ -325,19 +325,29 @@ def anchor_terms(
     return f[0], f[1] - u0
 
 
+def anchored(
+    derivs: list[jax.Array], head_params, condition: jax.Array, tau: jax.Array,
+    config: TrajectoryConfig,
+) -> list[jax.Array]:
+    """The head's derivatives ``derivs`` (d^k f / d tau^k, k = 0.., each (*S, 2)) turned into
+    the anchored trajectory's by subtracting :func:`anchor_terms` (orders >= 2 are unchanged)."""
+    if config.anchor == "none":
+        return derivs
+    offset, slope = anchor_terms(head_params, condition, config)
+    offset, slope = (x.reshape((1,) * tau.ndim + (2,)) for x in (offset, slope))
+    out = [derivs[0] - offset - tau[..., None] * slope]
+    if len(derivs) > 1:
+        out.append(derivs[1] - slope)
+    return out + list(derivs[2:])
+
+
 def position_taylor(
     head_params, condition: jax.Array, tau: jax.Array, config: TrajectoryConfig, order: int
 ) -> tuple[jax.Array, ...]:
     """:func:`head_taylor` of the anchored trajectory: d^k y_hat / d tau^k, k = 0..order, each
     (*S, 2) in normalised units (x max_dist / max_t^k for metres and seconds)."""
     derivs = list(head_taylor(head_params, condition, tau, config, order))
-    if config.anchor != "none":
-        offset, slope = anchor_terms(head_params, condition, config)
-        offset, slope = (x.reshape((1,) * tau.ndim + (2,)) for x in (offset, slope))
-        derivs[0] = derivs[0] - offset - tau[..., None] * slope
-        if order >= 1:
-            derivs[1] = derivs[1] - slope
-    return tuple(derivs)
+    return tuple(anchored(derivs, head_params, condition, tau, config))
 
 
 class TrajectoryModel(nn.Module):
@@ -372,9 +382,8 @@ class TrajectoryModel(nn.Module):
         tau = t / self.config.max_t
         y_hat = self.head(condition, tau)
         if self.config.anchor != "none":
-            offset, slope = anchor_terms(self.head.variables["params"], condition, self.config)
-            offset, slope = (x.reshape((1,) * tau.ndim + (2,)) for x in (offset, slope))
-            y_hat = y_hat - offset - tau[..., None] * slope
+            params = self.head.variables["params"]
+            y_hat = anchored([y_hat], params, condition, tau, self.config)[0]
         return self.config.max_dist * y_hat
 
     def __call__(self, maps: jax.Array, v0: jax.Array, t: jax.Array) -> jax.Array:
