@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "train",
     "eval",
     "plan",
+    "drive",
     "bench",
     "show_sample",
 )

@@ -149,15 +149,33 @@ def _rng(seed: int, step_index: int, tag: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(step_index) + 1, int(tag)])
 
 
-def reset(town: town_lib.Town, seed: int, config: WorldConfig | None = None) -> WorldState:
+def reset(
+    town: town_lib.Town,
+    seed: int,
+    config: WorldConfig | None = None,
+    *,
+    route: routing.Route | None = None,
+    lighting: camera_lib.Lighting | None = None,
+) -> WorldState:
     """A new world in ``town``: a random route, driver, traffic and pedestrians from ``seed``.
 
     The ego starts at rest ``EGO_START_S`` metres into its route, on the lane centre.
+
+    Args:
+      route: the ego's route (default: a random route of ``config.route_min_length`` metres).
+      lighting: the camera's lighting (default: drawn by ``camera.random_lighting``).
     """
     config = config or WorldConfig()
     rng = _rng(seed, -1, 0)
     table = traffic_lib.LaneTable(town)
-    route = routing.random_route(town, rng, min_length=config.route_min_length)
+    # Drawn even when a route is given, so traffic and driver do not depend on that choice.
+    random_route = routing.random_route(town, rng, min_length=config.route_min_length)
+    route = random_route if route is None else route
+    if route.length <= EGO_START_S + ROUTE_END_MARGIN:
+        raise ValueError(
+            f"reset: route of {route.length:.1f} m is too short; expected > "
+            f"{EGO_START_S + ROUTE_END_MARGIN} m (start offset plus arrival margin)"
+        )
     driver = expert_lib.sample_driver(rng, config.dt)
     i = int(np.searchsorted(route.s, EGO_START_S))
     ego = vehicle_lib.VehicleState(
@@ -177,7 +195,7 @@ def reset(town: town_lib.Town, seed: int, config: WorldConfig | None = None) -> 
         connector_route_index=is_conn,
         route_lane_start=route.lane_start_s(),
         route_raster=route_raster(town, route),
-        lighting=camera_lib.random_lighting(rng),
+        lighting=camera_lib.random_lighting(rng) if lighting is None else lighting,
     )
     return WorldState(
         static=static,
@@ -457,12 +475,34 @@ def boxes_overlap(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
 
 def collided(state: WorldState) -> bool:
     """True when the ego body overlaps a building, parked car, traffic car or pedestrian."""
+    return len(collision_kinds(state)) > 0
+
+
+def collision_kinds(state: WorldState) -> np.ndarray:
+    """(K,) int32 ``scene.KIND_*`` of every box the ego body overlaps now (empty: no
+    collision)."""
     sc = scene(state)
     box = ego_box(state)
     near = np.hypot(sc.boxes[:, 0] - box[0], sc.boxes[:, 1] - box[1]) < 0.5 * (
         np.hypot(sc.boxes[:, 4], sc.boxes[:, 5]) + np.hypot(box[4], box[5])
     )
-    return bool(boxes_overlap(box, sc.boxes[near]).any())
+    hit = boxes_overlap(box, sc.boxes[near])
+    return sc.kinds[near][hit].astype(np.int32)
+
+
+def measure(state: WorldState) -> dict:
+    """The ego's cheap sensors without rendering: ``speed`` m/s (wheel odometry), ``imu_yaw``
+    rad and ``gps`` (2,) m (the same correlated errors as :func:`observe`, its own white-noise
+    draw), ``time`` s. Deterministic given the seed and the step."""
+    st = state.static
+    rng = _rng(st.seed, state.step_index, 6)
+    reading = gnss_lib.read_gnss(state.gnss, state.ego_pose, rng, st.config.sensors.gnss)
+    return {
+        "speed": float(state.ego.v),
+        "imu_yaw": reading.yaw,
+        "gps": reading.position,
+        "time": state.time,
+    }
 
 
 def route_offset(state: WorldState) -> float:

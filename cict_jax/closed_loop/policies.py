@@ -1,0 +1,236 @@
+"""Driving policies behind one interface, for the closed-loop runner.
+
+Two kinds:
+
+- ``"expert"``: drives the world directly (``world.expert_control``); the benchmark's upper
+  bound and its self-check.
+- ``"planner"``: turns a batch of observations into plans (:meth:`plan`), and answers batched
+  queries of those plans at any times (:meth:`query`), which the controller tracks. Plans are
+  expressed in the ego frame at the instant their observation was taken.
+
+Planner policies here: the trained CICT model (:class:`CICTPolicy`: G + potential map +
+trajectory model, one batched call per planning tick over all cars, the CNN feature cache kept
+per car across plans), and the constant-velocity baseline (:class:`ConstantVelocityPolicy`:
+straight ahead at the measured speed).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cict_jax import planner
+from cict_jax import trajectory as traj
+
+DRAW_TIMES = np.linspace(0.0, 3.0, 16, dtype=np.float32)  # plan positions kept for videos
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanRecord:
+    """One plan of one car.
+
+    Attributes:
+      payload: what :meth:`query` needs (a CICT condition vector (D,), or the speed for
+        constant velocity).
+      horizon: seconds the plan is defined for.
+      finite: False when the plan holds a non-finite value (the tracker stops the car).
+      positions: (16,) x 2 positions at ``DRAW_TIMES`` (m, plan frame), for figures.
+      intention: (H, W) uint8 G's mask, or None; potential_map: (200, 400) uint8, or None.
+    """
+
+    payload: np.ndarray
+    horizon: float
+    finite: bool
+    positions: np.ndarray
+    intention: np.ndarray | None = None
+    potential_map: np.ndarray | None = None
+
+
+class ExpertPolicy:
+    """The world's expert driver (privileged: sees the true state)."""
+
+    name = "expert"
+    kind = "expert"
+
+    def reset_slot(self, slot: int) -> None:  # the expert's memory lives in the world state
+        del slot
+
+
+class ConstantVelocityPolicy:
+    """Straight ahead at the speed measured when planning, at least ``min_speed`` (so that it
+    starts from rest): the open-loop baseline in closed loop. It cannot turn, so it fails every
+    route with a turn: a lower bound."""
+
+    name = "constant_velocity"
+    kind = "planner"
+    horizon = 3.0
+
+    def __init__(self, batch_size: int, min_speed: float = 5.0):
+        if not min_speed >= 0:
+            raise ValueError(f"min_speed: expected >= 0 m/s, got {min_speed}")
+        self.batch_size = batch_size
+        self.min_speed = float(min_speed)
+
+    def reset_slot(self, slot: int) -> None:
+        del slot
+
+    def plan(self, observations: list[dict | None]) -> list[PlanRecord | None]:
+        out = []
+        for obs in observations:
+            if obs is None:
+                out.append(None)
+                continue
+            v = max(float(obs["speed"]), self.min_speed)
+            pos = np.stack([v * DRAW_TIMES, np.zeros_like(DRAW_TIMES)], -1)
+            out.append(PlanRecord(np.array([v], np.float32), self.horizon, np.isfinite(v), pos))
+        return out
+
+    def query(self, plans: list[PlanRecord | None], t: np.ndarray):
+        """(pos, vel, acc) each (N, 2) of the plans at times t (N,) seconds; NaN where no plan."""
+        n = len(plans)
+        pos = np.full((n, 2), np.nan)
+        vel = np.full((n, 2), np.nan)
+        acc = np.full((n, 2), np.nan)
+        for i, p in enumerate(plans):
+            if p is None:
+                continue
+            v = float(p.payload[0])
+            pos[i] = (v * t[i], 0.0)
+            vel[i] = (v, 0.0)
+            acc[i] = (0.0, 0.0)
+        return pos, vel, acc
+
+
+class CICTPolicy:
+    """The trained hierarchical model: camera + route map + LiDAR + speed -> trajectory.
+
+    Each planning tick is one jitted call over all ``batch_size`` cars (slots without a request
+    are padded and their outputs discarded), because G at batch 1 is limited by its weight
+    bandwidth. Each slot keeps the CNN features of its last K - 1 frames (streaming); a slot's
+    first plan fills the history with its own frame, as the planner does without history.
+
+    Args:
+      config: the checkpoint's ``CICTTrainConfig``.
+      params: its ``CICTParams``.
+      batch_size: number of cars planned together.
+      generator_dtype: G's compute dtype (``jnp.bfloat16`` for the fast mode, None float32).
+    """
+
+    name = "cict"
+    kind = "planner"
+
+    def __init__(self, config, params, batch_size: int, *, generator_dtype: Any = None):
+        self.config = config
+        self.batch_size = int(batch_size)
+        self.horizon = float(config.trajectory.max_t)
+        gen = params.generator
+        if generator_dtype is not None:
+            from cict_jax.train import gan
+
+            gen = gan.inference_params(gen, generator_dtype)
+        self.params = dataclasses.replace(params, generator=gen)
+        plan_fn = planner.make_plan_fn(config, generator_dtype=generator_dtype)
+        axes = (None, 0, 0, 0, 0, 0, None)
+        self._plan_history = jax.jit(jax.vmap(plan_fn, in_axes=axes))
+        self._plan_fresh = jax.jit(
+            jax.vmap(lambda p, c, r, o, v, t: plan_fn(p, c, r, o, None, v, t),
+                     in_axes=(None, 0, 0, 0, 0, None))
+        )
+        m = config.trajectory
+        self._query = jax.jit(
+            lambda tp, cond, t: traj.batch_kinematics(tp, cond, t[:, None], m, order=2)
+        )
+        self._cache: dict[int, collections.deque] = {}
+
+    def reset_slot(self, slot: int) -> None:
+        self._cache.pop(slot, None)
+
+    def _inputs(self, observations):
+        cfg = self.config
+        h, w = cfg.intention.image_height, cfg.intention.image_width
+        n = self.batch_size
+        camera = np.zeros((n, h, w, 3), np.uint8)
+        route = np.zeros((n, h, w, 3), np.uint8)
+        obstacles = np.zeros((n, cfg.trajectory.map_height, cfg.trajectory.map_width), bool)
+        v0 = np.zeros((n,), np.float32)
+        for i, obs in enumerate(observations):
+            if obs is None:
+                continue
+            camera[i] = planner.check_image(obs["camera"], cfg, "camera")
+            route[i] = planner.check_image(obs["route_map"], cfg, "route_map")
+            obstacles[i] = planner.obstacles_from_lidar(obs["lidar"])
+            v0[i] = obs["speed"]
+        return camera, route, obstacles, v0
+
+    def plan(self, observations: list[dict | None]) -> list[PlanRecord | None]:
+        """Plans for every slot whose observation is not None (``len == batch_size``)."""
+        if len(observations) != self.batch_size:
+            raise ValueError(f"observations: expected {self.batch_size}, got {len(observations)}")
+        camera, route, obstacles, v0 = self._inputs(observations)
+        k = self.config.trajectory.num_frames
+        wanted = [i for i, o in enumerate(observations) if o is not None]
+        fresh = [i for i in wanted if i not in self._cache]
+        history = [i for i in wanted if i in self._cache]
+        results: dict[int, dict] = {}
+        if fresh:
+            out = jax.device_get(self._plan_fresh(self.params, camera, route, obstacles, v0,
+                                                  DRAW_TIMES))
+            for i in fresh:
+                results[i] = jax.tree.map(lambda a, i=i: a[i], out)
+        if history:
+            feat_dim = next(iter(self._cache.values()))[0].shape[0]
+            past = np.zeros((self.batch_size, k - 1, feat_dim), np.float32)
+            for i in history:
+                past[i] = np.stack(self._cache[i])
+            out = jax.device_get(self._plan_history(self.params, camera, route, obstacles, past,
+                                                    v0, DRAW_TIMES))
+            for i in history:
+                results[i] = jax.tree.map(lambda a, i=i: a[i], out)
+        plans: list[PlanRecord | None] = [None] * self.batch_size
+        for i, res in results.items():
+            cache = self._cache.get(i)
+            if cache is None:
+                cache = collections.deque([res["frame_features"]] * (k - 1), maxlen=k - 1)
+                self._cache[i] = cache
+            cache.append(res["frame_features"])
+            cond = np.asarray(res["condition"], np.float32)
+            pos = np.asarray(res["kinematics"].position)
+            finite = bool(np.isfinite(cond).all() and np.isfinite(pos).all())
+            plans[i] = PlanRecord(
+                payload=cond,
+                horizon=self.horizon,
+                finite=finite,
+                positions=pos,
+                intention=_to_uint8(res["intention"][..., 0]),
+                potential_map=_to_uint8(res["potential_map"]),
+            )
+        return plans
+
+    def query(self, plans: list[PlanRecord | None], t: np.ndarray):
+        """(pos, vel, acc) each (N, 2) of the plans at times t (N,) seconds after their
+        observation (one batched call); NaN where a slot has no plan."""
+        n = self.batch_size
+        dim = self.config.trajectory.condition_dim
+        cond = np.zeros((n, dim), np.float32)
+        has = np.zeros(n, bool)
+        for i, p in enumerate(plans):
+            if p is not None:
+                cond[i] = p.payload
+                has[i] = True
+        tq = np.clip(np.asarray(t, np.float32), 0.0, None)
+        kin = jax.device_get(self._query(self.params.trajectory, jnp.asarray(cond),
+                                         jnp.asarray(tq)))
+        pos, vel, acc = (np.asarray(a[:, 0], np.float64)
+                         for a in (kin.position, kin.velocity, kin.acceleration))
+        for a in (pos, vel, acc):
+            a[~has] = np.nan
+        return pos, vel, acc
+
+
+def _to_uint8(network_image: np.ndarray) -> np.ndarray:
+    return np.clip((np.asarray(network_image) + 1.0) * 127.5, 0, 255).round().astype(np.uint8)

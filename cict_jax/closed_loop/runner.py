@@ -1,0 +1,216 @@
+"""A benchmark run on disk: resumable episodes, the summary, videos and the HTML report.
+
+    out/run.json          the run's settings (a resumed run must match them)
+    out/episodes.jsonl    one record per finished episode, appended as each one ends
+    out/summary.json      per-task scores (NoCrash layout) and the overall figures
+    out/summary.md        the same as a markdown table
+    out/videos/*.mp4      chosen and failed episodes (camera with I and the plan, the
+                          potential map, a top view of the town)
+    out/report.html       a self-contained page: table, plots, videos
+    out/timing.json       wall-clock figures (kept apart: everything else is deterministic)
+
+Resuming: episodes already in ``episodes.jsonl`` are not run again (a line cut by a kill is
+dropped and its episode re-run); given the seed every episode's record is the same whatever the
+order or batch it ran in, so a resumed run writes the same summary as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from cict_jax.closed_loop import episodes as episodes_lib
+from cict_jax.closed_loop import report as report_lib
+from cict_jax.closed_loop import scores
+from cict_jax.closed_loop import top_view as top_view_lib
+from cict_jax.closed_loop import video as video_lib
+from cict_jax.io import writers
+
+
+class RunMismatchError(ValueError):
+    """The output directory holds a run with other settings."""
+
+
+def read_episodes(path: Path) -> list[dict]:
+    """The complete records of ``episodes.jsonl``; a truncated last line (a kill during the
+    write) is dropped and the file rewritten without it."""
+    if not path.exists():
+        return []
+    lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+    records = []
+    for n, line in enumerate(lines):
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as err:
+            if n == len(lines) - 1:
+                writers.write_text_atomic(path, "".join(lines[:-1]))
+                break
+            raise ValueError(f"{path}: line {n + 1} is not JSON ({err})") from err
+        if not isinstance(rec, dict) or "episode_id" not in rec:
+            raise ValueError(f"{path}: line {n + 1}: expected an episode record")
+        records.append(rec)
+    return records
+
+
+def _append_line(path: Path, record: dict) -> None:
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(record, sort_keys=True) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _check_settings(out: Path, settings: dict) -> None:
+    path = out / "run.json"
+    if path.exists():
+        saved = json.loads(path.read_text(encoding="utf-8"))
+        if saved != settings:
+            diff = {k: (saved.get(k), settings.get(k)) for k in set(saved) | set(settings)
+                    if saved.get(k) != settings.get(k)}
+            raise RunMismatchError(
+                f"{out}: holds a run with other settings {diff} (saved, requested); use "
+                "another --out or remove it"
+            )
+    else:
+        writers.write_text_atomic(path, json.dumps(settings, indent=2, sort_keys=True) + "\n")
+
+
+def video_name(episode_id: str) -> str:
+    return episode_id.replace("/", "_") + ".mp4"
+
+
+def make_frame_fn(camera_model=None):
+    """frame_fn(slot, observation, plan) for :func:`episodes.run_episodes`: one video frame."""
+
+    def frame(slot, obs, plan):
+        state = slot.state
+        x, y, yaw = state.ego_pose
+        plan_world = None
+        positions = None
+        if plan is not None and plan.finite:
+            positions = np.asarray(plan.positions, np.float64)
+            c, s = np.cos(yaw), np.sin(yaw)
+            plan_world = np.stack([x + c * positions[:, 0] - s * positions[:, 1],
+                                   y + s * positions[:, 0] + c * positions[:, 1]], -1)
+        top = top_view_lib.render_top_view(state, np.asarray(slot.path), plan_world)
+        text = (f"{slot.spec.episode_id}  t {state.time:5.1f} s  v {float(state.ego.v):4.1f} m/s",)
+        kwargs = {} if camera_model is None else {"camera": camera_model}
+        return video_lib.episode_frame(
+            obs["camera"], top,
+            intention=None if plan is None else plan.intention,
+            plan_positions=positions,
+            potential_map=None if plan is None else plan.potential_map,
+            text=text, **kwargs,
+        )
+
+    return frame
+
+
+def summary_of(records: list[dict], settings: dict) -> dict:
+    ok = [r for r in records]
+    return {
+        "suite": settings["suite"],
+        "towns": settings["towns"],
+        "policy": settings["policy"],
+        "tracker": settings["tracker"],
+        "latency_ms": settings["latency_ms"],
+        "episodes": len(ok),
+        "tasks": scores.summarize(ok),
+        "overall": {
+            "success_rate": 100.0 * float(np.mean([r["success"] for r in ok])) if ok else 0.0,
+            "driving_score": float(np.mean([r["driving_score"] for r in ok])) if ok else 0.0,
+            "route_completion": float(np.mean([r["route_completion"] for r in ok])) if ok else 0.0,
+            "infraction_score": float(np.mean([r["infraction_score"] for r in ok])) if ok else 0.0,
+        },
+        "penalties": dict(scores.PENALTIES),
+    }
+
+
+def run_benchmark(
+    out_dir: str | Path,
+    specs: list,
+    policy,
+    settings: dict,
+    *,
+    town_config,
+    clock: episodes_lib.ClockConfig,
+    batch_size: int,
+    videos: int = 1,
+    max_failed_videos: int = 3,
+    progress: bool = True,
+) -> dict:
+    """Runs (or resumes) a benchmark in ``out_dir``; returns the summary.
+
+    Args:
+      specs: the episodes (``suites.episode_specs``).
+      policy: a policy of ``cict_jax.closed_loop.policies``.
+      settings: JSON-able description of the run (suite, towns, policy, checkpoint, tracker,
+        latency_ms, seed, episodes); a resumed run must have the same.
+      videos: videos of the first ``videos`` episodes, plus up to ``max_failed_videos`` failed
+        ones.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    _check_settings(out, settings)
+    jsonl = out / "episodes.jsonl"
+    wanted = {s.episode_id for s in specs}
+    done = {r["episode_id"]: r for r in read_episodes(jsonl) if r["episode_id"] in wanted}
+    todo = [s for s in specs if s.episode_id not in done]
+    start = time.perf_counter()
+    bar = tqdm(total=len(specs), initial=len(done), desc="episodes", unit="ep",
+               disable=not progress)
+
+    def finished(record, slot):
+        _append_line(jsonl, record)
+        done[record["episode_id"]] = record
+        bar.update(1)
+        bar.set_postfix(success=f"{100 * np.mean([r['success'] for r in done.values()]):.0f}%")
+
+    simulated = 0.0
+    if todo:
+        recs = episodes_lib.run_episodes(todo, policy, town_config=town_config, clock=clock,
+                                         batch_size=batch_size, on_done=finished)
+        simulated = float(sum(r["time_s"] for r in recs))
+    bar.close()
+    drive_wall = time.perf_counter() - start
+    records = [done[s.episode_id] for s in specs]
+    summary = summary_of(records, settings)
+    writers.write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    writers.write_text_atomic(out / "summary.md", report_lib.summary_markdown(summary))
+
+    failed = [r["episode_id"] for r in records if not r["success"]][:max_failed_videos]
+    chosen = [r["episode_id"] for r in records[:videos]] + failed
+    video_dir = out / "videos"
+    need = [s for s in specs if s.episode_id in set(chosen)
+            and not (video_dir / video_name(s.episode_id)).exists()]
+    video_start = time.perf_counter()
+    if need:
+        video_dir.mkdir(exist_ok=True)
+        frames: dict[str, list] = {}
+        episodes_lib.run_episodes(
+            need, policy, town_config=town_config, clock=clock, batch_size=batch_size,
+            record_frames=frozenset(s.episode_id for s in need),
+            frame_fn=make_frame_fn(),
+            on_done=lambda rec, slot: frames.__setitem__(rec["episode_id"], slot.frames),
+        )
+        for eid, fr in frames.items():
+            if fr:
+                video_lib.write_video(fr, video_dir / video_name(eid), fps=clock.plan_hz)
+    video_paths = [(eid, video_dir / video_name(eid)) for eid in dict.fromkeys(chosen)
+                   if (video_dir / video_name(eid)).exists()]
+    report_lib.write_report(out, summary, records, video_paths)
+    timing = {
+        "drive_wall_s": drive_wall,
+        "video_wall_s": time.perf_counter() - video_start,
+        "episodes_run": len(todo),
+        "simulated_s": simulated,
+        "real_time_factor": simulated / drive_wall if drive_wall > 0 and todo else None,
+    }
+    writers.write_text_atomic(out / "timing.json", json.dumps(timing, indent=2) + "\n")
+    return summary

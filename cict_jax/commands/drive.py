@@ -1,0 +1,138 @@
+"""`cict drive`: the closed-loop benchmark (CARLA-benchmark and NoCrash-style suites in the
+built-in world) with a trained model, the expert or a baseline."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "drive",
+        help="closed-loop benchmark: drive episodes in the built-in world and score them",
+        description=(
+            "Drives the episodes of a suite (nocrash: empty / regular / dense traffic; carla: "
+            "straight, one_turn, navigation, navigation_dynamic) in the training towns under "
+            "training weather (--towns train) or in new towns under new weather (--towns new), "
+            "and writes OUT/episodes.jsonl, OUT/summary.json, OUT/summary.md, OUT/videos/ and "
+            "OUT/report.html. Resumable: finished episodes are not driven again. "
+            "Deterministic given --seed."
+        ),
+    )
+    p.add_argument("--workdir", default=None, help="a `cict train` checkpoint (policy cict)")
+    p.add_argument("--policy", default=None, choices=("cict", "expert", "constant_velocity"),
+                   help="default: cict with --workdir, else required")
+    p.add_argument("--suite", default="nocrash", help="nocrash or carla (default nocrash)")
+    p.add_argument("--tasks", default=None, help="comma-separated subset of the suite's tasks")
+    p.add_argument("--towns", default="train", help="train or new (default train)")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per task (default 10)")
+    p.add_argument("--latency-ms", type=float, default=0.0, help="planning latency (default 0)")
+    p.add_argument("--latency-jitter-ms", type=float, default=0.0,
+                   help="latency drawn uniformly from latency +- jitter (default 0: fixed)")
+    p.add_argument("--tracker", default="async", choices=("async", "sync"),
+                   help="async: track the trajectory by time (default); sync: point tracking")
+    p.add_argument("--batch-size", type=int, default=8, help="cars planned together (default 8)")
+    p.add_argument("--seed", type=int, default=0, help="episode seed offset (default 0)")
+    p.add_argument("--videos", type=int, default=1,
+                   help="videos of the first N episodes (default 1), plus failed ones")
+    p.add_argument("--failed-videos", type=int, default=3, help="videos of failed episodes")
+    p.add_argument("--precision", default="bfloat16", choices=("bfloat16", "float32"),
+                   help="G's compute dtype when planning (default bfloat16)")
+    p.add_argument("--dataset", default=None,
+                   help="the dataset whose towns are the training towns (default: the "
+                        "checkpoint's, or synthetic_driving/small)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def dataset_towns(dataset: str):
+    """(train town seeds, every town seed of the dataset, TownConfig) of a synthetic_driving
+    config."""
+    from data_pipelines import build
+    from data_pipelines.synthetic_driving import synthetic_driving_dataset_builder as sd
+
+    name, config = build.split_name(dataset)
+    if name != "synthetic_driving":
+        raise ValueError(
+            f"--dataset {dataset}: closed-loop driving runs in the built-in world; expected a "
+            "synthetic_driving config"
+        )
+    configs = {c.name: c for c in sd.Builder.BUILDER_CONFIGS}
+    cfg = configs.get(config or "small")
+    if cfg is None:
+        raise ValueError(f"--dataset {dataset}: unknown config; expected one of {sorted(configs)}")
+    towns = dict(cfg.towns)
+    every = {s for split, n in towns.items() for s in sd.split_town_seeds(split, n)}
+    return tuple(sd.split_town_seeds("train", towns["train"])), every, cfg.town
+
+
+def make_policy(args: argparse.Namespace):
+    """(policy, its settings entry, dataset name) from the arguments."""
+    from cict_jax.closed_loop import policies
+
+    kind = args.policy or ("cict" if args.workdir else None)
+    if kind is None:
+        raise ValueError("--policy: required without --workdir (cict, expert, constant_velocity)")
+    if kind == "cict":
+        if not args.workdir:
+            raise ValueError("--policy cict: needs --workdir with a `cict train` checkpoint")
+        import jax.numpy as jnp
+
+        from cict_jax.train import cict_loop
+
+        kind_found = cict_loop.checkpoint_kind(args.workdir)
+        if kind_found is None:
+            raise FileNotFoundError(f"--workdir {args.workdir}: no checkpoint found")
+        if kind_found != cict_loop.MODEL_KIND:
+            raise ValueError(
+                f"--workdir {args.workdir}: holds a {kind_found!r} model; closed-loop driving "
+                "needs a hierarchical model written by `cict train`"
+            )
+        config, params, step = cict_loop.load_cict_checkpoint(args.workdir)
+        dtype = jnp.bfloat16 if args.precision == "bfloat16" else None
+        policy = policies.CICTPolicy(config, params, args.batch_size, generator_dtype=dtype)
+        return policy, {"workdir": str(args.workdir), "step": int(step),
+                        "precision": args.precision}, config.dataset
+    if args.workdir:
+        raise ValueError(f"--policy {kind}: takes no --workdir")
+    if kind == "expert":
+        return policies.ExpertPolicy(), {}, None
+    return policies.ConstantVelocityPolicy(args.batch_size), {}, None
+
+
+def run(args: argparse.Namespace) -> int:
+    from cict_jax.closed_loop import episodes, runner, suites
+
+    suites.check_suite(args.suite)
+    suites.check_condition(args.towns)
+    if args.episodes < 1:
+        raise ValueError(f"--episodes: expected >= 1 per task, got {args.episodes}")
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size: expected >= 1, got {args.batch_size}")
+    clock = episodes.ClockConfig(latency_ms=args.latency_ms,
+                                 latency_jitter_ms=args.latency_jitter_ms, tracker=args.tracker)
+    policy, policy_settings, model_dataset = make_policy(args)
+    dataset = args.dataset or model_dataset or "synthetic_driving/small"
+    train_towns, every_town, town_config = dataset_towns(dataset)
+    tasks = tuple(args.tasks.split(",")) if args.tasks else None
+    specs = suites.episode_specs(args.suite, args.towns, args.episodes, train_towns,
+                                 seed=args.seed, tasks=tasks)
+    suites.check_new_conditions(specs, every_town)
+    settings = {
+        "suite": args.suite, "towns": args.towns, "tasks": list(tasks) if tasks else None,
+        "policy": policy.name, "episodes_per_task": args.episodes, "seed": args.seed,
+        "latency_ms": args.latency_ms, "latency_jitter_ms": args.latency_jitter_ms,
+        "tracker": args.tracker, "dataset": dataset, **policy_settings,
+    }
+    summary = runner.run_benchmark(
+        args.out, specs, policy, settings, town_config=town_config, clock=clock,
+        batch_size=args.batch_size, videos=args.videos, max_failed_videos=args.failed_videos,
+        progress=not args.no_progress,
+    )
+    from cict_jax.closed_loop import report
+
+    print(report.summary_markdown(summary))
+    print(json.dumps(summary["overall"]))
+    return 0
