@@ -1,0 +1,1 @@
+"""Closed-loop driving in the built-in world: episodes, scores, and their videos and report."""

@@ -309,6 +309,8 @@ def _episode_cells(ep: Mapping[str, Any], i: int) -> list[str]:
         value = _require(ep, key, f"episodes[{i}]")
         if value is None:
             cells.append("-")
+        elif isinstance(value, bool):
+            cells.append("yes" if value else "no")
         elif fmt == "{}":
             cells.append(str(value))
         else:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
 import cv2
@@ -246,20 +246,23 @@ def ffmpeg_available() -> bool:
     return True
 
 
-def _checked_frames(frames: Iterable[np.ndarray]) -> list[np.ndarray]:
-    out = []
+def _checked_frames(frames: Iterable[np.ndarray]) -> Iterator[np.ndarray]:
+    """Yields the frames after checking each (lazily, so a long episode is never held in
+    memory by the MP4 path); raises on a bad frame or when there is none."""
+    first_shape = None
     for i, f in enumerate(frames):
         f = np.asarray(f)
         if f.dtype != np.uint8 or f.ndim != 3 or f.shape[2] != 3:
             raise ValueError(f"write_video: frame {i} must be (H, W, 3) uint8 RGB, got "
                              f"{f.dtype} {f.shape}")
-        if out and f.shape != out[0].shape:
+        if first_shape is None:
+            first_shape = f.shape
+        elif f.shape != first_shape:
             raise ValueError(f"write_video: frame {i} has shape {f.shape}, frame 0 has "
-                             f"{out[0].shape}; all frames of a video must have one size")
-        out.append(f)
-    if not out:
+                             f"{first_shape}; all frames of a video must have one size")
+        yield f
+    if first_shape is None:
         raise ValueError("write_video: expected at least one frame, got none")
-    return out
 
 
 def _even(frame: np.ndarray) -> np.ndarray:
@@ -277,7 +280,7 @@ def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike, fps: floa
 
     Args:
       frames: (H, W, 3) uint8 RGB frames, all of one size (odd sizes are padded to even for
-        MP4).
+        MP4); any iterable: MP4 frames are encoded as they come, GIF frames are gathered first.
       path: output file, ``.mp4`` or ``.gif``; its folder is created.
       fps: frames per second (> 0).
     Returns:
@@ -318,7 +321,8 @@ def write_video(frames: Iterable[np.ndarray], path: str | os.PathLike, fps: floa
             import imageio.v3 as iio3
 
             # GIF frame durations are in milliseconds; loop=0 repeats forever.
-            iio3.imwrite(tmp, np.stack(frames), extension=".gif", duration=1000.0 / fps, loop=0)
+            stack = np.stack(list(frames))
+            iio3.imwrite(tmp, stack, extension=".gif", duration=1000.0 / fps, loop=0)
         os.replace(tmp, path)
     finally:
         if tmp.exists():

@@ -63,12 +63,12 @@ def test_plan_on_potential_map_lands_on_the_map_pixel():
     mh, mw = layout.map_size
     cell = frame[mv : mv + mh, mu : mu + mw].copy()
     cell[:24, :160] = 0
-    # potential_map.ego_to_pixel gives the stored map's (row, col); the picture is flipped
-    # left-right (the ego's left on the left), then scaled into its cell.
-    rc = pm.ego_to_pixel(np.array([[15.0, 3.0]]))[0]
-    col_flipped = (pm.MAP_WIDTH - 1) - rc[1]
+    # Stored map: row 199.5 - 15 / 0.125 = 79.5, column 199.5 + 3 / 0.125 = 223.5 (columns
+    # grow to the ego's left); the picture is flipped left-right so that the ego's left is on
+    # the left: column 399 - 223.5 = 175.5; then it is scaled into its cell.
+    col_flipped, row = 175.5, 79.5
     scale = mw / pm.MAP_WIDTH
-    expected = (np.array([col_flipped, rc[0]]) + 0.5) * scale - 0.5
+    expected = (np.array([col_flipped, row]) + 0.5) * scale - 0.5
     np.testing.assert_allclose(_red_centroid(cell), expected, atol=0.5)
 
 
@@ -148,3 +148,13 @@ def test_write_video_bad_input_is_named(tmp_path):
         video.write_video([frame], tmp_path / "a.avi")
     with pytest.raises(ValueError, match="fps"):
         video.write_video([frame], tmp_path / "a.gif", fps=0)
+
+
+@pytest.mark.skipif(not video.ffmpeg_available(), reason="imageio-ffmpeg not available")
+def test_mp4_bad_frames_leave_no_file(tmp_path):
+    frame = np.zeros((8, 8, 3), np.uint8)
+    with pytest.raises(ValueError, match="at least one frame"):
+        video.write_video(iter([]), tmp_path / "a.mp4")
+    with pytest.raises(ValueError, match="frame 2"):
+        video.write_video((f for f in [frame, frame, frame[:4]]), tmp_path / "a.mp4")
+    assert os.listdir(tmp_path) == []
