@@ -61,6 +61,11 @@ COLUMNS = (
     "Collisions (vehicle / pedestrian / static)",
     "Failures",
 )
+VIDEO_LEGEND = (
+    "Each frame: the camera with the intention I (magenta) and the plan (red); the potential "
+    "map with the plan; the heading-up top view with the ego (cyan), the route (blue), the "
+    "driven path (orange), the plan (red), traffic cars and pedestrians (discs)."
+)
 VIDEO_MIME = {".mp4": "video/mp4", ".gif": "image/gif"}
 
 
@@ -368,7 +373,8 @@ def report_html(
         "</div>",
     ]
     if videos:
-        parts.append("<h2>Videos</h2><div>")
+        parts.append("<h2>Videos</h2>")
+        parts.append(f'<p class="note">{_esc(VIDEO_LEGEND)}</p><div>')
         for episode_id, path in videos:
             ep = by_id.get(str(episode_id))
             if ep is None:

@@ -87,20 +87,33 @@ def _draw_boxes(image, boxes, colors, pose, size, metres, anchor, reach, outline
         cv2.polylines(image, [pts], True, outline, 1, cv2.LINE_AA, _SHIFT)
 
 
-def _draw_path(image, points, pose, size, metres, color, thickness, *, dots=False):
+def _runs_near(points: np.ndarray, anchor: np.ndarray, reach: float) -> list[np.ndarray]:
+    """The maximal runs of consecutive ``points`` within ``reach`` of ``anchor``, each with one
+    extra point on either side, so that segments crossing the picture's edge are kept. Drawing
+    only these keeps thick anti-aliased lines cheap when most of a polyline is out of view."""
+    near = np.hypot(points[:, 0] - anchor[0], points[:, 1] - anchor[1]) < reach
+    near[1:] |= near[:-1].copy()
+    near[:-1] |= near[1:].copy()
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], near.astype(np.int8), [0]])))
+    return [points[a:b] for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def _draw_path(image, points, pose, size, metres, color, thickness, *, reach, dots=False):
     points = np.asarray(points, np.float64)
+    if points.size == 0:
+        return
     if points.ndim != 2 or points.shape[-1] != 2:
         raise ValueError(f"path: expected shape (M, 2) world metres, got {points.shape}")
     points = points[np.all(np.isfinite(points), axis=1)]
-    if len(points) == 0:
-        return
-    pts = _fixed(world_to_top_view(points, pose, size=size, metres=metres))
-    if len(pts) > 1:
-        cv2.polylines(image, [pts.reshape(-1, 1, 2)], False, color, thickness, cv2.LINE_AA, _SHIFT)
-    if dots or len(pts) == 1:
-        for p in pts[:: max(1, len(pts) // 12)]:
-            cv2.circle(image, (int(p[0]), int(p[1])), thickness * _ONE, color, -1, cv2.LINE_AA,
-                       _SHIFT)
+    for run in _runs_near(points, pose[:2], reach):
+        pts = _fixed(world_to_top_view(run, pose, size=size, metres=metres))
+        if len(pts) > 1:
+            cv2.polylines(image, [pts.reshape(-1, 1, 2)], False, color, thickness, cv2.LINE_AA,
+                          _SHIFT)
+        if dots or len(pts) == 1:
+            for p in pts[:: max(1, len(pts) // 12)]:
+                cv2.circle(image, (int(p[0]), int(p[1])), thickness * _ONE, color, -1,
+                           cv2.LINE_AA, _SHIFT)
 
 
 def _draw_north_arrow(image: np.ndarray, yaw: float) -> None:
@@ -143,6 +156,7 @@ def render_top_view(
     Args:
       state: the world now.
       driven_path: (M, 2) world metres, the ego's past rear-axle positions (M may be 0).
+        Non-finite rows are skipped (also in ``plan_world``).
       plan_world: (K, 2) world metres, the current plan's positions; None draws no plan.
       size: picture side, pixels (>= 32).
       metres: ground side covered by the picture, metres (> 0).
@@ -164,27 +178,24 @@ def render_top_view(
     image[:] = BACKGROUND_COLOR
 
     lane_px = max(1, int(round(town.config.lane_width * ppm)))
-    for lane in town.lanes:
-        lo, hi = lane.points.min(0), lane.points.max(0)
-        half_diag = 0.5 * float(np.hypot(*(hi - lo)))
-        if not _visible(((lo + hi) / 2)[None], np.array([half_diag]), anchor, reach)[0]:
-            continue
-        _draw_path(image, lane.points, pose, size, metres, ROAD_COLOR, lane_px)
-    for lane in town.lanes:
+    # One distance test over all lane points picks the few lanes in view.
+    all_points = np.concatenate([lane.points for lane in town.lanes])
+    starts = np.cumsum([0] + [len(lane.points) for lane in town.lanes[:-1]])
+    near = np.hypot(all_points[:, 0] - anchor[0], all_points[:, 1] - anchor[1]) < reach
+    in_view = [town.lanes[i] for i in np.flatnonzero(np.logical_or.reduceat(near, starts))]
+    for lane in in_view:
+        _draw_path(image, lane.points, pose, size, metres, ROAD_COLOR, lane_px, reach=reach)
+    for lane in in_view:
         if lane.kind == town_lib.ROAD:
-            lo, hi = lane.points.min(0), lane.points.max(0)
-            half_diag = 0.5 * float(np.hypot(*(hi - lo)))
-            if _visible(((lo + hi) / 2)[None], np.array([half_diag]), anchor, reach)[0]:
-                _draw_path(image, lane.points, pose, size, metres, LANE_LINE_COLOR, 1)
+            _draw_path(image, lane.points, pose, size, metres, LANE_LINE_COLOR, 1, reach=reach)
 
     route_layer = image.copy()
     _draw_path(route_layer, st.route.points, pose, size, metres, ROUTE_COLOR,
-               max(2, int(round(0.6 * lane_px))))
+               max(2, int(round(0.6 * lane_px))), reach=reach)
     image = cv2.addWeighted(route_layer, 0.45, image, 0.55, 0.0)
 
     _draw_boxes(image, town.static_boxes, town.static_colors, pose, size, metres, anchor, reach)
-    if len(driven_path):
-        _draw_path(image, driven_path, pose, size, metres, DRIVEN_COLOR, 2)
+    _draw_path(image, driven_path, pose, size, metres, DRIVEN_COLOR, 2, reach=reach)
     car_boxes = traffic_lib.car_boxes(st.table, state.cars)
     _draw_boxes(image, car_boxes, state.cars.color, pose, size, metres, anchor, reach)
 
@@ -201,7 +212,7 @@ def render_top_view(
                        cv2.LINE_AA, _SHIFT)
 
     if plan_world is not None:
-        _draw_path(image, plan_world, pose, size, metres, PLAN_COLOR, 2, dots=True)
+        _draw_path(image, plan_world, pose, size, metres, PLAN_COLOR, 2, reach=reach, dots=True)
     ego = world_lib.ego_box(state)[None]
     _draw_boxes(image, ego, np.array([EGO_COLOR]), pose, size, metres, anchor, reach)
 

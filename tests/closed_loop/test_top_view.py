@@ -93,6 +93,19 @@ def test_plan_and_driven_path_are_drawn_in_their_colours(empty_world):
         assert np.abs(window - np.array(color)).sum(-1).min() <= 6
 
 
+def test_segment_from_far_outside_is_drawn_where_it_crosses_the_view(empty_world):
+    yaw = -0.7
+    state = _place_ego(empty_world, 500.0, 500.0, yaw)
+    fwd = np.array([np.cos(yaw), np.sin(yaw)])
+    origin = state.ego_pose[:2]
+    # One straight segment from 300 m behind the car to its rear axle: only its end is near.
+    driven = np.stack([origin - 300.0 * fwd, origin])
+    image = top_view.render_top_view(state, driven, [], size=SIZE, metres=METRES)
+    row, col = _expected_pixel(-15.0, 0.0)
+    assert _at(image, row, col) == top_view.DRIVEN_COLOR
+    assert _at(image, row, col + 8) == top_view.BACKGROUND_COLOR
+
+
 def test_bad_arguments_are_named(empty_world):
     with pytest.raises(ValueError, match="size"):
         top_view.render_top_view(empty_world, np.zeros((0, 2)), size=8)
