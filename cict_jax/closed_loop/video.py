@@ -16,6 +16,15 @@ Frame layout (all frames of an episode have the same size when their inputs do):
 For a top view of ``S`` rows, the left column's two cells are ``S // 2`` rows by ``2 (S // 2)``
 columns; the camera image is scaled to fit its cell (aspect kept, centred) and the plan is
 drawn at that scale, so the picture stays sharp.
+
+Typical use, once per planning tick of an episode::
+
+    plan_world = geometry.ego_to_world(plan_ego, state.ego_pose)
+    top = top_view.render_top_view(state, np.asarray(driven_xy), plan_world)
+    frames.append(episode_frame(obs["camera"], top, intention=mask, plan_positions=plan_ego,
+                                potential_map=cmap, text=(f"t = {state.time:.1f} s", ...)))
+    ...
+    write_video(frames, out_dir / "videos" / "episode.mp4", fps=10)
 """
 
 from __future__ import annotations
