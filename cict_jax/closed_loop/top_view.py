@@ -59,7 +59,9 @@ def top_view_transform(pose: np.ndarray, *, size: int, metres: float) -> np.ndar
     return np.concatenate([linear, offset[:, None]], 1)
 
 
-def world_to_top_view(points: np.ndarray, pose: np.ndarray, *, size: int, metres: float):
+def world_to_top_view(
+    points: np.ndarray, pose: np.ndarray, *, size: int, metres: float
+) -> np.ndarray:
     """World points (N, 2) metres -> (N, 2) float64 top-view pixels (u = column, v = row)."""
     points = np.asarray(points, np.float64).reshape(-1, 2)
     a = top_view_transform(pose, size=size, metres=metres)

@@ -226,3 +226,22 @@ def test_report_renders_in_headless_chromium(tmp_path, videos):
     page = _parse(dom)
     assert page.tables["summary"] == EXPECTED_ROWS
     assert sum(t == "video" for t, _ in page.media) == 1
+
+
+def _decode_png_uri(uri):
+    assert uri.startswith("data:image/png;base64,")
+    data = np.frombuffer(base64.b64decode(uri.split(",", 1)[1]), np.uint8)
+    return cv2.imdecode(data, cv2.IMREAD_COLOR)
+
+
+def test_plots_are_png_images_with_one_bar_per_task():
+    bars = _decode_png_uri(report.success_rate_plot(SUMMARY))
+    hist = _decode_png_uri(report.route_completion_plot(EPISODES))
+    assert bars is not None and hist is not None
+    # Figure sizes in inches x 100 dpi: max(3.5, 1.1 * 3 tasks + 1.5) x 3.0, and 4.5 x 3.0.
+    assert bars.shape == (300, 480, 3) and hist.shape == (300, 450, 3)
+    # The bars are drawn in one colour (#3a7bd5, BGR (213, 123, 58)); three of them, one per
+    # task, show as three separate runs of that colour along a row near the axis.
+    row = bars[bars.shape[0] - 60]
+    is_bar = np.all(np.abs(row.astype(int) - [213, 123, 58]) < 8, axis=-1)
+    assert np.count_nonzero(np.diff(is_bar.astype(int)) == 1) == 3
