@@ -11,8 +11,10 @@ origin) with the IMU's yaw, and each update moves it along the measured heading:
     yaw   = wrap(yaw + dyaw)
 
 A constant IMU yaw bias rotates the whole odometry frame and so cancels in the relative pose
-of two instants; what remains is the change of the bias and the white noise of the readings
-over the interval, a few centimetres over a 3 s plan. GPS, if given, pulls the position towards
+of two instants; what remains is the change of the bias and the white noise of the readings.
+The white noise of the first reading turns the whole displacement, so the position error is
+about (distance travelled) x (yaw white noise): with the world's 0.3 deg at 8 m/s, about 2 cm
+after 0.5 s and 15 cm after 3 s. GPS, if given, pulls the position towards
 the reading with a small gain (a complementary filter); start the odometry at a GPS reading
 then, so both live in the world frame. Pure functions of an explicit state, batched over N
 cars (any leading shape).
