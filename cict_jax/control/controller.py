@@ -287,7 +287,7 @@ def _rotate(vectors: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rotates (..., 2) vectors counter-clockwise by ``angle`` (...) radians (broadcasting)."""
     c, s = np.cos(angle), np.sin(angle)
     x, y = vectors[..., 0], vectors[..., 1]
-    return np.stack(np.broadcast_arrays(c * x - s * y, s * x + c * y), axis=-1)
+    return np.stack([c * x - s * y, s * x + c * y], axis=-1)
 
 
 def tracking_errors(ref: Reference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

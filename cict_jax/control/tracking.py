@@ -53,12 +53,6 @@ def query_time(t_since_plan: np.ndarray, horizon: np.ndarray | float) -> np.ndar
     return np.clip(t, 0.0, horizon)
 
 
-def _finite_rows(value: np.ndarray, batch_shape: tuple[int, ...]) -> np.ndarray:
-    """(*B,) bool: all entries of a (*B, k) array finite (broadcasting smaller batch shapes)."""
-    finite = np.all(np.isfinite(value), axis=-1)
-    return np.broadcast_to(finite, batch_shape)
-
-
 def track(
     kin_pos: np.ndarray,
     kin_vel: np.ndarray,
@@ -127,11 +121,13 @@ def track(
             "(a plan from the future: check the clocks)"
         )
 
-    finite = (
-        _finite_rows(kin_pos, batch) & _finite_rows(kin_vel, batch)
-        & _finite_rows(kin_acc, batch) & _finite_rows(plan_origin, batch)
-        & _finite_rows(current_pose, batch) & np.isfinite(v) & np.isfinite(t)
-    )
+    # One (*B, 14) array of every input: a single finiteness test and a single sanitising
+    # pass (zeros where anything is non-finite, so no warning fires; those cars are
+    # overridden below).
+    inputs = np.concatenate(
+        [kin_pos, kin_vel, kin_acc, np.broadcast_to(plan_origin, batch + (3,)),
+         np.broadcast_to(current_pose, batch + (3,)), v[..., None], t[..., None]], axis=-1)
+    finite = np.isfinite(inputs).all(axis=-1)
     status = np.full(batch, TrackStatus.OK, dtype=np.int8)
     beyond = finite & (t > horizon)
     status[beyond] = TrackStatus.BEYOND_HORIZON
@@ -141,26 +137,22 @@ def track(
         status[stale] = TrackStatus.STALE
     status[~finite] = TrackStatus.NAN
 
-    # The laws run on sanitised inputs (zeros where anything is non-finite), so no warning
-    # fires; those cars are overridden below.
-    zero_rows = lambda a: np.where(finite[..., None], np.broadcast_to(a, batch + a.shape[-1:]),
-                                   0.0)
-    pos, vel, acc = ctl.to_current_frame(
-        zero_rows(kin_pos), zero_rows(kin_vel), zero_rows(kin_acc),
-        zero_rows(plan_origin), zero_rows(current_pose),
-    )
-    v_safe = np.where(finite, v, 0.0)
+    safe = np.where(finite[..., None], inputs, 0.0)
+    pos, vel, acc = ctl.to_current_frame(safe[..., 0:2], safe[..., 2:4], safe[..., 4:6],
+                                         safe[..., 6:9], safe[..., 9:12])
+    v_safe = safe[..., 12]
     ref = ctl.reference_from_kinematics(pos, vel, acc)
     law = ctl.control(ref, v_safe, config)
 
-    # Past the horizon: steer by the end state's geometry at the car's own speed, brake gently.
-    end_ref = dataclasses.replace(ref, speed=v_safe)
-    end_steer = ctl.rear_wheel_feedback_steer(end_ref, v_safe, config)
-    end_accel = np.minimum(law.accel, -config.comfort_decel)
-    end_hold = v_safe < config.stop_speed
-    steer = np.where(beyond, np.where(end_hold, 0.0, end_steer), law.steer)
-    accel = np.where(beyond, end_accel, law.accel)
-
+    steer, accel = law.steer, law.accel
+    if beyond.any():
+        # Past the horizon: steer by the end state's geometry at the car's own speed, brake
+        # gently.
+        end_ref = dataclasses.replace(ref, speed=v_safe)
+        end_steer = ctl.rear_wheel_feedback_steer(end_ref, v_safe, config)
+        end_steer = np.where(v_safe < config.stop_speed, 0.0, end_steer)
+        steer = np.where(beyond, end_steer, steer)
+        accel = np.where(beyond, np.minimum(accel, -config.comfort_decel), accel)
     stop = status >= TrackStatus.STALE
     steer = np.where(stop, 0.0, steer)
     accel = np.where(stop, -config.stop_decel, accel)
