@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 import numpy as np
 
@@ -104,7 +105,7 @@ class ControllerConfig:
                         "start_accel")
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise TypeError(
                     f"ControllerConfig.{field.name}: expected a real number, got {value!r}"
                 )
@@ -166,6 +167,7 @@ class Reference:
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
+        """B, the shape of the per-car fields."""
         return self.position.shape[:-1]
 
 

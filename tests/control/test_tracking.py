@@ -317,3 +317,48 @@ def test_point_tracking_reaches_its_point_on_the_pure_pursuit_arc():
     assert float(speed) == 4.0
     stop = tracking.point_tracking_control(np.array([np.nan, 1.0]), 5.0, 5.0, cfg)
     assert float(stop.steer) == 0.0 and float(stop.accel) == -cfg.stop_decel
+
+
+class _WorldCurvePlan:
+    """A perfect planner's output: the world-fixed reference from t_start on, expressed in the
+    ego frame the car had at t_start (``world_pose``), filed under its odometry pose."""
+
+    def __init__(self, curve, t_start, world_pose, odometry_pose):
+        self.curve, self.t_start, self.horizon = curve, t_start, 3.0
+        self.world_pose = world_pose
+        self.origin = odometry_pose
+
+    def kinematics(self, t):
+        p, v, a = self.curve(self.t_start + float(t))
+        # World -> ego frame of t_start: the same SE(2) carry, from the world "odometry".
+        return ctl.to_current_frame(p, v, a, WORLD, self.world_pose)
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.3])
+def test_time_indexed_tracking_with_odometry_cancels_planning_latency(latency):
+    """Re-planned at 10 Hz, each plan usable ``latency`` s after its inputs were taken, tracked
+    at 20 Hz from the odometry (not the true pose): the car drives exactly as if it tracked the
+    world-fixed reference directly, whatever the latency."""
+    from cict_jax.control import odometry
+
+    cfg = ctl.ControllerConfig()
+    curve = _circle(25.0, 7.0)
+    start = _state(0.0, -0.5, 0.05, 5.0)
+    direct, _ = _drive(curve, start, 120, cfg)
+
+    state = start
+    odo = odometry.init_odometry(state.yaw, state.v)
+    made = [_WorldCurvePlan(curve, 0.0, _pose(state), odo.pose)]  # bootstrap plan
+    usable = made[0]
+    lag = round(latency / DT)
+    for k in range(120):
+        if k % 2 == 0 and k > 0:  # 10 Hz planning from the sensors of now
+            made.append(_WorldCurvePlan(curve, k * DT, _pose(state), odo.pose))
+        ready = [p for p in made if round(p.t_start / DT) + lag <= k]
+        if ready:
+            usable = ready[-1]
+        command, status = tracking.track_plan(usable, odo.pose, state.v, k * DT, cfg)
+        assert status == tracking.TrackStatus.OK
+        state = vehicle.step(state, command.steer, command.accel, DT)
+        odo = odometry.update_odometry(odo, state.v, state.yaw, DT)
+    np.testing.assert_allclose(_pose(state), _pose(direct), atol=1e-8)
