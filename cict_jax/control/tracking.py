@@ -311,6 +311,23 @@ class ConstantVelocityPlan:
                 np.stack([zeros, zeros], -1))
 
 
+def plan_reference(
+    plan: Plan, current_pose: np.ndarray, t_now: np.ndarray | float
+) -> ctl.Reference:
+    """The reference point :func:`track_plan` tracks, in the current ego frame (for display and
+    logging): the plan queried at ``query_time(t_now - plan.t_start, plan.horizon)``.
+
+    Args:
+      plan: any :class:`Plan` (batch shape B).
+      current_pose: (*B, 3) odometry pose of the car now.
+      t_now: seconds, on the clock of ``plan.t_start``.
+    """
+    t_since = np.asarray(t_now, dtype=np.float64) - np.asarray(plan.t_start, dtype=np.float64)
+    pos, vel, acc = plan.kinematics(query_time(t_since, plan.horizon))
+    return ctl.reference_from_kinematics(
+        *ctl.to_current_frame(pos, vel, acc, plan.origin, current_pose))
+
+
 def track_plan(
     plan: Plan,
     current_pose: np.ndarray,

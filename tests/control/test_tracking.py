@@ -173,6 +173,8 @@ def test_plan_is_queried_at_t_now_minus_t_start():
     np.testing.assert_allclose(pos, [[2.5, 0.0]])
     np.testing.assert_allclose(vel, [[1.0, 0.0]])
     assert isinstance(sampled, tracking.Plan)
+    ref = tracking.plan_reference(plan, np.zeros((2, 3)), 10.4)
+    np.testing.assert_allclose(ref.position, [[0.4, 0.0], [3.0, 0.0]])
     # The SE(2) carry: the car has moved 0.4 m along the plan: the reference is at the car.
     plan = _RecordingPlan(t_start=5.0, origin=np.array([3.0, 1.0, 0.5]))
     car = np.array([3.0 + 0.4 * math.cos(0.5), 1.0 + 0.4 * math.sin(0.5), 0.5])
@@ -180,6 +182,8 @@ def test_plan_is_queried_at_t_now_minus_t_start():
     assert status == tracking.TrackStatus.OK
     assert float(command.steer) == pytest.approx(0.0, abs=1e-12)
     assert float(command.accel) == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(tracking.plan_reference(plan, car, 5.4).position, 0.0,
+                               atol=1e-12)
 
 
 def test_sampled_plan_batched_interpolation_and_derivatives():
