@@ -179,3 +179,14 @@ def test_bad_reference_shapes_are_rejected():
                       curvature=np.zeros(3), accel=np.zeros(3))
     with pytest.raises(ValueError, match="velocity"):
         ctl.reference_from_kinematics(np.zeros((3, 2)), np.zeros((3, 3)), np.zeros((3, 2)))
+
+
+def test_feed_forward_denominator_is_bounded_at_the_centre_of_curvature():
+    cfg = ctl.ControllerConfig(k_theta=0.0, k_e=0.0, yaw_rate_gain=1.0, k_k=1.0)
+    # Reference heading 0 at (0, -3): the car is 3 m to its left, beyond the 2 m radius of a
+    # left turn (k_r = 0.5), where 1 - k_r e = -0.5 would flip the feed-forward.
+    ref = _reference(0.0, -3.0, 0.0, 4.0, 0.5)
+    omega = float(ctl.yaw_rate_command(ref, cfg))
+    assert omega == pytest.approx(4.0 * 0.5 / ctl.MIN_CURVATURE_DENOMINATOR)
+    ref_near = _reference(0.0, -1.0, 0.0, 4.0, 0.5)  # 1 - 0.5 * 1 = 0.5: the exact law
+    assert float(ctl.yaw_rate_command(ref_near, cfg)) == pytest.approx(4.0 * 0.5 / 0.5)
