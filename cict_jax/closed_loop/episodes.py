@@ -164,7 +164,7 @@ def _new_slot(spec, town_config, clock, towns: dict) -> _Slot:
         state=state,
         odometry=odometry_lib.init_odometry(meas["imu_yaw"]),
         start_s=state.route_s,
-        limit=suites_lib.time_limit(spec.route_length),
+        limit=suites_lib.time_limit(state.static.route.length - state.route_s),
         path=[state.ego_pose[:2].copy()],
     )
 

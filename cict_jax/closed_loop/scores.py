@@ -27,7 +27,7 @@ import numpy as np
 from cict_jax.sim import scene as scene_lib
 
 PENALTIES = {"pedestrian": 0.50, "vehicle": 0.60, "static": 0.65}
-OFF_ROUTE_OFFSET = 5.0  # metres from the route's lane centre at which an episode ends
+OFF_ROUTE_OFFSET = 15.0  # metres from the route's lane centre at which an episode ends (lost)
 COLLISION_CLASS = {
     scene_lib.KIND_PEDESTRIAN: "pedestrian",
     scene_lib.KIND_CAR: "vehicle",

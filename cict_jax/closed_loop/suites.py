@@ -26,7 +26,9 @@ nocrash regular        navigation   regular
 nocrash dense          navigation   dense
 =====================  ===========  =======  ===========================================
 
-The time limit of an episode is the CARLA benchmark's: the route at 10 km/h plus 10 s.
+The time limit of an episode is the CARLA benchmark's: the route at 10 km/h plus 10 s. A route
+with turns goes on past its task's length until it has made them, and the limit is that of the
+route actually planned.
 """
 
 from __future__ import annotations
@@ -207,7 +209,9 @@ def task_route(
     for _ in range(max_tries):
         lanes = [int(rng.choice(road))]
         total = town.lanes[lanes[0]].length
-        while total < length:
+        # Routes with turns go on past the length until they have made them.
+        min_turns = {"straight": 0, "one_turn": 1, "navigation": 2}[route_kind]
+        while total < length or (_turns(town, lanes) < min_turns and total < 4 * length):
             succ = list(town.lanes[lanes[-1]].successors)
             if not succ:
                 break
