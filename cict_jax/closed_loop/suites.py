@@ -150,7 +150,9 @@ def episode_specs(
         known = {t.name for t in specs}
         unknown = sorted(set(tasks) - known)
         if unknown:
-            raise ValueError(f"tasks: {unknown} not in suite {suite!r}; expected of {sorted(known)}")
+            raise ValueError(
+                f"tasks: {unknown} not in suite {suite!r}; expected of {sorted(known)}"
+            )
         specs = tuple(t for t in specs if t.name in tasks)
     towns = (
         tuple(train_town_seeds)

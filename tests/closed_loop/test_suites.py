@@ -21,7 +21,9 @@ def _turns(town, route):
 
 
 @pytest.mark.parametrize("kind,check", [
-    ("straight", lambda n: n == 0), ("one_turn", lambda n: n == 1), ("navigation", lambda n: n >= 2),
+    ("straight", lambda n: n == 0),
+    ("one_turn", lambda n: n == 1),
+    ("navigation", lambda n: n >= 2),
 ])
 def test_task_routes_have_the_number_of_turns_of_their_kind(town, kind, check):
     for seed in range(5):
