@@ -197,7 +197,8 @@ def task_route(
     max_tries: int = 500,
 ) -> routing.Route:
     """A route of ``route_kind`` and at least ``length`` metres: a random walk on the lane graph
-    (straight only; one turn then straight; or free choice with at least two turns).
+    (straight only; one turn then straight; or free choice with at least two turns), ending on
+    a road lane (never inside a junction).
 
     Raises:
       ValueError: unknown kind, or no such route found in ``max_tries`` walks (the town is too
@@ -213,7 +214,10 @@ def task_route(
         total = town.lanes[lanes[0]].length
         # Routes with turns go on past the length until they have made them.
         min_turns = {"straight": 0, "one_turn": 1, "navigation": 2}[route_kind]
-        while total < length or (_turns(town, lanes) < min_turns and total < 4 * length):
+        # ... and end on a road lane, so the arrival point lies beyond the last turn.
+        while (total < length or town.lanes[lanes[-1]].kind != town_lib.ROAD or (
+            _turns(town, lanes) < min_turns and total < length + 500.0
+        )):
             succ = list(town.lanes[lanes[-1]].successors)
             if not succ:
                 break

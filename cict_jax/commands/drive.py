@@ -27,6 +27,8 @@ def register(subparsers) -> None:
     p.add_argument("--tasks", default=None, help="comma-separated subset of the suite's tasks")
     p.add_argument("--towns", default="train", help="train or new (default train)")
     p.add_argument("--episodes", type=int, default=10, help="episodes per task (default 10)")
+    p.add_argument("--route-length", type=float, default=None,
+                   help="metres of every route instead of the tasks' (short smoke runs)")
     p.add_argument("--latency-ms", type=float, default=0.0, help="planning latency (default 0)")
     p.add_argument("--latency-jitter-ms", type=float, default=0.0,
                    help="latency drawn uniformly from latency +- jitter (default 0: fixed)")
@@ -118,13 +120,14 @@ def run(args: argparse.Namespace) -> int:
     train_towns, every_town, town_config = dataset_towns(dataset)
     tasks = tuple(args.tasks.split(",")) if args.tasks else None
     specs = suites.episode_specs(args.suite, args.towns, args.episodes, train_towns,
-                                 seed=args.seed, tasks=tasks)
+                                 seed=args.seed, tasks=tasks, route_length=args.route_length)
     suites.check_new_conditions(specs, every_town)
     settings = {
         "suite": args.suite, "towns": args.towns, "tasks": list(tasks) if tasks else None,
         "policy": policy.name, "episodes_per_task": args.episodes, "seed": args.seed,
         "latency_ms": args.latency_ms, "latency_jitter_ms": args.latency_jitter_ms,
-        "tracker": args.tracker, "dataset": dataset, **policy_settings,
+        "tracker": args.tracker, "dataset": dataset, "route_length": args.route_length,
+        **policy_settings,
     }
     summary = runner.run_benchmark(
         args.out, specs, policy, settings, town_config=town_config, clock=clock,

@@ -30,6 +30,7 @@ def test_task_routes_have_the_number_of_turns_of_their_kind(town, kind, check):
         route = suites.task_route(town, kind, 150.0, np.random.default_rng(seed))
         assert route.length >= 150.0
         assert check(_turns(town, route))
+        assert town.lanes[route.lanes[-1]].kind == town_lib.ROAD
         for a, b in zip(route.lanes[:-1], route.lanes[1:], strict=False):
             assert b in town.lanes[a].successors
 
