@@ -167,3 +167,29 @@ def test_eval_of_a_trajectory_only_checkpoint_keeps_its_table(toy_data_dir, tmp_
     assert "| CICT (CT) |" in capsys.readouterr().out
     rows = json.loads((tmp_path / "eval_test.json").read_text())["metrics"]
     assert set(rows) == {"CICT (CT)", "constant velocity"}
+
+
+def test_drive_runs_the_trained_model_and_the_latency_study(trained, tmp_path, capsys):
+    out = tmp_path / "drive"
+    rc = cli.main(["drive", "--workdir", str(trained), "--suite", "carla", "--tasks",
+                   "straight", "--episodes", "2", "--route-length", "40", "--batch-size", "2",
+                   "--videos", "1", "--failed-videos", "0", "--no-progress", "--out", str(out)])
+    assert rc == 0
+    records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert [r["policy"] for r in records] == ["cict", "cict"]
+    for r in records:
+        # Planned at 10 Hz from the first instant on, every plan finite.
+        assert r["plans"] == pytest.approx(10 * r["time_s"], abs=1.5) and r["nan_plans"] == 0
+    assert json.loads((out / "run.json").read_text())["precision"] == "bfloat16"
+    assert list((out / "videos").glob("*.mp4")) or list((out / "videos").glob("*.gif"))
+
+    from experiments import latency_study
+
+    study = latency_study.run_study(trained, tmp_path / "latency", latencies=(0.0, 200.0),
+                                    episodes=1, suite="carla", task="straight", batch_size=1,
+                                    route_length=40.0, progress=False)
+    assert [p["latency_ms"] for p in study["curves"]["async"]] == [0.0, 200.0]
+    assert set(study["curves"]) == {"async", "sync"}
+    assert (tmp_path / "latency" / "latency.png").stat().st_size > 1000
+    saved = json.loads((tmp_path / "latency" / "latency.json").read_text())
+    assert saved["curves"] == study["curves"]

@@ -10,4 +10,5 @@ BENCHMARK_MODULES = (
     "cict_jax.benchmarks.synthetic",
     "cict_jax.benchmarks.gan",
     "cict_jax.benchmarks.pipeline",
+    "cict_jax.benchmarks.closed_loop",
 )

@@ -39,6 +39,7 @@ from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 
 TRACKERS = ("async", "sync")
+TOWN_CACHE_SIZE = 8  # generated towns kept by a run
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,10 +154,12 @@ class _Slot:
 
 
 def _new_slot(spec, town_config, clock, towns: dict) -> _Slot:
-    town = towns.get(spec.town_seed)
+    town = towns.pop(spec.town_seed, None)
     if town is None:
-        towns.clear()  # one town at a time: towns hold large ground textures
-        town = towns[spec.town_seed] = town_lib.generate_town(spec.town_seed, town_config)
+        town = town_lib.generate_town(spec.town_seed, town_config)
+    towns[spec.town_seed] = town  # most recently used last
+    while len(towns) > TOWN_CACHE_SIZE:  # towns hold large ground textures
+        towns.pop(next(iter(towns)))
     state = suites_lib.make_world(spec, town_config, dt=clock.dt, town=town)
     meas = world_lib.measure(state)
     return _Slot(

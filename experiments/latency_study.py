@@ -1,0 +1,136 @@
+"""The paper's latency study: closed-loop success rate against planning latency, for the
+asynchronous tracker (the trajectory tracked by time, t = t_now - t_start) and the synchronous
+point tracker, on NoCrash regular traffic in the training towns.
+
+    python -m experiments.latency_study --workdir runs/cict_drive --episodes 10 \
+        --out runs/latency [--latencies 0,100,200,300,400,500] [--suite nocrash --task regular]
+
+Each (tracker, latency) runs as a resumable ``cict drive`` benchmark in ``OUT/<tracker>_<ms>ms``;
+the script then writes ``OUT/latency.json`` (success rate, driving score and route completion of
+every point) and ``OUT/latency.png`` (success rate vs latency, both curves). ``--policy expert``
+is not meaningful here (the expert does not plan); any `cict train` checkpoint is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+DEFAULT_LATENCIES = (0.0, 100.0, 200.0, 300.0, 400.0, 500.0)
+
+
+def run_study(
+    workdir: str | Path,
+    out: str | Path,
+    *,
+    latencies=DEFAULT_LATENCIES,
+    episodes: int = 10,
+    suite: str = "nocrash",
+    task: str = "regular",
+    batch_size: int = 8,
+    seed: int = 0,
+    route_length: float | None = None,
+    progress: bool = True,
+) -> dict:
+    """Runs every (tracker, latency) point; returns ``{tracker: [{latency_ms, success_rate,
+    driving_score, route_completion}, ...]}`` and writes the JSON and the figure."""
+    import jax.numpy as jnp
+
+    from cict_jax.closed_loop import episodes as episodes_lib
+    from cict_jax.closed_loop import policies, runner, suites
+    from cict_jax.commands.drive import dataset_towns
+    from cict_jax.train import cict_loop
+
+    out = Path(out)
+    config, params, step = cict_loop.load_cict_checkpoint(workdir)
+    policy = policies.CICTPolicy(config, params, batch_size, generator_dtype=jnp.bfloat16)
+    train_towns, every_town, town_config = dataset_towns(config.dataset)
+    specs = suites.episode_specs(suite, "train", episodes, train_towns, seed=seed, tasks=(task,),
+                                 route_length=route_length)
+    suites.check_new_conditions(specs, every_town)
+    curves: dict[str, list[dict]] = {"async": [], "sync": []}
+    for tracker in curves:
+        for latency in latencies:
+            clock = episodes_lib.ClockConfig(latency_ms=float(latency), tracker=tracker)
+            settings = {
+                "suite": suite, "towns": "train", "tasks": [task], "policy": policy.name,
+                "episodes_per_task": episodes, "seed": seed, "latency_ms": float(latency),
+                "latency_jitter_ms": 0.0, "tracker": tracker, "dataset": config.dataset,
+                "route_length": route_length, "workdir": str(workdir), "step": int(step),
+                "precision": "bfloat16",
+            }
+            summary = runner.run_benchmark(
+                out / f"{tracker}_{int(latency)}ms", specs, policy, settings,
+                town_config=town_config, clock=clock, batch_size=batch_size, videos=0,
+                max_failed_videos=0, progress=progress,
+            )
+            row = summary["tasks"][task]
+            curves[tracker].append({
+                "latency_ms": float(latency),
+                "success_rate": row["success_rate"],
+                "driving_score": row["driving_score"],
+                "route_completion": row["route_completion"],
+            })
+    result = {"suite": suite, "task": task, "episodes": episodes, "workdir": str(workdir),
+              "step": int(step), "curves": curves}
+    tmp = out / "latency.json.tmp"
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    os.replace(tmp, out / "latency.json")
+    write_figure(curves, out / "latency.png", title=f"{suite} {task}, {episodes} episodes")
+    return result
+
+
+def write_figure(curves: dict, path: Path, title: str = "") -> None:
+    """Success rate (%) against latency (ms), one line per tracker."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    labels = {"async": "asynchronous (track by time)", "sync": "synchronous (point tracking)"}
+    for tracker, points in curves.items():
+        ax.plot([p["latency_ms"] for p in points], [p["success_rate"] for p in points], "o-",
+                label=labels.get(tracker, tracker))
+    ax.set_xlabel("planning latency (ms)")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--workdir", required=True, help="a `cict train` checkpoint")
+    p.add_argument("--out", required=True)
+    p.add_argument("--episodes", type=int, default=10, help="episodes per point (default 10)")
+    p.add_argument("--latencies", default=",".join(str(int(x)) for x in DEFAULT_LATENCIES))
+    p.add_argument("--suite", default="nocrash")
+    p.add_argument("--task", default="regular")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--route-length", type=float, default=None)
+    args = p.parse_args(argv)
+    try:
+        latencies = [float(x) for x in args.latencies.split(",")]
+    except ValueError as err:
+        p.error(f"--latencies: expected comma-separated milliseconds ({err})")
+    result = run_study(args.workdir, args.out, latencies=latencies, episodes=args.episodes,
+                       suite=args.suite, task=args.task, batch_size=args.batch_size,
+                       seed=args.seed, route_length=args.route_length)
+    for tracker, points in result["curves"].items():
+        print(tracker, " ".join(f"{p['latency_ms']:.0f}ms:{p['success_rate']:.0f}%"
+                                for p in points))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
