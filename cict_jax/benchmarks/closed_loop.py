@@ -21,7 +21,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from cict_jax.closed_loop import episodes, policies, suites
 from cict_jax.sim import town as town_lib
