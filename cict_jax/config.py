@@ -195,6 +195,7 @@ class TrajectoryTrainConfig:
     num_steps: int = 1000
     queries_per_sample: int = 16
     eval_every: int = 200  # <= 0: no periodic evaluation
+    eval_limit: int = 512  # validation examples per evaluation
     checkpoint_every: int = 200
     max_to_keep: int = 3
     log_every: int = 20

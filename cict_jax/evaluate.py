@@ -1,19 +1,32 @@
-"""Open-loop evaluation of a trajectory model on a dataset split (impure edge: reads data)."""
+"""Open-loop evaluation of the trained models on a dataset split (the step functions are pure;
+``evaluate`` and ``evaluate_cict`` are the impure edge that reads the data).
+
+    rows = evaluate(params, config, source)                 # trajectory model (CT) vs CV
+    rows = evaluate_cict(params, config, source)            # CI+CT, CT on I_gt maps, CV
+
+The metrics (ADE, FDE, E_x, E_y, E_v, S) are defined in ``docs/conventions.md``.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cict_jax import ipm
 from cict_jax import metrics as metrics_lib
+from cict_jax.cict_config import CICTTrainConfig
 from cict_jax.config import TrajectoryTrainConfig
 from cict_jax.datatypes import Kinematics, TrajectoryLabels
 from cict_jax.io import input_pipeline
-from cict_jax.train.steps import make_trajectory_eval_step
+from cict_jax.models import trajectory_api as traj
+from cict_jax.pipeline.models import CICTParams
+from cict_jax.pipeline.predict import batch_from_host, intention_iou, make_cict_predict
+
+Metrics = dict[str, jax.Array]
 
 
 def constant_velocity(host_batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -35,6 +48,45 @@ def constant_velocity(host_batch: dict[str, np.ndarray]) -> dict[str, np.ndarray
     return jax.tree.map(np.asarray, metrics_lib.trajectory_metrics(predicted, labels))
 
 
+def make_trajectory_eval_step(config: TrajectoryTrainConfig) -> Callable:
+    """eval_step(params, host_batch) -> per-sample metric arrays (B,) + their valid mask:
+    ADE, FDE, E_x, E_y, E_v, S (exact jerk), for aggregation on host. Pure; jit it."""
+    model_cfg = config.model
+
+    def eval_step(params, host_batch: dict) -> Metrics:
+        batch = batch_from_host(host_batch)
+        conditions = traj.encode(params, batch.maps, batch.v0, model_cfg)
+        labels = batch.labels
+        predicted = traj.batch_kinematics(params, conditions, labels.times, model_cfg, order=3)
+        return metrics_lib.trajectory_metrics(predicted, labels)
+
+    return eval_step
+
+
+def make_cict_eval_step(config: CICTTrainConfig, grid: ipm.IpmGrid | None = None) -> Callable:
+    """eval_step(g_params, traj_params, host_batch) -> per-sample metrics of the hierarchical
+    model (``CI+CT``: ADE, FDE, E_x, E_y, E_v, S exact jerk, ``valid``), of the trajectory
+    model on the dataset's maps (keys prefixed ``gt_maps/``) and ``iou`` / ``iou_valid``.
+    Pure; jit it."""
+    predict = make_cict_predict(config, grid)
+
+    def eval_step(g_params, traj_params, host_batch) -> Metrics:
+        out = predict(g_params, traj_params, host_batch, host_batch["times"])
+        labels = batch_from_host(host_batch).labels
+        model = metrics_lib.trajectory_metrics(out["kinematics"], labels)
+        oracle = metrics_lib.trajectory_metrics(out["kinematics_gt_maps"], labels)
+        iou, iou_valid = intention_iou(out["intention"], host_batch["intention"])
+        any_valid = jnp.any(labels.valid, axis=-1)
+        return {
+            **model,
+            **{f"gt_maps/{k}": v for k, v in oracle.items()},
+            "iou": iou,
+            "iou_valid": iou_valid & any_valid,
+        }
+
+    return eval_step
+
+
 def evaluate(
     params: Any,
     config: TrajectoryTrainConfig,
@@ -42,9 +94,9 @@ def evaluate(
     *,
     batch_size: int = 32,
     limit: int | None = None,
-    eval_step=None,
+    eval_step: Callable | None = None,
 ) -> dict[str, dict[str, float]]:
-    """SPEC section 10 metrics of the model and of the constant-velocity baseline.
+    """The open-loop metrics of the trajectory model and of the constant-velocity baseline.
 
     Returns:
       ``{"CICT (CT)": {...}, "constant velocity": {...}}``, each with ADE, FDE, E_x, E_y,
@@ -59,4 +111,37 @@ def evaluate(
     return {
         "CICT (CT)": metrics_lib.aggregate(model_rows),
         "constant velocity": metrics_lib.aggregate(baseline_rows),
+    }
+
+
+def evaluate_cict(
+    params: CICTParams,
+    config: CICTTrainConfig,
+    source: Sequence,
+    *,
+    batch_size: int = 16,
+    limit: int | None = None,
+    eval_step: Callable | None = None,
+) -> dict[str, dict[str, float]]:
+    """The open-loop metrics of the hierarchical model (CI+CT), of its trajectory model on the
+    dataset's potential maps (maps from I_gt), and of the constant-velocity baseline; the
+    CI+CT row also has ``IoU``, the mean intention-mask IoU of G against I_gt."""
+    step = eval_step or jax.jit(make_cict_eval_step(config))
+    size = (config.intention.image_height, config.intention.image_width)
+    model_rows, oracle_rows, cv_rows, ious = [], [], [], []
+    for batch in input_pipeline.eval_batches(source, batch_size, limit=limit, image_size=size):
+        out = jax.tree.map(np.asarray, step(params.generator, params.trajectory,
+                                             jax.tree.map(jnp.asarray, batch)))
+        model_rows.append({k: v for k, v in out.items() if "/" not in k and "iou" not in k})
+        oracle_rows.append({k.split("/", 1)[1]: v for k, v in out.items()
+                            if k.startswith("gt_maps/")})
+        cv_rows.append(constant_velocity(batch))
+        ious.append(out["iou"][out["iou_valid"]])
+    model = metrics_lib.aggregate(model_rows)
+    all_iou = np.concatenate(ious)
+    model["IoU"] = float(all_iou.mean()) if all_iou.size else float("nan")
+    return {
+        "CICT (CI+CT)": model,
+        "CT on I_gt maps": metrics_lib.aggregate(oracle_rows),
+        "constant velocity": metrics_lib.aggregate(cv_rows),
     }

@@ -12,7 +12,11 @@ This module holds the grid conventions and the NumPy/OpenCV rendering used to bu
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 MAP_HEIGHT = 200
@@ -188,9 +192,24 @@ def render_potential_map(
     return fuse(goal, dilate(obstacles, half_width), sigma_px)
 
 
-def to_network_input(cmap: np.ndarray) -> np.ndarray:
-    """uint8 potential map(s) -> float32 in [-1, 1] (0 -> -1, 255 -> 1)."""
-    return np.asarray(cmap, dtype=np.float32) / 127.5 - 1.0
+def to_network_input(image: Any) -> Any:
+    """uint8 image(s) (potential maps, camera, route or intention images) -> float32 in
+    [-1, 1] (0 -> -1, 255 -> 1), the networks' input scale. A jax array stays on device (so a
+    jitted step converts the bytes the host shipped); anything else becomes NumPy. Floating
+    input is taken to be in that scale already and is returned as it is."""
+    if isinstance(image, jax.Array):
+        return image.astype(jnp.float32) / 127.5 - 1.0 if image.dtype == jnp.uint8 else image
+    image = np.asarray(image)
+    if np.issubdtype(image.dtype, np.floating):
+        return image
+    return image.astype(np.float32) / 127.5 - 1.0
+
+
+def from_network_output(values: Any) -> np.ndarray:
+    """Values in the networks' scale [-1, 1] (G's intention, a jnp potential map) -> uint8
+    (-1 -> 0, 1 -> 255; rounded, clipped): the inverse of :func:`to_network_input`, on host."""
+    scaled = (np.asarray(values, np.float32) + 1.0) * 127.5
+    return np.clip(scaled, 0, 255).round().astype(np.uint8)
 
 
 # --------------------------------------------------------------------------------------------

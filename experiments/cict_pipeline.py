@@ -12,7 +12,6 @@ the trajectory on C(t0) and in the camera image), logs and checkpoints.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
@@ -21,9 +20,12 @@ import jax
 import numpy as np
 
 from cict_jax import config as config_lib
-from cict_jax import metrics, planner
+from cict_jax import metrics
 from cict_jax.cict_config import preset
-from cict_jax.train import cict_loop
+from cict_jax.evaluate import evaluate_cict
+from cict_jax.io import files
+from cict_jax.pipeline import load_cict_checkpoint, planner
+from cict_jax.train import loop
 from data_pipelines import build
 
 
@@ -46,20 +48,19 @@ def main(
         print(f"building {config.dataset} ...", flush=True)
         build.build(config.dataset, data_dir)
     built = time.perf_counter()
-    cict_loop.train_and_evaluate(config, workdir, data_dir=data_dir)
+    loop.train_and_evaluate(config, workdir, data_dir=data_dir)
     trained = time.perf_counter()
-    config, params, step = cict_loop.load_cict_checkpoint(workdir)
+    config, params, step = load_cict_checkpoint(workdir)
     test = build.data_source(config.dataset, "test", data_dir)
-    rows = cict_loop.evaluate_cict(params, config, test, batch_size=config.batch_size,
-                                   limit=eval_limit)
+    rows = evaluate_cict(params, config, test, batch_size=config.batch_size, limit=eval_limit)
     table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
     header = (f"{config.dataset} test towns, step {step}, mode {config.mode} (S: exact jerk of "
               "the neural trajectory, 0 for CV; IoU: G's intention mask vs I_gt)")
     print(f"\n{header}\n\n{table}")
     result = {"dataset": config.dataset, "split": "test", "step": step, "mode": config.mode,
               "metrics": rows}
-    (workdir / "eval_test.json").write_text(json.dumps(result, indent=2))
-    (workdir / "eval_test.md").write_text(f"{header}\n\n{table}\n")
+    files.write_json(workdir / "eval_test.json", result)
+    files.write_text(workdir / "eval_test.md", f"{header}\n\n{table}\n")
     plan_fn = jax.jit(planner.make_plan_fn(config))
     stride = max(len(test) // max(num_plans, 1), 1)
     for n in range(num_plans):
@@ -69,8 +70,8 @@ def main(
                                         ex["lidar"], float(ex["v0"]), past_maps=past,
                                         plan_fn=plan_fn)
         label = ex["trajectory"]["positions"][ex["trajectory"]["valid"].astype(bool)]
-        cict_loop.write_png(workdir / "plans" / f"plan_{n}.png",
-                            planner.plan_panel(ex["image"], out, config, label))
+        files.write_png(workdir / "plans" / f"plan_{n}.png",
+                        planner.plan_panel(ex["image"], out, config, label))
     end = time.perf_counter()
     timing = {"build_s": built - start, "train_s": trained - built, "eval_s": end - trained,
               "total_s": end - start}

@@ -12,13 +12,14 @@ against 2.02 m for constant velocity (FDE 4.09 vs 5.75 m).
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 from cict_jax import config as config_lib
 from cict_jax import metrics, plots
 from cict_jax.evaluate import evaluate
+from cict_jax.io import files
+from cict_jax.pipeline import load_trajectory_checkpoint
 from cict_jax.train import loop
 from data_pipelines import build
 
@@ -41,13 +42,13 @@ def main(workdir: str | Path, *, steps: int = 300, batch_size: int = 32, data_di
         },
     )
     loop.train_and_evaluate(config, workdir, data_dir=data_dir)
-    _, params, step = loop.load_trajectory_checkpoint(workdir)
+    _, params, step = load_trajectory_checkpoint(workdir)
     test = build.data_source(DATASET, "test", data_dir)
     rows = evaluate(params, config, test, batch_size=batch_size)
     table = metrics.markdown_table(rows)
     print(f"\n{DATASET} test split, step {step} (S: exact jerk of the neural trajectory)\n")
     print(table)
-    (workdir / "eval_test.json").write_text(json.dumps({"step": step, "metrics": rows}, indent=2))
+    files.write_json(workdir / "eval_test.json", {"step": step, "metrics": rows})
     figure = workdir / "trajectories.png"
     plots.trajectory_figure(params, config.model, test, figure)
     print(f"\nfigure: {figure}")

@@ -16,7 +16,8 @@ from cict_jax import cli
 from cict_jax import config as config_lib
 from cict_jax.cict_config import preset
 from cict_jax.io import checkpoints, writers
-from cict_jax.train import cict_loop
+from cict_jax.pipeline import load_cict_checkpoint
+from cict_jax.train import loop
 from data_pipelines import build
 
 NAME = "synthetic_driving/tiny"
@@ -65,14 +66,14 @@ def test_train_writes_logs_samples_and_checkpoints(trained):
 
 
 def test_stopped_and_resumed_run_equals_an_uninterrupted_one(trained, tmp_path, data_dir):
-    first = cict_loop.train_and_evaluate(_config(), tmp_path, data_dir=data_dir,
+    first = loop.train_and_evaluate(_config(), tmp_path, data_dir=data_dir,
                                          progress=False, stop_after=2)
     assert first["step"] == 2
-    second = cict_loop.train_and_evaluate(_config(), tmp_path, data_dir=data_dir,
+    second = loop.train_and_evaluate(_config(), tmp_path, data_dir=data_dir,
                                           progress=False)
     assert second["start_step"] == 2 and second["step"] == STEPS
-    _, resumed, _ = cict_loop.load_cict_checkpoint(tmp_path)
-    _, straight, _ = cict_loop.load_cict_checkpoint(trained)
+    _, resumed, _ = load_cict_checkpoint(tmp_path)
+    _, straight, _ = load_cict_checkpoint(trained)
     for a, b in zip(jax.tree.leaves(resumed), jax.tree.leaves(straight), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
 
@@ -80,7 +81,7 @@ def test_stopped_and_resumed_run_equals_an_uninterrupted_one(trained, tmp_path, 
 def test_another_model_config_in_the_workdir_is_an_error(trained, data_dir):
     other = config_lib.replace(_config(), {"trajectory.gru_hidden": 16})
     with pytest.raises(checkpoints.CheckpointError, match="differs"):
-        cict_loop.train_and_evaluate(other, trained, data_dir=data_dir, progress=False)
+        loop.train_and_evaluate(other, trained, data_dir=data_dir, progress=False)
 
 
 def test_eval_table_has_model_oracle_baseline_and_iou(trained, data_dir, capsys):

@@ -11,7 +11,7 @@ nbclient = pytest.importorskip("nbclient")
 
 from cict_jax import config as config_lib  # noqa: E402
 from cict_jax.cict_config import preset  # noqa: E402
-from cict_jax.train import cict_loop  # noqa: E402
+from cict_jax.train import loop  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK = ROOT / "experiments" / "notebooks" / "quickstart.ipynb"
@@ -21,7 +21,7 @@ def test_quickstart_notebook_runs(synthetic_tiny_dir, tmp_path, monkeypatch):
     data_dir = synthetic_tiny_dir
     workdir = tmp_path / "model"
     config = config_lib.replace(preset("tiny"), {"num_steps": 2, "sample_every": 0})
-    cict_loop.train_and_evaluate(config, workdir, data_dir=data_dir, progress=False)
+    loop.train_and_evaluate(config, workdir, data_dir=data_dir, progress=False)
     monkeypatch.setenv("CICT_WORKDIR", str(workdir))
     monkeypatch.setenv("CICT_DATA_DIR", str(data_dir))
     # Share the test suite's compilation cache with the kernel.

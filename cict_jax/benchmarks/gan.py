@@ -14,12 +14,8 @@ import numpy as np
 
 from cict_jax.benchmarks.common import peak_rss_bytes, train_step_seconds, wall_and_cpu_seconds
 from cict_jax.config import GANLossConfig, IntentionConfig
-from cict_jax.train.gan import (
-    create_gan_state,
-    gan_train_step,
-    generator_model,
-    inference_params,
-)
+from cict_jax.pipeline import generator_model, inference_params
+from cict_jax.train.gan import create_gan_state, gan_train_step
 
 
 def host_batch(batch: int, config: IntentionConfig, seed: int = 0) -> dict[str, np.ndarray]:

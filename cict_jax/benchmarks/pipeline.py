@@ -19,12 +19,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from cict_jax import config as config_lib
-from cict_jax import planner
 from cict_jax import potential_map as pm
 from cict_jax.benchmarks.common import peak_rss_bytes, train_step_seconds, wall_and_cpu_seconds
 from cict_jax.cict_config import CICTTrainConfig
+from cict_jax.pipeline import CICTParams, inference_params, planner
 from cict_jax.train import combined
-from cict_jax.train.gan import inference_params
+from cict_jax.train.tasks import create_cict_state
 
 
 def sensor_inputs(config: CICTTrainConfig, seed: int = 0) -> dict:
@@ -73,10 +73,8 @@ def host_batch(config: CICTTrainConfig, batch: int, seed: int = 0) -> dict:
 
 def bench_pipeline_plan(quick: bool) -> dict:
     """One plan at the paper's size, float32 G and bfloat16-compute G."""
-    from cict_jax.train.cict_loop import CICTParams, create_state
-
     config = CICTTrainConfig()
-    state = create_state(config)
+    state = create_cict_state(config)
     params = CICTParams(state.gan.generator.params, state.trajectory.params)
     inputs = sensor_inputs(config)
     obstacles = planner.obstacles_from_lidar(inputs["lidar"])
@@ -104,13 +102,11 @@ def bench_pipeline_plan(quick: bool) -> dict:
 
 def bench_combined_train_step(quick: bool) -> dict:
     """One combined step at batch 4 in both modes (jitted, state donated)."""
-    from cict_jax.train.cict_loop import create_state
-
     repeats = 3 if quick else 5
     out = {}
     for mode in ("staged", "end_to_end"):
         config = config_lib.replace(CICTTrainConfig(), {"mode": mode, "batch_size": 4})
-        state = create_state(config)
+        state = create_cict_state(config)
         batch = jax.device_put(host_batch(config, 4))
         step = jax.jit(combined.make_cict_train_step(config), donate_argnums=0)
         wall, cpu = train_step_seconds(step, state, batch, repeats=repeats)

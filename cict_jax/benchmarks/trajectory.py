@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cict_jax import trajectory as traj
 from cict_jax.benchmarks.common import block, median_seconds, peak_rss_bytes
 from cict_jax.config import TrajectoryConfig, TrajectoryTrainConfig
+from cict_jax.models import trajectory_api as traj
 from cict_jax.train.state import create_trajectory_state
 from cict_jax.train.steps import make_trajectory_train_step
 

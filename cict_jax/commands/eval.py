@@ -1,10 +1,8 @@
-"""`cict eval --workdir DIR [--split test]`: the SPEC section 10 metrics table."""
+"""`cict eval --workdir DIR [--split test] [--figure PNG]`: the open-loop metrics table."""
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
 from pathlib import Path
 
 
@@ -16,7 +14,8 @@ def register(subparsers) -> None:
             "Evaluate the checkpoint in --workdir on a dataset split. Prints a markdown table "
             "(the model and a constant-velocity baseline) and writes it as JSON to "
             "workdir/eval_<split>.json; --figure writes predicted vs. ground-truth trajectories "
-            "drawn on their potential maps."
+            "drawn on their potential maps (for a hierarchical model: on the maps made from G's "
+            "intention)."
         ),
     )
     p.add_argument("--workdir", required=True)
@@ -29,25 +28,19 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _write_json(path: Path, result: dict) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, path)
-
-
 def run_hierarchical(args: argparse.Namespace) -> int:
     """The hierarchical model (``cict train``): CI+CT, CT on I_gt maps, constant velocity,
     plus the intention-mask IoU of G; markdown printed, JSON (and a .md copy) written."""
-    from cict_jax import metrics
-    from cict_jax.train import cict_loop
+    from cict_jax import metrics, plots
+    from cict_jax.evaluate import evaluate_cict
+    from cict_jax.io import files
+    from cict_jax.pipeline import load_cict_checkpoint
     from data_pipelines import build
 
-    config, params, step = cict_loop.load_cict_checkpoint(args.workdir)
+    config, params, step = load_cict_checkpoint(args.workdir)
     dataset = args.dataset or config.dataset
     source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
-    rows = cict_loop.evaluate_cict(
-        params, config, source, batch_size=args.batch_size, limit=args.limit
-    )
+    rows = evaluate_cict(params, config, source, batch_size=args.batch_size, limit=args.limit)
     table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
     header = (
         f"{dataset} {args.split}, step {step}, mode {config.mode}; S = mean |jerk| (exact "
@@ -63,25 +56,25 @@ def run_hierarchical(args: argparse.Namespace) -> int:
         "metrics": rows,
     }
     out = Path(args.workdir) / f"eval_{args.split}.json"
-    _write_json(out, result)
-    md = out.with_suffix(".md")
-    tmp = md.with_suffix(".md.tmp")
-    tmp.write_text(header + "\n\n" + table + "\n")
-    os.replace(tmp, md)
+    files.write_json(out, result)
+    files.write_text(out.with_suffix(".md"), header + "\n\n" + table + "\n")
+    if args.figure:
+        plots.cict_trajectory_figure(params, config, source, args.figure)
+        print(f"figure: {args.figure}")
     return 0
 
 
 def run(args: argparse.Namespace) -> int:
-    from cict_jax.train import cict_loop
+    from cict_jax import pipeline
 
-    if cict_loop.checkpoint_kind(args.workdir) == cict_loop.MODEL_KIND:
+    if pipeline.checkpoint_kind(args.workdir) == pipeline.CICT_MODEL_KIND:
         return run_hierarchical(args)
     from cict_jax import metrics, plots
     from cict_jax.evaluate import evaluate
-    from cict_jax.train.loop import load_trajectory_checkpoint
+    from cict_jax.io import files
     from data_pipelines import build
 
-    config, params, step = load_trajectory_checkpoint(args.workdir)
+    config, params, step = pipeline.load_trajectory_checkpoint(args.workdir)
     dataset = args.dataset or config.dataset
     source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
     rows = evaluate(params, config, source, batch_size=args.batch_size, limit=args.limit)
@@ -89,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"{dataset} {args.split}, step {step}; S = mean |jerk| (exact for CICT, 0 for CV)\n")
     print(table)
     result = {"dataset": dataset, "split": args.split, "step": step, "metrics": rows}
-    _write_json(Path(args.workdir) / f"eval_{args.split}.json", result)
+    files.write_json(Path(args.workdir) / f"eval_{args.split}.json", result)
     if args.figure:
         plots.trajectory_figure(params, config.model, source, args.figure)
         print(f"figure: {args.figure}")

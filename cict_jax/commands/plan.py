@@ -4,8 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -70,10 +68,11 @@ def _sample_inputs(args, config):
 
 
 def run(args: argparse.Namespace) -> int:
-    from cict_jax import planner
-    from cict_jax.train import cict_loop
+    from cict_jax import pipeline
+    from cict_jax.io import files
+    from cict_jax.pipeline import planner
 
-    config, params, step = cict_loop.load_cict_checkpoint(args.workdir)
+    config, params, step = pipeline.load_cict_checkpoint(args.workdir)
     label = None
     if args.sample:
         camera, route, lidar, v0, past_maps, label = _sample_inputs(args, config)
@@ -90,9 +89,7 @@ def run(args: argparse.Namespace) -> int:
     if args.bf16:
         import jax.numpy as jnp
 
-        from cict_jax.train.gan import inference_params
-
-        params = params.replace(generator=inference_params(params.generator))
+        params = params.replace(generator=pipeline.inference_params(params.generator))
         plan_fn = jax.jit(planner.make_plan_fn(config, generator_dtype=jnp.bfloat16))
     result = planner.plan_from_sensors(params, config, camera, route, lidar, v0,
                                        past_maps=past_maps, plan_fn=plan_fn)
@@ -108,11 +105,9 @@ def run(args: argparse.Namespace) -> int:
                   "accelerations": "m/s^2", "jerk": "m/s^3"},
         "frame": "ego at t0: x forward, y left",
     }
-    tmp = out_dir / "plan.json.tmp"
-    tmp.write_text(json.dumps(record, indent=2))
-    os.replace(tmp, out_dir / "plan.json")
+    files.write_json(out_dir / "plan.json", record)
     label_positions = None if label is None else label["positions"][label["valid"].astype(bool)]
     panel = planner.plan_panel(camera, result, config, label_positions)
-    cict_loop.write_png(out_dir / "plan.png", panel)
+    files.write_png(out_dir / "plan.png", panel)
     print(f"plan: {out_dir / 'plan.json'}, figure: {out_dir / 'plan.png'}")
     return 0

@@ -32,10 +32,10 @@ def run(args: argparse.Namespace) -> int:
     from cict_jax import config as config_lib
     from cict_jax.cict_config import preset
     from cict_jax.commands.train_trajectory import parse_overrides
-    from cict_jax.train import cict_loop
+    from cict_jax.train import loop
 
     config = config_lib.replace(preset(args.config), parse_overrides(args.set))
-    summary = cict_loop.train_and_evaluate(
+    summary = loop.train_and_evaluate(
         config, args.workdir, data_dir=args.data_dir, progress=not args.no_progress
     )
     print(json.dumps(summary, indent=2))

@@ -107,3 +107,36 @@ def restore(workdir: str | Path, abstract_state: Any, step: int | None = None) -
                 "configuration"
             ) from err
     return step, restored.state
+
+
+def restore_subtree(
+    workdir: str | Path, abstract_subtree: Any, step: int | None = None
+) -> tuple[int, Any]:
+    """Restores only the part of the saved state that ``abstract_subtree`` names (a nested dict
+    keyed like the saved state, e.g. ``{"trajectory": {"params": abstract_params}}``), so
+    inference loads the weights without building the optimizer states they were trained with.
+    Raises :class:`CheckpointError` naming what does not match."""
+    step = _resolve_step(workdir, step)
+    # Onto the default device: the saved arrays may carry no sharding (host NumPy state).
+    device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    target = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device), abstract_subtree
+    )
+    restore_args = ocp.checkpoint_utils.construct_restore_args(target)
+    with create_manager(workdir) as manager:
+        try:
+            restored = manager.restore(
+                step,
+                args=ocp.args.Composite(
+                    state=ocp.args.PyTreeRestore(
+                        item=target, restore_args=restore_args, partial_restore=True
+                    )
+                ),
+            )
+        except Exception as err:  # orbax raises many types for damaged or mismatched trees
+            raise CheckpointError(
+                f"checkpoint {checkpoint_dir(workdir) / str(step)}: cannot restore "
+                f"{sorted(abstract_subtree)} ({type(err).__name__}: {str(err)[:300]}); it is "
+                "corrupt or of another model configuration"
+            ) from err
+    return step, restored.state

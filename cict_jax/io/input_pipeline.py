@@ -8,13 +8,15 @@ that never stopped.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import grain
 import numpy as np
 
 HOST_KEYS = ("maps", "v0", "times", "positions", "velocities", "accelerations", "valid")
+# The hierarchical model's batches: the images of the intention module, then HOST_KEYS.
+CICT_HOST_KEYS = ("camera", "route", "intention", *HOST_KEYS)
 
 
 class ExampleError(ValueError):
@@ -44,9 +46,49 @@ def decode_trajectory_example(example: dict[str, Any]) -> dict[str, np.ndarray]:
         ) from err
 
 
+def _image(example: dict, key: str, shape: tuple[int, int, int]) -> np.ndarray:
+    if key not in example:
+        raise ExampleError(
+            f"example has no {key!r} feature; the hierarchical model needs camera ('image'), "
+            f"route map ('route_map') and intention ('intention') images (synthetic_driving)"
+        )
+    img = np.asarray(example[key])
+    if img.shape != shape or img.dtype != np.uint8:
+        raise ExampleError(
+            f"example[{key!r}]: expected a uint8 image of shape {shape}, got {img.dtype} "
+            f"{img.shape}"
+        )
+    return img
+
+
+def decode_cict_example(
+    example: dict[str, Any], image_size: tuple[int, int] = (128, 256)
+) -> dict[str, np.ndarray]:
+    """tfds example -> host dict of ``CICT_HOST_KEYS``: ``camera``, ``route`` (H, W, 3) uint8,
+    ``intention`` (H, W, 1) uint8, plus the trajectory fields of
+    :func:`decode_trajectory_example`."""
+    h, w = image_size
+    out = {
+        "camera": _image(example, "image", (h, w, 3)),
+        "route": _image(example, "route_map", (h, w, 3)),
+        "intention": _image(example, "intention", (h, w, 1)),
+    }
+    out.update(decode_trajectory_example(example))
+    return out
+
+
 class _Decode(grain.transforms.Map):
+    """One example -> host dict: the trajectory fields, or with ``image_size`` (H, W) also the
+    hierarchical model's images (:func:`decode_cict_example`). A ``Map`` transform so that
+    worker processes can pickle it."""
+
+    def __init__(self, image_size: tuple[int, int] | None = None):
+        self.image_size = image_size
+
     def map(self, example):
-        return decode_trajectory_example(example)
+        if self.image_size is None:
+            return decode_trajectory_example(example)
+        return decode_cict_example(example, self.image_size)
 
 
 def train_dataset(
@@ -54,18 +96,17 @@ def train_dataset(
     batch_size: int,
     *,
     seed: int,
-    decode: grain.transforms.Map | None = None,
+    image_size: tuple[int, int] | None = None,
 ) -> grain.MapDataset:
-    """Infinite, reshuffled-per-epoch batches; ``ds[i]`` is batch ``i``. ``decode`` turns one
-    example into a host dict (default: :func:`decode_trajectory_example`); a ``Map`` transform
-    so that worker processes can pickle it."""
+    """Infinite, reshuffled-per-epoch batches; ``ds[i]`` is batch ``i``. Batches hold
+    ``HOST_KEYS``, or with ``image_size`` (H, W) ``CICT_HOST_KEYS``."""
     if len(source) < batch_size:
         raise ValueError(f"dataset has {len(source)} examples, fewer than batch_size={batch_size}")
     return (
         grain.MapDataset.source(source)
         .shuffle(seed=seed)
         .repeat(None)
-        .map(decode if decode is not None else _Decode())
+        .map(_Decode(image_size))
         .batch(batch_size, drop_remainder=True)
     )
 
@@ -76,15 +117,16 @@ def train_iterator(
     *,
     seed: int,
     start_step: int = 0,
+    image_size: tuple[int, int] | None = None,
     worker_count: int = 0,
     prefetch: int = 2,
 ) -> Iterator[dict[str, np.ndarray]]:
-    """Iterator over training batches starting at batch ``start_step``.
+    """Iterator over training batches (:func:`train_dataset`) starting at batch ``start_step``.
 
     ``worker_count > 0`` decodes in that many processes (guard the entry point with
     ``if __name__ == "__main__":``); otherwise a thread pool prefetches ``prefetch`` batches.
     """
-    ds = train_dataset(source, batch_size, seed=seed)[start_step:]
+    ds = train_dataset(source, batch_size, seed=seed, image_size=image_size)[start_step:]
     it = ds.to_iter_dataset(grain.ReadOptions(num_threads=2, prefetch_buffer_size=prefetch))
     if worker_count > 0:
         it = it.mp_prefetch(grain.MultiprocessingOptions(num_workers=worker_count))
@@ -96,13 +138,13 @@ def eval_batches(
     batch_size: int,
     *,
     limit: int | None = None,
-    decode: Callable[[dict], dict] | None = None,
-    keys: Sequence[str] = HOST_KEYS,
+    image_size: tuple[int, int] | None = None,
 ) -> Iterator[dict[str, np.ndarray]]:
     """Every example once, in order; the last batch is padded by repeating its last example
-    with ``valid`` all False, so padded rows drop out of every metric. ``decode`` (default
-    :func:`decode_trajectory_example`) makes each example a host dict holding ``keys``."""
-    decode = decode or decode_trajectory_example
+    with ``valid`` all False, so padded rows drop out of every metric. Batches hold
+    ``HOST_KEYS``, or with ``image_size`` (H, W) ``CICT_HOST_KEYS``."""
+    decode = _Decode(image_size).map
+    keys = HOST_KEYS if image_size is None else CICT_HOST_KEYS
     n = len(source) if limit is None else min(limit, len(source))
     for start in range(0, n, batch_size):
         rows = [decode(source[i]) for i in range(start, min(start + batch_size, n))]

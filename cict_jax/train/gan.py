@@ -4,9 +4,9 @@
     step = jax.jit(gan_train_step, donate_argnums=0)      # callers jit (or parallel.jit_sharded)
     state, metrics = step(state, {"camera": V, "route": R, "intention": I_gt})
 
-The pieces (:func:`generator_inputs`, :func:`discriminator_update`, :func:`generator_loss_at`)
-are public so that a combined step can add other losses of G's output. The step follows the
-original release (``scripts/carla/train_cGAN.py``; with the unpaired route,
+:func:`gan_pass` is the GAN half of a step (G's forward, D's update, the cotangent of G's
+loss), public so that the combined step adds other losses of G's output before G's update.
+The step follows the original release (``scripts/carla/train_cGAN.py``; with the unpaired route,
 ``train_GAN_unpaired.py``) and pix2pix: G runs once on the paired and the unpaired inputs
 together, D takes an Adam step on the detached fakes, then G takes one on its adversarial loss
 under the updated D plus l1_weight * L_int. G's forward is not recomputed for its gradient:
@@ -15,8 +15,8 @@ its VJP is kept from the one forward pass.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,8 +30,12 @@ from cict_jax.losses import (
     intention_generator_loss,
     unpaired_routes,
 )
-from cict_jax.models.patchgan import PatchDiscriminator
-from cict_jax.models.unet import GeneratorUNet
+from cict_jax.pipeline.models import (
+    discriminator_model,
+    generator_model,
+    init_discriminator_params,
+    init_generator_params,
+)
 
 BATCH_KEYS = ("camera", "route", "intention")
 DEFAULT_CONFIG = IntentionConfig()
@@ -60,36 +64,6 @@ class GANState:
         return self.generator.step
 
 
-def generator_model(config: IntentionConfig, compute_dtype: Any = None) -> GeneratorUNet:
-    """G for ``config`` (image size, width, dropout).
-
-    ``compute_dtype=jnp.bfloat16`` gives the fast inference variant (bfloat16 operands, float32
-    accumulation; see GeneratorUNet); apply it to :func:`inference_params` for full speed.
-    """
-    return GeneratorUNet(
-        image_height=config.image_height,
-        image_width=config.image_width,
-        features=config.generator_features,
-        dropout_rate=config.dropout_rate,
-        compute_dtype=compute_dtype,
-    )
-
-
-def inference_params(params: Any, dtype: Any = jnp.bfloat16) -> Any:
-    """G's parameters cast once to ``dtype`` for a ``compute_dtype=dtype`` generator (casting
-    41.8 M float32 weights inside every call would cost more than the bfloat16 saves)."""
-    return jax.tree.map(lambda p: p.astype(dtype), params)
-
-
-def discriminator_model(config: IntentionConfig) -> PatchDiscriminator:
-    """D for ``config`` (image size, width)."""
-    return PatchDiscriminator(
-        image_height=config.image_height,
-        image_width=config.image_width,
-        features=config.discriminator_features,
-    )
-
-
 def gan_optimizer(config: GANOptimizerConfig) -> optax.GradientTransformation:
     """``clip_grad_value_(clip_value)`` then Adam(learning_rate, (b1, b2)), as the original."""
     return optax.chain(
@@ -109,9 +83,8 @@ def create_gan_state(rng: jax.Array, config: IntentionConfig = DEFAULT_CONFIG) -
         rng = jax.random.wrap_key_data(rng)
     g_rng, d_rng, step_rng = jax.random.split(rng, 3)
     generator, discriminator = generator_model(config), discriminator_model(config)
-    image = jnp.zeros((1, config.image_height, config.image_width, 3), jnp.float32)
-    g_params = generator.init(g_rng, image, image)["params"]
-    d_params = discriminator.init(d_rng, image[..., :1], image, image)["params"]
+    g_params = init_generator_params(g_rng, config)
+    d_params = init_discriminator_params(d_rng, config)
     tx = gan_optimizer(config.optimizer)
     return GANState(
         generator=train_state.TrainState.create(apply_fn=generator.apply, params=g_params, tx=tx),
@@ -163,7 +136,10 @@ def generator_inputs(
     )
 
 
-def _split_fakes(logits: jax.Array, batch_size: int, config: GANLossConfig):
+def split_fakes(
+    logits: jax.Array, batch_size: int, config: GANLossConfig
+) -> tuple[jax.Array, jax.Array | None]:
+    """D's logits of the fakes (B or 2 B, ...) -> (paired, unpaired or None)."""
     if config.unpaired_route:
         return logits[:batch_size], logits[batch_size:]
     return logits, None
@@ -198,7 +174,7 @@ def discriminator_update(
             jnp.concatenate([camera, g_inputs[0]], axis=0),
             jnp.concatenate([route, g_inputs[1]], axis=0),
         )
-        fake, fake_unpaired = _split_fakes(logits[batch_size:], batch_size, config)
+        fake, fake_unpaired = split_fakes(logits[batch_size:], batch_size, config)
         return gan_discriminator_loss(
             logits[:batch_size], fake, fake_unpaired, gan_form=config.gan_form
         )
@@ -229,10 +205,78 @@ def generator_loss_at(
     """
     batch_size = intention.shape[0]
     logits = discriminator.apply_fn({"params": discriminator.params}, fakes, *g_inputs)
-    fake, fake_unpaired = _split_fakes(logits, batch_size, config)
+    fake, fake_unpaired = split_fakes(logits, batch_size, config)
     return intention_generator_loss(
         fakes[:batch_size], intention, fake, fake_unpaired, config=config
     )
+
+
+class GANPass(NamedTuple):
+    """The GAN half of a training step, before G's update (:func:`gan_pass`).
+
+    Attributes:
+      fakes: G(g_inputs), (B or 2 B, H, W, 1); the first B are G(V, R).
+      fakes_cotangent: d(G's loss) / d fakes, same shape (add other losses' cotangents here).
+      generator_vjp: pulls a cotangent of ``fakes`` back to G's parameter gradient.
+      discriminator: D's TrainState after its step.
+      d_loss, d_terms, d_grads: D's loss, its terms and its gradient.
+      g_loss, g_terms: G's GAN loss (adversarial + l1_weight L_int) and its terms.
+      rng: the key for the next step.
+    """
+
+    fakes: jax.Array
+    fakes_cotangent: jax.Array
+    generator_vjp: Callable[[jax.Array], tuple[Any]]
+    discriminator: train_state.TrainState
+    d_loss: jax.Array
+    d_terms: dict[str, jax.Array]
+    d_grads: Any
+    g_loss: jax.Array
+    g_terms: dict[str, jax.Array]
+    rng: jax.Array
+
+
+def gan_pass(
+    state: GANState, camera: jax.Array, route: jax.Array, intention: jax.Array
+) -> GANPass:
+    """G's forward (once, on the paired and the unpaired inputs), D's step on the detached
+    fakes, and the cotangent of G's loss under the updated D w.r.t. the fakes.
+
+    Args:
+      state: GANState.
+      camera, route: (B, H, W, 3) float32 in [-1, 1]; intention: I_gt (B, H, W, 1).
+    """
+    config = state.config.loss
+    rng, dropout_rng = jax.random.split(state.rng)
+    g_inputs = generator_inputs(camera, route, config)
+
+    def generate(params: Any) -> jax.Array:
+        return state.generator.apply_fn(
+            {"params": params}, *g_inputs, deterministic=False, rngs={"dropout": dropout_rng}
+        )
+
+    # G's forward runs once; its VJP gives G's gradient after D's update.
+    fakes, generator_vjp = jax.vjp(generate, state.generator.params)
+    discriminator, d_loss, d_terms, d_grads = discriminator_update(
+        state.discriminator, (camera, route, intention), g_inputs, fakes, config
+    )
+    (g_loss, g_terms), fakes_cotangent = jax.value_and_grad(
+        lambda f: generator_loss_at(discriminator, f, g_inputs, intention, config), has_aux=True
+    )(fakes)
+    return GANPass(fakes, fakes_cotangent, generator_vjp, discriminator, d_loss, d_terms,
+                   d_grads, g_loss, g_terms, rng)
+
+
+def gan_metrics(result: GANPass, g_grads: Any) -> dict[str, jax.Array]:
+    """``d_loss``, ``d_<term>``, ``g_loss``, ``g_<term>``, ``g_grad_norm``, ``d_grad_norm``."""
+    return {
+        "d_loss": result.d_loss,
+        **{f"d_{name}": value for name, value in result.d_terms.items()},
+        "g_loss": result.g_loss,
+        **{f"g_{name}": value for name, value in result.g_terms.items()},
+        "g_grad_norm": optax.tree.norm(g_grads),
+        "d_grad_norm": optax.tree.norm(result.d_grads),
+    }
 
 
 def gan_train_step(
@@ -249,36 +293,16 @@ def gan_train_step(
       ``g_loss``, ``g_adversarial``, ``g_l1``, and the global norms ``g_grad_norm``,
       ``d_grad_norm``, ``g_param_norm``, ``d_param_norm`` (after the update); all () float32.
     """
-    config = state.config.loss
     camera, route, intention = check_batch(batch, state.config)
-    rng, dropout_rng = jax.random.split(state.rng)
-    g_inputs = generator_inputs(camera, route, config)
-
-    def generate(params: Any) -> jax.Array:
-        return state.generator.apply_fn(
-            {"params": params}, *g_inputs, deterministic=False, rngs={"dropout": dropout_rng}
-        )
-
-    # G's forward runs once; its VJP gives G's gradient after D's update.
-    fakes, generator_vjp = jax.vjp(generate, state.generator.params)
-    discriminator, d_loss, d_terms, d_grads = discriminator_update(
-        state.discriminator, (camera, route, intention), g_inputs, fakes, config
-    )
-    (g_loss, g_terms), d_fakes = jax.value_and_grad(
-        lambda f: generator_loss_at(discriminator, f, g_inputs, intention, config), has_aux=True
-    )(fakes)
-    (g_grads,) = generator_vjp(d_fakes)
+    result = gan_pass(state, camera, route, intention)
+    (g_grads,) = result.generator_vjp(result.fakes_cotangent)
     generator = state.generator.apply_gradients(grads=g_grads)
-
     metrics = {
-        "d_loss": d_loss,
-        **{f"d_{name}": value for name, value in d_terms.items()},
-        "g_loss": g_loss,
-        **{f"g_{name}": value for name, value in g_terms.items()},
-        "g_grad_norm": optax.tree.norm(g_grads),
-        "d_grad_norm": optax.tree.norm(d_grads),
+        **gan_metrics(result, g_grads),
         "g_param_norm": optax.tree.norm(generator.params),
-        "d_param_norm": optax.tree.norm(discriminator.params),
+        "d_param_norm": optax.tree.norm(result.discriminator.params),
     }
-    new_state = state.replace(generator=generator, discriminator=discriminator, rng=rng)
+    new_state = state.replace(
+        generator=generator, discriminator=result.discriminator, rng=result.rng
+    )
     return new_state, metrics

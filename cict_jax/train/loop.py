@@ -1,16 +1,21 @@
-"""The training loop of the trajectory model (impure: data, files, clocks, progress bar).
+"""The training loop of every model (impure: data, files, clocks, progress bar).
 
     from cict_jax.train import loop
     summary = loop.train_and_evaluate(config, workdir)      # importable from a notebook
 
+``config`` is a ``TrajectoryTrainConfig`` (the trajectory model alone, `cict train-trajectory`)
+or a ``CICTTrainConfig`` (the hierarchical model, `cict train`); the model-specific parts are a
+:class:`cict_jax.train.tasks.TrainTask`, the schedule, checkpointing, logging, evaluation,
+resuming and progress are here once.
+
 Resumes from the newest checkpoint in ``workdir``: the state is restored and the data stream
-continues at the restored step (batch ``i`` is a pure function of the seed and ``i``), so a run
-killed and restarted continues exactly like one that never stopped.
+continues at the restored step (batch ``i`` is a pure function of the seed and ``i``, and the
+checkpoint records the step as ``meta["data_position"]``), so a run killed and restarted
+continues exactly like one that never stopped.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -20,138 +25,141 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from cict_jax import config as config_lib
+from cict_jax.cict_config import CICTTrainConfig
 from cict_jax.config import TrajectoryTrainConfig
-from cict_jax.evaluate import evaluate
-from cict_jax.io import checkpoints, input_pipeline, writers
-from cict_jax.train.state import create_trajectory_state
-from cict_jax.train.steps import make_trajectory_eval_step, make_trajectory_train_step
+from cict_jax.io import checkpoints, files, writers
+from cict_jax.pipeline.checkpoint import check_model_kind
+from cict_jax.train.tasks import TrainConfig, TrainTask, cict_task, trajectory_task
 
-MODEL_KIND = "trajectory"
-
-
-def checkpoint_meta(config: TrajectoryTrainConfig) -> dict[str, Any]:
-    return {"model": MODEL_KIND, "dataset": config.dataset, "seed": config.seed}
+# The bar shows the measured rates (steps/s, samples/s between two logs, after the device has
+# finished the steps), not tqdm's own rate, which counts asynchronous dispatches.
+BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]"
 
 
-def restore_or_create(config: TrajectoryTrainConfig, workdir: str | Path):
+def checkpoint_meta(task: TrainTask, step: int) -> dict[str, Any]:
+    """The metadata saved with a checkpoint: model kind, dataset, seed and data position."""
+    config = task.config
+    return {"model": task.model_kind, "dataset": config.dataset, "seed": config.seed,
+            "data_position": int(step)}
+
+
+def restore_or_create(task: TrainTask, workdir: str | Path) -> tuple[Any, int]:
     """(state, start_step): the newest checkpoint of ``workdir`` if any, else a fresh state.
-    A checkpoint whose model config differs from ``config`` is an error."""
-    state = create_trajectory_state(jax.random.key(config.seed), config)
+    A checkpoint of another model kind or model config is a CheckpointError."""
     if checkpoints.latest_step(workdir) is None:
-        return state, 0
-    step, saved_config, meta = checkpoints.read_json_items(workdir)
-    if meta.get("model") != MODEL_KIND:
+        return task.create_state(), 0
+    step, saved, meta = checkpoints.read_json_items(workdir)
+    check_model_kind(workdir, meta, task.model_kind)
+    wanted = task.model_sections(config_lib.to_dict(task.config))
+    if task.model_sections(saved) != wanted:
         raise checkpoints.CheckpointError(
-            f"{workdir}: checkpoint holds a {meta.get('model')!r} model, expected {MODEL_KIND!r}"
+            f"{workdir}: checkpoint model config {task.model_sections(saved)} differs from the "
+            f"requested {wanted}; use another workdir"
         )
-    if saved_config.get("model") != config_lib.to_dict(config.model):
-        raise checkpoints.CheckpointError(
-            f"{workdir}: checkpoint model config {saved_config.get('model')} differs from the "
-            f"requested {config_lib.to_dict(config.model)}; use another workdir"
-        )
-    step, state = checkpoints.restore(workdir, state, step)
+    step, state = checkpoints.restore(workdir, task.abstract_state(), step)
     return state, step
 
 
-def load_trajectory_checkpoint(workdir: str | Path, step: int | None = None):
-    """(config, params, step) of a trained trajectory model, from the workdir alone."""
-    step, saved_config, meta = checkpoints.read_json_items(workdir, step)
-    if meta.get("model") != MODEL_KIND:
-        raise checkpoints.CheckpointError(
-            f"{workdir}: checkpoint holds a {meta.get('model')!r} model, expected {MODEL_KIND!r}"
-        )
-    config = config_lib.from_dict(TrajectoryTrainConfig, saved_config, f"{workdir} config")
-    abstract = jax.eval_shape(lambda: create_trajectory_state(jax.random.key(0), config))
-    step, state = checkpoints.restore(workdir, abstract, step)
-    return config, state.params, step
+def _every(period: int, step: int) -> bool:
+    return period > 0 and step % period == 0
 
 
-def train_and_evaluate(
-    config: TrajectoryTrainConfig,
-    workdir: str | Path,
-    *,
-    data_dir: str | Path | None = None,
-    progress: bool = True,
-    stop_after: int | None = None,
-    eval_limit: int | None = 512,
+def run(
+    task: TrainTask, workdir: str | Path, *, progress: bool = True, stop_after: int | None = None
 ) -> dict[str, Any]:
-    """Trains for ``config.num_steps`` steps (resuming if possible), evaluating on the
-    validation split every ``eval_every`` steps and checkpointing every ``checkpoint_every``.
+    """Trains ``task`` for ``config.num_steps`` steps (resuming from the newest checkpoint),
+    logging every ``log_every`` steps (JSONL flushed at every log, and TensorBoard), writing a
+    sample figure to ``workdir/samples/step_NNNNNN.png`` every ``sample_every`` (tasks with
+    figures), evaluating on the validation split every ``eval_every`` steps and at the end
+    (<= 0: never), and checkpointing every ``checkpoint_every`` and at the end.
 
     Args:
-      stop_after: stop after this many steps of this call (for tests of kill / resume).
-      eval_limit: number of validation examples per periodic evaluation.
+      stop_after: stop after this many steps of this call (tests of kill / resume).
     Returns:
-      summary dict: final step, last train metrics, last validation metrics, steps/s.
+      summary: ``start_step``, ``step``, last ``train`` metrics (with ``steps_per_s``,
+      ``samples_per_s``), last ``validation`` metrics, ``params_finite``.
     """
-    from data_pipelines import build
-
+    config = task.config
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    (workdir / "config.json").write_text(json.dumps(config_lib.to_dict(config), indent=2))
-    train_src = build.data_source(config.dataset, "train", data_dir, build_missing=True)
-    val_src = build.data_source(config.dataset, "validation", data_dir)
-
-    state, start = restore_or_create(config, workdir)
-    train_step = jax.jit(make_trajectory_train_step(config), donate_argnums=0)
-    eval_step = jax.jit(make_trajectory_eval_step(config))
-    batches = input_pipeline.train_iterator(
-        train_src, config.batch_size, seed=config.seed, start_step=start
-    )
+    state, start = restore_or_create(task, workdir)
+    files.write_json(workdir / "config.json", config_lib.to_dict(config))
+    state = task.place_state(state)
+    batches = task.batches(start)
     end = config.num_steps if stop_after is None else min(config.num_steps, start + stop_after)
     log = writers.create_writers(workdir, "train")
     val_log = writers.create_writers(workdir, "validation")
     manager = checkpoints.create_manager(workdir, config.max_to_keep)
-    summary: dict[str, Any] = {"start_step": start}
     last_train: dict[str, float] = {}
     last_val: dict[str, float] = {}
-    bar = tqdm(total=end - start, initial=0, disable=not progress, desc="train", unit="step")
+    bar = tqdm(total=end - start, disable=not progress, desc=f"train {task.model_kind}",
+               unit="step", bar_format=BAR_FORMAT)
     tick, tick_step = time.perf_counter(), start
     step = start
     try:
         for step in range(start + 1, end + 1):
-            state, metrics = train_step(state, next(batches))
-            # Wait for the step so the progress bar and throughput are real, not dispatch rates.
-            jax.block_until_ready(metrics["loss"])
-            if step % config.log_every == 0 or step == end:
+            state, metrics = task.train_step(state, task.place_batch(next(batches)))
+            if _every(config.log_every, step) or step == end:
+                # device_get waits for this step: the rate is of finished steps.
                 last_train = {k: float(v) for k, v in jax.device_get(metrics).items()}
                 now = time.perf_counter()
                 rate = (step - tick_step) / max(now - tick, 1e-9)
                 tick, tick_step = now, step
-                last_train["steps_per_s"] = rate
-                last_train["samples_per_s"] = rate * config.batch_size
+                last_train.update(steps_per_s=rate, samples_per_s=rate * config.batch_size)
                 log.write_scalars(step, last_train)
-                bar.set_postfix(
-                    loss=f"{last_train['loss']:.4f}", sps=f"{rate * config.batch_size:.1f}"
-                )
-            if config.eval_every > 0 and (step % config.eval_every == 0 or step == end):
-                last_val = evaluate(
-                    state.params,
-                    config,
-                    val_src,
-                    batch_size=config.batch_size,
-                    limit=eval_limit,
-                    eval_step=eval_step,
-                )["CICT (CT)"]
+                log.flush()  # so that the JSONL can be followed while training runs
+                bar.update(step - start - bar.n)
+                bar.set_postfix(**task.progress(last_train), steps_s=f"{rate:.2f}",
+                                samples_s=f"{rate * config.batch_size:.1f}")
+            if task.write_sample is not None and (_every(config.sample_every, step)
+                                                  or step == end):
+                task.write_sample(state, workdir / "samples" / f"step_{step:06d}.png")
+            if _every(config.eval_every, step) or (config.eval_every > 0 and step == end):
+                last_val = task.evaluate(state)
                 val_log.write_scalars(step, last_val)
-            if step % config.checkpoint_every == 0 or step == end:
-                checkpoints.save(
-                    manager, step, state, config_lib.to_dict(config), checkpoint_meta(config)
-                )
-            bar.update(1)
+                val_log.flush()
+            if _every(config.checkpoint_every, step) or step == end:
+                checkpoints.save(manager, step, jax.device_get(state),
+                                 config_lib.to_dict(config), checkpoint_meta(task, step))
+        bar.update(end - start - bar.n)
     finally:
         bar.close()
         log.close()
         val_log.close()
         manager.close()
-    summary.update(
-        {
-            "step": step,
-            "train": last_train,
-            "validation": last_val,
-            "params_finite": bool(
-                all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(state.params))
-            ),
-        }
-    )
-    return summary
+    leaves = jax.tree.leaves(task.params(state))
+    return {
+        "start_step": start,
+        "step": step,
+        "train": last_train,
+        "validation": last_val,
+        "params_finite": bool(all(np.all(np.isfinite(np.asarray(x))) for x in leaves)),
+    }
+
+
+def make_task(config: TrainConfig, data_dir: str | Path | None = None) -> TrainTask:
+    """The task of ``config``'s type on its dataset's train and validation splits (the train
+    split is built when missing)."""
+    from data_pipelines import build
+
+    if not isinstance(config, TrajectoryTrainConfig | CICTTrainConfig):
+        raise TypeError(
+            f"config: expected a TrajectoryTrainConfig or a CICTTrainConfig, got {type(config)}"
+        )
+    train_src = build.data_source(config.dataset, "train", data_dir, build_missing=True)
+    val_src = build.data_source(config.dataset, "validation", data_dir)
+    if isinstance(config, CICTTrainConfig):
+        return cict_task(config, train_src, val_src)
+    return trajectory_task(config, train_src, val_src)
+
+
+def train_and_evaluate(
+    config: TrainConfig,
+    workdir: str | Path,
+    *,
+    data_dir: str | Path | None = None,
+    progress: bool = True,
+    stop_after: int | None = None,
+) -> dict[str, Any]:
+    """:func:`run` of :func:`make_task` (the model that ``config``'s type names)."""
+    return run(make_task(config, data_dir), workdir, progress=progress, stop_after=stop_after)

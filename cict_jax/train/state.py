@@ -7,8 +7,8 @@ from typing import Any
 import jax
 from flax.training import train_state
 
-from cict_jax import trajectory as traj
 from cict_jax.config import TrajectoryTrainConfig
+from cict_jax.models import trajectory_api as traj
 from cict_jax.train.optim import trajectory_optimizer
 
 

@@ -1,4 +1,5 @@
-"""Pure train and eval steps of the trajectory model. The caller jits them:
+"""Pure train step of the trajectory model (its eval step is ``cict_jax.evaluate``). The
+caller jits it:
 
 step = jax.jit(make_trajectory_train_step(config), donate_argnums=0)
 state, metrics = step(state, batch)
@@ -13,34 +14,11 @@ import jax.numpy as jnp
 import optax
 
 from cict_jax import losses
-from cict_jax import metrics as metrics_lib
-from cict_jax import trajectory as traj
 from cict_jax.config import TrajectoryTrainConfig
 from cict_jax.datatypes import TrajectoryBatch
+from cict_jax.models import trajectory_api as traj
+from cict_jax.pipeline.predict import batch_from_host
 from cict_jax.train.state import TrajectoryTrainState
-
-Metrics = dict[str, jax.Array]
-
-
-def batch_from_host(host: dict) -> TrajectoryBatch:
-    """Device batch from the input pipeline's dict: uint8 maps (B, K, H, W) are converted to
-    [-1, 1] here, inside the jitted step, so the host ships 4x fewer bytes."""
-    from cict_jax.datatypes import TrajectoryLabels
-
-    maps = host["maps"]
-    if maps.dtype == jnp.uint8:
-        maps = maps.astype(jnp.float32) / 127.5 - 1.0
-    return TrajectoryBatch(
-        maps=maps,
-        v0=host["v0"],
-        labels=TrajectoryLabels(
-            times=host["times"],
-            positions=host["positions"],
-            velocities=host["velocities"],
-            accelerations=host["accelerations"],
-            valid=host["valid"],
-        ),
-    )
 
 
 def _select_queries(rng, labels, count: int):
@@ -61,13 +39,8 @@ def make_trajectory_loss(config: TrajectoryTrainConfig) -> Callable:
 
     def loss_fn(params, batch: TrajectoryBatch, rng, train: bool):
         dropout_rng, query_rng = jax.random.split(rng)
-        conditions = traj.model(model_cfg).apply(
-            {"params": params},
-            batch.maps,
-            batch.v0,
-            train=train,
-            method=traj.TrajectoryModel.encode,
-            rngs={"dropout": dropout_rng} if train else None,
+        conditions = traj.encode(
+            params, batch.maps, batch.v0, model_cfg, train=train, rng=dropout_rng
         )
         labels = _select_queries(query_rng, batch.labels, config.queries_per_sample if train else 0)
         # Nested jvp differentiates faster than the Taylor stack inside the training gradient
@@ -116,19 +89,3 @@ def make_trajectory_train_step(config: TrajectoryTrainConfig) -> Callable:
         return new_state, out
 
     return train_step
-
-
-def make_trajectory_eval_step(config: TrajectoryTrainConfig) -> Callable:
-    """eval_step(params, host_batch) -> per-sample metric arrays (B,) + their valid mask:
-    ADE, FDE, E_x, E_y, E_v, S (exact jerk) and the HOS loss terms, for aggregation on host."""
-    model_cfg = config.model
-
-    def eval_step(params, host_batch: dict) -> Metrics:
-        batch = batch_from_host(host_batch)
-        conditions = traj.encode(params, batch.maps, batch.v0, model_cfg)
-        labels = batch.labels
-        predicted = traj.batch_kinematics(params, conditions, labels.times, model_cfg, order=3)
-        per_sample = metrics_lib.trajectory_metrics(predicted, labels)
-        return per_sample
-
-    return eval_step

@@ -1,5 +1,6 @@
 import shutil
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -50,3 +51,23 @@ def test_a_failed_save_leaves_the_previous_checkpoint_intact(tmp_path):
     assert checkpoints.latest_step(tmp_path) == 1
     step, restored = checkpoints.restore(tmp_path, state(0))
     assert step == 1 and float(restored["w"][0, 0]) == 1.0
+
+
+def test_restore_subtree_reads_only_the_named_part(tmp_path):
+    """Inference loads the weights alone, from host (NumPy) or device state, and a subtree of
+    another shape is a CheckpointError."""
+    weights = {"w": np.arange(6.0, dtype=np.float32).reshape(2, 3)}
+    state = {"model": {"params": weights, "opt": np.ones(3, np.float32)},
+             "other": {"params": np.zeros(2, np.float32)}}
+    for step, saved in ((1, state), (2, jax.device_put(state))):
+        manager = checkpoints.create_manager(tmp_path)
+        checkpoints.save(manager, step, saved, {}, {})
+        manager.close()
+        abstract = {"model": {"params": {"w": jax.ShapeDtypeStruct((2, 3), np.float32)}}}
+        got_step, restored = checkpoints.restore_subtree(tmp_path, abstract, step)
+        assert got_step == step and set(restored) == {"model"}
+        assert set(restored["model"]) == {"params"}
+        np.testing.assert_array_equal(np.asarray(restored["model"]["params"]["w"]), weights["w"])
+    wrong = {"model": {"params": {"w": jax.ShapeDtypeStruct((3, 3), np.float32)}}}
+    with pytest.raises(checkpoints.CheckpointError, match="cannot restore"):
+        checkpoints.restore_subtree(tmp_path, wrong, 1)

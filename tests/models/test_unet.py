@@ -171,7 +171,7 @@ def test_image_size_must_be_a_multiple_of_128():
 def test_bfloat16_inference_is_close_to_float32(small_unet):
     """compute_dtype=bfloat16 (with bfloat16 parameters) stays within bfloat16 rounding of the
     float32 generator and returns float32."""
-    from cict_jax.train.gan import inference_params
+    from cict_jax.pipeline import inference_params
 
     model, params, camera, route = small_unet
     fast = GeneratorUNet(image_height=128, image_width=128, features=4, compute_dtype=jnp.bfloat16)

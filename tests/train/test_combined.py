@@ -10,9 +10,12 @@ import pytest
 from cict_jax import config as config_lib
 from cict_jax.cict_config import CICTTrainConfig, preset
 from cict_jax.config import ConfigError
+from cict_jax.io import input_pipeline
 from cict_jax.io.input_pipeline import ExampleError
-from cict_jax.train import cict_loop, combined
+from cict_jax.pipeline import predict
+from cict_jax.train import combined
 from cict_jax.train.gan import gan_train_step
+from cict_jax.train.tasks import create_cict_state
 from data_pipelines import build
 
 NAME = "synthetic_driving/tiny"
@@ -28,7 +31,7 @@ def data_dir(synthetic_tiny_dir):
 @pytest.fixture(scope="module")
 def host_batch(data_dir):
     src = build.data_source(NAME, "train", data_dir)
-    return next(cict_loop.eval_batches(src, 4))
+    return next(input_pipeline.eval_batches(src, 4, image_size=(128, 256)))
 
 
 @pytest.fixture(scope="module")
@@ -39,12 +42,12 @@ def configs():
 
 @pytest.fixture(scope="module")
 def grid(configs):
-    return combined.camera_ipm_grid(configs[0])
+    return predict.camera_ipm_grid(configs[0])
 
 
 @pytest.fixture(scope="module")
 def fresh_state(configs):
-    return cict_loop.create_state(configs[0])
+    return create_cict_state(configs[0])
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +95,7 @@ def test_a_few_steps_lower_intention_and_trajectory_losses(fresh_state, staged_s
 
 def test_staged_updates_g_and_d_exactly_like_the_gan_step(fresh_state, staged_step, host_batch):
     new, metrics = staged_step(fresh_state, host_batch)
-    camera, route, intention = combined.images_from_host(host_batch)
+    camera, route, intention = predict.images_from_host(host_batch)
     gan, gan_metrics = jax.jit(gan_train_step)(
         fresh_state.gan, {"camera": camera, "route": route, "intention": intention}
     )
@@ -126,7 +129,7 @@ def test_the_jnp_map_of_i_gt_matches_the_dataset_map(configs, grid, host_batch):
     """The current map the trajectory model sees, built from I_gt through the jnp IPM with the
     sample's obstacle raster, equals the dataset's map (same IPM sampling, same fusion)."""
     intention = jnp.asarray(host_batch["intention"], jnp.float32) / 127.5 - 1.0
-    obstacles = combined.obstacles_from_maps(jnp.asarray(host_batch["maps"]))
+    obstacles = predict.obstacles_from_maps(jnp.asarray(host_batch["maps"]))
     from cict_jax import ipm
 
     maps = np.asarray(ipm.potential_maps_jnp(intention, obstacles, grid))
@@ -136,23 +139,16 @@ def test_the_jnp_map_of_i_gt_matches_the_dataset_map(configs, grid, host_batch):
     assert np.mean(diff > 0.1) < 0.01  # a few interpolation differences at the mask's edge
 
 
-def test_bad_batches_and_examples_name_the_field(configs, host_batch, data_dir):
-    config = configs[0]
-    small = dict(host_batch, camera=host_batch["camera"][:, :64])
-    with pytest.raises(ValueError, match=r"batch\['camera'\].*\(4, 128, 256, 3\)"):
-        combined.check_host_batch(small, config)
-    gray = dict(host_batch, route=host_batch["route"][..., :1])
-    with pytest.raises(ValueError, match=r"batch\['route'\]"):
-        combined.check_host_batch(gray, config)
+def test_bad_examples_name_the_field(data_dir):
     src = build.data_source(NAME, "train", data_dir)
     example = dict(src[0])
     del example["route_map"]
     with pytest.raises(ExampleError, match="route_map"):
-        cict_loop.decode_cict_example(example)
+        input_pipeline.decode_cict_example(example)
     example = dict(src[0])
     example["image"] = example["image"][..., :1]
     with pytest.raises(ExampleError, match=r"'image'.*\(128, 256, 3\)"):
-        cict_loop.decode_cict_example(example)
+        input_pipeline.decode_cict_example(example)
 
 
 def test_config_rejects_unknown_keys_and_inconsistent_modes():

@@ -5,6 +5,7 @@ import pytest
 from cict_jax import config as config_lib
 from cict_jax.config import TrajectoryTrainConfig
 from cict_jax.io import checkpoints, writers
+from cict_jax.pipeline import load_trajectory_checkpoint
 from cict_jax.train import loop
 
 CONFIG = config_lib.replace(
@@ -34,8 +35,8 @@ def test_resume_after_stop_is_bit_identical(toy_data_dir, tmp_path):
     assert first["step"] == 2 and checkpoints.latest_step(resumed) == 2
     second = loop.train_and_evaluate(CONFIG, resumed, data_dir=toy_data_dir, progress=False)
     assert second["start_step"] == 2 and second["step"] == 4
-    _, params_a, step_a = loop.load_trajectory_checkpoint(straight)
-    config_b, params_b, step_b = loop.load_trajectory_checkpoint(resumed)
+    _, params_a, step_a = load_trajectory_checkpoint(straight)
+    config_b, params_b, step_b = load_trajectory_checkpoint(resumed)
     assert step_a == step_b == 4 and config_b == CONFIG
     for a, b in zip(leaves(params_a), leaves(params_b), strict=False):
         np.testing.assert_array_equal(a, b)
@@ -89,7 +90,7 @@ def test_resume_after_the_process_is_killed(toy_data_dir, tmp_path):
     assert summary["start_step"] == saved and summary["step"] == target
     straight = tmp_path / "straight"
     loop.train_and_evaluate(resumed_cfg, straight, data_dir=toy_data_dir, progress=False)
-    _, params_a, _ = loop.load_trajectory_checkpoint(straight)
-    _, params_b, _ = loop.load_trajectory_checkpoint(killed)
+    _, params_a, _ = load_trajectory_checkpoint(straight)
+    _, params_b, _ = load_trajectory_checkpoint(killed)
     for a, b in zip(leaves(params_a), leaves(params_b), strict=True):
         np.testing.assert_array_equal(a, b)

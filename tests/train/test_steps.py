@@ -5,9 +5,10 @@ import pytest
 
 from cict_jax import config as config_lib
 from cict_jax.config import TrajectoryTrainConfig
+from cict_jax.evaluate import make_trajectory_eval_step
 from cict_jax.io import input_pipeline
 from cict_jax.train.state import create_trajectory_state
-from cict_jax.train.steps import make_trajectory_eval_step, make_trajectory_train_step
+from cict_jax.train.steps import make_trajectory_train_step
 from data_pipelines import build
 
 CONFIG = config_lib.replace(

@@ -7,11 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cict_jax import geometry, ipm, planner
+from cict_jax import geometry, ipm
 from cict_jax import potential_map as pm
-from cict_jax import trajectory as traj
 from cict_jax.cict_config import preset
-from cict_jax.train import cict_loop
+from cict_jax.models import trajectory_api as traj
+from cict_jax.pipeline import CICTParams, planner
+from cict_jax.train.tasks import create_cict_state
 from data_pipelines import build
 
 NAME = "synthetic_driving/tiny"
@@ -25,8 +26,8 @@ def sample(synthetic_tiny_dir):
 @pytest.fixture(scope="module")
 def setup():
     config = preset("tiny")
-    state = cict_loop.create_state(config)
-    params = cict_loop.CICTParams(state.gan.generator.params, state.trajectory.params)
+    state = create_cict_state(config)
+    params = CICTParams(state.gan.generator.params, state.trajectory.params)
     return config, params, jax.jit(planner.make_plan_fn(config))
 
 

@@ -27,10 +27,10 @@ import numpy as np
 
 from cict_jax import ipm
 from cict_jax import potential_map as pm
-from cict_jax import trajectory as traj
 from cict_jax.cict_config import CICTTrainConfig
-from cict_jax.train import combined
-from cict_jax.train.gan import generator_model
+from cict_jax.models import trajectory_api as traj
+from cict_jax.pipeline.models import generator_model
+from cict_jax.pipeline.predict import camera_ipm_grid
 
 DEFAULT_QUERY_TIMES = np.linspace(0.0, 3.0, 33, dtype=np.float32)  # 33 queries over 3 s
 
@@ -84,11 +84,11 @@ def make_plan_fn(
     """plan(params, camera, route, obstacles, past_features, v0, times) -> dict; pure.
 
     ``generator_dtype=jnp.bfloat16`` runs G with bfloat16 operands (float32 accumulation; see
-    ``cict_jax.train.gan.generator_model``); pass ``params.generator`` cast once with
-    ``gan.inference_params`` for full speed.
+    ``cict_jax.pipeline.generator_model``); pass ``params.generator`` cast once with
+    ``cict_jax.pipeline.inference_params`` for full speed.
 
     Args of the returned function:
-      params: ``cict_loop.CICTParams`` (``generator``, ``trajectory``).
+      params: ``cict_jax.pipeline.CICTParams`` (``generator``, ``trajectory``).
       camera, route: (H, W, 3) uint8 RGB.
       obstacles: (200, 400) bool obstacle raster (:func:`obstacles_from_lidar`).
       past_features: (K - 1, F) float32 cached CNN features of the previous frames, or None.
@@ -100,13 +100,13 @@ def make_plan_fn(
       ``kinematics``: Kinematics (N, 2) position m, velocity m/s, acceleration m/s^2,
       jerk m/s^3.
     """
-    grid = grid if grid is not None else combined.camera_ipm_grid(config)
+    grid = grid if grid is not None else camera_ipm_grid(config)
     g_model = generator_model(config.intention, generator_dtype)
     m = config.trajectory
 
     def plan(params, camera, route, obstacles, past_features, v0, times):
-        v = jnp.asarray(camera)[None].astype(jnp.float32) / 127.5 - 1.0
-        r = jnp.asarray(route)[None].astype(jnp.float32) / 127.5 - 1.0
+        v = pm.to_network_input(jnp.asarray(camera)[None])
+        r = pm.to_network_input(jnp.asarray(route)[None])
         intention = g_model.apply({"params": params.generator}, v, r, deterministic=True)[0]
         intention = intention.astype(jnp.float32)
         cmap = ipm.potential_map_jnp(intention, obstacles, grid)
@@ -136,7 +136,7 @@ def past_frame_features(params, maps: np.ndarray, config: CICTTrainConfig) -> ja
     """(K - 1, F) CNN features of the previous frames' uint8 maps (K - 1, 200, 400): fills the
     streaming cache from recorded maps."""
     maps = check_past_maps(maps, config)
-    return traj.frame_features(params.trajectory, jnp.asarray(pm.to_network_input(maps)),
+    return traj.frame_features(params.trajectory, pm.to_network_input(jnp.asarray(maps)),
                                config.trajectory)
 
 
@@ -177,16 +177,14 @@ def plan_from_sensors(
     fn = plan_fn or jax.jit(make_plan_fn(config))
     out = jax.device_get(fn(params, camera, route, obstacles, past, np.float32(v0), times))
     kin = out["kinematics"]
-    intention = np.clip((out["intention"][..., 0] + 1.0) * 127.5, 0, 255).round()
-    cmap = np.clip((out["potential_map"] + 1.0) * 127.5, 0, 255).round()
     return {
         "times": times,
         "positions": np.asarray(kin.position),
         "velocities": np.asarray(kin.velocity),
         "accelerations": np.asarray(kin.acceleration),
         "jerk": np.asarray(kin.jerk),
-        "intention": intention.astype(np.uint8),
-        "potential_map": cmap.astype(np.uint8),
+        "intention": pm.from_network_output(out["intention"][..., 0]),
+        "potential_map": pm.from_network_output(out["potential_map"]),
         "condition": np.asarray(out["condition"]),
     }
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from jax import enable_x64
 
-from cict_jax import trajectory as traj
 from cict_jax.config import ConfigError, TrajectoryConfig
+from cict_jax.models import trajectory_api as traj
 
 CONFIG = TrajectoryConfig()
 
