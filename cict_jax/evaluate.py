@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cict_jax import ipm
 from cict_jax import metrics as metrics_lib
+from cict_jax import potential_map as pm
 from cict_jax.cict_config import CICTTrainConfig
 from cict_jax.config import TrajectoryTrainConfig
 from cict_jax.datatypes import Kinematics, TrajectoryLabels
@@ -63,7 +63,7 @@ def make_trajectory_eval_step(config: TrajectoryTrainConfig) -> Callable:
     return eval_step
 
 
-def make_cict_eval_step(config: CICTTrainConfig, grid: ipm.IpmGrid | None = None) -> Callable:
+def make_cict_eval_step(config: CICTTrainConfig, grid: pm.IpmGrid | None = None) -> Callable:
     """eval_step(g_params, traj_params, host_batch) -> per-sample metrics of the hierarchical
     model (``CI+CT``: ADE, FDE, E_x, E_y, E_v, S exact jerk, ``valid``), of the trajectory
     model on the dataset's maps (keys prefixed ``gt_maps/``) and ``iou`` / ``iou_valid``.

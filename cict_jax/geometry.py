@@ -10,8 +10,8 @@ Frames:
     centres (OpenCV's convention: pixel ``(r, c)`` covers ``[c - 0.5, c + 0.5) x [r - 0.5, r +
     0.5)``).
 
-Everything here is NumPy (float64) and pure; the differentiable IPM lives in
-:mod:`cict_jax.ipm`.
+Everything here is NumPy (float64) and pure; the potential-map grid, its homography to the
+image and the differentiable IPM live in :mod:`cict_jax.potential_map`.
 """
 
 from __future__ import annotations
@@ -20,8 +20,6 @@ import dataclasses
 import math
 
 import numpy as np
-
-from cict_jax import potential_map as pm
 
 # Closest distance in front of the camera that is still rendered / projected, metres.
 NEAR_PLANE = 0.05
@@ -359,37 +357,3 @@ def clip_polygon_near(points_cam: np.ndarray, near: float = NEAR_PLANE) -> np.nd
             s = (near - a[2]) / (b[2] - a[2])
             out.append(a + s * (b - a))
     return np.asarray(out)
-
-
-# --------------------------------------------------------------------------------------------
-# Inverse perspective mapping between the image and the potential-map grid
-# --------------------------------------------------------------------------------------------
-
-
-def map_pixel_to_ego_matrix() -> np.ndarray:
-    """(3, 3) affine map from potential-map pixel (col, row, 1) to ego ground (x, y, 1).
-
-    Matches :func:`cict_jax.potential_map.pixel_to_ego`.
-    """
-    res = pm.RESOLUTION
-    return np.array(
-        [
-            [0.0, -res, (pm.MAP_HEIGHT - 0.5) * res],
-            [res, 0.0, -(pm.MAP_WIDTH / 2 - 0.5) * res],
-            [0.0, 0.0, 1.0],
-        ]
-    )
-
-
-def map_to_image_homography(camera: Camera) -> np.ndarray:
-    """(3, 3) homography from potential-map pixel (col, row, 1) to image (u, v, 1).
-
-    This is the ``M`` to pass to ``cv2.warpPerspective(image, M, (MAP_WIDTH, MAP_HEIGHT),
-    flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)`` to bring an image mask to bird's-eye view.
-    """
-    return ground_to_image_homography(camera) @ map_pixel_to_ego_matrix()
-
-
-def image_to_map_homography(camera: Camera) -> np.ndarray:
-    """(3, 3) homography from image (u, v, 1) to potential-map pixel (col, row, 1)."""
-    return np.linalg.inv(map_to_image_homography(camera))

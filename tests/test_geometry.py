@@ -122,9 +122,9 @@ def test_map_to_image_homography_agrees_with_pixel_to_ego():
     rc = np.array([[150.0, 200.0], [10.0, 37.0], [199.0, 399.0]])
     ego = pm.pixel_to_ego(rc)
     uv_direct, _ = g.ground_to_image(cam, ego)
-    uv_h, _ = g.apply_homography(g.map_to_image_homography(cam), rc[:, ::-1])
+    uv_h, _ = g.apply_homography(pm.map_to_image_homography(cam), rc[:, ::-1])
     np.testing.assert_allclose(uv_h, uv_direct, atol=1e-9)
-    back, _ = g.apply_homography(g.image_to_map_homography(cam), uv_h)
+    back, _ = g.apply_homography(pm.image_to_map_homography(cam), uv_h)
     np.testing.assert_allclose(back, rc[:, ::-1], atol=1e-8)
 
 

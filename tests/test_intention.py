@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cict_jax import geometry as g
-from cict_jax import intention, ipm
+from cict_jax import intention
 from cict_jax import potential_map as pm
 
 CAM = g.carla_camera()
@@ -73,7 +73,7 @@ def test_mask_covers_the_projected_path_and_nothing_beside_it(path):
 def test_ipm_of_the_mask_is_the_path_band_on_the_map():
     path = arc(20.0, math.pi / 3)
     mask = intention.intention_mask(path, CAM)
-    bev = ipm.ipm_opencv(mask, CAM) > 0.5
+    bev = pm.ipm_opencv(mask, CAM) > 0.5
     band = pm.draw_path(intention.truncate_path(path, 30.0)) > 0
     # Compare where the camera sees the ground and the map is more than 5 m ahead.
     uv, depth = g.ground_to_image(CAM, pm.pixel_centres_ego())

@@ -1,5 +1,5 @@
-"""The potential-map grid, LiDAR obstacles, and both IPM paths (cict_jax.potential_map and
-cict_jax.ipm)."""
+"""The potential-map grid, its encoding, LiDAR obstacles, and both IPM paths
+(cict_jax.potential_map)."""
 
 import cv2
 import jax
@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from cict_jax import geometry as g
-from cict_jax import ipm
 from cict_jax import potential_map as pm
 
 H, W = pm.MAP_HEIGHT, pm.MAP_WIDTH
@@ -29,12 +28,12 @@ def pitched_camera():
 
 @pytest.fixture(scope="module")
 def grid4():
-    return ipm.make_ipm_grid(CAM, 4)
+    return pm.make_ipm_grid(CAM, 4)
 
 
 @pytest.fixture(scope="module")
 def grid1():
-    return ipm.make_ipm_grid(CAM, 1)
+    return pm.make_ipm_grid(CAM, 1)
 
 
 def smooth_mask(seed=0):
@@ -91,7 +90,7 @@ def test_potential_map_zero_exactly_at_dilated_lidar_obstacles():
     points = np.concatenate([ground, above]).astype(np.float32)
     mask = np.zeros((128, 256), np.uint8)
     mask[70:, 100:156] = 255
-    cmap = ipm.potential_map_from_sensors(mask, points, CAM)
+    cmap = pm.potential_map_from_sensors(mask, points, CAM)
     assert cmap.dtype == np.uint8 and cmap.shape == (H, W)
     values = np.unique(cmap)
     assert np.all((values == 0) | ((values >= 127) & (values <= 255)))
@@ -135,7 +134,7 @@ def test_smooth_and_fuse_jnp_match_numpy():
 
 
 def bilinear_reference(image, u, v):
-    """Zero-border bilinear sampling, written independently of ipm.make_ipm_grid."""
+    """Zero-border bilinear sampling, written independently of pm.make_ipm_grid."""
     h, w = image.shape
     padded = np.zeros((h + 2, w + 2), np.float64)
     padded[1:-1, 1:-1] = image
@@ -155,7 +154,7 @@ def bilinear_reference(image, u, v):
 @pytest.mark.parametrize("camera", [CAM, pitched_camera()], ids=["carla", "pitched"])
 def test_ipm_opencv_point_sampling_matches_reference(camera):
     mask = smooth_mask(0)
-    out = ipm.ipm_opencv(mask, camera, supersample=1)
+    out = pm.ipm_opencv(mask, camera, supersample=1)
     uv, depth = g.ground_to_image(camera, pm.pixel_centres_ego())
     ref = bilinear_reference(mask, uv[..., 0], uv[..., 1]) * (depth > g.NEAR_PLANE)
     # OpenCV quantises interpolation weights to 1/32.
@@ -167,13 +166,13 @@ def test_ipm_opencv_point_sampling_matches_reference(camera):
 def test_ipm_jnp_equals_opencv(supersample, grid1, grid4):
     grid = grid1 if supersample == 1 else grid4
     mask = smooth_mask(1)
-    ref = ipm.ipm_opencv(mask, CAM, supersample=supersample)
-    out = np.asarray(ipm.ipm_jnp(jnp.asarray(mask), grid))
+    ref = pm.ipm_opencv(mask, CAM, supersample=supersample)
+    out = np.asarray(pm.ipm_jnp(jnp.asarray(mask), grid))
     assert np.max(np.abs(out - ref)) < 1.5 / 32
     assert np.mean(np.abs(out - ref)) < 1e-3
     binary = (mask > 0.5).astype(np.float32)
-    ref_b = ipm.ipm_opencv(binary, CAM, supersample=supersample)
-    out_b = np.asarray(ipm.ipm_jnp(binary, grid))
+    ref_b = pm.ipm_opencv(binary, CAM, supersample=supersample)
+    out_b = np.asarray(pm.ipm_jnp(binary, grid))
     assert np.max(np.abs(out_b - ref_b)) < 1.5 / 32
 
 
@@ -185,11 +184,11 @@ def test_ipm_returns_ground_points_to_their_place(supersample, grid1, grid4):
     v_img, u_img = np.mgrid[0:128, 0:256].astype(np.float32)
     for path in ("opencv", "jnp"):
         if path == "opencv":
-            u_map = ipm.ipm_opencv(u_img / 256, CAM, supersample=supersample) * 256
-            v_map = ipm.ipm_opencv(v_img / 128, CAM, supersample=supersample) * 128
+            u_map = pm.ipm_opencv(u_img / 256, CAM, supersample=supersample) * 256
+            v_map = pm.ipm_opencv(v_img / 128, CAM, supersample=supersample) * 128
         else:
-            u_map = np.asarray(ipm.ipm_jnp(u_img / 256, grid)) * 256
-            v_map = np.asarray(ipm.ipm_jnp(v_img / 128, grid)) * 128
+            u_map = np.asarray(pm.ipm_jnp(u_img / 256, grid)) * 256
+            v_map = np.asarray(pm.ipm_jnp(v_img / 128, grid)) * 128
         centres = pm.pixel_centres_ego()
         # Map pixels whose whole area (all sub-samples and their bilinear taps) sees the image.
         rows, cols = np.mgrid[0:H, 0:W].astype(np.float64)
@@ -213,28 +212,28 @@ def test_ipm_returns_ground_points_to_their_place(supersample, grid1, grid4):
 
 def test_ipm_jnp_equals_opencv_for_a_pitched_camera():
     camera = pitched_camera()
-    grid = ipm.make_ipm_grid(camera, 2)
+    grid = pm.make_ipm_grid(camera, 2)
     mask = smooth_mask(4)
-    ref = ipm.ipm_opencv(mask, camera, supersample=2)
-    out = np.asarray(ipm.ipm_jnp(mask, grid))
+    ref = pm.ipm_opencv(mask, camera, supersample=2)
+    out = np.asarray(pm.ipm_jnp(mask, grid))
     assert ref.max() > 0.3
     assert np.max(np.abs(out - ref)) < 1.5 / 32 and np.mean(np.abs(out - ref)) < 1e-3
 
 
 def test_ipm_jnp_jit_equals_eager_and_vmaps(grid4):
     masks = np.stack([smooth_mask(2), smooth_mask(3)])
-    eager = np.asarray(ipm.ipm_jnp(masks[0], grid4))
-    jitted = np.asarray(jax.jit(ipm.ipm_jnp)(masks[0], grid4))
+    eager = np.asarray(pm.ipm_jnp(masks[0], grid4))
+    jitted = np.asarray(jax.jit(pm.ipm_jnp)(masks[0], grid4))
     np.testing.assert_allclose(jitted, eager, atol=1e-6)
-    batched = np.asarray(jax.vmap(ipm.ipm_jnp, in_axes=(0, None))(masks, grid4))
-    np.testing.assert_allclose(batched[1], np.asarray(ipm.ipm_jnp(masks[1], grid4)), atol=1e-6)
+    batched = np.asarray(jax.vmap(pm.ipm_jnp, in_axes=(0, None))(masks, grid4))
+    np.testing.assert_allclose(batched[1], np.asarray(pm.ipm_jnp(masks[1], grid4)), atol=1e-6)
     # (H, W, 1) masks are accepted.
-    np.testing.assert_allclose(np.asarray(ipm.ipm_jnp(masks[0][..., None], grid4)), eager)
+    np.testing.assert_allclose(np.asarray(pm.ipm_jnp(masks[0][..., None], grid4)), eager)
 
 
 def test_ipm_gradient_nonzero_exactly_where_the_image_projects_into_the_map(grid4):
     weights = jnp.ones((H, W))
-    grad = np.asarray(jax.grad(lambda m: jnp.sum(ipm.ipm_jnp(m, grid4) * weights))(
+    grad = np.asarray(jax.grad(lambda m: jnp.sum(pm.ipm_jnp(m, grid4) * weights))(
         jnp.zeros((128, 256))))
     # Geometric reference: the ground points of each pixel's corners (+-1 px).
     centres = g.pixel_centres(128, 256)
@@ -261,7 +260,7 @@ def test_ipm_gradient_nonzero_exactly_where_the_image_projects_into_the_map(grid
     for r, c in picks:
         probe = np.zeros((128, 256), np.float32)
         probe[r, c] = 1.0
-        response = ipm.ipm_opencv(probe, CAM).max()
+        response = pm.ipm_opencv(probe, CAM).max()
         if grad[r, c] == 0:
             assert response == 0, (r, c)
         elif grad[r, c] > 0.2:  # OpenCV rounds tiny bilinear weights to 0
@@ -273,8 +272,8 @@ def test_potential_map_jnp_matches_numpy_and_is_differentiable(grid4):
     intention[70:, 110:146] = 1.0
     points = np.array([[12.0, 0.0, 1.0, 0.5], [20.0, 5.0, 0.1, 0.5]], np.float32)
     obstacles = pm.obstacle_mask_from_lidar(points)
-    ref = ipm.potential_map_from_sensors(((intention + 1) * 127.5).astype(np.uint8), points, CAM)
-    fn = jax.jit(ipm.potential_map_jnp)
+    ref = pm.potential_map_from_sensors(((intention + 1) * 127.5).astype(np.uint8), points, CAM)
+    fn = jax.jit(pm.potential_map_jnp)
     out = np.asarray(fn(intention, obstacles, grid4))
     assert out.min() >= -1.0 and out.max() <= 1.0
     np.testing.assert_allclose((out + 1) * 127.5, ref, atol=1.0)
@@ -286,8 +285,8 @@ def test_potential_map_jnp_matches_numpy_and_is_differentiable(grid4):
     interior = np.zeros((128, 256), bool)
     interior[90:120, 120:136] = True
     assert np.all(g[interior] != 0)
-    # The batched helper equals the per-sample map.
-    batch = jax.jit(ipm.potential_maps_jnp)(
+    # A batch (leading axis on both inputs) equals the per-sample maps.
+    batch = jax.jit(pm.potential_map_jnp)(
         jnp.stack([intention, -intention])[..., None], jnp.stack([obstacles, obstacles]), grid4)
     assert batch.shape == (2, H, W)
     np.testing.assert_allclose(np.asarray(batch[0]), out, atol=1e-6)
@@ -298,8 +297,8 @@ def test_potential_map_jnp_matches_numpy_and_is_differentiable(grid4):
 def test_parity_scatter_path_agrees_in_the_near_field():
     mask = np.zeros((128, 256), np.uint8)
     mask[80:, 100:156] = 255
-    scatter = ipm.ipm_scatter_parity(mask, CAM)
-    bilinear = ipm.ipm_opencv(mask, CAM) > 0.5
+    scatter = pm.ipm_scatter_parity(mask, CAM)
+    bilinear = pm.ipm_opencv(mask, CAM) > 0.5
     near = np.zeros((H, W), bool)
     # x < 5.2 m: one image row spans less than a map row there, so scattering leaves no gaps.
     near[158:, :] = True
@@ -312,27 +311,27 @@ def test_bad_inputs_raise_clear_errors(grid1):
     points = np.zeros((5, 4), np.float32)
     good = np.zeros((128, 256), np.uint8)
     with pytest.raises(ValueError, match=r"intention_mask: expected shape \(128, 256\)"):
-        ipm.potential_map_from_sensors(np.zeros((64, 128), np.uint8), points, CAM)
+        pm.potential_map_from_sensors(np.zeros((64, 128), np.uint8), points, CAM)
     with pytest.raises(ValueError, match="one channel"):
-        ipm.potential_map_from_sensors(np.zeros((128, 256, 3), np.uint8), points, CAM)
+        pm.potential_map_from_sensors(np.zeros((128, 256, 3), np.uint8), points, CAM)
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
-        ipm.potential_map_from_sensors(np.full((128, 256), 2.0, np.float32), points, CAM)
+        pm.potential_map_from_sensors(np.full((128, 256), 2.0, np.float32), points, CAM)
     bad = points.copy()
     bad[2, 1] = np.nan
     with pytest.raises(ValueError, match=r"rows \[2\]"):
-        ipm.potential_map_from_sensors(good, bad, CAM)
+        pm.potential_map_from_sensors(good, bad, CAM)
     with pytest.raises(ValueError, match=r"\(N, 4\)"):
-        ipm.potential_map_from_sensors(good, np.zeros((5, 2)), CAM)
+        pm.potential_map_from_sensors(good, np.zeros((5, 2)), CAM)
     with pytest.raises(ValueError, match="mask: expected shape"):
-        ipm.ipm_jnp(jnp.zeros((128, 256, 3)), grid1)
+        pm.ipm_jnp(jnp.zeros((128, 256, 3)), grid1)
     with pytest.raises(ValueError, match=r"intention: expected shape \(128, 256\)"):
-        ipm.potential_map_jnp(jnp.zeros((128, 256, 3)), jnp.zeros((H, W), bool), grid1)
+        pm.potential_map_jnp(jnp.zeros((128, 256, 3)), jnp.zeros((H, W), bool), grid1)
     with pytest.raises(ValueError, match="obstacles: expected shape"):
-        ipm.potential_map_jnp(jnp.zeros((128, 256)), jnp.zeros((H, W, 1), bool), grid1)
+        pm.potential_map_jnp(jnp.zeros((128, 256)), jnp.zeros((H, W, 1), bool), grid1)
     with pytest.raises(ValueError, match="fuse_jnp"):
         pm.fuse_jnp(jnp.zeros((10, 10)), jnp.zeros((H, W), bool))
     with pytest.raises(ValueError, match="supersample"):
-        ipm.make_ipm_grid(CAM, 0)
+        pm.make_ipm_grid(CAM, 0)
 
 
 def test_clip_straight_through_keeps_the_gradient():
@@ -341,3 +340,20 @@ def test_clip_straight_through_keeps_the_gradient():
                                   np.clip(np.asarray(x), 0.0, 1.0))
     grad = jax.grad(lambda v: jnp.sum(pm.clip_straight_through(v, 0.0, 1.0) * 3.0))(x)
     np.testing.assert_array_equal(np.asarray(grad), np.full(6, 3.0))
+
+
+def test_network_encoding_pair_hand_worked_and_round_trip():
+    """uint8 -> [-1, 1] and back: 0 -> -1, 255 -> 1, 127 -> 127 / 127.5 - 1; every byte value
+    survives the round trip; jax arrays stay jax arrays and floats pass through."""
+    every_byte = np.arange(256, dtype=np.uint8)
+    unit = pm.to_network_input(every_byte)
+    assert unit.dtype == np.float32
+    np.testing.assert_allclose(unit[[0, 127, 255]], [-1.0, 127 / 127.5 - 1.0, 1.0], rtol=1e-6)
+    np.testing.assert_array_equal(pm.from_network_output(unit), every_byte)
+    on_device = pm.to_network_input(jnp.asarray(every_byte))
+    assert isinstance(on_device, jax.Array)
+    np.testing.assert_allclose(np.asarray(on_device), unit, rtol=1e-6)
+    already = np.linspace(-1, 1, 5, dtype=np.float32)
+    assert pm.to_network_input(already) is already
+    np.testing.assert_array_equal(pm.from_network_output([-2.0, -1.0, 0.0, 1.0, 3.0]),
+                                  [0, 0, 128, 255, 255])

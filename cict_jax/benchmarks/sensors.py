@@ -7,7 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cict_jax import geometry, intention, ipm, route_map
+from cict_jax import geometry, intention, route_map
+from cict_jax import potential_map as pm
 from cict_jax.benchmarks.common import block, median_seconds
 from cict_jax.sim.camera import render_camera
 from cict_jax.sim.lidar import cast_lidar
@@ -86,15 +87,15 @@ def bench_lidar(quick: bool) -> dict:
 
 def bench_ipm_jnp(quick: bool) -> dict:
     camera = geometry.carla_camera()
-    grid = ipm.make_ipm_grid(camera)
+    grid = pm.make_ipm_grid(camera)
     mask = jnp.asarray(np.random.default_rng(0).random((128, 256)), jnp.float32)
-    fn = jax.jit(ipm.ipm_jnp)
-    batched = jax.jit(jax.vmap(ipm.ipm_jnp, in_axes=(0, None)))
+    fn = jax.jit(pm.ipm_jnp)
+    batched = jax.jit(jax.vmap(pm.ipm_jnp, in_axes=(0, None)))
     masks = jnp.stack([mask] * 4)
     one = median_seconds(lambda: block(fn(mask, grid)), repeats=_repeats(quick) * 2, warmup=2)
     four = median_seconds(lambda: block(batched(masks, grid)), repeats=_repeats(quick), warmup=2)
     obstacles = jnp.zeros((200, 400), bool)
-    grad = jax.jit(jax.grad(lambda m: jnp.sum(ipm.potential_map_jnp(m, obstacles, grid))))
+    grad = jax.jit(jax.grad(lambda m: jnp.sum(pm.potential_map_jnp(m, obstacles, grid))))
     grad_s = median_seconds(lambda: block(grad(mask)), repeats=_repeats(quick), warmup=2)
     return {
         "ipm_jnp_ms": one * 1e3,
@@ -116,7 +117,7 @@ def bench_sensor_frame(quick: bool) -> dict:
         render_camera(scene, EGO_POSE, camera, rng)
         points = cast_lidar(scene, EGO_POSE, rng)
         mask = intention.intention_mask(path, camera)
-        ipm.potential_map_from_sensors(mask, points, camera)
+        pm.potential_map_from_sensors(mask, points, camera)
         route_map.draw_route_map(route, EGO_POSE[:2] + rng.normal(0, 2, 2), EGO_POSE[2])
 
     seconds = median_seconds(frame, repeats=_repeats(quick), warmup=2)

@@ -25,7 +25,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cict_jax import ipm
 from cict_jax import potential_map as pm
 from cict_jax.cict_config import CICTTrainConfig
 from cict_jax.models import trajectory_api as traj
@@ -59,8 +58,7 @@ def obstacles_from_lidar(points: Any, name: str = "lidar") -> np.ndarray:
     if points is None:
         raise PlannerInputError(f"{name}: missing; expected (N, 4) ego-frame points, metres")
     try:
-        ipm.check_lidar_points(np.asarray(points), name)
-        return pm.obstacle_mask_from_lidar(np.asarray(points))
+        return pm.obstacle_mask_from_lidar(points, name=name)
     except ValueError as err:
         raise PlannerInputError(str(err)) from err
 
@@ -79,7 +77,7 @@ def check_past_maps(maps: Any, config: CICTTrainConfig, name: str = "past_maps")
 
 
 def make_plan_fn(
-    config: CICTTrainConfig, grid: ipm.IpmGrid | None = None, *, generator_dtype: Any = None
+    config: CICTTrainConfig, grid: pm.IpmGrid | None = None, *, generator_dtype: Any = None
 ) -> Callable:
     """plan(params, camera, route, obstacles, past_features, v0, times) -> dict; pure.
 
@@ -109,7 +107,7 @@ def make_plan_fn(
         r = pm.to_network_input(jnp.asarray(route)[None])
         intention = g_model.apply({"params": params.generator}, v, r, deterministic=True)[0]
         intention = intention.astype(jnp.float32)
-        cmap = ipm.potential_map_jnp(intention, obstacles, grid)
+        cmap = pm.potential_map_jnp(intention, obstacles, grid)
         feature = traj.frame_features(params.trajectory, cmap[None], m)[0]
         if past_features is None:
             past = jnp.broadcast_to(feature, (m.num_frames - 1, feature.shape[0]))

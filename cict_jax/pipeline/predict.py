@@ -20,7 +20,7 @@ from collections.abc import Callable, Mapping
 import jax
 import jax.numpy as jnp
 
-from cict_jax import geometry, ipm
+from cict_jax import geometry
 from cict_jax import potential_map as pm
 from cict_jax.cict_config import CICTTrainConfig
 from cict_jax.datatypes import TrajectoryBatch, TrajectoryLabels
@@ -32,11 +32,11 @@ from cict_jax.pipeline.models import generator_model
 IPM_SUPERSAMPLE = 2
 
 
-def camera_ipm_grid(config: CICTTrainConfig) -> ipm.IpmGrid:
+def camera_ipm_grid(config: CICTTrainConfig) -> pm.IpmGrid:
     """The IPM grid of the synthetic dataset's camera (CARLA rig) at the intention image
     size."""
     camera = geometry.carla_camera(config.intention.image_height, config.intention.image_width)
-    return ipm.make_ipm_grid(camera, supersample=IPM_SUPERSAMPLE)
+    return pm.make_ipm_grid(camera, supersample=IPM_SUPERSAMPLE)
 
 
 def images_from_host(host: Mapping[str, jax.Array]) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -71,7 +71,7 @@ def obstacles_from_maps(maps: jax.Array) -> jax.Array:
     return current <= -1.0 + 1e-6
 
 
-def make_cict_predict(config: CICTTrainConfig, grid: ipm.IpmGrid | None = None) -> Callable:
+def make_cict_predict(config: CICTTrainConfig, grid: pm.IpmGrid | None = None) -> Callable:
     """predict(g_params, traj_params, host_batch, times) -> dict, the hierarchical model in
     inference (G deterministic): ``intention`` (B, H, W, 1) in (-1, 1), ``maps`` (B, 200, 400)
     the current potential map from G in [-1, 1], ``kinematics`` (Kinematics (B, N, 2), order 3)
@@ -86,7 +86,7 @@ def make_cict_predict(config: CICTTrainConfig, grid: ipm.IpmGrid | None = None) 
         batch = batch_from_host(host_batch)
         obstacles = obstacles_from_maps(host_batch["maps"])
         intention = g_model.apply({"params": g_params}, camera, route, deterministic=True)
-        current = ipm.potential_maps_jnp(intention, obstacles, grid)
+        current = pm.potential_map_jnp(intention, obstacles, grid)
         maps = jnp.concatenate([batch.maps[:, :-1], current[:, None]], axis=1)
         cond = traj.encode(traj_params, maps, batch.v0, m)
         cond_gt = traj.encode(traj_params, batch.maps, batch.v0, m)

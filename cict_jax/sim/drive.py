@@ -16,7 +16,8 @@ import dataclasses
 
 import numpy as np
 
-from cict_jax import intention, ipm, labels, relabel
+from cict_jax import intention, labels, relabel
+from cict_jax import potential_map as pm
 from cict_jax import route_map as route_map_lib
 from cict_jax.sim import camera as camera_lib
 from cict_jax.sim import expert as expert_lib
@@ -205,7 +206,7 @@ def frame_sensors(
         log.future_path_world(index, rig.intention_length), pose, rig.intention_length
     )
     mask = intention.intention_mask(path, rig.camera, length=rig.intention_length)
-    cmap = ipm.potential_map_from_sensors(mask, points, rig.camera, supersample=rig.ipm_supersample)
+    cmap = pm.potential_map_from_sensors(mask, points, rig.camera, supersample=rig.ipm_supersample)
     return {
         "camera": image,
         "lidar": points.astype(np.float32),

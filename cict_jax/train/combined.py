@@ -9,7 +9,7 @@ D, the generator G and the trajectory model with L = L_intadv + L_int + L_T.
 The GAN half is ``cict_jax.train.gan.gan_pass`` (G once on the paired and the unpaired routes,
 D's Adam step on the detached fakes, the cotangent of G's loss). G's output I for the paired
 routes goes to the bird's-eye view through the IPM grid of the camera
-(``cict_jax.ipm.potential_maps_jnp``) and is fused with the sample's obstacle raster into the
+(``cict_jax.pm.potential_map_jnp``) and is fused with the sample's obstacle raster into the
 current potential map C(t0) (``cict_jax.pipeline.predict``); the trajectory model reads the
 K - 1 past maps of the dataset plus this C(t0). In ``end_to_end`` mode the cotangent of L_T
 with respect to I is added to the GAN cotangent before the single backward pass through G; in
@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from cict_jax import ipm
+from cict_jax import potential_map as pm
 from cict_jax.cict_config import CICTTrainConfig
 from cict_jax.datatypes import TrajectoryBatch
 from cict_jax.pipeline.predict import (
@@ -65,21 +65,21 @@ def create_cict_state(rng: jax.Array, config: CICTTrainConfig) -> CICTState:
     )
 
 
-def make_trajectory_loss_of_intention(config: CICTTrainConfig, grid: ipm.IpmGrid) -> Callable:
+def make_trajectory_loss_of_intention(config: CICTTrainConfig, grid: pm.IpmGrid) -> Callable:
     """loss_fn(traj_params, intention, batch, obstacles, rng) -> (L_T, (terms, predicted,
     labels)), with ``intention`` (B, H, W, 1) G's output in (-1, 1) whose potential map replaces
     the batch's current map (differentiable in ``intention`` through the jnp IPM)."""
     loss_fn = make_trajectory_loss(config.trajectory_train_config())
 
     def fn(traj_params, intention, batch: TrajectoryBatch, obstacles, rng):
-        current = ipm.potential_maps_jnp(intention, obstacles, grid)
+        current = pm.potential_map_jnp(intention, obstacles, grid)
         maps = jnp.concatenate([batch.maps[:, :-1], current[:, None]], axis=1)
         return loss_fn(traj_params, batch.replace(maps=maps), rng, True)
 
     return fn
 
 
-def make_cict_train_step(config: CICTTrainConfig, grid: ipm.IpmGrid | None = None) -> Callable:
+def make_cict_train_step(config: CICTTrainConfig, grid: pm.IpmGrid | None = None) -> Callable:
     """train_step(state, host_batch) -> (state, metrics); pure, jit it at the call site
     (``parallel.jit_sharded``).
 

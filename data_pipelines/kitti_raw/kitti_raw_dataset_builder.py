@@ -25,7 +25,7 @@ Per frame (``data_pipelines.features`` plus): ``image`` (camera 2 resized to 128
 calibrated camera: ``cict_jax.intention``), ``world_pose`` (x east, y north, yaw at t0) and,
 in ``with_lidar``, ``lidar`` ((N, 4) float32 points in the ego frame). The K = 10 past maps
 (every frame at 10 Hz) are C = IPM(I_gt) fused with the LiDAR obstacles
-(``cict_jax.ipm.potential_map_from_sensors``); labels that drive into those obstacles are
+(``cict_jax.potential_map.potential_map_from_sensors``); labels that drive into those obstacles are
 relabelled (``cict_jax.relabel``).
 
 Conventions converted once, here:
@@ -59,8 +59,9 @@ import cv2
 import numpy as np
 import tensorflow_datasets as tfds
 
-from cict_jax import intention, ipm, route_map
+from cict_jax import intention, route_map
 from cict_jax import labels as lb
+from cict_jax import potential_map as pm
 from cict_jax.io import kitti
 from data_pipelines import drives, tfds_compat
 from data_pipelines import features as ft
@@ -275,7 +276,7 @@ class _FrameReader:
         path = lb.future_path(self.xy, self.yaw, i, intention.INTENTION_LENGTH)
         mask = intention.intention_mask(path, self.calib.camera)
         self.current = {"frame": frame, "mask": mask, "points": points}
-        return ipm.potential_map_from_sensors(mask, points, self.calib.camera)
+        return pm.potential_map_from_sensors(mask, points, self.calib.camera)
 
     def extras(self, f: int) -> dict | None:
         frame = int(self.frame_ids[f])

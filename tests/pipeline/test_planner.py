@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cict_jax import geometry, ipm
+from cict_jax import geometry
 from cict_jax import potential_map as pm
 from cict_jax.cict_config import preset
 from cict_jax.models import trajectory_api as traj
@@ -48,7 +48,7 @@ def test_potential_map_equals_the_opencv_path_on_gs_mask(setup, sample):
     camera = geometry.carla_camera()
     # G's own mask in (0, 1) through the dataset's NumPy/OpenCV path (same supersampling).
     mask = out["intention"].astype(np.float32) / 255.0
-    expected = ipm.potential_map_from_sensors(mask, sample["lidar"], camera, supersample=2)
+    expected = pm.potential_map_from_sensors(mask, sample["lidar"], camera, supersample=2)
     diff = np.abs(out["potential_map"].astype(np.int32) - expected.astype(np.int32))
     np.testing.assert_array_equal(out["potential_map"] == 0, expected == 0)
     assert np.median(diff) <= 1 and np.mean(diff > 8) < 0.01

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from cict_jax import config as config_lib
+from cict_jax import potential_map as pm
 from cict_jax.cict_config import CICTTrainConfig, preset
 from cict_jax.config import ConfigError
 from cict_jax.io import input_pipeline
@@ -130,9 +131,7 @@ def test_the_jnp_map_of_i_gt_matches_the_dataset_map(configs, grid, host_batch):
     sample's obstacle raster, equals the dataset's map (same IPM sampling, same fusion)."""
     intention = jnp.asarray(host_batch["intention"], jnp.float32) / 127.5 - 1.0
     obstacles = predict.obstacles_from_maps(jnp.asarray(host_batch["maps"]))
-    from cict_jax import ipm
-
-    maps = np.asarray(ipm.potential_maps_jnp(intention, obstacles, grid))
+    maps = np.asarray(pm.potential_map_jnp(intention, obstacles, grid))
     dataset = host_batch["maps"][:, -1].astype(np.float32) / 127.5 - 1.0
     diff = np.abs(maps - dataset)
     assert np.median(diff) < 1e-2
