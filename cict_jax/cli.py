@@ -16,6 +16,7 @@ COMMAND_MODULES = (
     "build_dataset",
     "train_trajectory",
     "train",
+    "config",
     "eval",
     "plan",
     "bench",

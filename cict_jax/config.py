@@ -1,22 +1,184 @@
-"""Frozen configuration dataclasses. Defaults are the paper's values.
+"""Frozen configuration dataclasses of every model and trainer, and their presets. Defaults are
+the paper's values.
+
+    config = preset("tiny")                                     # `cict train` (hierarchical)
+    config = trajectory_preset("tiny")                          # `cict train-trajectory`
+    config = replace(config, {"model.use_v0": "false", "batch_size": 8})
+    print(describe(config))                                     # `cict config show tiny`
 
 Every config converts to and from plain dicts (``to_dict`` / ``from_dict``) so that it can be
-saved as JSON beside a checkpoint; ``from_dict`` rejects unknown keys with an error that names
-the key and the allowed ones, so a typo in an experiment config never passes silently.
+saved as JSON beside a checkpoint. ``from_dict`` and ``replace`` reject unknown keys with an
+error that names the key and the allowed ones, and check every value against its field's type
+(bool, int, float, str, tuple, ``Literal`` choices): text (a command-line ``--set key=value``)
+is parsed for that type (``false``, ``8``, ``3e-4``, ``[8, 16]`` or ``8,16``), anything else
+must already have it, so ``--set model.use_v0=False`` is False and ``--set batch_size=eight``
+is an error.
+
+Training modes of the hierarchical model (``CICTTrainConfig.mode``):
+  ``staged``: stop-gradient between the modules. G and D train on L_intadv + L_int; the
+  trajectory model trains on L_T with the current frame's potential map taken either from G
+  through the differentiable IPM with ``stop_gradient`` (``trajectory_maps = "generator"``,
+  the default: the trajectory model sees the maps it will be evaluated on) or from the dataset
+  (``"dataset"``: maps built from I_gt, as the original's second stage would with a perfect G).
+  ``end_to_end``: as ``staged`` with generator maps, but L_T also flows into G through the
+  current frame's potential map; the K - 1 past frames always come from the dataset's maps.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+import math
+import re
+import typing
 from collections.abc import Mapping
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 T = TypeVar("T")
 
 
 class ConfigError(ValueError):
     """A configuration value or key is not what the dataclass expects."""
+
+
+# --------------------------------------------------------------------------------------------
+# Typed fields: checking and parsing values against the dataclass annotations
+# --------------------------------------------------------------------------------------------
+
+
+@functools.cache
+def field_types(cls: type) -> dict[str, Any]:
+    """The resolved annotation of every field of the dataclass ``cls``."""
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def type_name(hint: Any) -> str:
+    """A short human name of a field type: ``bool``, ``int``, ``tuple[int, ...]``,
+    ``one of 'cos', 'relu'``."""
+    origin = typing.get_origin(hint)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(c) for c in typing.get_args(hint))
+    if origin is tuple:
+        args = typing.get_args(hint)
+        return f"tuple[{type_name(args[0])}, ...]"
+    if dataclasses.is_dataclass(hint):
+        return hint.__name__
+    return getattr(hint, "__name__", str(hint))
+
+
+_TRUE = ("true", "yes", "on", "1")
+_FALSE = ("false", "no", "off", "0")
+
+
+def _parse_text(text: str, hint: Any) -> Any:
+    """``text`` parsed for ``hint`` (bool, int, float, tuple); raises ValueError."""
+    origin = typing.get_origin(hint)
+    if hint is bool:
+        if text.strip().lower() in _TRUE:
+            return True
+        if text.strip().lower() in _FALSE:
+            return False
+        raise ValueError(text)
+    if hint is int:
+        if not re.fullmatch(r"\s*[-+]?\d+\s*", text):
+            raise ValueError(text)
+        return int(text)
+    if hint is float:
+        return float(text)
+    if origin is tuple:
+        stripped = text.strip()
+        if stripped.startswith("["):
+            items = json.loads(stripped)
+        else:
+            items = [item for item in stripped.split(",") if item.strip()]
+        return tuple(items)
+    raise ValueError(text)
+
+
+def coerce(value: Any, hint: Any, where: str, *, parse_text: bool = True) -> Any:
+    """``value`` checked against the field type ``hint`` (with ``parse_text``, text is parsed
+    for it first); raises ConfigError naming ``where`` and the expected type."""
+    origin = typing.get_origin(hint)
+    expected = type_name(hint)
+    if parse_text and isinstance(value, str) and hint is not str and origin is not Literal:
+        try:
+            value = _parse_text(value, hint)
+        except (ValueError, json.JSONDecodeError):
+            raise ConfigError(f"{where}: expected {expected}, got {value!r}") from None
+    if origin is Literal:
+        if value not in typing.get_args(hint):
+            raise ConfigError(f"{where}: expected {expected}, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, tuple | list):
+            raise ConfigError(f"{where}: expected {expected}, got {value!r}")
+        (item_hint, *_) = typing.get_args(hint)
+        return tuple(coerce(v, item_hint, f"{where}[{i}]", parse_text=parse_text)
+                     for i, v in enumerate(value))
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected bool (true or false), got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected int, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
+            value
+        ):
+            raise ConfigError(f"{where}: expected a finite float, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected str, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, hint):
+            raise ConfigError(f"{where}: expected a {hint.__name__}, got {type(value).__name__}")
+        return value
+    raise ConfigError(f"{where}: field type {hint!r} is not supported by the config module")
+
+
+def check_field_types(config: Any) -> None:
+    """Raises ConfigError for the first field of the dataclass instance ``config`` whose value
+    does not have its annotated type (call from ``__post_init__``)."""
+    cls = type(config)
+    for name, hint in field_types(cls).items():
+        value = getattr(config, name)
+        checked = coerce(value, hint, f"{cls.__name__}.{name}", parse_text=False)
+        if type(checked) is not type(value):
+            object.__setattr__(config, name, checked)  # int -> float, list -> tuple
+
+
+def field_help(cls: type) -> dict[str, str]:
+    """Each field's description from the ``Attributes:`` section of ``cls``'s docstring
+    (entries ``name: text`` or ``name_a, name_b: text``)."""
+    doc = cls.__doc__ or ""
+    out: dict[str, str] = {}
+    if "Attributes:" not in doc:
+        return out
+    section = doc.split("Attributes:", 1)[1].splitlines()
+    names: list[str] = []
+    for line in section:
+        entry = re.match(r"^ {6}([a-z_0-9, ]+):\s*(.*)$", line)
+        if entry:
+            names = [n.strip() for n in entry.group(1).split(",")]
+            for n in names:
+                out[n] = entry.group(2).strip()
+        elif line.startswith(" " * 8) and names:
+            for n in names:
+                out[n] = (out[n] + " " + line.strip()).strip()
+        elif line.strip():
+            names = []
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Dicts, overrides and descriptions
+# --------------------------------------------------------------------------------------------
 
 
 def _check_keys(cls: type, data: Mapping[str, Any], where: str) -> None:
@@ -30,25 +192,21 @@ def _check_keys(cls: type, data: Mapping[str, Any], where: str) -> None:
 
 
 def from_dict(cls: type[T], data: Mapping[str, Any], where: str = "config") -> T:
-    """Builds the dataclass ``cls`` from a (possibly nested) dict, rejecting unknown keys."""
+    """Builds the dataclass ``cls`` from a (possibly nested) dict, rejecting unknown keys and
+    values of the wrong type (text is parsed for the field's type, see :func:`coerce`)."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"{where}: expected a mapping for {cls.__name__}, got {type(data)}")
     _check_keys(cls, data, where)
     kwargs = {}
-    for field in dataclasses.fields(cls):
-        if field.name not in data:
+    for name, hint in field_types(cls).items():
+        if name not in data:
             continue
-        value = data[field.name]
-        default = (
-            field.default_factory()  # type: ignore[misc]
-            if field.default_factory is not dataclasses.MISSING
-            else field.default
-        )
-        if dataclasses.is_dataclass(default) and isinstance(value, Mapping):
-            value = from_dict(type(default), value, f"{where}.{field.name}")
-        elif isinstance(default, tuple) and isinstance(value, list):
-            value = tuple(value)
-        kwargs[field.name] = value
+        value = data[name]
+        if dataclasses.is_dataclass(hint) and isinstance(value, Mapping):
+            value = from_dict(hint, value, f"{where}.{name}")
+        else:
+            value = coerce(value, hint, f"{where}.{name}")
+        kwargs[name] = value
     return cls(**kwargs)
 
 
@@ -58,7 +216,8 @@ def to_dict(config: Any) -> dict[str, Any]:
 
 
 def replace(config: T, overrides: Mapping[str, Any]) -> T:
-    """Returns ``config`` with dotted-key overrides applied (``{"model.hidden": 256}``)."""
+    """Returns ``config`` with dotted-key overrides applied (``{"model.use_v0": "false"}``);
+    values are checked against the field types as in :func:`from_dict`."""
     data = to_dict(config)
     for dotted, value in overrides.items():
         node = data
@@ -71,11 +230,46 @@ def replace(config: T, overrides: Mapping[str, Any]) -> T:
             raise ConfigError(
                 f"override {dotted!r}: unknown key {parts[-1]!r}; expected one of {sorted(node)}"
             )
+        if isinstance(node[parts[-1]], dict):
+            raise ConfigError(f"override {dotted!r}: is a config section; set its keys instead")
         node[parts[-1]] = value
-    return from_dict(type(config), data)
+    return from_dict(type(config), data, "override")
 
 
-ANCHORS = ("none", "origin", "origin_velocity")
+def parse_overrides(pairs: list[str] | None) -> dict[str, str]:
+    """``["model.activation=relu", "batch_size=8"]`` -> ``{"model.activation": "relu", ...}``
+    (the text is parsed for each field's type by :func:`replace`)."""
+    out = {}
+    for pair in pairs or []:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {pair!r}: expected key=value, e.g. batch_size=8")
+        out[key.strip()] = value
+    return out
+
+
+def describe(config: Any) -> list[tuple[str, str, Any, Any, str]]:
+    """Every leaf key of ``config`` (dotted), with its type, value, default and help:
+    ``(key, type, value, default, help)`` rows in field order."""
+    rows = []
+
+    def walk(node: Any, default: Any, prefix: str) -> None:
+        cls = type(node)
+        helps = field_help(cls)
+        for name, hint in field_types(cls).items():
+            value, default_value = getattr(node, name), getattr(default, name)
+            if dataclasses.is_dataclass(hint):
+                walk(value, default_value, f"{prefix}{name}.")
+            else:
+                rows.append((f"{prefix}{name}", type_name(hint), value, default_value,
+                             helps.get(name, "")))
+
+    walk(config, type(config)(), "")
+    return rows
+
+
+Anchor = Literal["none", "origin", "origin_velocity"]
+ANCHORS = typing.get_args(Anchor)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,27 +310,20 @@ class TrajectoryConfig:
     gru_dropout: float = 0.2
     head_hidden: tuple[int, ...] = (512, 512, 512)
     basis_width: int = 256
-    activation: str = "cos"
+    activation: Literal["cos", "relu"] = "cos"
     use_v0: bool = True
     max_t: float = 3.0
     max_dist: float = 25.0
     max_speed: float = 10.0
-    anchor: str = "none"
+    anchor: Anchor = "none"
     time_init_scale: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.anchor not in ANCHORS:
-            raise ConfigError(
-                f"TrajectoryConfig.anchor: expected one of {ANCHORS}, got {self.anchor!r}"
-            )
+        check_field_types(self)
         if self.anchor == "origin_velocity" and not self.use_v0:
             raise ConfigError(
                 "TrajectoryConfig.anchor: 'origin_velocity' pins y'(0) to (v0, 0) and needs "
                 "use_v0=True; use 'origin' or 'none' without v0"
-            )
-        if self.activation not in ("cos", "relu"):
-            raise ConfigError(
-                f"TrajectoryConfig.activation: expected 'cos' or 'relu', got {self.activation!r}"
             )
         if len(self.conv_features) != 4:
             raise ConfigError(
@@ -159,22 +346,39 @@ class TrajectoryConfig:
 
 @dataclasses.dataclass(frozen=True)
 class HOSLossConfig:
-    """High-order supervision loss (paper eq. 11; SPEC section 7).
+    """High-order supervision loss (paper eq. 11; ``docs/conventions.md``).
 
     Each term is computed on normalised quantities (position / max_dist, velocity /
     (max_dist / max_t), acceleration / (max_dist / max_t^2)) so the weights are scale-free.
     ``lambda_velocity = 1.0, lambda_acceleration = 0.5`` is the paper's "w big HOS";
     ``0, 0`` is "w/o HOS".
+
+    Attributes:
+      lambda_velocity: weight of the velocity term.
+      lambda_acceleration: weight of the acceleration term.
     """
 
     lambda_velocity: float = 0.2
     lambda_acceleration: float = 0.05
 
+    def __post_init__(self) -> None:
+        check_field_types(self)
+
 
 @dataclasses.dataclass(frozen=True)
 class OptimizerConfig:
-    """Adam with decoupled weight decay and clipping by value (paper "Training Details" and the
-    original release: lr 3e-4, weight decay 5e-4, gradient clipping by value 1)."""
+    """Adam with coupled (L2) weight decay and clipping by value, as the original release's
+    ``torch.optim.Adam(lr, weight_decay=...)`` after ``clip_grad_value_`` (paper "Training
+    Details": lr 3e-4, weight decay 5e-4, gradient clipping by value 1). Coupled: the term
+    weight_decay * params is added to the clipped gradient before Adam's moments, not
+    subtracted from the parameters after the step (AdamW).
+
+    Attributes:
+      learning_rate: Adam's step size.
+      weight_decay: L2 coefficient added to the gradient (<= 0: none).
+      clip_value: gradients are clipped to [-clip_value, clip_value] (<= 0: no clipping).
+      b1, b2: Adam's moment decay rates.
+    """
 
     learning_rate: float = 3e-4
     weight_decay: float = 5e-4
@@ -182,10 +386,29 @@ class OptimizerConfig:
     b1: float = 0.9
     b2: float = 0.999
 
+    def __post_init__(self) -> None:
+        check_field_types(self)
+
 
 @dataclasses.dataclass(frozen=True)
 class TrajectoryTrainConfig:
-    """Everything `cict train-trajectory` needs; saved as JSON beside every checkpoint."""
+    """Everything `cict train-trajectory` needs; saved as JSON beside every checkpoint.
+
+    Attributes:
+      model: the trajectory model.
+      loss: the HOS loss.
+      optimizer: Adam with coupled weight decay.
+      dataset: ``NAME/CONFIG`` of a dataset with the trajectory features.
+      batch_size: examples per step.
+      num_steps: total training steps.
+      queries_per_sample: label times sampled per example for the loss.
+      eval_every: validation every this many steps and at the end (<= 0: never).
+      eval_limit: validation examples per evaluation.
+      checkpoint_every: checkpoint every this many steps (and at the end).
+      max_to_keep: checkpoints kept.
+      log_every: log every this many steps (and at the end).
+      seed: parameters, dropout and the data order.
+    """
 
     model: TrajectoryConfig = dataclasses.field(default_factory=TrajectoryConfig)
     loss: HOSLossConfig = dataclasses.field(default_factory=HOSLossConfig)
@@ -201,6 +424,12 @@ class TrajectoryTrainConfig:
     log_every: int = 20
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        check_field_types(self)
+        for name in ("batch_size", "num_steps"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"TrajectoryTrainConfig.{name}: expected a positive integer")
+
 
 @dataclasses.dataclass(frozen=True)
 class GANLossConfig:
@@ -215,15 +444,12 @@ class GANLossConfig:
         ``train_cGAN.py`` (paired route only).
     """
 
-    gan_form: str = "lsgan"
+    gan_form: Literal["lsgan", "bce"] = "lsgan"
     l1_weight: float = 100.0
     unpaired_route: bool = True
 
     def __post_init__(self) -> None:
-        if self.gan_form not in ("lsgan", "bce"):
-            raise ConfigError(
-                f"GANLossConfig.gan_form: expected 'lsgan' or 'bce', got {self.gan_form!r}"
-            )
+        check_field_types(self)
         if self.l1_weight < 0:
             raise ConfigError(f"GANLossConfig.l1_weight: expected >= 0, got {self.l1_weight}")
 
@@ -231,7 +457,13 @@ class GANLossConfig:
 @dataclasses.dataclass(frozen=True)
 class GANOptimizerConfig:
     """Adam for G and for D, each with gradient clipping by value (the original release:
-    lr 3e-4, betas (0.5, 0.999), ``clip_grad_value_(..., 20)``)."""
+    lr 3e-4, betas (0.5, 0.999), ``clip_grad_value_(..., 20)``).
+
+    Attributes:
+      learning_rate: Adam's step size.
+      b1, b2: Adam's moment decay rates.
+      clip_value: gradients are clipped to [-clip_value, clip_value].
+    """
 
     learning_rate: float = 3e-4
     b1: float = 0.5
@@ -239,6 +471,7 @@ class GANOptimizerConfig:
     clip_value: float = 20.0
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         if self.learning_rate <= 0 or self.clip_value <= 0:
             raise ConfigError("GANOptimizerConfig: learning_rate and clip_value must be > 0")
 
@@ -265,6 +498,7 @@ class IntentionConfig:
     optimizer: GANOptimizerConfig = dataclasses.field(default_factory=GANOptimizerConfig)
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         for name in ("image_height", "image_width"):
             value = getattr(self, name)
             if value <= 0 or value % 128:
@@ -279,3 +513,145 @@ class IntentionConfig:
             raise ConfigError(
                 f"IntentionConfig.dropout_rate: expected in [0, 1), got {self.dropout_rate}"
             )
+
+
+Mode = Literal["staged", "end_to_end"]
+TrajectoryMaps = Literal["generator", "dataset"]
+
+
+@dataclasses.dataclass(frozen=True)
+class CICTTrainConfig:
+    """Everything `cict train` needs; saved as JSON beside every checkpoint.
+
+    Attributes:
+      intention: G, D, their losses and optimizers (image size 128 x 256).
+      trajectory: the trajectory model (K past maps of 200 x 400).
+      loss: the HOS loss of the trajectory model.
+      optimizer: the trajectory model's optimizer (G and D use ``intention.optimizer``).
+      mode: ``"staged"`` or ``"end_to_end"`` (``cict_jax.config`` module docstring).
+      trajectory_maps: ``"generator"`` or ``"dataset"``: the current frame's map for L_T in
+        staged mode (end_to_end needs ``"generator"``).
+      trajectory_loss_weight: weight of L_T in L = L_intadv + L_int + w L_T (paper eq. 12: 1).
+      dataset: ``NAME/CONFIG`` of a dataset with camera, route, intention and trajectory
+        features (``synthetic_driving``).
+      batch_size: global batch (split over the data mesh's devices).
+      num_steps: total training steps.
+      queries_per_sample: label times sampled per example for L_T.
+      log_every, checkpoint_every, sample_every, eval_every: in steps (<= 0: never; the last
+        step always logs and checkpoints).
+      eval_limit: validation examples per periodic evaluation.
+      max_to_keep: checkpoints kept.
+      seed: parameters, dropout and the data order.
+    """
+
+    intention: IntentionConfig = dataclasses.field(default_factory=IntentionConfig)
+    trajectory: TrajectoryConfig = dataclasses.field(default_factory=TrajectoryConfig)
+    loss: HOSLossConfig = dataclasses.field(default_factory=HOSLossConfig)
+    optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
+    mode: Mode = "staged"
+    trajectory_maps: TrajectoryMaps = "generator"
+    trajectory_loss_weight: float = 1.0
+    dataset: str = "synthetic_driving/small"
+    batch_size: int = 32
+    num_steps: int = 20_000
+    queries_per_sample: int = 16
+    log_every: int = 20
+    checkpoint_every: int = 500
+    sample_every: int = 500
+    eval_every: int = 2000
+    eval_limit: int = 256
+    max_to_keep: int = 3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_field_types(self)
+        if self.mode == "end_to_end" and self.trajectory_maps != "generator":
+            raise ConfigError(
+                "CICTTrainConfig: mode 'end_to_end' sends L_T into G through G's own maps; it "
+                "needs trajectory_maps='generator'"
+            )
+        for name in ("batch_size", "num_steps"):
+            if int(getattr(self, name)) <= 0:
+                raise ConfigError(f"CICTTrainConfig.{name}: expected a positive integer")
+        if self.trajectory_loss_weight < 0:
+            raise ConfigError("CICTTrainConfig.trajectory_loss_weight: expected >= 0")
+
+
+_TINY = {
+    "intention.generator_features": 8,
+    "intention.discriminator_features": 8,
+    "trajectory.conv_features": [8, 16, 32, 32],
+    "trajectory.gru_layers": 1,
+    "trajectory.gru_hidden": 32,
+    "trajectory.head_hidden": [64, 64, 64],
+    "trajectory.basis_width": 32,
+    "trajectory.anchor": "origin",
+    "trajectory.time_init_scale": 5.0,
+    "dataset": "synthetic_driving/tiny",
+    "batch_size": 4,
+    "num_steps": 8,
+    "log_every": 2,
+    "checkpoint_every": 4,
+    "sample_every": 4,
+    "eval_every": 0,
+    "eval_limit": 12,
+}
+
+_SMALL = {
+    "intention.generator_features": 16,
+    "intention.discriminator_features": 16,
+    "trajectory.conv_features": [32, 64, 128, 128],
+    "trajectory.gru_layers": 2,
+    "trajectory.gru_hidden": 128,
+    "trajectory.head_hidden": [256, 256, 256],
+    "trajectory.basis_width": 128,
+    "trajectory.anchor": "origin",
+    "trajectory.time_init_scale": 5.0,
+    "dataset": "synthetic_driving/small",
+    "batch_size": 8,
+    "num_steps": 400,
+    "log_every": 25,
+    "checkpoint_every": 100,
+    "sample_every": 100,
+    "eval_every": 0,
+    "eval_limit": 128,
+}
+
+PRESETS = {"tiny": _TINY, "small": _SMALL, "paper": {}}
+
+TRAJECTORY_PRESETS = {
+    "tiny": {
+        "model.conv_features": [8, 16, 32, 32],
+        "model.gru_layers": 1,
+        "model.gru_hidden": 32,
+        "model.head_hidden": [64, 64, 64],
+        "model.basis_width": 32,
+        "dataset": "toy_trajectories/tiny",
+        "batch_size": 4,
+        "num_steps": 8,
+        "log_every": 2,
+        "checkpoint_every": 4,
+        "eval_every": 0,
+        "eval_limit": 12,
+    },
+    "small": {},  # the defaults: the paper's networks on toy_trajectories/small, 1000 steps
+}
+
+
+def preset(name: str) -> CICTTrainConfig:
+    """The named configuration of `cict train`: ``tiny`` (narrow networks,
+    synthetic_driving/tiny, 8 steps), ``small`` (the demo) or ``paper`` (the defaults:
+    full-size networks, batch 32)."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown config {name!r}; expected one of {sorted(PRESETS)}")
+    return replace(CICTTrainConfig(), PRESETS[name])
+
+
+def trajectory_preset(name: str) -> TrajectoryTrainConfig:
+    """The named configuration of `cict train-trajectory`: ``tiny`` (narrow networks,
+    toy_trajectories/tiny, 8 steps: tests and notebooks) or ``small`` (the defaults)."""
+    if name not in TRAJECTORY_PRESETS:
+        raise ConfigError(
+            f"unknown trajectory config {name!r}; expected one of {sorted(TRAJECTORY_PRESETS)}"
+        )
+    return replace(TrajectoryTrainConfig(), TRAJECTORY_PRESETS[name])

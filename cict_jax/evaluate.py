@@ -18,8 +18,7 @@ import numpy as np
 
 from cict_jax import metrics as metrics_lib
 from cict_jax import potential_map as pm
-from cict_jax.cict_config import CICTTrainConfig
-from cict_jax.config import TrajectoryTrainConfig
+from cict_jax.config import CICTTrainConfig, TrajectoryTrainConfig
 from cict_jax.datatypes import Kinematics, TrajectoryLabels
 from cict_jax.io import input_pipeline
 from cict_jax.models import trajectory_api as traj

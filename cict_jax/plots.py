@@ -12,8 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cict_jax import potential_map as pm
-from cict_jax.cict_config import CICTTrainConfig
-from cict_jax.config import TrajectoryConfig
+from cict_jax.config import CICTTrainConfig, TrajectoryConfig
 from cict_jax.io import files, input_pipeline
 from cict_jax.io.input_pipeline import decode_trajectory_example
 from cict_jax.models import trajectory_api as traj

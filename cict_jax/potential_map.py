@@ -418,7 +418,7 @@ def ipm_sample_coordinates(
         near plane (such samples read 0).
     """
     uv, depth = geometry.apply_homography(
-        geometry.map_to_image_homography(camera), map_sample_points(supersample)
+        map_to_image_homography(camera), map_sample_points(supersample)
     )
     valid = depth > geometry.NEAR_PLANE
     return np.where(valid[..., None], uv, -1e6), valid
@@ -439,7 +439,7 @@ def ipm_opencv(
     mask = check_intention_mask(mask, camera, "mask")
     s = supersample
     scale = np.array([[1.0 / s, 0.0, 0.5 / s - 0.5], [0.0, 1.0 / s, 0.5 / s - 0.5], [0, 0, 1]])
-    m = geometry.map_to_image_homography(camera) @ scale
+    m = map_to_image_homography(camera) @ scale
     fine = cv2.warpPerspective(
         mask, m, (MAP_WIDTH * s, MAP_HEIGHT * s),
         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,

@@ -21,7 +21,7 @@ import numpy as np
 
 from cict_jax import config as config_lib
 from cict_jax import metrics
-from cict_jax.cict_config import preset
+from cict_jax.config import preset
 from cict_jax.evaluate import evaluate_cict
 from cict_jax.io import files
 from cict_jax.pipeline import load_cict_checkpoint, planner

@@ -46,3 +46,28 @@ def test_build_dataset_command(tmp_path, capsys):
         == 0
     )
     assert "train=48" in capsys.readouterr().out
+
+
+def test_config_show_lists_every_key_with_type_default_and_help(capsys):
+    from cict_jax import config as config_lib
+
+    assert cli.main(["config", "show", "tiny"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == ["key", "type", "value", "default", "help"]
+    rows = {line.split()[0]: line for line in lines[1:]}
+    assert list(rows) == [row[0] for row in config_lib.describe(config_lib.preset("tiny"))]
+    assert rows["batch_size"].split()[1:4] == ["int", "4", "32"]
+    assert "use_v0" not in rows and "trajectory.use_v0" in rows
+    assert cli.main(["config", "show", "tiny", "--trainer", "train-trajectory"]) == 0
+    assert "toy_trajectories/tiny" in capsys.readouterr().out
+    assert cli.main(["config", "show", "huge"]) == 2
+    assert "unknown config 'huge'" in capsys.readouterr().err
+
+
+def test_typed_overrides_on_the_command_line(capsys, tmp_path):
+    args = ["train-trajectory", "--workdir", str(tmp_path)]
+    assert cli.main([*args, "--set", "model.use_v0=maybe"]) == 2
+    assert "use_v0: expected bool" in capsys.readouterr().err
+    assert cli.main([*args, "--set", "batch_size=eight"]) == 2
+    assert "batch_size: expected int, got 'eight'" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())

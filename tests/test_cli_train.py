@@ -14,7 +14,7 @@ import pytest
 
 from cict_jax import cli
 from cict_jax import config as config_lib
-from cict_jax.cict_config import preset
+from cict_jax.config import preset
 from cict_jax.io import checkpoints, writers
 from cict_jax.pipeline import load_cict_checkpoint
 from cict_jax.train import loop
@@ -33,7 +33,7 @@ def data_dir(synthetic_tiny_dir):
 def trained(tmp_path_factory, data_dir):
     workdir = tmp_path_factory.mktemp("cict_train")
     rc = cli.main([
-        "train", "--config", "tiny", "--workdir", str(workdir), "--data-dir", str(data_dir),
+        "train", "--preset", "tiny", "--workdir", str(workdir), "--data-dir", str(data_dir),
         "--no-progress", "--set", f"num_steps={STEPS}", "--set", "checkpoint_every=2",
         "--set", "sample_every=2",
     ])

@@ -10,7 +10,7 @@ nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
 from cict_jax import config as config_lib  # noqa: E402
-from cict_jax.cict_config import preset  # noqa: E402
+from cict_jax.config import preset  # noqa: E402
 from cict_jax.train import loop  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

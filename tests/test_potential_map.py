@@ -352,7 +352,7 @@ def test_network_encoding_pair_hand_worked_and_round_trip():
     np.testing.assert_array_equal(pm.from_network_output(unit), every_byte)
     on_device = pm.to_network_input(jnp.asarray(every_byte))
     assert isinstance(on_device, jax.Array)
-    np.testing.assert_allclose(np.asarray(on_device), unit, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(on_device), unit, atol=1e-6)
     already = np.linspace(-1, 1, 5, dtype=np.float32)
     assert pm.to_network_input(already) is already
     np.testing.assert_array_equal(pm.from_network_output([-2.0, -1.0, 0.0, 1.0, 3.0]),

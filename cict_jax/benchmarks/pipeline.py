@@ -21,7 +21,7 @@ import numpy as np
 from cict_jax import config as config_lib
 from cict_jax import potential_map as pm
 from cict_jax.benchmarks.common import peak_rss_bytes, train_step_seconds, wall_and_cpu_seconds
-from cict_jax.cict_config import CICTTrainConfig
+from cict_jax.config import CICTTrainConfig
 from cict_jax.pipeline import CICTParams, inference_params, planner
 from cict_jax.train import combined
 from cict_jax.train.tasks import create_cict_state

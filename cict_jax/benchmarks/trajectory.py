@@ -34,7 +34,7 @@ def host_batch(batch: int, config: TrajectoryConfig, seed: int = 0) -> dict[str,
 
 def bench_train_step(quick: bool) -> dict:
     config = TrajectoryTrainConfig()
-    state = create_trajectory_state(jax.random.key(0), config)
+    state = create_trajectory_state(jax.random.key(0), config.model, config.optimizer)
     batch = jax.device_put(host_batch(config.batch_size, config.model))
     step = jax.jit(make_trajectory_train_step(config), donate_argnums=0)
     holder = {"state": state}

@@ -1,9 +1,40 @@
-"""`cict train --config tiny|small|paper --workdir DIR [--set key=value ...] [--data-dir D]`."""
+"""`cict train --preset tiny|small|paper --workdir DIR [--steps N] [--batch-size B]
+[--set key=value ...] [--data-dir D]`."""
 
 from __future__ import annotations
 
 import argparse
 import json
+
+
+def add_training_arguments(p: argparse.ArgumentParser, presets: str, default: str) -> None:
+    """The arguments both trainers share."""
+    p.add_argument("--preset", default=default,
+                   help=f"named configuration: {presets} (`cict config show NAME` lists its keys)")
+    p.add_argument("--workdir", required=True, help="checkpoints, logs and samples go here")
+    p.add_argument("--data-dir", default=None, help="tfds data dir (built if missing)")
+    p.add_argument("--steps", type=int, default=None, help="total training steps (num_steps)")
+    p.add_argument("--batch-size", type=int, default=None, help="global batch (batch_size)")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="config override, checked against the key's type, e.g. --set num_steps=200 "
+        "(`cict config show NAME` lists the keys)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def overrides_from(args: argparse.Namespace, **extra: str) -> dict:
+    """The config overrides of the shared arguments: ``extra`` first, then --steps,
+    --batch-size, then every --set (the last word)."""
+    from cict_jax import config as config_lib
+
+    overrides: dict = dict(extra)
+    if args.steps is not None:
+        overrides["num_steps"] = args.steps
+    if args.batch_size is not None:
+        overrides["batch_size"] = args.batch_size
+    overrides.update(config_lib.parse_overrides(args.set))
+    return overrides
 
 
 def register(subparsers) -> None:
@@ -17,24 +48,15 @@ def register(subparsers) -> None:
             "(workdir/tensorboard); sample panels go to workdir/samples/."
         ),
     )
-    p.add_argument("--config", default="small", help="preset: tiny, small or paper")
-    p.add_argument("--workdir", required=True, help="checkpoints, logs and samples go here")
-    p.add_argument("--data-dir", default=None, help="tfds data dir (built if missing)")
-    p.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE",
-        help="config override, e.g. --set mode=end_to_end --set num_steps=200",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_training_arguments(p, "tiny, small or paper", "small")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from cict_jax import config as config_lib
-    from cict_jax.cict_config import preset
-    from cict_jax.commands.train_trajectory import parse_overrides
     from cict_jax.train import loop
 
-    config = config_lib.replace(preset(args.config), parse_overrides(args.set))
+    config = config_lib.replace(config_lib.preset(args.preset), overrides_from(args))
     summary = loop.train_and_evaluate(
         config, args.workdir, data_dir=args.data_dir, progress=not args.no_progress
     )

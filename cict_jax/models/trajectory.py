@@ -181,6 +181,41 @@ class MapEncoder(nn.Module):
         return self.recurrent(features.reshape(b, k, -1), train=train)
 
 
+ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
+    "tanh": jnp.tanh,
+    "cos": jnp.cos,
+    "relu": jax.nn.relu,
+}
+
+
+def head_layers(config: TrajectoryConfig) -> list[tuple[str, int, str]]:
+    """The head's layers, in order, as (parameter name, width, activation after it): the one
+    definition that :class:`TrajectoryHead` builds and :func:`head_taylor` propagates through.
+    ``fc1`` is the :class:`ConditionedDense` over [r, tau, v0]; the last layer is linear."""
+    widths = (*config.head_hidden, config.basis_width, 2)
+    activations = ["tanh"] * len(config.head_hidden) + [config.activation, "linear"]
+    return [(f"fc{i + 1}", w, act) for i, (w, act) in enumerate(zip(widths, activations,
+                                                                      strict=True))]
+
+
+def conditioned_dense_terms(
+    kernel: jax.Array, bias: jax.Array, condition: jax.Array, hidden: int, use_v0: bool
+) -> tuple[jax.Array, jax.Array]:
+    """(base, time_weight) of the head's first layer: its pre-activation at normalised time
+    tau is ``base + tau * time_weight``, with base = W_r r + W_v v0 + b (once per condition).
+
+    Args:
+      kernel: (hidden + 1 + use_v0, F), rows in the input order [r, tau, v0].
+      bias: (F,); condition: (D,) = [r, v0 / max_speed] (r alone without v0).
+    Returns:
+      base (F,), time_weight (F,).
+    """
+    base = condition[:hidden] @ kernel[:hidden] + bias
+    if use_v0:
+        base = base + condition[hidden] * kernel[hidden + 1]
+    return base, kernel[hidden]
+
+
 class ConditionedDense(nn.Module):
     """The head's first layer, ``Dense`` over [r, tau, v0] with the same (in, out) kernel, split so
     that the condition's part W_r r + W_v v0 + b is computed once per condition and only the
@@ -199,20 +234,18 @@ class ConditionedDense(nn.Module):
 
         kernel = self.param("kernel", init, (in_dim, self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        base = condition[:hidden] @ kernel[:hidden] + bias
-        if use_v0:
-            base = base + condition[hidden] * kernel[hidden + 1]
+        base, time_weight = conditioned_dense_terms(kernel, bias, condition, hidden, use_v0)
         expand = (1,) * tau.ndim + (self.features,)
-        return base.reshape(expand) + tau[..., None] * kernel[hidden].reshape(expand)
+        return base.reshape(expand) + tau[..., None] * time_weight.reshape(expand)
 
 
 class TrajectoryHead(nn.Module):
     """The neural trajectory: (condition c, normalised time tau = t / T) -> normalised position.
 
     Input [r, tau, v0 / max_speed] (the original's order); FC 512 tanh x 3, FC 256 cos (or relu
-    for the "w/o cos" ablation), FC 2 linear. Positions in metres are the output x max_dist.
-    ``condition`` is one condition (D,) with D = gru_hidden (+1 with v0); ``tau`` has any shape
-    S; the output is (*S, 2). Batch over conditions with ``jax.vmap``.
+    for the "w/o cos" ablation), FC 2 linear (:func:`head_layers`). Positions in metres are the
+    output x max_dist. ``condition`` is one condition (D,) with D = gru_hidden (+1 with v0);
+    ``tau`` has any shape S; the output is (*S, 2). Batch over conditions with ``jax.vmap``.
     """
 
     config: TrajectoryConfig
@@ -225,21 +258,20 @@ class TrajectoryHead(nn.Module):
                 f"TrajectoryHead: expected one condition of shape (D,), got {condition.shape}; "
                 "use jax.vmap for a batch"
             )
-        widths = cfg.head_hidden
-        x = jnp.tanh(
-            ConditionedDense(widths[0], cfg.time_init_scale, name="fc1")(
-                condition, tau, cfg.gru_hidden, cfg.use_v0
-            )
+        (first, width, activation), *rest = head_layers(cfg)
+        x = ConditionedDense(width, cfg.time_init_scale, name=first)(
+            condition, tau, cfg.gru_hidden, cfg.use_v0
         )
-        for i, width in enumerate(widths[1:], start=2):
-            x = jnp.tanh(nn.Dense(width, name=f"fc{i}")(x))
-        x = nn.Dense(cfg.basis_width, name=f"fc{len(widths) + 1}")(x)
-        activation: Callable = jnp.cos if cfg.activation == "cos" else jax.nn.relu
-        return nn.Dense(2, name=f"fc{len(widths) + 2}")(activation(x))
+        for name, width, next_activation in rest:
+            x = nn.Dense(width, name=name)(ACTIVATIONS[activation](x))
+            activation = next_activation
+        return x
 
 
 def _activation_derivatives(name: str, z: jax.Array, order: int) -> tuple[jax.Array, ...]:
-    """(sigma(z), sigma'(z), ..., sigma^(order)(z)) of tanh, cos or relu."""
+    """(sigma(z), sigma'(z), ..., sigma^(order)(z)) of tanh, cos or relu (:data:`ACTIVATIONS`)."""
+    if name not in ACTIVATIONS:
+        raise ValueError(f"activation: expected one of {sorted(ACTIVATIONS)}, got {name!r}")
     if name == "tanh":
         y = jnp.tanh(z)
         d1 = 1.0 - y * y
@@ -269,9 +301,10 @@ def head_taylor(
     head_params, condition: jax.Array, tau: jax.Array, config: TrajectoryConfig, order: int
 ) -> tuple[jax.Array, ...]:
     """Exact derivatives of the head's output with respect to tau, by forward (Taylor-mode)
-    propagation through the MLP: each Dense maps the stack of input derivatives with one
-    matmul, each activation composes them by Faa di Bruno's formula. The same numbers as nested
-    ``jax.jvp`` or ``jet`` (tested), at (order + 1) matmuls per layer instead of ~2^order.
+    propagation through the layers of :func:`head_layers`: each Dense maps the stack of input
+    derivatives with one matmul, each activation composes them by Faa di Bruno's formula. The
+    same numbers as nested ``jax.jvp`` or ``jet`` (tested), at (order + 1) matmuls per layer
+    instead of ~2^order.
 
     Args:
       head_params: the ``head`` subtree of the model parameters.
@@ -282,26 +315,24 @@ def head_taylor(
     """
     if not 0 <= order <= 3:
         raise ValueError(f"order: expected 0 to 3, got {order}")
-    hidden = config.gru_hidden
-    fc1 = head_params["fc1"]
-    kernel = fc1["kernel"]
-    width = kernel.shape[1]
-    base = condition[:hidden] @ kernel[:hidden] + fc1["bias"]
-    if config.use_v0:
-        base = base + condition[hidden] * kernel[hidden + 1]
+    (first, width, activation), *rest = head_layers(config)
+    fc1 = head_params[first]
+    base, time_weight = conditioned_dense_terms(
+        fc1["kernel"], fc1["bias"], condition, config.gru_hidden, config.use_v0
+    )
     expand = (1,) * tau.ndim + (width,)
-    w_t = kernel[hidden].reshape(expand)
+    w_t = time_weight.reshape(expand)
     z0 = base.reshape(expand) + tau[..., None] * w_t
     ones = jnp.ones(tau.shape + (1,), z0.dtype)
     z = [z0, ones * w_t] + [jnp.zeros_like(z0)] * (order - 1)
     z = z[: order + 1]
-    names = ["tanh"] * len(config.head_hidden) + [config.activation]
-    for i, name in enumerate(names):
-        x = _compose(_activation_derivatives(name, z[0], order), z)
-        dense = head_params[f"fc{i + 2}"]
+    for name, _, next_activation in rest:
+        x = _compose(_activation_derivatives(activation, z[0], order), z)
+        dense = head_params[name]
         stacked = jnp.stack(x) @ dense["kernel"]
         bias = dense["bias"].reshape((1,) * (stacked.ndim - 1) + (-1,))
         z = [stacked[0] + bias[0]] + [stacked[k] for k in range(1, order + 1)]
+        activation = next_activation
     return tuple(z)
 
 

@@ -14,8 +14,7 @@ from typing import Any
 import jax
 
 from cict_jax import config as config_lib
-from cict_jax.cict_config import CICTTrainConfig
-from cict_jax.config import TrajectoryTrainConfig
+from cict_jax.config import CICTTrainConfig, TrajectoryTrainConfig
 from cict_jax.io import checkpoints
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline.models import CICTParams, init_generator_params

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cict_jax import potential_map as pm
-from cict_jax.cict_config import CICTTrainConfig
+from cict_jax.config import CICTTrainConfig
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline.models import generator_model
 from cict_jax.pipeline.predict import camera_ipm_grid

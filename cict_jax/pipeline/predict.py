@@ -22,7 +22,7 @@ import jax.numpy as jnp
 
 from cict_jax import geometry
 from cict_jax import potential_map as pm
-from cict_jax.cict_config import CICTTrainConfig
+from cict_jax.config import CICTTrainConfig
 from cict_jax.datatypes import TrajectoryBatch, TrajectoryLabels
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline.models import generator_model

@@ -26,7 +26,7 @@ import optax
 from flax import struct
 
 from cict_jax import potential_map as pm
-from cict_jax.cict_config import CICTTrainConfig
+from cict_jax.config import CICTTrainConfig
 from cict_jax.datatypes import TrajectoryBatch
 from cict_jax.pipeline.predict import (
     batch_from_host,
@@ -61,7 +61,7 @@ def create_cict_state(rng: jax.Array, config: CICTTrainConfig) -> CICTState:
     gan_rng, traj_rng = jax.random.split(rng)
     return CICTState(
         gan=create_gan_state(gan_rng, config.intention),
-        trajectory=create_trajectory_state(traj_rng, config.trajectory_train_config()),
+        trajectory=create_trajectory_state(traj_rng, config.trajectory, config.optimizer),
     )
 
 
@@ -69,7 +69,7 @@ def make_trajectory_loss_of_intention(config: CICTTrainConfig, grid: pm.IpmGrid)
     """loss_fn(traj_params, intention, batch, obstacles, rng) -> (L_T, (terms, predicted,
     labels)), with ``intention`` (B, H, W, 1) G's output in (-1, 1) whose potential map replaces
     the batch's current map (differentiable in ``intention`` through the jnp IPM)."""
-    loss_fn = make_trajectory_loss(config.trajectory_train_config())
+    loss_fn = make_trajectory_loss(config.trajectory, config.loss, config.queries_per_sample)
 
     def fn(traj_params, intention, batch: TrajectoryBatch, obstacles, rng):
         current = pm.potential_map_jnp(intention, obstacles, grid)
@@ -100,7 +100,9 @@ def make_cict_train_step(config: CICTTrainConfig, grid: pm.IpmGrid | None = None
     traj_loss_fn = make_trajectory_loss_of_intention(config, grid)
     end_to_end = config.mode == "end_to_end"
     use_generator_maps = config.trajectory_maps == "generator"
-    dataset_loss_fn = make_trajectory_loss(config.trajectory_train_config())
+    dataset_loss_fn = make_trajectory_loss(
+        config.trajectory, config.loss, config.queries_per_sample
+    )
     weight = config.trajectory_loss_weight
 
     def train_step(state: CICTState, host_batch: Mapping[str, jax.Array]):

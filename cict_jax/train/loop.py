@@ -25,8 +25,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from cict_jax import config as config_lib
-from cict_jax.cict_config import CICTTrainConfig
-from cict_jax.config import TrajectoryTrainConfig
+from cict_jax.config import CICTTrainConfig, TrajectoryTrainConfig
 from cict_jax.io import checkpoints, files, writers
 from cict_jax.pipeline.checkpoint import check_model_kind
 from cict_jax.train.tasks import TrainConfig, TrainTask, cict_task, trajectory_task

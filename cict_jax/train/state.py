@@ -7,7 +7,7 @@ from typing import Any
 import jax
 from flax.training import train_state
 
-from cict_jax.config import TrajectoryTrainConfig
+from cict_jax.config import OptimizerConfig, TrajectoryConfig
 from cict_jax.models import trajectory_api as traj
 from cict_jax.train.optim import trajectory_optimizer
 
@@ -19,15 +19,15 @@ class TrajectoryTrainState(train_state.TrainState):
 
 
 def create_trajectory_state(
-    rng: jax.Array, config: TrajectoryTrainConfig = TrajectoryTrainConfig()
+    rng: jax.Array, model: TrajectoryConfig, optimizer: OptimizerConfig
 ) -> TrajectoryTrainState:
-    """Fresh parameters and optimizer state for ``config`` (deterministic given ``rng``)."""
+    """Fresh parameters of the trajectory model ``model`` and the state of ``optimizer``
+    (deterministic given ``rng``)."""
     init_rng, dropout_rng = jax.random.split(rng)
-    params = traj.init(init_rng, config.model)
-    model = traj.model(config.model)
+    params = traj.init(init_rng, model)
     return TrajectoryTrainState.create(
-        apply_fn=model.apply,
+        apply_fn=traj.model(model).apply,
         params=params,
-        tx=trajectory_optimizer(config.optimizer),
+        tx=trajectory_optimizer(optimizer),
         rng=dropout_rng,
     )

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import optax
 
 from cict_jax import losses
-from cict_jax.config import TrajectoryTrainConfig
+from cict_jax.config import HOSLossConfig, TrajectoryConfig, TrajectoryTrainConfig
 from cict_jax.datatypes import TrajectoryBatch
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline.predict import batch_from_host
@@ -33,16 +33,19 @@ def _select_queries(rng, labels, count: int):
     return jax.tree.map(take, labels)
 
 
-def make_trajectory_loss(config: TrajectoryTrainConfig) -> Callable:
-    """loss_fn(params, batch, rng, train) -> (loss, (terms, predicted Kinematics))."""
-    model_cfg = config.model
+def make_trajectory_loss(
+    model_cfg: TrajectoryConfig, loss_cfg: HOSLossConfig, queries_per_sample: int
+) -> Callable:
+    """loss_fn(params, batch, rng, train) -> (loss, (terms, predicted Kinematics, labels)):
+    the HOS loss ``loss_cfg`` at ``queries_per_sample`` random label times per example
+    (all of them when not training)."""
 
     def loss_fn(params, batch: TrajectoryBatch, rng, train: bool):
         dropout_rng, query_rng = jax.random.split(rng)
         conditions = traj.encode(
             params, batch.maps, batch.v0, model_cfg, train=train, rng=dropout_rng
         )
-        labels = _select_queries(query_rng, batch.labels, config.queries_per_sample if train else 0)
+        labels = _select_queries(query_rng, batch.labels, queries_per_sample if train else 0)
         # Nested jvp differentiates faster than the Taylor stack inside the training gradient
         # (measured by `cict bench`); both are exact.
         predicted = traj.batch_kinematics(
@@ -56,7 +59,7 @@ def make_trajectory_loss(config: TrajectoryTrainConfig) -> Callable:
             labels.valid,
             max_dist=model_cfg.max_dist,
             max_t=model_cfg.max_t,
-            config=config.loss,
+            config=loss_cfg,
         )
         return loss, (terms, predicted, labels)
 
@@ -69,7 +72,7 @@ def make_trajectory_train_step(config: TrajectoryTrainConfig) -> Callable:
     Metrics: ``loss``, ``loss_position``, ``loss_velocity``, ``loss_acceleration``,
     ``grad_norm``, ``param_norm``, ``learning_rate``.
     """
-    loss_fn = make_trajectory_loss(config)
+    loss_fn = make_trajectory_loss(config.model, config.loss, config.queries_per_sample)
 
     def train_step(state: TrajectoryTrainState, host_batch: dict):
         batch = batch_from_host(host_batch)

@@ -19,8 +19,7 @@ import numpy as np
 
 from cict_jax import parallel, viz
 from cict_jax import potential_map as pm
-from cict_jax.cict_config import CICTTrainConfig
-from cict_jax.config import TrajectoryTrainConfig
+from cict_jax.config import CICTTrainConfig, TrajectoryTrainConfig
 from cict_jax.evaluate import (
     evaluate,
     evaluate_cict,
@@ -83,7 +82,8 @@ def trajectory_task(
     config: TrajectoryTrainConfig, train_source: Sequence, validation_source: Sequence
 ) -> TrainTask:
     """The trajectory model alone on potential maps (one device; state donated)."""
-    create = lambda: create_trajectory_state(jax.random.key(config.seed), config)
+    create = lambda: create_trajectory_state(
+        jax.random.key(config.seed), config.model, config.optimizer)
     eval_step = jax.jit(make_trajectory_eval_step(config))
 
     def run_eval(state) -> dict[str, float]:

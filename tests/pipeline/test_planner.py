@@ -9,7 +9,7 @@ import pytest
 
 from cict_jax import geometry
 from cict_jax import potential_map as pm
-from cict_jax.cict_config import preset
+from cict_jax.config import preset
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline import CICTParams, planner
 from cict_jax.train.tasks import create_cict_state

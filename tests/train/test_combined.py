@@ -9,8 +9,7 @@ import pytest
 
 from cict_jax import config as config_lib
 from cict_jax import potential_map as pm
-from cict_jax.cict_config import CICTTrainConfig, preset
-from cict_jax.config import ConfigError
+from cict_jax.config import CICTTrainConfig, ConfigError, preset
 from cict_jax.io import input_pipeline
 from cict_jax.io.input_pipeline import ExampleError
 from cict_jax.pipeline import predict

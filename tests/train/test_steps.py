@@ -30,7 +30,7 @@ def test_train_step_lowers_the_loss_without_recompiling(batch):
         return make_trajectory_train_step(CONFIG)(state, b)
 
     step = jax.jit(counted, donate_argnums=0)
-    state = create_trajectory_state(jax.random.key(0), CONFIG)
+    state = create_trajectory_state(jax.random.key(0), CONFIG.model, CONFIG.optimizer)
     losses = []
     for _ in range(8):
         state, metrics = step(state, batch)
@@ -44,14 +44,14 @@ def test_train_step_lowers_the_loss_without_recompiling(batch):
 
 def test_train_step_is_pure(batch):
     step = make_trajectory_train_step(CONFIG)
-    state = create_trajectory_state(jax.random.key(0), CONFIG)
+    state = create_trajectory_state(jax.random.key(0), CONFIG.model, CONFIG.optimizer)
     a = jax.jit(step)(state, batch)[1]["loss"]
     b = jax.jit(step)(state, batch)[1]["loss"]
     assert float(a) == float(b)
 
 
 def test_eval_step_reports_every_metric(batch):
-    state = create_trajectory_state(jax.random.key(0), CONFIG)
+    state = create_trajectory_state(jax.random.key(0), CONFIG.model, CONFIG.optimizer)
     out = jax.jit(make_trajectory_eval_step(CONFIG))(state.params, jax.tree.map(jnp.asarray, batch))
     assert set(out) == {"ADE", "FDE", "E_x", "E_y", "E_v", "S", "valid"}
     assert out["ADE"].shape == (CONFIG.batch_size,) and bool(out["valid"].all())
