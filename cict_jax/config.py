@@ -275,7 +275,7 @@ ANCHORS = typing.get_args(Anchor)
 @dataclasses.dataclass(frozen=True)
 class TrajectoryConfig:
     """The trajectory generation model (paper appendix, table "Architecture of the Trajectory
-    Generation Model"; SPEC section 6).
+    Generation Model"; docs/conventions.md, "Trajectory model").
 
     Attributes:
       num_frames: K, past potential maps per sample.
@@ -433,7 +433,7 @@ class TrajectoryTrainConfig:
 
 @dataclasses.dataclass(frozen=True)
 class GANLossConfig:
-    """The driving-intention losses (paper eqs. 2-3; SPEC section 3).
+    """The driving-intention losses (paper eqs. 2-3; docs/conventions.md, "Driving intention").
 
     Attributes:
       gan_form: ``"lsgan"`` (least squares, the original release's training; default) or
@@ -479,7 +479,7 @@ class GANOptimizerConfig:
 @dataclasses.dataclass(frozen=True)
 class IntentionConfig:
     """The driving-intention module: generator G (U-Net), discriminator D (PatchGAN), their
-    losses and optimizers (SPEC section 3; paper appendix tables).
+    losses and optimizers (docs/conventions.md, "Driving intention"; paper appendix tables).
 
     Attributes:
       image_height, image_width: V, R and I size (128 x 256); multiples of 128.

@@ -1,4 +1,5 @@
-"""Rigid transforms, the pinhole camera and the ground-plane homography (SPEC sections 2 and 5).
+"""Rigid transforms, the pinhole camera and the ground-plane homography (docs/conventions.md,
+"Frames and units", "Camera and images").
 
 Frames:
   * world: x east, y north, z up (metres); yaw counter-clockwise from +x (radians).
@@ -232,8 +233,9 @@ def carla_camera(
     ``z`` m above the ground, horizontal field of view ``fov_deg``, square pixels.
 
     CARLA's intrinsics put the principal point at (W/2, H/2) and f = W / (2 tan(fov/2)); we
-    keep them (f = 73.9 px at 256 wide, 120 deg). The ego origin here is the rear axle (SPEC
-    section 2), where the original measured from the vehicle's CARLA origin.
+    keep them (f = 73.9 px at 256 wide, 120 deg). The ego origin here is the rear axle
+    (docs/conventions.md, "Frames and units"), where the original measured from the vehicle's
+    CARLA origin.
     """
     f = width / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
     K = np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])

@@ -1,4 +1,5 @@
-"""Ground-truth driving intention I_gt (SPEC section 3): the future path actually driven, as a
+"""Ground-truth driving intention I_gt (docs/conventions.md, "Driving intention"): the future path
+actually driven, as a
 band of the vehicle's half-width either side, projected into the camera image.
 
 The band is cut into short quads along the path; each quad lies on the ground, is clipped at

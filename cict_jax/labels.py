@@ -3,7 +3,8 @@
 Every dataset (synthetic or recorded) turns a drive -- times, planar positions and headings in
 a world frame -- into the supervision of the trajectory model: positions, velocities and
 accelerations on a uniform grid of times after each planning instant t0, in the ego frame of
-t0 (x forward, y left; SPEC section 2), with a validity mask where the drive ends.
+t0 (x forward, y left; docs/conventions.md, "Frames and units"), with a validity mask where the
+drive ends.
 
 Methods (chosen so that real, noisy poses give usable derivatives):
 
@@ -26,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-DEFAULT_HORIZON = 3.0  # seconds (SPEC section 2)
+DEFAULT_HORIZON = 3.0  # seconds (docs/conventions.md, "Frames and units")
 DEFAULT_NUM_TIMES = 31  # 0.0 .. 3.0 s every 0.1 s
 DEFAULT_SMOOTHING_WINDOW = 1.0  # seconds
 DEFAULT_PATH_LENGTH = 30.0  # metres (paper, "Implementation Details")

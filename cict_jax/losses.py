@@ -33,7 +33,7 @@ def hos_loss(
     max_t: float,
     config: HOSLossConfig = HOSLossConfig(),
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """High-order supervision loss (paper eq. 11; SPEC section 7).
+    """High-order supervision loss (paper eq. 11; docs/conventions.md, "Losses").
 
     L_T = mean_k |p_hat - y|^2 + l1 |v_hat - y'|^2 + l2 |a_hat - y''|^2, each term on normalised
     quantities: positions / max_dist, velocities / (max_dist / max_t), accelerations /

@@ -1,4 +1,5 @@
-"""Open-loop trajectory metrics (SPEC section 10; paper "Open-loop Experiments"), pure.
+"""Open-loop trajectory metrics (docs/conventions.md, "Metrics"; paper "Open-loop Experiments"),
+pure.
 
 Per sample, over the valid label times of the horizon [0, T]:
   ADE  mean L2 distance between generated and ground-truth positions matched by time (m)
@@ -84,7 +85,8 @@ def finite_difference_jerk(positions: np.ndarray, times: np.ndarray) -> np.ndarr
 
 
 def trajectory_metrics(predicted: Kinematics, labels: TrajectoryLabels) -> dict[str, jax.Array]:
-    """All SPEC section 10 metrics per sample for a continuous model (exact jerk).
+    """All the metrics (docs/conventions.md, "Metrics") per sample for a continuous model
+    (exact jerk).
 
     Args:
       predicted: Kinematics (B, N, 2) at ``labels.times`` with velocity and jerk.

@@ -294,7 +294,8 @@ def smooth(goal: np.ndarray, sigma_px: float = 2.0) -> np.ndarray:
 
 
 def fuse(goal: np.ndarray, obstacles: np.ndarray, sigma_px: float = 2.0) -> np.ndarray:
-    """C = 127 + 128 * smooth(goal), then obstacle pixels set to 0 (SPEC section 5).
+    """C = 127 + 128 * smooth(goal), then obstacle pixels set to 0 (docs/conventions.md, "Potential
+    map").
 
     Args:
       goal: (H, W) float in [0, 1], the driving intention on the ground.

@@ -1,4 +1,5 @@
-"""Causal relabelling of trajectory labels (SPEC section 9; paper, "Data Relabeling").
+"""Causal relabelling of trajectory labels (docs/conventions.md, "Relabelling"; paper, "Data
+Relabeling").
 
 A recorded future can drive through what the current potential map shows as an obstacle (the
 queue that moves off when a light turns green, seconds later): no driver could know that at

@@ -1,4 +1,5 @@
-"""The routing planning map R (SPEC section 4; paper appendix "Definition of Routing Planning
+"""The routing planning map R (docs/conventions.md, "Route map"; paper appendix "Definition of
+Routing Planning
 Maps").
 
 Offline: the planned route is drawn once into a raster of the whole town (the original: 12 px

@@ -6,7 +6,8 @@ Per example:
   ``v0``: speed at t0, m/s.
   ``trajectory``: label times (s after t0), positions (m), velocities (m/s), accelerations
   (m/s^2) in the ego frame of t0, padded to ``num_times`` with a ``valid`` mask.
-  ``relabelled``: True where the label was replaced by a causal stop (SPEC section 9).
+  ``relabelled``: True where the label was replaced by a causal stop (docs/conventions.md,
+  "Relabelling").
   ``command``: discrete route command at t0 (for the discrete-intention baselines).
   ``drive``, ``frame``, ``timestamp``: where the example comes from (build-time shuffling
   changes record order, so keep these to recover it).

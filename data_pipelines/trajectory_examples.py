@@ -29,7 +29,8 @@ from data_pipelines.drives import BuildSummary
 @dataclasses.dataclass(frozen=True)
 class LabelSettings:
     """How examples are cut: K past maps, the label grid, the shortest future kept (s),
-    the future path length of the intention (m), and relabelling (SPEC section 9)."""
+    the future path length of the intention (m), and relabelling (docs/conventions.md,
+    "Relabelling")."""
 
     num_frames: int = ft.DEFAULT_NUM_FRAMES
     horizon: float = lb.DEFAULT_HORIZON

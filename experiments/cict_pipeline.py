@@ -1,7 +1,7 @@
 """The main job of the hierarchical model: build ``synthetic_driving/small`` if missing, train
 the ``small`` configuration (G + D + trajectory model, one combined step), evaluate CI+CT on
 the test towns next to the trajectory model on I_gt maps and a constant-velocity baseline,
-write figures and print the SPEC section 10 table.
+write figures and print the metrics table (docs/conventions.md, "Metrics").
 
     cict demo-pipeline --workdir runs/cict_small [--data-dir D] [--steps N] [--mode staged]
 

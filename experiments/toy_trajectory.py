@@ -1,6 +1,6 @@
 """The main job on built-in data: build ``toy_trajectories/small`` if missing, train the
 trajectory model, evaluate it on the test split against a constant-velocity baseline, print
-the SPEC section 10 table and write a figure.
+the metrics table (docs/conventions.md, "Metrics") and write a figure.
 
     cict demo --workdir runs/demo            # or: python -m experiments.toy_trajectory runs/demo
 

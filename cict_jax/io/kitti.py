@@ -1,5 +1,6 @@
 """Parsers for the KITTI file formats (odometry ground truth, raw OXTS, calibration,
-timestamps) and their conversion to this project's planar ego convention (SPEC section 2).
+timestamps) and their conversion to this project's planar ego convention (docs/conventions.md,
+"Frames and units").
 
 Every parser raises :class:`KittiFormatError` naming the file, the line and what was expected;
 nothing is skipped silently. Cleaning rules for real-data glitches (duplicated frames, gaps,
@@ -293,7 +294,7 @@ def sorted_frame_files(folder: str | Path, suffixes: Sequence[str]) -> list[Path
 
 
 # Height of the OXTS unit above the ground, metres (KITTI setup: GPS/IMU 0.93 m). The ego
-# origin (SPEC section 2) is the OXTS origin projected to the ground.
+# origin (docs/conventions.md, "Frames and units") is the OXTS origin projected to the ground.
 OXTS_HEIGHT = 0.93
 
 

@@ -7,7 +7,8 @@ then ``source_timestamp, destination_timestamp, x, y, z, roll, pitch, yaw[, ...]
 (microseconds, metres, radians). As in the RobotCar SDK (``interpolate_vo_poses``), the pose
 at row k's source timestamp is ``rel_0 @ rel_1 @ ... @ rel_k`` with
 ``rel = [R_z(yaw) R_y(pitch) R_x(roll) | (x, y, z)]``. Frames are x forward, y right, z down;
-:func:`planar` converts them to SPEC section 2 (y left, yaw counter-clockwise).
+:func:`planar` converts them to the ego convention (docs/conventions.md, "Frames and units": y
+left, yaw counter-clockwise).
 
 Camera models (RobotCar SDK ``models/``; the centre stereo camera is ``stereo_narrow_left``):
 ``<camera>.txt`` holds ``fx fy cx cy`` (pixels) on its first line and the 4 x 4
@@ -99,7 +100,7 @@ def chain_relative_poses(xyzrpy: np.ndarray) -> np.ndarray:
 
 def planar(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, 4, 4) poses in RobotCar axes (x forward, y right, z down) -> xy (N, 2) metres and
-    yaw (N,) radians in SPEC section 2 axes (y left, yaw counter-clockwise)."""
+    yaw (N,) radians in the ego axes of docs/conventions.md (y left, yaw counter-clockwise)."""
     poses = np.asarray(poses, np.float64)
     xy = np.stack([poses[:, 0, 3], -poses[:, 1, 3]], -1)
     yaw = np.arctan2(-poses[:, 1, 0], poses[:, 0, 0])
@@ -167,7 +168,7 @@ def ego_camera(
     """The undistorted centre camera as a ``cict_jax.geometry.Camera`` on the ego frame (full
     size ``image_shape`` = (H, W); ``.resized`` scales it to the stored image).
 
-    A point goes ego (SPEC section 2) -> stereo frame (RobotCar axes, the camera
+    A point goes ego (docs/conventions.md) -> stereo frame (RobotCar axes, the camera
     ``camera_ahead_of_rear_axle`` m ahead of and ``stereo_height`` m above the ego origin)
     -> image frame (optical: x right, y down, z forward) by ``G_camera_image^-1``, as the
     SDK's ``CameraModel.project``."""
@@ -296,7 +297,7 @@ def velodyne_to_ego(
     stereo_height: float,
     camera_ahead_of_rear_axle: float = 0.0,
 ) -> np.ndarray:
-    """(N, 4) sensor-frame points -> (N, 4) float32 in the ego frame (SPEC section 2: x
+    """(N, 4) sensor-frame points -> (N, 4) float32 in the ego frame (docs/conventions.md: x
     forward, y left, z up from the ground, origin under the rear axle).
 
     The points go to the stereo frame (``extrinsics``, see :func:`read_extrinsics`), then

@@ -4,7 +4,7 @@ A direct port of ``Conv2d(k=4, s=2, p=1)`` and ``ConvTranspose2d(k=4, s=2, p=1)`
 ``lax.conv_general_dilated`` / ``lax.conv_transpose`` falls off XLA:CPU's fast path: the
 transposed convolution on the U-Net's 2 x 4 x 1024 bottleneck takes ~160 ms instead of ~1 ms,
 and the gradients of every strided or input-dilated convolution are 5-50x slower than their
-FLOPs (ECOSYSTEM.md, "XLA:CPU performance traps"). Both layers are rewritten here as a
+FLOPs on XLA:CPU. Both layers are rewritten here as a
 *stride-1 2 x 2 convolution*, which XLA runs well forwards and backwards:
 
 * ``Conv4x4S2``: zero-pad by 1, space-to-depth by 2 (each 2 x 2 block becomes 4 C channels),

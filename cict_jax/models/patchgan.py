@@ -1,4 +1,5 @@
-"""The driving-intention discriminator D: the original release's PatchGAN (SPEC section 3).
+"""The driving-intention discriminator D: the original release's PatchGAN (docs/conventions.md,
+"Driving intention").
 
 D(I, V, R) -> patch logits of shape (B, H/16, W/16, 1): one real/fake score per receptive
 field (94 x 94 pixels) of the intention mask I conditioned on the camera image V and the route
@@ -32,7 +33,7 @@ class PatchDiscriminator(nn.Module):
     """PatchGAN conditional discriminator.
 
     Attributes:
-      image_height, image_width: input size; multiples of 16 (default 128 x 256, SPEC).
+      image_height, image_width: input size; multiples of 16 (default 128 x 256).
       features: base width (64 in the original).
       intention_channels: channels of I (1).
       impl: how the convolutions are computed (models/layers.py); all are exact.

@@ -1,5 +1,6 @@
 """The trajectory generation model (paper appendix, table "Architecture of the Trajectory
-Generation Model"; SPEC section 6): a per-frame CNN over past potential maps, a 3-layer GRU over
+Generation Model"; docs/conventions.md, "Trajectory model"): a per-frame CNN over past potential
+maps, a 3-layer GRU over
 the frames, and the neural trajectory head y(t; c), an MLP of time with tanh layers and a cos
 basis layer.
 

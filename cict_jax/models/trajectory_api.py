@@ -1,4 +1,4 @@
-"""Pure functional API of the neural trajectory (SPEC section 6).
+"""Pure functional API of the neural trajectory (docs/conventions.md, "Trajectory model").
 
     params = init(rng, config)
     condition = encode(params, maps, v0, config)          # (B, D), once per plan

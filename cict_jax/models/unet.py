@@ -1,5 +1,5 @@
-"""The driving-intention generator G: the pix2pix U-Net of the original release (SPEC section 3,
-paper appendix table "Architecture of the Generator").
+"""The driving-intention generator G: the pix2pix U-Net of the original release
+(docs/conventions.md, "Driving intention"; paper appendix table "Architecture of the Generator").
 
 G(V, R) -> I: camera image V and route map R (both RGB, float in [-1, 1]) to the intention mask
 I in (-1, 1), the local path to the goal in image coordinates. 41,820,161 parameters at the
@@ -52,7 +52,7 @@ class GeneratorUNet(nn.Module):
     """pix2pix U-Net generator.
 
     Attributes:
-      image_height, image_width: input size; multiples of 128 (default 128 x 256, SPEC).
+      image_height, image_width: input size; multiples of 128 (default 128 x 256).
       features: base width (64 in the original; smaller widths make cheap test models).
       out_channels: channels of I (1).
       dropout_rate: dropout on down blocks 4-7 and up blocks 1-3 (0.5).

@@ -1,4 +1,5 @@
-"""The trained pipeline: camera V + route map R + LiDAR -> continuous trajectory (SPEC section 1).
+"""The trained pipeline: camera V + route map R + LiDAR -> continuous trajectory
+(docs/conventions.md, "Pipeline").
 
     plan = jax.jit(make_plan_fn(config))                      # pure; jit once per config
     out = plan(params, camera, route, obstacles, past_features, v0, times)

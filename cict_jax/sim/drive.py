@@ -225,7 +225,7 @@ def frame_labels(
     num_times: int = labels.DEFAULT_NUM_TIMES,
 ) -> tuple[dict[str, np.ndarray], bool]:
     """The trajectory label of frame ``index`` in its ego frame, relabelled when the recorded
-    future drives into an obstacle of ``potential_map`` (SPEC section 9).
+    future drives into an obstacle of ``potential_map`` (docs/conventions.md, "Relabelling").
 
     Returns (labels dict of ``times``, ``positions``, ``velocities``, ``accelerations``,
     ``valid``; relabelled flag).

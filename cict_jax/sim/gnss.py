@@ -1,4 +1,5 @@
-"""Low-cost GPS and IMU yaw (SPEC section 4: the route map must tolerate their noise).
+"""Low-cost GPS and IMU yaw (docs/conventions.md, "Route map": the route map must tolerate their
+noise).
 
 Both errors are first-order Gauss-Markov processes, the usual model of a consumer GNSS
 receiver's slowly wandering position error and of a slowly drifting yaw bias:

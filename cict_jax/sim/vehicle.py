@@ -1,4 +1,5 @@
-"""Kinematic bicycle model of the ego vehicle (SPEC section 11: wheelbase 2.405 m).
+"""Kinematic bicycle model of the ego vehicle (wheelbase 2.405 m: docs/conventions.md,
+"Controller").
 
 The ego origin is the rear axle centre on the ground. With steering angle delta the rear axle
 moves on a circle of curvature ``tan(delta) / L``; under constant steering and acceleration
@@ -13,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-WHEELBASE = 2.405  # metres (SPEC section 11)
+WHEELBASE = 2.405  # metres (docs/conventions.md, "Controller")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -489,7 +489,8 @@ def route_completed(state: WorldState) -> bool:
 
 
 def route_raster(town: town_lib.Town, route: routing.Route) -> route_map_lib.RouteRaster:
-    """The offline raster of a planned route over the town's roads (SPEC section 4), covering
+    """The offline raster of a planned route over the town's roads (docs/conventions.md, "Route
+    map"), covering
     the town's ground texture."""
     g = town.ground
     h, w = g.image.shape[:2]

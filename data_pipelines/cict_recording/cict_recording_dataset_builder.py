@@ -24,7 +24,8 @@ The past maps are the recorded ``ipm`` images (K = 10, every frame), resized to 
 Conventions converted once, here:
   * the world is CARLA's left-handed frame by default (config ``world_left_handed``): y and
     yaw (recorded in degrees, clockwise positive) are negated into the right-handed frame of
-    SPEC section 2, and so are the y components of velocities and accelerations;
+    the ego convention (docs/conventions.md), and so are the y components of velocities and
+    accelerations;
   * the original draws the bird's-eye maps with the vehicle's right at larger columns
     (``v = 200 + 8 y`` with y to the right); this project's grid has y to the left there, so
     every ``ipm`` image is mirrored left-right;
@@ -75,7 +76,7 @@ Put one folder per drive (as the original CICT recorders write them) into MANUAL
 then run: cict build-dataset cict_recording --manual-dir MANUAL_DIR --data-dir DATA_DIR
 """
 
-IMAGE_SIZE = (128, 256)  # H x W of the generator input (SPEC section 3)
+IMAGE_SIZE = (128, 256)  # H x W of the generator input (docs/conventions.md, "Driving intention")
 TIME_TOLERANCE = 1e-3  # seconds between a frame's file name and its state record
 
 

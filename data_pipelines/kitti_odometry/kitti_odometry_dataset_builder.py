@@ -26,7 +26,8 @@ with 3 s trajectory labels (``cict_jax.labels``: positions from a spline through
 velocities and accelerations from a 1 s local cubic fit), v0, and the turn command from the
 heading change over the next 30 m. There are no obstacles, so nothing is relabelled.
 
-Frames: the camera-0 pose is converted once to the ego convention of SPEC section 2 (x
+Frames: the camera-0 pose is converted once to the ego convention (docs/conventions.md, "Frames and
+units"; x
 forward = camera z, y left = -camera x) and moved 1.08 m back along the heading to the OXTS
 origin, taken as the rear axle (``cict_jax.io.kitti.CAMERA0_AHEAD_OF_REAR_AXLE``).
 

@@ -38,7 +38,8 @@ Conventions converted once, here:
     camera 0 -> rectified camera 2 (``P_rect_02``), see ``cict_jax.io.kitti.ego_camera``;
   * route map R: KITTI has no route plan, so R draws the drive's own path (the route the
     driver followed) with ``cict_jax.route_map.draw_route_map`` (2.5 m wide, heading-up crop
-    25 m wide and 20 m ahead, SPEC section 4), i.e. the original's route raster with the
+    25 m wide and 20 m ahead, docs/conventions.md, "Route map"), i.e. the original's route raster
+    with the
     recorded GPS/INS pose.
 
 Splits: 70 / 10 / 20 % contiguous time blocks of every drive (paper); each block is labelled
@@ -79,7 +80,7 @@ folder, keeping KITTI's tree:
 then run: cict build-dataset kitti_raw --manual-dir MANUAL_DIR --data-dir DATA_DIR
 """
 
-IMAGE_SIZE = (128, 256)  # H x W of the generator input (SPEC section 3)
+IMAGE_SIZE = (128, 256)  # H x W of the generator input (docs/conventions.md, "Driving intention")
 
 
 @dataclasses.dataclass(eq=False)

@@ -49,7 +49,8 @@ are kept as recorded, and the summary says how many.
 
 Conventions converted once, here: the odometry relative poses are chained as the RobotCar
 SDK does (``cict_jax.io.robotcar``) and converted from RobotCar axes (x forward, y right,
-z down) to SPEC section 2 (y left); poses are interpolated linearly (positions and yaw) to
+z down) to the ego convention (docs/conventions.md, "Frames and units": y left); poses are
+interpolated linearly (positions and yaw) to
 the image timestamps. Positions are those of the odometry frame (the stereo camera);
 ``camera_ahead_of_rear_axle`` (metres, default 0) moves them back along the heading. LiDAR:
 sensor -> stereo frame by ``MANUAL_DIR/extrinsics/velodyne_left.txt`` when present, else the
