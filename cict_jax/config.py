@@ -35,6 +35,10 @@ import typing
 from collections.abc import Mapping
 from typing import Any, Literal, TypeVar
 
+import numpy as np
+
+from cict_jax import geometry
+
 T = TypeVar("T")
 
 
@@ -515,6 +519,61 @@ class IntentionConfig:
             )
 
 
+def _carla(part: str) -> tuple:
+    camera = geometry.carla_camera()
+    return tuple(float(v) for v in np.ravel(getattr(camera, part)))
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    """The camera of a dataset's images and how its potential maps were sampled: recorded by
+    the dataset builder, saved beside every checkpoint, and checked by the planner
+    (docs/conventions.md, "Camera and images"). The default is the synthetic dataset's CARLA
+    rig (128 x 256, horizontal field of view 120 deg, 2.5 m high, 0.5 m ahead of the rear axle).
+
+    Attributes:
+      intrinsics: K, row-major (fx, 0, cx, 0, fy, cy, 0, 0, 1), pixels.
+      rotation: R ego -> camera, row-major (9 values).
+      translation: t, metres (p_cam = R @ p_ego + t).
+      height, width: the image size that K refers to, pixels.
+      ipm_supersample: IPM sub-samples per potential-map pixel side of the dataset's maps.
+    """
+
+    intrinsics: tuple[float, ...] = dataclasses.field(default_factory=lambda: _carla("K"))
+    rotation: tuple[float, ...] = dataclasses.field(default_factory=lambda: _carla("R"))
+    translation: tuple[float, ...] = dataclasses.field(default_factory=lambda: _carla("t"))
+    height: int = 128
+    width: int = 256
+    ipm_supersample: int = 2
+
+    def __post_init__(self) -> None:
+        check_field_types(self)
+        for name, size in (("intrinsics", 9), ("rotation", 9), ("translation", 3)):
+            if len(getattr(self, name)) != size:
+                raise ConfigError(f"CameraConfig.{name}: expected {size} numbers, got "
+                                  f"{len(getattr(self, name))}")
+        if self.ipm_supersample < 1:
+            raise ConfigError("CameraConfig.ipm_supersample: expected an integer >= 1")
+        self.to_camera()  # raises ValueError naming what is wrong
+
+    @classmethod
+    def from_camera(cls, camera: geometry.Camera, ipm_supersample: int) -> CameraConfig:
+        """The config of a ``geometry.Camera``."""
+        flat = lambda a: tuple(float(v) for v in np.ravel(a))
+        return cls(flat(camera.K), flat(camera.R), flat(camera.t), int(camera.height),
+                   int(camera.width), int(ipm_supersample))
+
+    def to_camera(self, height: int | None = None, width: int | None = None) -> geometry.Camera:
+        """The ``geometry.Camera``, resampled to ``height`` x ``width`` when given."""
+        camera = geometry.Camera(
+            np.reshape(self.intrinsics, (3, 3)), np.reshape(self.rotation, (3, 3)),
+            np.asarray(self.translation), self.height, self.width,
+        )
+        if height is None or (height, width) == (self.height, self.width):
+            return camera
+        return camera.resized(height, width)
+
+
 Mode = Literal["staged", "end_to_end"]
 TrajectoryMaps = Literal["generator", "dataset"]
 
@@ -528,6 +587,8 @@ class CICTTrainConfig:
       trajectory: the trajectory model (K past maps of 200 x 400).
       loss: the HOS loss of the trajectory model.
       optimizer: the trajectory model's optimizer (G and D use ``intention.optimizer``).
+      camera: the camera of the dataset's images and its IPM sampling (the training loop takes
+        it from the dataset when the dataset records one).
       mode: ``"staged"`` or ``"end_to_end"`` (``cict_jax.config`` module docstring).
       trajectory_maps: ``"generator"`` or ``"dataset"``: the current frame's map for L_T in
         staged mode (end_to_end needs ``"generator"``).
@@ -548,6 +609,7 @@ class CICTTrainConfig:
     trajectory: TrajectoryConfig = dataclasses.field(default_factory=TrajectoryConfig)
     loss: HOSLossConfig = dataclasses.field(default_factory=HOSLossConfig)
     optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
+    camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
     mode: Mode = "staged"
     trajectory_maps: TrajectoryMaps = "generator"
     trajectory_loss_weight: float = 1.0

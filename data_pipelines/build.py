@@ -73,6 +73,18 @@ def build(
     return builder
 
 
+def dataset_camera(dataset: str, data_dir: str | Path | None = None):
+    """The ``cict_jax.config.CameraConfig`` that ``dataset`` records (its builder's metadata:
+    the camera of its images and the IPM sampling of its maps), or None when it records none."""
+    from cict_jax import config as config_lib
+
+    metadata = get_builder(dataset, data_dir).info.metadata or {}
+    if "camera" not in metadata:
+        return None
+    return config_lib.from_dict(config_lib.CameraConfig, metadata["camera"],
+                                f"{dataset} metadata camera")
+
+
 def data_source(
     dataset: str, split: str, data_dir: str | Path | None = None, *, build_missing=False
 ):

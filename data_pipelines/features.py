@@ -15,6 +15,8 @@ Per example:
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import tensorflow_datasets as tfds
@@ -110,3 +112,13 @@ def encode_trajectory_example(
         "frame": int(frame),
         "timestamp": float(timestamp),
     }
+
+
+class BuilderMetadata(tfds.core.MetadataDict):
+    """Builder metadata (written as ``metadata.json`` beside the dataset) that keeps the
+    builder's own values when a dataset built before the metadata existed is read (such a
+    build has no ``metadata.json``)."""
+
+    def load_metadata(self, data_dir) -> None:
+        if (Path(str(data_dir)) / "metadata.json").exists():
+            super().load_metadata(data_dir)

@@ -63,8 +63,10 @@ def _sample_inputs(args, config):
     ex = source[int(index)]
     maps = np.stack([np.asarray(m)[..., 0] for m in ex["past_maps"]]).astype(np.uint8)
     label = {k: np.asarray(v) for k, v in ex["trajectory"].items()}
+    recorded = build.dataset_camera(dataset, args.data_dir)
+    camera_model = None if recorded is None else recorded.to_camera()
     return (ex.get("image"), ex.get("route_map"), ex.get("lidar"), float(ex["v0"]), maps[:-1],
-            label)
+            label, camera_model)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -73,9 +75,9 @@ def run(args: argparse.Namespace) -> int:
     from cict_jax.pipeline import planner
 
     config, params, step = pipeline.load_cict_checkpoint(args.workdir)
-    label = None
+    label, camera_model = None, None
     if args.sample:
-        camera, route, lidar, v0, past_maps, label = _sample_inputs(args, config)
+        camera, route, lidar, v0, past_maps, label, camera_model = _sample_inputs(args, config)
     else:
         missing = [n for n in ("camera", "route", "lidar", "v0") if getattr(args, n) is None]
         if missing:
@@ -92,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
         params = params.replace(generator=pipeline.inference_params(params.generator))
         plan_fn = jax.jit(planner.make_plan_fn(config, generator_dtype=jnp.bfloat16))
     result = planner.plan_from_sensors(params, config, camera, route, lidar, v0,
-                                       past_maps=past_maps, plan_fn=plan_fn)
+                                       past_maps=past_maps, plan_fn=plan_fn,
+                                       camera_model=camera_model)
     out_dir = Path(args.out or Path(args.workdir) / "plan")
     out_dir.mkdir(parents=True, exist_ok=True)
     record = {

@@ -9,16 +9,11 @@ trajectory drawn on it (red; relabelled labels in orange). Panels the dataset ha
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
+
 # Cameras of datasets whose images we can project LiDAR points into.
-_DATASET_CAMERAS = {"synthetic_driving": "carla"}
-
-
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "show-sample",
@@ -73,23 +68,8 @@ def sample_panel(example: dict, camera=None) -> np.ndarray:
     return viz.compose_panel(cells, columns=len(cells), cell_height=200)
 
 
-def write_png(path: str | Path, rgb: np.ndarray) -> None:
-    """Writes an RGB image as PNG via a temporary file and a rename (never half-written)."""
-    import cv2
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
-    if not ok:
-        raise ValueError(f"could not encode the panel as PNG for {path}")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png.tmp")
-    with os.fdopen(fd, "wb") as f:
-        f.write(buf.tobytes())
-    os.replace(tmp, path)
-
-
 def run(args: argparse.Namespace) -> int:
-    from cict_jax import geometry
+    from cict_jax.io import files
     from data_pipelines import build
 
     source = build.data_source(args.dataset, args.split, args.data_dir)
@@ -99,9 +79,9 @@ def run(args: argparse.Namespace) -> int:
             f"records (0 .. {len(source) - 1})"
         )
     example = source[args.index]
-    name = args.dataset.partition("/")[0]
-    camera = geometry.carla_camera() if _DATASET_CAMERAS.get(name) == "carla" else None
-    write_png(args.out, sample_panel(example, camera))
+    recorded = build.dataset_camera(args.dataset, args.data_dir)
+    camera = None if recorded is None else recorded.to_camera()
+    files.write_png(args.out, sample_panel(example, camera))
     drive = example.get("drive", b"")
     drive = drive.decode() if isinstance(drive, bytes) else drive
     print(

@@ -26,11 +26,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cict_jax import geometry
 from cict_jax import potential_map as pm
 from cict_jax.config import CICTTrainConfig
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline.models import generator_model
-from cict_jax.pipeline.predict import camera_ipm_grid
+from cict_jax.pipeline.predict import camera_ipm_grid, config_camera
 
 DEFAULT_QUERY_TIMES = np.linspace(0.0, 3.0, 33, dtype=np.float32)  # 33 queries over 3 s
 
@@ -51,6 +52,27 @@ def check_image(image: Any, config: CICTTrainConfig, name: str) -> np.ndarray:
             f"{image.shape}"
         )
     return image
+
+
+def check_camera(camera: geometry.Camera, config: CICTTrainConfig,
+                 name: str = "camera_model") -> None:
+    """Raises PlannerInputError unless ``camera`` (the camera of the images to plan on) is the
+    checkpoint's camera (``config.camera``, at the intention image size): another camera would
+    project the intention to the wrong place on the ground without any error."""
+    expected = config_camera(config)
+    if not isinstance(camera, geometry.Camera):
+        raise PlannerInputError(f"{name}: expected a geometry.Camera, got {type(camera)}")
+    if camera.image_shape != expected.image_shape:
+        camera = camera.resized(*expected.image_shape)
+    for part, unit in (("K", "intrinsics, pixels"), ("R", "rotation ego -> camera"),
+                       ("t", "translation, metres")):
+        got, want = getattr(camera, part), getattr(expected, part)
+        if not np.allclose(got, want, rtol=1e-6, atol=1e-6):
+            raise PlannerInputError(
+                f"{name}: the images' camera differs from the checkpoint's ({part}, {unit}: "
+                f"{np.round(got, 4).tolist()} vs {np.round(want, 4).tolist()}); the model "
+                "was trained for the checkpoint's camera (config.camera)"
+            )
 
 
 def obstacles_from_lidar(points: Any, name: str = "lidar") -> np.ndarray:
@@ -150,6 +172,7 @@ def plan_from_sensors(
     past_maps: Any = None,
     times: Any = DEFAULT_QUERY_TIMES,
     plan_fn: Callable | None = None,
+    camera_model: geometry.Camera | None = None,
 ) -> dict[str, np.ndarray]:
     """Checks the sensor inputs and plans once (host arrays in, NumPy out).
 
@@ -160,11 +183,16 @@ def plan_from_sensors(
       past_maps: (K - 1, 200, 400) uint8 maps of the previous frames, or None (no history).
       times: (N,) query times, seconds in [0, ...).
       plan_fn: a jitted :func:`make_plan_fn` to reuse across calls.
+      camera_model: the ``geometry.Camera`` that took ``camera``, when known (a dataset's
+        ``build.dataset_camera``, a vehicle's calibration); planning refuses one that is not
+        the checkpoint's (:func:`check_camera`).
     Returns:
       ``times`` (N,), ``positions``, ``velocities``, ``accelerations``, ``jerk`` (N, 2),
       ``intention`` (H, W) uint8, ``potential_map`` (200, 400) uint8, ``condition`` (D,)
       (query more times with ``trajectory.kinematics``).
     """
+    if camera_model is not None:
+        check_camera(camera_model, config)
     camera = check_image(camera, config, "camera")
     route = check_image(route, config, "route")
     obstacles = obstacles_from_lidar(lidar)
@@ -197,9 +225,9 @@ def plan_panel(
     """(rows, cols, 3) uint8 figure of one plan: the camera image with G's intention and the
     trajectory projected into it, and the potential map C(t0) with the trajectory (planned in
     red, the label's positions (T, 2) m in green when given)."""
-    from cict_jax import geometry, viz
+    from cict_jax import viz
 
-    camera = geometry.carla_camera(config.intention.image_height, config.intention.image_width)
+    camera = config_camera(config)
     on_map = viz.potential_map_rgb(result["potential_map"])
     on_image = viz.overlay_mask(camera_image, result["intention"])
     if label_positions is not None:

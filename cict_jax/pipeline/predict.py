@@ -27,16 +27,16 @@ from cict_jax.datatypes import TrajectoryBatch, TrajectoryLabels
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline.models import generator_model
 
-# The synthetic dataset builds its maps with this IPM supersampling (cict_jax.sim.world
-# SensorRig.ipm_supersample); the jnp grid uses the same so C(t0) from I_gt matches the dataset.
-IPM_SUPERSAMPLE = 2
+
+def config_camera(config: CICTTrainConfig) -> geometry.Camera:
+    """The camera of ``config`` (``config.camera``, the dataset's) at the intention image size."""
+    return config.camera.to_camera(config.intention.image_height, config.intention.image_width)
 
 
 def camera_ipm_grid(config: CICTTrainConfig) -> pm.IpmGrid:
-    """The IPM grid of the synthetic dataset's camera (CARLA rig) at the intention image
-    size."""
-    camera = geometry.carla_camera(config.intention.image_height, config.intention.image_width)
-    return pm.make_ipm_grid(camera, supersample=IPM_SUPERSAMPLE)
+    """The IPM grid of ``config``'s camera at the intention image size, with the dataset's
+    supersampling, so that C(t0) from I_gt matches the dataset's maps."""
+    return pm.make_ipm_grid(config_camera(config), supersample=config.camera.ipm_supersample)
 
 
 def images_from_host(host: Mapping[str, jax.Array]) -> tuple[jax.Array, jax.Array, jax.Array]:

@@ -16,6 +16,7 @@ continues exactly like one that never stopped.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -138,7 +139,8 @@ def run(
 
 def make_task(config: TrainConfig, data_dir: str | Path | None = None) -> TrainTask:
     """The task of ``config``'s type on its dataset's train and validation splits (the train
-    split is built when missing)."""
+    split is built when missing). A hierarchical model takes the camera the dataset records
+    (``data_pipelines.build.dataset_camera``) in place of ``config.camera``."""
     from data_pipelines import build
 
     if not isinstance(config, TrajectoryTrainConfig | CICTTrainConfig):
@@ -148,6 +150,11 @@ def make_task(config: TrainConfig, data_dir: str | Path | None = None) -> TrainT
     train_src = build.data_source(config.dataset, "train", data_dir, build_missing=True)
     val_src = build.data_source(config.dataset, "validation", data_dir)
     if isinstance(config, CICTTrainConfig):
+        # The camera travels with the data: the dataset's, when it records one, is the one
+        # the model is trained (and saved) for.
+        camera = build.dataset_camera(config.dataset, data_dir)
+        if camera is not None and camera != config.camera:
+            config = dataclasses.replace(config, camera=camera)
         return cict_task(config, train_src, val_src)
     return trajectory_task(config, train_src, val_src)
 

@@ -67,6 +67,7 @@ import numpy as np
 import tensorflow_datasets as tfds
 from tensorflow_datasets.core import shuffle as tfds_shuffle
 
+from cict_jax import config as config_lib
 from cict_jax import route_map as route_map_lib
 from cict_jax.sim import camera as camera_lib
 from cict_jax.sim import drive as drive_lib
@@ -201,8 +202,12 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             town=tfds.features.Scalar(dtype=np.int64, doc="town seed"),
             density=tfds.features.Text(doc="traffic density"),
         )
+        rig = drive_lib.SensorRig()
+        camera = config_lib.CameraConfig.from_camera(rig.camera, rig.ipm_supersample)
         return self.dataset_info_from_configs(
             features=tfds.features.FeaturesDict(features),
+            # The camera of ``image`` and the IPM sampling of the maps, for the models.
+            metadata=ft.BuilderMetadata(camera=config_lib.to_dict(camera)),
             homepage="https://arxiv.org/abs/2010.10393",
             citation=(
                 "@article{wang2021cict, title={Imitation Learning of Hierarchical Driving "

@@ -116,3 +116,43 @@ def test_bad_sensor_inputs_name_the_input(setup, sample):
     with pytest.raises(planner.PlannerInputError, match="past_maps"):
         planner.plan_from_sensors(params, config, **args, past_maps=_past_maps(sample),
                                   plan_fn=fn)
+
+
+def test_the_camera_travels_with_the_data_and_a_mismatch_is_refused(synthetic_tiny_dir):
+    """Two cameras: the synthetic dataset's CARLA rig (recorded in its metadata) and a lower,
+    narrower one. The IPM grid follows the config's camera, and a plan on images of the other
+    camera is refused before anything runs."""
+    from cict_jax import config as config_lib
+    from cict_jax import potential_map as pm
+    from cict_jax.pipeline import predict
+
+    carla = geometry.carla_camera()
+    recorded = build.dataset_camera(NAME, synthetic_tiny_dir)
+    assert recorded == config_lib.CameraConfig.from_camera(carla, 2)
+    np.testing.assert_allclose(recorded.to_camera().K, carla.K)
+    low = geometry.carla_camera(fov_deg=90.0, z=1.6)
+    config_carla = preset("tiny")
+    config_low = config_lib.replace(config_carla, {
+        "camera.intrinsics": np.ravel(low.K).tolist(),
+        "camera.translation": low.t.tolist(),
+        "camera.ipm_supersample": 1,
+    })
+    for config, camera, supersample in ((config_carla, carla, 2), (config_low, low, 1)):
+        grid = predict.camera_ipm_grid(config)
+        expected = pm.make_ipm_grid(camera, supersample)
+        np.testing.assert_array_equal(np.asarray(grid.dst), np.asarray(expected.dst))
+        np.testing.assert_allclose(np.asarray(grid.weight), np.asarray(expected.weight))
+        planner.check_camera(camera, config)  # its own camera passes
+    with pytest.raises(planner.PlannerInputError, match=r"camera_model.*differs.*\(K"):
+        planner.check_camera(carla, config_low)
+    with pytest.raises(planner.PlannerInputError, match=r"camera_model.*differs.*\(t"):
+        planner.check_camera(geometry.carla_camera(z=1.6), config_carla)
+    # The same camera at another image size is the same camera.
+    planner.check_camera(geometry.carla_camera(256, 512), config_carla)
+    with pytest.raises(planner.PlannerInputError, match="camera_model"):
+        planner.plan_from_sensors(None, config_low, np.zeros((128, 256, 3), np.uint8),
+                                  np.zeros((128, 256, 3), np.uint8), np.zeros((1, 4)), 1.0,
+                                  camera_model=carla)
+    # A checkpoint's config (JSON) carries its camera.
+    saved = config_lib.from_dict(config_lib.CICTTrainConfig, config_lib.to_dict(config_low))
+    assert saved.camera == config_low.camera and saved.camera != config_carla.camera

@@ -94,3 +94,17 @@ def test_resume_after_the_process_is_killed(toy_data_dir, tmp_path):
     _, params_b, _ = load_trajectory_checkpoint(killed)
     for a, b in zip(leaves(params_a), leaves(params_b), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_hierarchical_task_takes_the_datasets_camera(synthetic_tiny_dir):
+    from cict_jax import geometry
+    from data_pipelines import build
+
+    low = geometry.carla_camera(z=1.6)
+    config = config_lib.replace(config_lib.preset("tiny"), {"camera.translation": low.t.tolist()})
+    task = loop.make_task(config, synthetic_tiny_dir)
+    assert task.config.camera == build.dataset_camera("synthetic_driving/tiny", synthetic_tiny_dir)
+    assert task.config.camera != config.camera
+    assert task.model_kind == "cict" and task.config.intention == config.intention
+    with pytest.raises(TypeError, match="TrajectoryTrainConfig or a CICTTrainConfig"):
+        loop.make_task(object())
