@@ -11,15 +11,11 @@ import jax.numpy as jnp
 
 from cict_jax.config import GANLossConfig, HOSLossConfig
 from cict_jax.datatypes import Kinematics
+from cict_jax.metrics import masked_mean
 
 # ---------------------------------------------------------------------------------------------
 # High-order supervision (trajectory)
 # ---------------------------------------------------------------------------------------------
-
-
-def _masked_mean(values: jax.Array, valid: jax.Array) -> jax.Array:
-    valid = valid.astype(values.dtype)
-    return jnp.sum(values * valid) / jnp.maximum(jnp.sum(valid), 1.0)
 
 
 def hos_loss(
@@ -53,9 +49,11 @@ def hos_loss(
     a_scale = max_dist / max_t**2
     sq = lambda a, b, s: jnp.sum(jnp.square((a - b) / s), axis=-1)
     terms = {
-        "position": _masked_mean(sq(predicted.position, positions, max_dist), valid),
-        "velocity": _masked_mean(sq(predicted.velocity, velocities, v_scale), valid),
-        "acceleration": _masked_mean(sq(predicted.acceleration, accelerations, a_scale), valid),
+        "position": masked_mean(sq(predicted.position, positions, max_dist), valid, axis=None),
+        "velocity": masked_mean(sq(predicted.velocity, velocities, v_scale), valid, axis=None),
+        "acceleration": masked_mean(
+            sq(predicted.acceleration, accelerations, a_scale), valid, axis=None
+        ),
     }
     loss = (
         terms["position"]

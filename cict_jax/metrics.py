@@ -26,9 +26,11 @@ from cict_jax.datatypes import Kinematics, TrajectoryLabels
 METRIC_NAMES = ("ADE", "FDE", "E_x", "E_y", "E_v", "S")
 
 
-def _masked_mean(values: jax.Array, valid: jax.Array) -> jax.Array:
+def masked_mean(values: jax.Array, valid: jax.Array, axis: int | None = -1) -> jax.Array:
+    """Mean of ``values`` where ``valid`` over ``axis`` (None: all axes); 0 where nothing is
+    valid."""
     valid = valid.astype(values.dtype)
-    return jnp.sum(values * valid, axis=-1) / jnp.maximum(jnp.sum(valid, axis=-1), 1.0)
+    return jnp.sum(values * valid, axis=axis) / jnp.maximum(jnp.sum(valid, axis=axis), 1.0)
 
 
 def displacement_errors(
@@ -48,10 +50,10 @@ def displacement_errors(
     last = n - 1 - jnp.argmax(valid[..., ::-1], axis=-1)  # index of the last valid time
     fde = jnp.take_along_axis(dist, last[..., None], axis=-1)[..., 0]
     return {
-        "ADE": _masked_mean(dist, valid),
+        "ADE": masked_mean(dist, valid),
         "FDE": fde,
-        "E_x": _masked_mean(jnp.abs(diff[..., 0]), valid),
-        "E_y": _masked_mean(jnp.abs(diff[..., 1]), valid),
+        "E_x": masked_mean(jnp.abs(diff[..., 0]), valid),
+        "E_y": masked_mean(jnp.abs(diff[..., 1]), valid),
         "valid": jnp.any(valid, axis=-1),
     }
 
@@ -59,12 +61,12 @@ def displacement_errors(
 def speed_error(predicted: jax.Array, target: jax.Array, valid: jax.Array) -> jax.Array:
     """E_v (B,): mean | |v_pred| - |v_true| | over valid times; velocities (B, N, 2) m/s."""
     err = jnp.abs(jnp.linalg.norm(predicted, axis=-1) - jnp.linalg.norm(target, axis=-1))
-    return _masked_mean(err, valid)
+    return masked_mean(err, valid)
 
 
 def smoothness(jerk: jax.Array, valid: jax.Array) -> jax.Array:
     """S (B,): mean |jerk| (m/s^3) over valid times; jerk (B, N, 2)."""
-    return _masked_mean(jnp.linalg.norm(jerk, axis=-1), valid)
+    return masked_mean(jnp.linalg.norm(jerk, axis=-1), valid)
 
 
 def finite_difference_jerk(positions: np.ndarray, times: np.ndarray) -> np.ndarray:

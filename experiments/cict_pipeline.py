@@ -17,13 +17,13 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
 from cict_jax import config as config_lib
 from cict_jax import metrics
 from cict_jax.config import preset
 from cict_jax.evaluate import evaluate_cict
 from cict_jax.io import files
+from cict_jax.io.input_pipeline import decode_past_maps
 from cict_jax.pipeline import load_cict_checkpoint, planner
 from cict_jax.train import loop
 from data_pipelines import build
@@ -65,7 +65,7 @@ def main(
     stride = max(len(test) // max(num_plans, 1), 1)
     for n in range(num_plans):
         ex = test[n * stride]
-        past = np.stack([np.asarray(m)[..., 0] for m in ex["past_maps"]]).astype(np.uint8)[:-1]
+        past = decode_past_maps(ex)[:-1]
         out = planner.plan_from_sensors(params, config, ex["image"], ex["route_map"],
                                         ex["lidar"], float(ex["v0"]), past_maps=past,
                                         plan_fn=plan_fn)

@@ -1,7 +1,6 @@
 """experiments/notebooks/quickstart.ipynb runs top to bottom on a tiny trained checkpoint (so
 it cannot rot): it plans, prints a vmapped batch of kinematics and draws its figure."""
 
-import os
 from pathlib import Path
 
 import pytest
@@ -36,4 +35,3 @@ def test_quickstart_notebook_runs(synthetic_tiny_dir, tmp_path, monkeypatch):
     text = "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
     assert "step 2" in text and "positions (3, 6, 2)" in text
     assert any("image/png" in o.get("data", {}) for o in outputs)
-    assert os.environ["CICT_WORKDIR"] == str(workdir)

@@ -51,6 +51,7 @@ def _read_rgb(path: str, what: str) -> np.ndarray:
 
 
 def _sample_inputs(args, config):
+    from cict_jax.io.input_pipeline import decode_past_maps
     from data_pipelines import build
 
     split, sep, index = args.sample.partition(":")
@@ -61,7 +62,7 @@ def _sample_inputs(args, config):
     if int(index) >= len(source):
         raise ValueError(f"--sample {args.sample}: {dataset} {split} has {len(source)} examples")
     ex = source[int(index)]
-    maps = np.stack([np.asarray(m)[..., 0] for m in ex["past_maps"]]).astype(np.uint8)
+    maps = decode_past_maps(ex)
     label = {k: np.asarray(v) for k, v in ex["trajectory"].items()}
     recorded = build.dataset_camera(dataset, args.data_dir)
     camera_model = None if recorded is None else recorded.to_camera()

@@ -23,15 +23,26 @@ class ExampleError(ValueError):
     """An example does not have the trajectory features every dataset must provide."""
 
 
+def decode_past_maps(example: dict[str, Any]) -> np.ndarray:
+    """The K past potential maps of a tfds example, oldest first: (K, 200, 400) uint8."""
+    try:
+        return np.stack([np.asarray(m)[..., 0] for m in example["past_maps"]]).astype(np.uint8)
+    except KeyError as err:
+        raise ExampleError(
+            "example is missing the trajectory feature 'past_maps'; expected the features of "
+            "data_pipelines.features.trajectory_features"
+        ) from err
+
+
 def decode_trajectory_example(example: dict[str, Any]) -> dict[str, np.ndarray]:
     """tfds example (``data_pipelines.features.trajectory_features``) -> flat host dict:
     ``maps`` (K, H, W) uint8, ``v0`` () float32, ``times`` (N,), ``positions``,
     ``velocities``, ``accelerations`` (N, 2) float32, ``valid`` (N,) bool."""
     try:
-        maps = np.stack([np.asarray(m)[..., 0] for m in example["past_maps"]])
+        maps = decode_past_maps(example)
         trajectory = example["trajectory"]
         return {
-            "maps": maps.astype(np.uint8),
+            "maps": maps,
             "v0": np.float32(example["v0"]),
             "times": np.asarray(trajectory["times"], np.float32),
             "positions": np.asarray(trajectory["positions"], np.float32),

@@ -17,7 +17,6 @@ Frames:
 from __future__ import annotations
 
 import datetime as _dt
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -285,12 +284,6 @@ def read_velodyne(path: str | Path) -> np.ndarray:
             "float32 x, y, z, reflectance); the file is truncated"
         )
     return np.frombuffer(raw, dtype="<f4").reshape(-1, 4).copy()
-
-
-def sorted_frame_files(folder: str | Path, suffixes: Sequence[str]) -> list[Path]:
-    """Data files of a KITTI folder sorted by name (zero-padded frame numbers)."""
-    folder = Path(folder)
-    return sorted(p for p in folder.iterdir() if p.suffix in suffixes)
 
 
 # Height of the OXTS unit above the ground, metres (KITTI setup: GPS/IMU 0.93 m). The ego

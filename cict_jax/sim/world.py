@@ -426,23 +426,13 @@ def ego_box(state: WorldState) -> np.ndarray:
     return vehicle_lib.body_box(state.ego, state.static.config.vehicle)
 
 
-def _box_corners_2d(boxes: np.ndarray) -> np.ndarray:
-    c, s = np.cos(boxes[:, 3]), np.sin(boxes[:, 3])
-    hl, hw = boxes[:, 4] / 2, boxes[:, 5] / 2
-    sx = np.array([1, 1, -1, -1])
-    sy = np.array([1, -1, -1, 1])
-    x = boxes[:, :1] + sx * hl[:, None] * c[:, None] - sy * hw[:, None] * s[:, None]
-    y = boxes[:, 1:2] + sx * hl[:, None] * s[:, None] + sy * hw[:, None] * c[:, None]
-    return np.stack([x, y], -1)  # (N, 4, 2)
-
-
 def boxes_overlap(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """Which ground footprints of ``boxes`` (N, 7) overlap that of ``box`` (7,): separating
     axis test on oriented rectangles. Returns (N,) bool."""
     if len(boxes) == 0:
         return np.zeros(0, bool)
-    a = _box_corners_2d(box[None])[0]  # (4, 2)
-    b = _box_corners_2d(boxes)  # (N, 4, 2)
+    a = geometry.box_corners(box[None])[0, :4, :2]  # (4, 2) ground footprint
+    b = geometry.box_corners(boxes)[:, :4, :2]  # (N, 4, 2)
     ya, yb = box[3], boxes[:, 3]
     axes_a = np.array([[np.cos(ya), np.sin(ya)], [-np.sin(ya), np.cos(ya)]])  # (2, 2)
     axes_b = np.stack(

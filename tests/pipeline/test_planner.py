@@ -10,6 +10,7 @@ import pytest
 from cict_jax import geometry
 from cict_jax import potential_map as pm
 from cict_jax.config import preset
+from cict_jax.io.input_pipeline import decode_past_maps
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline import CICTParams, planner
 from cict_jax.train.tasks import create_cict_state
@@ -32,7 +33,7 @@ def setup():
 
 
 def _past_maps(example):
-    return np.stack([np.asarray(m)[..., 0] for m in example["past_maps"]]).astype(np.uint8)
+    return decode_past_maps(example)
 
 
 def _plan(setup, sample, **kw):

@@ -43,11 +43,20 @@ def test_train_step_lowers_the_loss_without_recompiling(batch):
 
 
 def test_train_step_is_pure(batch):
-    step = make_trajectory_train_step(CONFIG)
+    """Same state and batch in, the same new state and metrics out (every leaf, bit for bit),
+    and the input state is left as it was."""
+    step = jax.jit(make_trajectory_train_step(CONFIG))
     state = create_trajectory_state(jax.random.key(0), CONFIG.model, CONFIG.optimizer)
-    a = jax.jit(step)(state, batch)[1]["loss"]
-    b = jax.jit(step)(state, batch)[1]["loss"]
-    assert float(a) == float(b)
+    before = [np.asarray(x) for x in jax.tree.leaves(state)]
+    first, second = step(state, batch), step(state, batch)
+    for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(second), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for a, b in zip(before, jax.tree.leaves(state), strict=True):
+        np.testing.assert_array_equal(a, np.asarray(b))
+    new_params = jax.tree.leaves(first[0].params)
+    assert any(not np.array_equal(np.asarray(a), np.asarray(b))
+               for a, b in zip(new_params, jax.tree.leaves(state.params), strict=True))
+    assert int(first[0].step) == int(state.step) + 1
 
 
 def test_eval_step_reports_every_metric(batch):
