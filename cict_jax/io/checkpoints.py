@@ -89,24 +89,28 @@ def _resolve_step(workdir: str | Path, step: int | None) -> int:
     return int(step)
 
 
+def _restore_state(workdir: str | Path, step: int, args: Any, what: str) -> Any:
+    """The ``state`` item of checkpoint ``step`` restored with orbax ``args``; any orbax error
+    becomes a CheckpointError naming the checkpoint and ``what`` was restored."""
+    with create_manager(workdir) as manager:
+        try:
+            restored = manager.restore(step, args=ocp.args.Composite(state=args))
+        except Exception as err:  # orbax raises many types for damaged or mismatched trees
+            raise CheckpointError(
+                f"checkpoint {checkpoint_dir(workdir) / str(step)}: cannot restore {what} "
+                f"({type(err).__name__}: {str(err)[:300]}); it is corrupt or of another model "
+                "configuration"
+            ) from err
+    return restored.state
+
+
 def restore(workdir: str | Path, abstract_state: Any, step: int | None = None) -> tuple[int, Any]:
     """Restores the state at ``step`` (default: latest) onto the structure of
     ``abstract_state`` (a state created from the checkpoint's config, or its
     ``jax.eval_shape``). Raises :class:`CheckpointError` naming what does not match."""
     step = _resolve_step(workdir, step)
     target = jax.tree.map(ocp.utils.to_shape_dtype_struct, abstract_state)
-    with create_manager(workdir) as manager:
-        try:
-            restored = manager.restore(
-                step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target))
-            )
-        except Exception as err:  # orbax raises many types for damaged or mismatched trees
-            raise CheckpointError(
-                f"checkpoint {checkpoint_dir(workdir) / str(step)}: cannot restore the state "
-                f"({type(err).__name__}: {str(err)[:300]}); it is corrupt or of another model "
-                "configuration"
-            ) from err
-    return step, restored.state
+    return step, _restore_state(workdir, step, ocp.args.StandardRestore(target), "the state")
 
 
 def restore_subtree(
@@ -122,21 +126,8 @@ def restore_subtree(
     target = jax.tree.map(
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=device), abstract_subtree
     )
-    restore_args = ocp.checkpoint_utils.construct_restore_args(target)
-    with create_manager(workdir) as manager:
-        try:
-            restored = manager.restore(
-                step,
-                args=ocp.args.Composite(
-                    state=ocp.args.PyTreeRestore(
-                        item=target, restore_args=restore_args, partial_restore=True
-                    )
-                ),
-            )
-        except Exception as err:  # orbax raises many types for damaged or mismatched trees
-            raise CheckpointError(
-                f"checkpoint {checkpoint_dir(workdir) / str(step)}: cannot restore "
-                f"{sorted(abstract_subtree)} ({type(err).__name__}: {str(err)[:300]}); it is "
-                "corrupt or of another model configuration"
-            ) from err
-    return step, restored.state
+    args = ocp.args.PyTreeRestore(
+        item=target, restore_args=ocp.checkpoint_utils.construct_restore_args(target),
+        partial_restore=True,
+    )
+    return step, _restore_state(workdir, step, args, str(sorted(abstract_subtree)))

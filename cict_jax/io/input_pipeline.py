@@ -57,19 +57,30 @@ def decode_trajectory_example(example: dict[str, Any]) -> dict[str, np.ndarray]:
         ) from err
 
 
+def check_image(image: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """``image`` as a uint8 array of exactly ``shape`` (H, W, C), else ValueError naming
+    ``name`` and the expected form."""
+    if image is None:
+        raise ValueError(f"{name}: missing; expected a uint8 image of shape {shape}")
+    image = np.asarray(image)
+    if image.shape != tuple(shape) or image.dtype != np.uint8:
+        raise ValueError(
+            f"{name}: expected a uint8 image of shape {tuple(shape)}, got {image.dtype} "
+            f"{image.shape}"
+        )
+    return image
+
+
 def _image(example: dict, key: str, shape: tuple[int, int, int]) -> np.ndarray:
     if key not in example:
         raise ExampleError(
             f"example has no {key!r} feature; the hierarchical model needs camera ('image'), "
             f"route map ('route_map') and intention ('intention') images (synthetic_driving)"
         )
-    img = np.asarray(example[key])
-    if img.shape != shape or img.dtype != np.uint8:
-        raise ExampleError(
-            f"example[{key!r}]: expected a uint8 image of shape {shape}, got {img.dtype} "
-            f"{img.shape}"
-        )
-    return img
+    try:
+        return check_image(example[key], shape, f"example[{key!r}]")
+    except ValueError as err:
+        raise ExampleError(str(err)) from None
 
 
 def decode_cict_example(

@@ -29,6 +29,7 @@ import numpy as np
 from cict_jax import geometry
 from cict_jax import potential_map as pm
 from cict_jax.config import CICTTrainConfig
+from cict_jax.io import input_pipeline
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline.models import generator_model
 from cict_jax.pipeline.predict import camera_ipm_grid, config_camera
@@ -42,16 +43,11 @@ class PlannerInputError(ValueError):
 
 def check_image(image: Any, config: CICTTrainConfig, name: str) -> np.ndarray:
     """(H, W, 3) uint8 RGB at the configured size, else PlannerInputError naming ``name``."""
-    if image is None:
-        raise PlannerInputError(f"{name}: missing; expected a (H, W, 3) uint8 RGB image")
-    image = np.asarray(image)
     expected = (config.intention.image_height, config.intention.image_width, 3)
-    if image.shape != expected or image.dtype != np.uint8:
-        raise PlannerInputError(
-            f"{name}: expected a uint8 RGB image of shape {expected}, got {image.dtype} "
-            f"{image.shape}"
-        )
-    return image
+    try:
+        return input_pipeline.check_image(image, expected, name)
+    except ValueError as err:
+        raise PlannerInputError(str(err)) from None
 
 
 def check_camera(camera: geometry.Camera, config: CICTTrainConfig,
