@@ -84,10 +84,13 @@ def test_another_model_config_in_the_workdir_is_an_error(trained, data_dir):
         loop.train_and_evaluate(other, trained, data_dir=data_dir, progress=False)
 
 
-def test_eval_table_has_model_oracle_baseline_and_iou(trained, data_dir, capsys):
+def test_eval_table_has_model_oracle_baseline_and_iou(trained, data_dir, capsys, tmp_path):
+    figure = tmp_path / "figure.png"
     rc = cli.main(["eval", "--workdir", str(trained), "--data-dir", str(data_dir),
-                   "--batch-size", "4"])
+                   "--batch-size", "4", "--figure", str(figure)])
     assert rc == 0
+    image = cv2.imread(str(figure))  # --figure is written for a hierarchical model too
+    assert image is not None and image.shape[0] > 200 and image.shape[1] > 600
     out = capsys.readouterr().out
     assert "| CICT (CI+CT) |" in out and "| constant velocity |" in out and "IoU" in out
     result = json.loads((trained / "eval_test.json").read_text())
