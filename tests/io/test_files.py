@@ -1,0 +1,38 @@
+"""Atomic whole-file writes: the content round-trips, nothing temporary is left behind, and a
+failed write leaves the previous file as it was."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from cict_jax.io import files
+
+
+def test_writes_round_trip_and_leave_no_temporary_files(tmp_path):
+    target = tmp_path / "sub" / "result.json"
+    files.write_json(target, {"a": [1, 2.5], "b": "x"})
+    assert json.loads(target.read_text()) == {"a": [1, 2.5], "b": "x"}
+    files.write_text(tmp_path / "note.md", "| a |\n")
+    assert (tmp_path / "note.md").read_text() == "| a |\n"
+    rgb = np.zeros((4, 6, 3), np.uint8)
+    rgb[..., 0] = 200  # red
+    files.write_png(tmp_path / "image.png", rgb)
+    bgr = cv2.imread(str(tmp_path / "image.png"))
+    np.testing.assert_array_equal(bgr[..., ::-1], rgb)
+    leftovers = [p.name for p in tmp_path.rglob("*") if p.name.endswith(".tmp")]
+    assert leftovers == []
+
+
+def test_a_failed_write_keeps_the_previous_file(tmp_path):
+    target = tmp_path / "image.png"
+    files.write_png(target, np.full((2, 2, 3), 7, np.uint8))
+    before = target.read_bytes()
+    with pytest.raises(ValueError, match=r"image.png: expected an \(H, W, 3\).*uint8.*float64"):
+        files.write_png(target, np.zeros((2, 2, 3)))
+    assert target.read_bytes() == before
+    with pytest.raises(TypeError):
+        files.write_json(tmp_path / "bad.json", {"x": object()})
+    assert not (tmp_path / "bad.json").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["image.png"]
