@@ -149,7 +149,7 @@ def test_the_camera_travels_with_the_data_and_a_mismatch_is_refused(synthetic_ti
     with pytest.raises(planner.PlannerInputError, match=r"camera_model.*differs.*\(t"):
         planner.check_camera(geometry.carla_camera(z=1.6), config_carla)
     # The same camera at another image size is the same camera.
-    planner.check_camera(geometry.carla_camera(256, 512), config_carla)
+    planner.check_camera(carla.resized(256, 512), config_carla)
     with pytest.raises(planner.PlannerInputError, match="camera_model"):
         planner.plan_from_sensors(None, config_low, np.zeros((128, 256, 3), np.uint8),
                                   np.zeros((128, 256, 3), np.uint8), np.zeros((1, 4)), 1.0,
