@@ -6,13 +6,16 @@ Per example:
   ``v0``: speed at t0, m/s.
   ``trajectory``: label times (s after t0), positions (m), velocities (m/s), accelerations
   (m/s^2) in the ego frame of t0, padded to ``num_times`` with a ``valid`` mask.
-  ``relabelled``: True where the label was replaced by a causal stop (SPEC section 9).
+  ``relabelled``: True where the label was replaced by a causal stop (docs/conventions.md,
+  "Relabelling").
   ``command``: discrete route command at t0 (for the discrete-intention baselines).
   ``drive``, ``frame``, ``timestamp``: where the example comes from (build-time shuffling
   changes record order, so keep these to recover it).
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -109,3 +112,13 @@ def encode_trajectory_example(
         "frame": int(frame),
         "timestamp": float(timestamp),
     }
+
+
+class BuilderMetadata(tfds.core.MetadataDict):
+    """Builder metadata (written as ``metadata.json`` beside the dataset) that keeps the
+    builder's own values when a dataset built before the metadata existed is read (such a
+    build has no ``metadata.json``)."""
+
+    def load_metadata(self, data_dir) -> None:
+        if (Path(str(data_dir)) / "metadata.json").exists():
+            super().load_metadata(data_dir)

@@ -1,7 +1,6 @@
 """experiments/notebooks/quickstart.ipynb runs top to bottom on a tiny trained checkpoint (so
 it cannot rot): it plans, prints a vmapped batch of kinematics and draws its figure."""
 
-import os
 from pathlib import Path
 
 import pytest
@@ -10,8 +9,8 @@ nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
 from cict_jax import config as config_lib  # noqa: E402
-from cict_jax.cict_config import preset  # noqa: E402
-from cict_jax.train import cict_loop  # noqa: E402
+from cict_jax.config import preset  # noqa: E402
+from cict_jax.train import loop  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK = ROOT / "experiments" / "notebooks" / "quickstart.ipynb"
@@ -21,7 +20,7 @@ def test_quickstart_notebook_runs(synthetic_tiny_dir, tmp_path, monkeypatch):
     data_dir = synthetic_tiny_dir
     workdir = tmp_path / "model"
     config = config_lib.replace(preset("tiny"), {"num_steps": 2, "sample_every": 0})
-    cict_loop.train_and_evaluate(config, workdir, data_dir=data_dir, progress=False)
+    loop.train_and_evaluate(config, workdir, data_dir=data_dir, progress=False)
     monkeypatch.setenv("CICT_WORKDIR", str(workdir))
     monkeypatch.setenv("CICT_DATA_DIR", str(data_dir))
     # Share the test suite's compilation cache with the kernel.
@@ -36,4 +35,3 @@ def test_quickstart_notebook_runs(synthetic_tiny_dir, tmp_path, monkeypatch):
     text = "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
     assert "step 2" in text and "positions (3, 6, 2)" in text
     assert any("image/png" in o.get("data", {}) for o in outputs)
-    assert os.environ["CICT_WORKDIR"] == str(workdir)

@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cict_jax import trajectory as traj
 from cict_jax.benchmarks.common import block, median_seconds, peak_rss_bytes
 from cict_jax.config import TrajectoryConfig, TrajectoryTrainConfig
+from cict_jax.models import trajectory_api as traj
 from cict_jax.train.state import create_trajectory_state
 from cict_jax.train.steps import make_trajectory_train_step
 
@@ -34,7 +34,7 @@ def host_batch(batch: int, config: TrajectoryConfig, seed: int = 0) -> dict[str,
 
 def bench_train_step(quick: bool) -> dict:
     config = TrajectoryTrainConfig()
-    state = create_trajectory_state(jax.random.key(0), config)
+    state = create_trajectory_state(jax.random.key(0), config.model, config.optimizer)
     batch = jax.device_put(host_batch(config.batch_size, config.model))
     step = jax.jit(make_trajectory_train_step(config), donate_argnums=0)
     holder = {"state": state}

@@ -4,8 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +51,7 @@ def _read_rgb(path: str, what: str) -> np.ndarray:
 
 
 def _sample_inputs(args, config):
+    from cict_jax.io.input_pipeline import decode_past_maps
     from data_pipelines import build
 
     split, sep, index = args.sample.partition(":")
@@ -63,20 +62,23 @@ def _sample_inputs(args, config):
     if int(index) >= len(source):
         raise ValueError(f"--sample {args.sample}: {dataset} {split} has {len(source)} examples")
     ex = source[int(index)]
-    maps = np.stack([np.asarray(m)[..., 0] for m in ex["past_maps"]]).astype(np.uint8)
+    maps = decode_past_maps(ex)
     label = {k: np.asarray(v) for k, v in ex["trajectory"].items()}
+    recorded = build.dataset_camera(dataset, args.data_dir)
+    camera_model = None if recorded is None else recorded.to_camera()
     return (ex.get("image"), ex.get("route_map"), ex.get("lidar"), float(ex["v0"]), maps[:-1],
-            label)
+            label, camera_model)
 
 
 def run(args: argparse.Namespace) -> int:
-    from cict_jax import planner
-    from cict_jax.train import cict_loop
+    from cict_jax import pipeline
+    from cict_jax.io import files
+    from cict_jax.pipeline import planner
 
-    config, params, step = cict_loop.load_cict_checkpoint(args.workdir)
-    label = None
+    config, params, step = pipeline.load_cict_checkpoint(args.workdir)
+    label, camera_model = None, None
     if args.sample:
-        camera, route, lidar, v0, past_maps, label = _sample_inputs(args, config)
+        camera, route, lidar, v0, past_maps, label, camera_model = _sample_inputs(args, config)
     else:
         missing = [n for n in ("camera", "route", "lidar", "v0") if getattr(args, n) is None]
         if missing:
@@ -90,12 +92,11 @@ def run(args: argparse.Namespace) -> int:
     if args.bf16:
         import jax.numpy as jnp
 
-        from cict_jax.train.gan import inference_params
-
-        params = params.replace(generator=inference_params(params.generator))
+        params = params.replace(generator=pipeline.inference_params(params.generator))
         plan_fn = jax.jit(planner.make_plan_fn(config, generator_dtype=jnp.bfloat16))
     result = planner.plan_from_sensors(params, config, camera, route, lidar, v0,
-                                       past_maps=past_maps, plan_fn=plan_fn)
+                                       past_maps=past_maps, plan_fn=plan_fn,
+                                       camera_model=camera_model)
     out_dir = Path(args.out or Path(args.workdir) / "plan")
     out_dir.mkdir(parents=True, exist_ok=True)
     record = {
@@ -108,11 +109,9 @@ def run(args: argparse.Namespace) -> int:
                   "accelerations": "m/s^2", "jerk": "m/s^3"},
         "frame": "ego at t0: x forward, y left",
     }
-    tmp = out_dir / "plan.json.tmp"
-    tmp.write_text(json.dumps(record, indent=2))
-    os.replace(tmp, out_dir / "plan.json")
+    files.write_json(out_dir / "plan.json", record)
     label_positions = None if label is None else label["positions"][label["valid"].astype(bool)]
     panel = planner.plan_panel(camera, result, config, label_positions)
-    cict_loop.write_png(out_dir / "plan.png", panel)
+    files.write_png(out_dir / "plan.png", panel)
     print(f"plan: {out_dir / 'plan.json'}, figure: {out_dir / 'plan.png'}")
     return 0

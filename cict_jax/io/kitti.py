@@ -1,5 +1,6 @@
 """Parsers for the KITTI file formats (odometry ground truth, raw OXTS, calibration,
-timestamps) and their conversion to this project's planar ego convention (SPEC section 2).
+timestamps) and their conversion to this project's planar ego convention (docs/conventions.md,
+"Frames and units").
 
 Every parser raises :class:`KittiFormatError` naming the file, the line and what was expected;
 nothing is skipped silently. Cleaning rules for real-data glitches (duplicated frames, gaps,
@@ -16,7 +17,6 @@ Frames:
 from __future__ import annotations
 
 import datetime as _dt
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -286,14 +286,8 @@ def read_velodyne(path: str | Path) -> np.ndarray:
     return np.frombuffer(raw, dtype="<f4").reshape(-1, 4).copy()
 
 
-def sorted_frame_files(folder: str | Path, suffixes: Sequence[str]) -> list[Path]:
-    """Data files of a KITTI folder sorted by name (zero-padded frame numbers)."""
-    folder = Path(folder)
-    return sorted(p for p in folder.iterdir() if p.suffix in suffixes)
-
-
 # Height of the OXTS unit above the ground, metres (KITTI setup: GPS/IMU 0.93 m). The ego
-# origin (SPEC section 2) is the OXTS origin projected to the ground.
+# origin (docs/conventions.md, "Frames and units") is the OXTS origin projected to the ground.
 OXTS_HEIGHT = 0.93
 
 

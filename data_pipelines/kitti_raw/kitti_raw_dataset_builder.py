@@ -25,7 +25,7 @@ Per frame (``data_pipelines.features`` plus): ``image`` (camera 2 resized to 128
 calibrated camera: ``cict_jax.intention``), ``world_pose`` (x east, y north, yaw at t0) and,
 in ``with_lidar``, ``lidar`` ((N, 4) float32 points in the ego frame). The K = 10 past maps
 (every frame at 10 Hz) are C = IPM(I_gt) fused with the LiDAR obstacles
-(``cict_jax.ipm.potential_map_from_sensors``); labels that drive into those obstacles are
+(``cict_jax.potential_map.potential_map_from_sensors``); labels that drive into those obstacles are
 relabelled (``cict_jax.relabel``).
 
 Conventions converted once, here:
@@ -38,7 +38,8 @@ Conventions converted once, here:
     camera 0 -> rectified camera 2 (``P_rect_02``), see ``cict_jax.io.kitti.ego_camera``;
   * route map R: KITTI has no route plan, so R draws the drive's own path (the route the
     driver followed) with ``cict_jax.route_map.draw_route_map`` (2.5 m wide, heading-up crop
-    25 m wide and 20 m ahead, SPEC section 4), i.e. the original's route raster with the
+    25 m wide and 20 m ahead, docs/conventions.md, "Route map"), i.e. the original's route raster
+    with the
     recorded GPS/INS pose.
 
 Splits: 70 / 10 / 20 % contiguous time blocks of every drive (paper); each block is labelled
@@ -59,8 +60,9 @@ import cv2
 import numpy as np
 import tensorflow_datasets as tfds
 
-from cict_jax import intention, ipm, route_map
+from cict_jax import intention, route_map
 from cict_jax import labels as lb
+from cict_jax import potential_map as pm
 from cict_jax.io import kitti
 from data_pipelines import drives, tfds_compat
 from data_pipelines import features as ft
@@ -78,7 +80,7 @@ folder, keeping KITTI's tree:
 then run: cict build-dataset kitti_raw --manual-dir MANUAL_DIR --data-dir DATA_DIR
 """
 
-IMAGE_SIZE = (128, 256)  # H x W of the generator input (SPEC section 3)
+IMAGE_SIZE = (128, 256)  # H x W of the generator input (docs/conventions.md, "Driving intention")
 
 
 @dataclasses.dataclass(eq=False)
@@ -275,7 +277,7 @@ class _FrameReader:
         path = lb.future_path(self.xy, self.yaw, i, intention.INTENTION_LENGTH)
         mask = intention.intention_mask(path, self.calib.camera)
         self.current = {"frame": frame, "mask": mask, "points": points}
-        return ipm.potential_map_from_sensors(mask, points, self.calib.camera)
+        return pm.potential_map_from_sensors(mask, points, self.calib.camera)
 
     def extras(self, f: int) -> dict | None:
         frame = int(self.frame_ids[f])

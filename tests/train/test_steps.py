@@ -5,9 +5,10 @@ import pytest
 
 from cict_jax import config as config_lib
 from cict_jax.config import TrajectoryTrainConfig
+from cict_jax.evaluate import make_trajectory_eval_step
 from cict_jax.io import input_pipeline
 from cict_jax.train.state import create_trajectory_state
-from cict_jax.train.steps import make_trajectory_eval_step, make_trajectory_train_step
+from cict_jax.train.steps import make_trajectory_train_step
 from data_pipelines import build
 
 CONFIG = config_lib.replace(
@@ -29,7 +30,7 @@ def test_train_step_lowers_the_loss_without_recompiling(batch):
         return make_trajectory_train_step(CONFIG)(state, b)
 
     step = jax.jit(counted, donate_argnums=0)
-    state = create_trajectory_state(jax.random.key(0), CONFIG)
+    state = create_trajectory_state(jax.random.key(0), CONFIG.model, CONFIG.optimizer)
     losses = []
     for _ in range(8):
         state, metrics = step(state, batch)
@@ -42,15 +43,24 @@ def test_train_step_lowers_the_loss_without_recompiling(batch):
 
 
 def test_train_step_is_pure(batch):
-    step = make_trajectory_train_step(CONFIG)
-    state = create_trajectory_state(jax.random.key(0), CONFIG)
-    a = jax.jit(step)(state, batch)[1]["loss"]
-    b = jax.jit(step)(state, batch)[1]["loss"]
-    assert float(a) == float(b)
+    """Same state and batch in, the same new state and metrics out (every leaf, bit for bit),
+    and the input state is left as it was."""
+    step = jax.jit(make_trajectory_train_step(CONFIG))
+    state = create_trajectory_state(jax.random.key(0), CONFIG.model, CONFIG.optimizer)
+    before = [np.asarray(x) for x in jax.tree.leaves(state)]
+    first, second = step(state, batch), step(state, batch)
+    for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(second), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for a, b in zip(before, jax.tree.leaves(state), strict=True):
+        np.testing.assert_array_equal(a, np.asarray(b))
+    new_params = jax.tree.leaves(first[0].params)
+    assert any(not np.array_equal(np.asarray(a), np.asarray(b))
+               for a, b in zip(new_params, jax.tree.leaves(state.params), strict=True))
+    assert int(first[0].step) == int(state.step) + 1
 
 
 def test_eval_step_reports_every_metric(batch):
-    state = create_trajectory_state(jax.random.key(0), CONFIG)
+    state = create_trajectory_state(jax.random.key(0), CONFIG.model, CONFIG.optimizer)
     out = jax.jit(make_trajectory_eval_step(CONFIG))(state.params, jax.tree.map(jnp.asarray, batch))
     assert set(out) == {"ADE", "FDE", "E_x", "E_y", "E_v", "S", "valid"}
     assert out["ADE"].shape == (CONFIG.batch_size,) and bool(out["valid"].all())

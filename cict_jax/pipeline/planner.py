@@ -1,4 +1,5 @@
-"""The trained pipeline: camera V + route map R + LiDAR -> continuous trajectory (SPEC section 1).
+"""The trained pipeline: camera V + route map R + LiDAR -> continuous trajectory
+(docs/conventions.md, "Pipeline").
 
     plan = jax.jit(make_plan_fn(config))                      # pure; jit once per config
     out = plan(params, camera, route, obstacles, past_features, v0, times)
@@ -25,12 +26,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cict_jax import ipm
+from cict_jax import geometry
 from cict_jax import potential_map as pm
-from cict_jax import trajectory as traj
-from cict_jax.cict_config import CICTTrainConfig
-from cict_jax.train import combined
-from cict_jax.train.gan import generator_model
+from cict_jax.config import CICTTrainConfig
+from cict_jax.io import input_pipeline
+from cict_jax.models import trajectory_api as traj
+from cict_jax.pipeline.models import generator_model
+from cict_jax.pipeline.predict import camera_ipm_grid, config_camera
 
 DEFAULT_QUERY_TIMES = np.linspace(0.0, 3.0, 33, dtype=np.float32)  # 33 queries over 3 s
 
@@ -41,16 +43,32 @@ class PlannerInputError(ValueError):
 
 def check_image(image: Any, config: CICTTrainConfig, name: str) -> np.ndarray:
     """(H, W, 3) uint8 RGB at the configured size, else PlannerInputError naming ``name``."""
-    if image is None:
-        raise PlannerInputError(f"{name}: missing; expected a (H, W, 3) uint8 RGB image")
-    image = np.asarray(image)
     expected = (config.intention.image_height, config.intention.image_width, 3)
-    if image.shape != expected or image.dtype != np.uint8:
-        raise PlannerInputError(
-            f"{name}: expected a uint8 RGB image of shape {expected}, got {image.dtype} "
-            f"{image.shape}"
-        )
-    return image
+    try:
+        return input_pipeline.check_image(image, expected, name)
+    except ValueError as err:
+        raise PlannerInputError(str(err)) from None
+
+
+def check_camera(camera: geometry.Camera, config: CICTTrainConfig,
+                 name: str = "camera_model") -> None:
+    """Raises PlannerInputError unless ``camera`` (the camera of the images to plan on) is the
+    checkpoint's camera (``config.camera``, at the intention image size): another camera would
+    project the intention to the wrong place on the ground without any error."""
+    expected = config_camera(config)
+    if not isinstance(camera, geometry.Camera):
+        raise PlannerInputError(f"{name}: expected a geometry.Camera, got {type(camera)}")
+    if camera.image_shape != expected.image_shape:
+        camera = camera.resized(*expected.image_shape)
+    for part, unit in (("K", "intrinsics, pixels"), ("R", "rotation ego -> camera"),
+                       ("t", "translation, metres")):
+        got, want = getattr(camera, part), getattr(expected, part)
+        if not np.allclose(got, want, rtol=1e-6, atol=1e-6):
+            raise PlannerInputError(
+                f"{name}: the images' camera differs from the checkpoint's ({part}, {unit}: "
+                f"{np.round(got, 4).tolist()} vs {np.round(want, 4).tolist()}); the model "
+                "was trained for the checkpoint's camera (config.camera)"
+            )
 
 
 def obstacles_from_lidar(points: Any, name: str = "lidar") -> np.ndarray:
@@ -59,8 +77,7 @@ def obstacles_from_lidar(points: Any, name: str = "lidar") -> np.ndarray:
     if points is None:
         raise PlannerInputError(f"{name}: missing; expected (N, 4) ego-frame points, metres")
     try:
-        ipm.check_lidar_points(np.asarray(points), name)
-        return pm.obstacle_mask_from_lidar(np.asarray(points))
+        return pm.obstacle_mask_from_lidar(points, name=name)
     except ValueError as err:
         raise PlannerInputError(str(err)) from err
 
@@ -79,16 +96,16 @@ def check_past_maps(maps: Any, config: CICTTrainConfig, name: str = "past_maps")
 
 
 def make_plan_fn(
-    config: CICTTrainConfig, grid: ipm.IpmGrid | None = None, *, generator_dtype: Any = None
+    config: CICTTrainConfig, grid: pm.IpmGrid | None = None, *, generator_dtype: Any = None
 ) -> Callable:
     """plan(params, camera, route, obstacles, past_features, v0, times) -> dict; pure.
 
     ``generator_dtype=jnp.bfloat16`` runs G with bfloat16 operands (float32 accumulation; see
-    ``cict_jax.train.gan.generator_model``); pass ``params.generator`` cast once with
-    ``gan.inference_params`` for full speed.
+    ``cict_jax.pipeline.generator_model``); pass ``params.generator`` cast once with
+    ``cict_jax.pipeline.inference_params`` for full speed.
 
     Args of the returned function:
-      params: ``cict_loop.CICTParams`` (``generator``, ``trajectory``).
+      params: ``cict_jax.pipeline.CICTParams`` (``generator``, ``trajectory``).
       camera, route: (H, W, 3) uint8 RGB.
       obstacles: (200, 400) bool obstacle raster (:func:`obstacles_from_lidar`).
       past_features: (K - 1, F) float32 cached CNN features of the previous frames, or None.
@@ -100,16 +117,16 @@ def make_plan_fn(
       ``kinematics``: Kinematics (N, 2) position m, velocity m/s, acceleration m/s^2,
       jerk m/s^3.
     """
-    grid = grid if grid is not None else combined.camera_ipm_grid(config)
+    grid = grid if grid is not None else camera_ipm_grid(config)
     g_model = generator_model(config.intention, generator_dtype)
     m = config.trajectory
 
     def plan(params, camera, route, obstacles, past_features, v0, times):
-        v = jnp.asarray(camera)[None].astype(jnp.float32) / 127.5 - 1.0
-        r = jnp.asarray(route)[None].astype(jnp.float32) / 127.5 - 1.0
+        v = pm.to_network_input(jnp.asarray(camera)[None])
+        r = pm.to_network_input(jnp.asarray(route)[None])
         intention = g_model.apply({"params": params.generator}, v, r, deterministic=True)[0]
         intention = intention.astype(jnp.float32)
-        cmap = ipm.potential_map_jnp(intention, obstacles, grid)
+        cmap = pm.potential_map_jnp(intention, obstacles, grid)
         feature = traj.frame_features(params.trajectory, cmap[None], m)[0]
         if past_features is None:
             past = jnp.broadcast_to(feature, (m.num_frames - 1, feature.shape[0]))
@@ -136,7 +153,7 @@ def past_frame_features(params, maps: np.ndarray, config: CICTTrainConfig) -> ja
     """(K - 1, F) CNN features of the previous frames' uint8 maps (K - 1, 200, 400): fills the
     streaming cache from recorded maps."""
     maps = check_past_maps(maps, config)
-    return traj.frame_features(params.trajectory, jnp.asarray(pm.to_network_input(maps)),
+    return traj.frame_features(params.trajectory, pm.to_network_input(jnp.asarray(maps)),
                                config.trajectory)
 
 
@@ -151,6 +168,7 @@ def plan_from_sensors(
     past_maps: Any = None,
     times: Any = DEFAULT_QUERY_TIMES,
     plan_fn: Callable | None = None,
+    camera_model: geometry.Camera | None = None,
 ) -> dict[str, np.ndarray]:
     """Checks the sensor inputs and plans once (host arrays in, NumPy out).
 
@@ -161,11 +179,16 @@ def plan_from_sensors(
       past_maps: (K - 1, 200, 400) uint8 maps of the previous frames, or None (no history).
       times: (N,) query times, seconds in [0, ...).
       plan_fn: a jitted :func:`make_plan_fn` to reuse across calls.
+      camera_model: the ``geometry.Camera`` that took ``camera``, when known (a dataset's
+        ``build.dataset_camera``, a vehicle's calibration); planning refuses one that is not
+        the checkpoint's (:func:`check_camera`).
     Returns:
       ``times`` (N,), ``positions``, ``velocities``, ``accelerations``, ``jerk`` (N, 2),
       ``intention`` (H, W) uint8, ``potential_map`` (200, 400) uint8, ``condition`` (D,)
       (query more times with ``trajectory.kinematics``).
     """
+    if camera_model is not None:
+        check_camera(camera_model, config)
     camera = check_image(camera, config, "camera")
     route = check_image(route, config, "route")
     obstacles = obstacles_from_lidar(lidar)
@@ -177,16 +200,14 @@ def plan_from_sensors(
     fn = plan_fn or jax.jit(make_plan_fn(config))
     out = jax.device_get(fn(params, camera, route, obstacles, past, np.float32(v0), times))
     kin = out["kinematics"]
-    intention = np.clip((out["intention"][..., 0] + 1.0) * 127.5, 0, 255).round()
-    cmap = np.clip((out["potential_map"] + 1.0) * 127.5, 0, 255).round()
     return {
         "times": times,
         "positions": np.asarray(kin.position),
         "velocities": np.asarray(kin.velocity),
         "accelerations": np.asarray(kin.acceleration),
         "jerk": np.asarray(kin.jerk),
-        "intention": intention.astype(np.uint8),
-        "potential_map": cmap.astype(np.uint8),
+        "intention": pm.from_network_output(out["intention"][..., 0]),
+        "potential_map": pm.from_network_output(out["potential_map"]),
         "condition": np.asarray(out["condition"]),
     }
 
@@ -200,9 +221,9 @@ def plan_panel(
     """(rows, cols, 3) uint8 figure of one plan: the camera image with G's intention and the
     trajectory projected into it, and the potential map C(t0) with the trajectory (planned in
     red, the label's positions (T, 2) m in green when given)."""
-    from cict_jax import geometry, viz
+    from cict_jax import viz
 
-    camera = geometry.carla_camera(config.intention.image_height, config.intention.image_width)
+    camera = config_camera(config)
     on_map = viz.potential_map_rgb(result["potential_map"])
     on_image = viz.overlay_mask(camera_image, result["intention"])
     if label_positions is not None:
