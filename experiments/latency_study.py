@@ -41,10 +41,10 @@ def run_study(
     from cict_jax.closed_loop import episodes as episodes_lib
     from cict_jax.closed_loop import policies, runner, suites
     from cict_jax.commands.drive import dataset_towns
-    from cict_jax.train import cict_loop
+    from cict_jax.pipeline.checkpoint import load_cict_checkpoint
 
     out = Path(out)
-    config, params, step = cict_loop.load_cict_checkpoint(workdir)
+    config, params, step = load_cict_checkpoint(workdir)
     policy = policies.CICTPolicy(config, params, batch_size, generator_dtype=jnp.bfloat16)
     train_towns, every_town, town_config = dataset_towns(config.dataset)
     specs = suites.episode_specs(suite, "train", episodes, train_towns, seed=seed, tasks=(task,),

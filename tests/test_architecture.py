@@ -34,7 +34,7 @@ def layer_of(module: str):
         return MODELS
     if sub == "pipeline":
         return PIPELINE
-    if sub in ("evaluate", "plots"):
+    if sub in ("evaluate", "plots", "closed_loop"):
         return EVALUATION
     if sub == "train":
         return TRAIN
@@ -50,8 +50,8 @@ def allowed(importer, imported) -> bool:
         return imported in BESIDE_MAY_IMPORT[importer]
     if imported == DATA:
         return importer in MAY_IMPORT_DATA
-    if imported == SIM:
-        return importer == COMMANDS
+    if imported == SIM:  # the world is driven in closed loop (evaluation) and by commands
+        return importer in (EVALUATION, COMMANDS)
     return imported <= importer
 
 

@@ -30,12 +30,16 @@ _TRAIN_TOWNS = (100_000, 100_001)
 
 
 def _small_policy(batch: int):
-    from cict_jax.cict_config import preset
-    from cict_jax.train import cict_loop
+    from cict_jax.config import preset
+    from cict_jax.models import trajectory_api as traj
+    from cict_jax.pipeline import models
 
     config = preset("small")
-    state = cict_loop.create_state(config)
-    params = cict_loop.CICTParams(state.gan.generator.params, state.trajectory.params)
+    k1, k2 = jax.random.split(jax.random.key(0))
+    params = models.CICTParams(
+        generator=jax.jit(models.init_generator_params, static_argnums=1)(k1, config.intention),
+        trajectory=jax.jit(traj.init, static_argnums=1)(k2, config.trajectory),
+    )
     return policies.CICTPolicy(config, params, batch, generator_dtype=jnp.bfloat16)
 
 

@@ -24,8 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cict_jax import planner
-from cict_jax import trajectory as traj
+from cict_jax import potential_map as pm
+from cict_jax.models import trajectory_api as traj
+from cict_jax.pipeline import planner
+from cict_jax.pipeline.models import inference_params
 
 DRAW_TIMES = np.linspace(0.0, 3.0, 16, dtype=np.float32)  # plan positions kept for videos
 
@@ -130,9 +132,7 @@ class CICTPolicy:
         self.horizon = float(config.trajectory.max_t)
         gen = params.generator
         if generator_dtype is not None:
-            from cict_jax.train import gan
-
-            gen = gan.inference_params(gen, generator_dtype)
+            gen = inference_params(gen, generator_dtype)
         self.params = dataclasses.replace(params, generator=gen)
         plan_fn = planner.make_plan_fn(config, generator_dtype=generator_dtype)
         axes = (None, 0, 0, 0, 0, 0, None)
@@ -206,8 +206,8 @@ class CICTPolicy:
                 horizon=self.horizon,
                 finite=finite,
                 positions=pos,
-                intention=_to_uint8(res["intention"][..., 0]),
-                potential_map=_to_uint8(res["potential_map"]),
+                intention=pm.from_network_output(res["intention"][..., 0]),
+                potential_map=pm.from_network_output(res["potential_map"]),
             )
         return plans
 
@@ -231,6 +231,3 @@ class CICTPolicy:
             a[~has] = np.nan
         return pos, vel, acc
 
-
-def _to_uint8(network_image: np.ndarray) -> np.ndarray:
-    return np.clip((np.asarray(network_image) + 1.0) * 127.5, 0, 255).round().astype(np.uint8)

@@ -29,7 +29,7 @@ from cict_jax.closed_loop import report as report_lib
 from cict_jax.closed_loop import scores
 from cict_jax.closed_loop import top_view as top_view_lib
 from cict_jax.closed_loop import video as video_lib
-from cict_jax.io import writers
+from cict_jax.io import files
 
 
 class RunMismatchError(ValueError):
@@ -48,7 +48,7 @@ def read_episodes(path: Path) -> list[dict]:
             rec = json.loads(line)
         except json.JSONDecodeError as err:
             if n == len(lines) - 1:
-                writers.write_text_atomic(path, "".join(lines[:-1]))
+                files.write_text(path, "".join(lines[:-1]))
                 break
             raise ValueError(f"{path}: line {n + 1} is not JSON ({err})") from err
         if not isinstance(rec, dict) or "episode_id" not in rec:
@@ -76,7 +76,7 @@ def _check_settings(out: Path, settings: dict) -> None:
                 "another --out or remove it"
             )
     else:
-        writers.write_text_atomic(path, json.dumps(settings, indent=2, sort_keys=True) + "\n")
+        files.write_text(path, json.dumps(settings, indent=2, sort_keys=True) + "\n")
 
 
 def video_name(episode_id: str) -> str:
@@ -181,8 +181,8 @@ def run_benchmark(
     drive_wall = time.perf_counter() - start
     records = [done[s.episode_id] for s in specs]
     summary = summary_of(records, settings)
-    writers.write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
-    writers.write_text_atomic(out / "summary.md", report_lib.summary_markdown(summary))
+    files.write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    files.write_text(out / "summary.md", report_lib.summary_markdown(summary))
 
     failed = [r["episode_id"] for r in records if not r["success"]][:max_failed_videos]
     chosen = [r["episode_id"] for r in records[:videos]] + failed
@@ -212,5 +212,5 @@ def run_benchmark(
         "simulated_s": simulated,
         "real_time_factor": simulated / drive_wall if drive_wall > 0 and todo else None,
     }
-    writers.write_text_atomic(out / "timing.json", json.dumps(timing, indent=2) + "\n")
+    files.write_text(out / "timing.json", json.dumps(timing, indent=2) + "\n")
     return summary

@@ -82,17 +82,17 @@ def make_policy(args: argparse.Namespace):
             raise ValueError("--policy cict: needs --workdir with a `cict train` checkpoint")
         import jax.numpy as jnp
 
-        from cict_jax.train import cict_loop
+        from cict_jax.pipeline import checkpoint
 
-        kind_found = cict_loop.checkpoint_kind(args.workdir)
+        kind_found = checkpoint.checkpoint_kind(args.workdir)
         if kind_found is None:
             raise FileNotFoundError(f"--workdir {args.workdir}: no checkpoint found")
-        if kind_found != cict_loop.MODEL_KIND:
+        if kind_found != checkpoint.CICT_MODEL_KIND:
             raise ValueError(
                 f"--workdir {args.workdir}: holds a {kind_found!r} model; closed-loop driving "
                 "needs a hierarchical model written by `cict train`"
             )
-        config, params, step = cict_loop.load_cict_checkpoint(args.workdir)
+        config, params, step = checkpoint.load_cict_checkpoint(args.workdir)
         dtype = jnp.bfloat16 if args.precision == "bfloat16" else None
         policy = policies.CICTPolicy(config, params, args.batch_size, generator_dtype=dtype)
         return policy, {"workdir": str(args.workdir), "step": int(step),

@@ -35,12 +35,17 @@ import numbers
 
 import numpy as np
 
-from cict_jax.sim import expert as expert_lib
-from cict_jax.sim import vehicle as vehicle_lib
+WHEELBASE = 2.405  # metres: the original release's vehicle, and the built-in world's
 
-# The world's control type, reused so a command goes straight into ``world.step``; here its
-# fields hold arrays of the batch shape.
-Control = expert_lib.Control
+
+@dataclasses.dataclass(frozen=True)
+class Control:
+    """A vehicle command: front wheel angle ``steer`` (rad) and longitudinal acceleration
+    ``accel`` (m/s^2, < 0 brakes); scalars for one car, arrays of the batch shape for several.
+    The built-in world's ``step`` takes it as it is."""
+
+    steer: float
+    accel: float
 
 # Below this speed (m/s) a reference velocity has no usable direction: the heading is taken
 # from the acceleration instead and the curvature is 0.
@@ -82,7 +87,7 @@ class ControllerConfig:
         its horizon.
     """
 
-    wheelbase: float = vehicle_lib.WHEELBASE
+    wheelbase: float = WHEELBASE
     k_k: float = 1.235
     k_theta: float = 0.456
     k_e: float = 0.11

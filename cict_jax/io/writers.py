@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -93,12 +92,3 @@ def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
     """The records of a metrics.jsonl file (for notebooks and tests)."""
     with open(path) as f:
         return [json.loads(line) for line in f if line.strip()]
-
-
-def write_text_atomic(path: str | Path, text: str) -> None:
-    """Writes ``text`` (UTF-8) to ``path`` through a temporary file and a rename, so a reader
-    never sees a half-written file."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)

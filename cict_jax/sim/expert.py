@@ -19,6 +19,7 @@ import dataclasses
 
 import numpy as np
 
+from cict_jax.control.controller import Control  # noqa: F401  (the world's control type)
 from cict_jax.sim import traffic as traffic_lib
 from cict_jax.sim import vehicle as vehicle_lib
 
@@ -101,14 +102,6 @@ class ExpertMemory:
 def initial_memory(driver: DriverParams) -> ExpertMemory:
     perceived = np.tile(np.array([np.inf, 0.0, np.inf]), (driver.reaction_steps + 1, 1))
     return ExpertMemory(perceived=perceived, accel=0.0, steer=0.0, wander=0.0, emergencies=0)
-
-
-@dataclasses.dataclass(frozen=True)
-class Control:
-    """Ego command: front wheel angle (rad) and longitudinal acceleration (m/s^2, < 0 brakes)."""
-
-    steer: float
-    accel: float
 
 
 def act(

@@ -14,7 +14,8 @@ import dataclasses
 
 import numpy as np
 
-WHEELBASE = 2.405  # metres (docs/conventions.md, "Controller")
+from cict_jax.control.controller import WHEELBASE  # noqa: F401  (re-exported)
+
 
 
 @dataclasses.dataclass(frozen=True)
