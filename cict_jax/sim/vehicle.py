@@ -14,8 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from cict_jax.control.controller import WHEELBASE  # noqa: F401  (re-exported)
-
+from cict_jax.control.controller import WHEELBASE
 
 
 @dataclasses.dataclass(frozen=True)
