@@ -3,9 +3,14 @@ labels.
 
 :func:`record_drive` runs the expert in a world and keeps what a dataset needs: true poses,
 speeds, accelerations (longitudinal and world-frame vectors), the route command and every
-moving box at every frame. :func:`frame_sensors` renders a frame's camera image and LiDAR
-sweep, the ground-truth intention mask (the next 30 m actually driven, projected into the
-camera) and the potential map C built from them (IPM of the mask plus LiDAR obstacles).
+moving box at every frame. Given an :class:`ActionNoise` it perturbs the commands the expert
+executes in short seeded episodes (:func:`noise_schedule`; noise injection in the manner of
+CARLA's data collection and DART) while the expert keeps driving, so the recording shows it
+recovering from off-centre, off-speed states that clean drives never reach.
+
+:func:`frame_sensors` renders a frame's camera image and LiDAR sweep, the ground-truth
+intention mask (the next 30 m actually driven, projected into the camera) and the potential
+map C built from them (IPM of the mask plus LiDAR obstacles).
 :func:`frame_labels` cuts the 3 s trajectory label of a frame (``cict_jax.labels``) and applies
 the causal-stop relabelling against that frame's potential map (``cict_jax.relabel``).
 """
@@ -27,6 +32,173 @@ from cict_jax.sim import scene as scene_lib
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 
+NOISE_SEED_TAG = 29  # keeps the noise draws apart from the world's own generators
+
+
+@dataclasses.dataclass(frozen=True)
+class ActionNoise:
+    """Perturbation episodes added to the commands the expert executes.
+
+    Episodes are separated by a pause drawn from ``gap`` and last a time drawn from
+    ``duration``; each one adds a triangular offset (zero at its ends, largest halfway) to the
+    steering angle and, with probability ``accel_probability``, one of random sign to the
+    acceleration. The expert itself never sees the offsets (its memory holds its own command),
+    so it reacts to the state the noise produced, which is what the recording must show.
+
+    Attributes:
+      gap: (min, max) seconds from the start of the recording or the end of an episode to
+        the start of the next one.
+      duration: (min, max) seconds an episode lasts.
+      steer: (min, max) peak |steering offset|, rad (sign random); (0, 0) disables it.
+      accel: (min, max) peak |acceleration offset|, m/s^2 (sign random: throttle or brake).
+      accel_probability: probability that an episode also perturbs the acceleration.
+      min_speed: m/s; below it no offset is applied (a car waiting at a stop line or behind a
+        queue is not pushed into it).
+    """
+
+    gap: tuple[float, float] = (5.0, 15.0)
+    duration: tuple[float, float] = (0.5, 1.5)
+    steer: tuple[float, float] = (0.04, 0.1)
+    accel: tuple[float, float] = (0.5, 1.5)
+    accel_probability: float = 0.5
+    min_speed: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("gap", "duration", "steer", "accel"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                raise ValueError(
+                    f"ActionNoise.{name}: expected (min, max) with 0 <= min <= max, got "
+                    f"{getattr(self, name)!r}"
+                )
+        if not self.gap[0] > 0 or not self.duration[0] > 0:
+            raise ValueError(
+                f"ActionNoise: gap and duration need a minimum > 0 seconds, got gap={self.gap!r}"
+                f", duration={self.duration!r}"
+            )
+        if not 0.0 <= self.accel_probability <= 1.0:
+            raise ValueError(
+                f"ActionNoise.accel_probability: expected in [0, 1], got {self.accel_probability}"
+            )
+        if self.min_speed < 0:
+            raise ValueError(f"ActionNoise.min_speed: expected >= 0 m/s, got {self.min_speed}")
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseSchedule:
+    """The perturbation episodes of one drive (E episodes, in time order, not overlapping).
+
+    Attributes:
+      starts: (E,) seconds since the start of the recording.
+      durations: (E,) seconds.
+      steer: (E,) signed peak steering offsets, rad.
+      accel: (E,) signed peak acceleration offsets, m/s^2 (0: steering only).
+    """
+
+    starts: np.ndarray
+    durations: np.ndarray
+    steer: np.ndarray
+    accel: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def offsets(self, t: float) -> tuple[float, float, bool]:
+        """(steering offset rad, acceleration offset m/s^2, inside an episode) at ``t``
+        seconds since the start of the recording; (0, 0, False) between episodes."""
+        i = int(np.searchsorted(self.starts, t, side="right")) - 1
+        if i < 0 or t >= self.starts[i] + self.durations[i]:
+            return 0.0, 0.0, False
+        u = (t - self.starts[i]) / self.durations[i]
+        ramp = 1.0 - abs(2.0 * u - 1.0)
+        return float(self.steer[i] * ramp), float(self.accel[i] * ramp), True
+
+
+def noise_schedule(noise: ActionNoise, seed: int, length: float) -> NoiseSchedule:
+    """The episodes of a recording of ``length`` seconds, drawn from ``seed`` alone (the same
+    seed gives the same schedule). Every episode starts before ``length``."""
+    if not length >= 0:
+        raise ValueError(f"noise_schedule: length must be >= 0 seconds, got {length}")
+    rng = np.random.default_rng([int(seed), NOISE_SEED_TAG])
+    rows = []
+    t = 0.0
+    while True:
+        # Every draw is made for every episode, so one setting does not shift the others.
+        gap, duration = rng.uniform(*noise.gap), rng.uniform(*noise.duration)
+        steer = rng.choice([-1.0, 1.0]) * rng.uniform(*noise.steer)
+        accel = rng.choice([-1.0, 1.0]) * rng.uniform(*noise.accel)
+        with_accel = rng.random() < noise.accel_probability
+        t += gap
+        if t >= length:
+            break
+        rows.append((t, duration, steer, accel if with_accel else 0.0))
+        t += duration
+    table = np.array(rows, np.float64).reshape(-1, 4)
+    return NoiseSchedule(
+        starts=table[:, 0], durations=table[:, 1], steer=table[:, 2], accel=table[:, 3]
+    )
+
+
+def perturb_control(
+    control: expert_lib.Control,
+    schedule: NoiseSchedule,
+    t: float,
+    speed: float,
+    noise: ActionNoise,
+) -> tuple[expert_lib.Control, float, float, bool]:
+    """The command executed at ``t`` seconds into the recording when the expert commands
+    ``control`` at ``speed`` m/s.
+
+    Returns (executed control, steering offset rad, acceleration offset m/s^2, perturbed).
+    Below ``noise.min_speed`` nothing is added and the step does not count as perturbed; a
+    throttle offset is dropped while the expert brakes (the noise never cancels its braking).
+    """
+    steer, accel, active = schedule.offsets(t)
+    if not active or speed < noise.min_speed:
+        return control, 0.0, 0.0, False
+    if accel > 0 and control.accel < 0:
+        accel = 0.0
+    executed = expert_lib.Control(steer=control.steer + steer, accel=control.accel + accel)
+    return executed, steer, accel, True
+
+
+def label_overlaps_perturbation(perturbed: np.ndarray, horizon_frames: int) -> np.ndarray:
+    """(T,) bool: True where frame i's label window, frames i .. i + ``horizon_frames``, holds
+    a perturbed command (``perturbed[j]`` is the command over the step after frame j: it moves
+    frames j + 1 on and sets the velocity and acceleration of frame j)."""
+    perturbed = np.asarray(perturbed, bool)
+    if perturbed.ndim != 1:
+        raise ValueError(f"perturbed: expected shape (T,), got {perturbed.shape}")
+    if horizon_frames < 0:
+        raise ValueError(f"horizon_frames: expected >= 0, got {horizon_frames}")
+    counts = np.concatenate([[0], np.cumsum(perturbed)])
+    idx = np.arange(len(perturbed))
+    hi = np.minimum(idx + horizon_frames + 1, len(perturbed))
+    return counts[hi] - counts[idx] > 0
+
+
+def seconds_since_perturbation(times: np.ndarray, perturbed: np.ndarray) -> np.ndarray:
+    """(T,) seconds from the end of the last perturbation episode (the first frame driven clean
+    again) to each frame; -1 before any perturbation and on perturbed frames."""
+    times = np.asarray(times, np.float64)
+    perturbed = np.asarray(perturbed, bool)
+    if times.shape != perturbed.shape or times.ndim != 1:
+        raise ValueError(
+            f"times and perturbed: expected equal shapes (T,), got {times.shape} and "
+            f"{perturbed.shape}"
+        )
+    out = np.full(len(times), -1.0)
+    end = None
+    for i in range(len(times)):
+        if perturbed[i]:
+            end = None
+            continue
+        if end is None and i > 0 and perturbed[i - 1]:
+            end = times[i]
+        if end is not None:
+            out[i] = times[i] - end
+    return out
+
 
 @dataclasses.dataclass(frozen=True)
 class DriveLog:
@@ -46,6 +218,11 @@ class DriveLog:
       dynamic_boxes: (T, D, 7) traffic cars and pedestrians at each frame (Scene form).
       dynamic_colors: (D, 3) uint8; dynamic_kinds: (D,) int32.
       collisions, lane_departures, emergencies: counts over the drive (0 for a clean drive).
+      perturbed: (T,) bool, True where the command executed over the step after the frame
+        carried an action-noise offset (all False for a drive without noise).
+      steer_offset: (T,) rad and accel_offset: (T,) m/s^2, the offsets added to the expert's
+        command over the step after each frame (executed = expert + offset, before the
+        vehicle's limits); zeros without noise.
     """
 
     town: town_lib.Town
@@ -68,9 +245,32 @@ class DriveLog:
     collisions: int
     lane_departures: int
     emergencies: int
+    perturbed: np.ndarray | None = None
+    steer_offset: np.ndarray | None = None
+    accel_offset: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        # A log made without noise reads as one whose commands were never perturbed.
+        n = len(self.times)
+        for name, dtype in (
+            ("perturbed", np.bool_),
+            ("steer_offset", np.float64),
+            ("accel_offset", np.float64),
+        ):
+            value = getattr(self, name)
+            value = np.zeros(n, dtype) if value is None else np.asarray(value, dtype)
+            if value.shape != (n,):
+                raise ValueError(f"DriveLog.{name}: expected shape ({n},), got {value.shape}")
+            object.__setattr__(self, name, value)
 
     def __len__(self) -> int:
         return len(self.times)
+
+    def seconds_since_perturbation(self) -> np.ndarray:
+        """(T,) seconds from the end of the last perturbation episode to each frame (0 at the
+        first frame driven clean again), -1 where no perturbation has happened yet or the
+        frame itself is perturbed."""
+        return seconds_since_perturbation(self.times, self.perturbed)
 
     def future_path_world(self, index: int, length: float) -> np.ndarray:
         """The path driven from frame ``index`` on, (M, 2) world metres, at least ``length``
@@ -104,6 +304,7 @@ def record_drive(
     config: world_lib.WorldConfig | None = None,
     *,
     warmup_frames: int = 0,
+    noise: ActionNoise | None = None,
 ) -> DriveLog:
     """Drives the expert for ``num_frames`` frames (or until its route ends) and records it.
 
@@ -114,6 +315,9 @@ def record_drive(
       config: world settings.
       warmup_frames: steps driven before recording starts, so that the ego is under way and
         the traffic has left its random initial placement (times still count from the reset).
+      noise: action noise over the recording (not the warm-up): the schedule is drawn from
+        ``seed`` (:func:`noise_schedule`), so the drive stays deterministic given its seed.
+        None records the clean expert.
     Returns:
       The :class:`DriveLog` (fewer frames when the route was completed earlier).
     """
@@ -127,7 +331,9 @@ def record_drive(
         control, state = world_lib.expert_control(state)
         state = world_lib.step(state, control)
     route = state.static.route
-    rec = {k: [] for k in ("t", "pose", "v", "a", "steer", "s", "boxes")}
+    schedule = None if noise is None else noise_schedule(noise, seed, num_frames * config.dt)
+    record_start = state.time
+    rec = {k: [] for k in ("t", "pose", "v", "a", "steer", "s", "boxes", "noise")}
     collisions = departures = 0
     for _ in range(num_frames):
         sc = world_lib.scene(state)
@@ -137,6 +343,11 @@ def record_drive(
         rec["s"].append(state.route_s)
         rec["boxes"].append(sc.boxes[len(town.static_boxes) :])
         control, state = world_lib.expert_control(state)
+        if schedule is not None:
+            control, steer_off, accel_off, perturbed = perturb_control(
+                control, schedule, state.time - record_start, float(state.ego.v), noise
+            )
+            rec["noise"].append((perturbed, steer_off, accel_off))
         state = world_lib.step(state, control)
         rec["a"].append(state.ego_accel)
         rec["steer"].append(state.ego_steer)
@@ -154,6 +365,7 @@ def record_drive(
     kappa = np.tan(steer) / config.vehicle.wheelbase
     route_s = np.array(rec["s"])
     cmd_idx = np.clip(np.searchsorted(route.s, route_s), 0, len(route.s) - 1)
+    noise_rec = np.array(rec["noise"], np.float64).reshape(-1, 3)
     return DriveLog(
         town=town,
         route=route,
@@ -175,6 +387,9 @@ def record_drive(
         collisions=collisions,
         lane_departures=departures,
         emergencies=state.expert.emergencies,
+        perturbed=noise_rec[:, 0] > 0 if schedule is not None else None,
+        steer_offset=noise_rec[:, 1] if schedule is not None else None,
+        accel_offset=noise_rec[:, 2] if schedule is not None else None,
     )
 
 

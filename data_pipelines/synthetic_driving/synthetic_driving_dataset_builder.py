@@ -4,6 +4,7 @@ No download: everything is generated (``cict_jax.sim``). Build and load::
 
     cict build-dataset synthetic_driving --config tiny  --data-dir ~/tensorflow_datasets
     cict build-dataset synthetic_driving --config small --data-dir ~/tensorflow_datasets
+    cict build-dataset synthetic_driving --config drive --data-dir ~/tensorflow_datasets
 
     from data_pipelines import build
     train = build.data_source("synthetic_driving/small", "train", data_dir)
@@ -20,6 +21,15 @@ LiDAR obstacles) are built, and its 3 s trajectory label is cut (``cict_jax.labe
 relabelled where the recorded future drives into an obstacle of C (``cict_jax.relabel``;
 ``relabelled`` says so). The first K - 1 frames of a recording only serve as history and the
 last 3 s only as future, so every example has K real past frames and a complete label.
+
+Recovery data (``drive``): a config with ``noise`` records a ``perturbed_fraction`` of each
+town's drives with action noise (``cict_jax.sim.drive.ActionNoise``: short seeded episodes of
+steering and throttle/brake offsets added to the command the expert executes, while the
+expert keeps driving and recovers). The label of a frame is the future actually driven, so a
+frame whose label window (frames t0 .. t0 + 3 s) holds a perturbed command would teach the
+noise: it is not an example (it may still serve as history). Frames right after an episode
+are examples: they show the expert bringing the car back to the lane centre and its speed.
+The builder prints how many frames were dropped (``dropped_perturbed``) per split.
 
 Features: ``data_pipelines.features.trajectory_features`` (``past_maps``: the K = 10 potential
 maps of frames t0-9 .. t0, each in its own ego frame; ``v0``; ``trajectory``; ``relabelled``;
@@ -38,11 +48,15 @@ maps of frames t0-9 .. t0, each in its own ego frame; ``v0``; ``trajectory``; ``
   * ``gps``: (2,) float64 noisy world position, m; ``imu_yaw``: noisy yaw, rad;
   * ``pose``: (3,) float64 true rear-axle (x, y, yaw) in the town frame;
   * ``accel``, ``steer``: the expert's longitudinal acceleration (m/s^2) and steering angle
-    (rad) over the next 0.1 s; ``town``: the town seed; ``density``: traffic density.
+    (rad) over the next 0.1 s; ``town``: the town seed; ``density``: traffic density;
+  * configs with ``noise`` only: ``perturbed_drive``, True when the example's drive was
+    recorded with action noise; ``recovering``, seconds from the end of the drive's last
+    perturbation episode to t0 (-1 when none came before t0).
 
 Size on disk: about 260 kB per example (LiDAR ~150 kB, the ten past maps ~55 kB, the ten
 past images ~50 kB, camera ~15 kB, route map ~6 kB); ``small`` (12,000 examples) takes 3.0 GB,
 ``tiny`` (36 examples) 8 MB, ``full`` (100,000 examples) about 26 GB.
+DRIVE_SIZE_NOTE
 
 Float64 features (``pose``, ``gps``, ``imu_yaw``, ``timestamp``) are stored by tfds as 32-bit
 floats (its example format has no 64-bit float list): town coordinates keep ~0.1 mm.
@@ -100,6 +114,11 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
       num_frames: K, past frames per example.
       workers: generator processes: 0 generates in the building process, -1 one per CPU core
         (at most ``MAX_WORKERS``). The examples do not depend on it.
+      noise: the action noise of perturbed drives (None: every drive is clean).
+      perturbed_fraction: fraction of each town's drives recorded with ``noise`` (the last
+        ``round(perturbed_fraction * drives_per_town)`` drive indices of every town); their
+        frames whose label window holds a perturbed command are dropped, so they give fewer
+        than ``examples_per_drive`` examples.
     """
 
     town: town_lib.TownConfig = dataclasses.field(default_factory=town_lib.TownConfig)
@@ -109,8 +128,19 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
     densities: tuple[tuple[str, float], ...] = (("empty", 0.2), ("regular", 0.5), ("dense", 0.3))
     num_frames: int = ft.DEFAULT_NUM_FRAMES
     workers: int = -1
+    noise: drive_lib.ActionNoise | None = None
+    perturbed_fraction: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.perturbed_fraction <= 1.0:
+            raise ValueError(
+                "SyntheticDrivingConfig.perturbed_fraction: expected a fraction in [0, 1], got "
+                f"{self.perturbed_fraction}"
+            )
+        if self.perturbed_fraction > 0 and self.noise is None:
+            raise ValueError(
+                "SyntheticDrivingConfig: perturbed_fraction > 0 needs noise (an ActionNoise)"
+            )
         for split, n in self.towns:
             if split not in SPLIT_TOWN_SEEDS:
                 raise ValueError(
@@ -162,6 +192,18 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             drives_per_town=5,
             examples_per_drive=400,
         ),
+        SyntheticDrivingConfig(
+            name="drive",
+            description=(
+                "closed-loop training: 96 drives in 24 towns (20 / 2 / 2), 3 of 4 drives a "
+                "town with action noise (recovery data); about 23,000 examples"
+            ),
+            towns=(("train", 20), ("validation", 2), ("test", 2)),
+            drives_per_town=4,
+            examples_per_drive=300,
+            noise=drive_lib.ActionNoise(),
+            perturbed_fraction=0.75,
+        ),
     ]
     DEFAULT_CONFIG_NAME = "small"
 
@@ -201,6 +243,16 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             town=tfds.features.Scalar(dtype=np.int64, doc="town seed"),
             density=tfds.features.Text(doc="traffic density"),
         )
+        if self.builder_config.noise is not None:
+            features.update(
+                perturbed_drive=tfds.features.Scalar(
+                    dtype=np.bool_, doc="the drive was recorded with action noise"
+                ),
+                recovering=tfds.features.Scalar(
+                    dtype=np.float32,
+                    doc="seconds since the drive's last perturbation ended (-1: none before t0)",
+                ),
+            )
         return self.dataset_info_from_configs(
             features=tfds.features.FeaturesDict(features),
             homepage="https://arxiv.org/abs/2010.10393",
@@ -254,12 +306,20 @@ class DriveTask:
 
 @dataclasses.dataclass
 class DriveStats:
-    """What the drives of a split held (a clean expert has no collisions or departures)."""
+    """What the drives of a split held (a clean expert has no collisions or departures).
+
+    ``perturbations`` counts action-noise episodes; ``dropped_perturbed`` the frames that
+    had K past frames and a complete label but were not examples because their label window
+    held a perturbed command.
+    """
 
     drives: int = 0
     frames: int = 0
     examples: int = 0
     relabelled: int = 0
+    perturbed_drives: int = 0
+    perturbations: int = 0
+    dropped_perturbed: int = 0
     collisions: int = 0
     lane_departures: int = 0
     emergencies: int = 0
@@ -321,6 +381,37 @@ def drive_seed(town_seed: int, drive_index: int) -> int:
     return town_seed * 1000 + drive_index
 
 
+def is_perturbed_drive(config: SyntheticDrivingConfig, drive_index: int) -> bool:
+    """Whether drive ``drive_index`` of every town is recorded with the config's noise."""
+    if config.noise is None:
+        return False
+    num_perturbed = int(round(config.perturbed_fraction * config.drives_per_town))
+    return drive_index >= config.drives_per_town - num_perturbed
+
+
+def example_frames(perturbed: np.ndarray, num_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Which frames of a recording are examples and which must be rendered.
+
+    Args:
+      perturbed: (T,) bool, ``DriveLog.perturbed``.
+      num_frames: K, past frames per example.
+    Returns:
+      (is_example, needed), both (T,) bool. A frame is an example when it has K - 1 frames
+      before it, ``HORIZON_FRAMES`` after it, and no perturbed command in its label window;
+      it is needed when it is an example or one of the K - 1 frames before one.
+    """
+    n = len(perturbed)
+    last = n - HORIZON_FRAMES
+    is_example = np.zeros(n, bool)
+    if last > num_frames - 1:
+        overlaps = drive_lib.label_overlaps_perturbation(perturbed, HORIZON_FRAMES)
+        is_example[num_frames - 1 : last] = ~overlaps[num_frames - 1 : last]
+    counts = np.concatenate([[0], np.cumsum(is_example)])
+    idx = np.arange(n)
+    needed = counts[np.minimum(idx + num_frames, n)] - counts[idx] > 0
+    return is_example, needed
+
+
 def drive_examples(
     task: DriveTask, rig: drive_lib.SensorRig | None = None, stats: DriveStats | None = None
 ) -> Iterator[tuple[str, dict]]:
@@ -335,26 +426,36 @@ def drive_examples(
     weights = np.array([w for _, w in cfg.densities], np.float64)
     density = names[int(rng.choice(len(names), p=weights / weights.sum()))]
     town = _town(task.town_seed, cfg.town)
+    noise = cfg.noise if is_perturbed_drive(cfg, task.drive_index) else None
     log = drive_lib.record_drive(
         town,
         seed,
         cfg.examples_per_drive + k - 1 + HORIZON_FRAMES,
         world_lib.WorldConfig(density=density),
         warmup_frames=WARMUP_FRAMES,
+        noise=noise,
     )
     lighting = camera_lib.random_lighting(rng)
     gps, imu_yaw = drive_lib.gnss_track(log, rng)
     raster = drive_lib.route_raster(log)
     name = f"{task.split}/town{task.town_seed}/drive{task.drive_index}"
     last = len(log) - HORIZON_FRAMES  # examples need 3 s of recorded future
+    is_example, needed = example_frames(log.perturbed, k)
+    since_perturbation = log.seconds_since_perturbation()
     map_png = collections.deque(maxlen=k)
     image_jpeg = collections.deque(maxlen=k)
     relabelled_count = 0
     for i in range(last):
+        if not needed[i]:
+            # Not an example nor the history of one: skip the rendering (the history of the
+            # next example restarts from empty, so it holds only consecutive frames).
+            map_png.clear()
+            image_jpeg.clear()
+            continue
         sensors = drive_lib.frame_sensors(log, i, rig, rng, lighting)
         map_png.append(ft.png_bytes(sensors["potential_map"]))
         image_jpeg.append(_jpeg_bytes(sensors["camera"]))
-        if i < k - 1:
+        if not is_example[i]:
             continue
         lab, relabelled = drive_lib.frame_labels(log, i, sensors["potential_map"])
         route_img = route_map_lib.crop_route_map(raster, gps[i], imu_yaw[i])
@@ -386,15 +487,23 @@ def drive_examples(
             "town": task.town_seed,
             "density": density,
         }
+        if cfg.noise is not None:
+            example["perturbed_drive"] = noise is not None
+            example["recovering"] = np.float32(since_perturbation[i])
         relabelled_count += bool(relabelled)
         yield f"{name}/{i:05d}", example
     if stats is not None:
+        overlaps = drive_lib.label_overlaps_perturbation(log.perturbed, HORIZON_FRAMES)
+        starts = log.perturbed & ~np.concatenate([[False], log.perturbed[:-1]])
         stats.add(
             DriveStats(
                 drives=1,
                 frames=len(log),
-                examples=max(0, last - (k - 1)),
+                examples=int(is_example.sum()),
                 relabelled=relabelled_count,
+                perturbed_drives=int(noise is not None),
+                perturbations=int(starts.sum()),
+                dropped_perturbed=int(overlaps[k - 1 : max(last, k - 1)].sum()),
                 collisions=log.collisions,
                 lane_departures=log.lane_departures,
                 emergencies=log.emergencies,
