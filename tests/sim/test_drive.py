@@ -1,0 +1,187 @@
+"""Action noise in recorded drives: the schedule is deterministic and bounded, offsets have the
+documented triangular shape and gating, the recording is reproducible and flags exactly the
+perturbed commands, the expert recovers, and label windows / recovery times are cut right."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from cict_jax.sim import drive as drive_lib
+from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import routing
+from cict_jax.sim import town as town_lib
+from cict_jax.sim import world as world_lib
+
+NOISE = drive_lib.ActionNoise()
+
+
+def test_schedule_is_deterministic_and_bounded():
+    length = 600.0
+    a = drive_lib.noise_schedule(NOISE, 7, length)
+    b = drive_lib.noise_schedule(NOISE, 7, length)
+    c = drive_lib.noise_schedule(NOISE, 8, length)
+    for field in ("starts", "durations", "steer", "accel"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    assert not np.array_equal(a.starts[: len(c)], c.starts[: len(a)])
+    # 600 s with a pause of 5-15 s and an episode of 0.5-1.5 s: 37 to 109 episodes.
+    assert 37 <= len(a) <= 109
+    ends = a.starts + a.durations
+    pauses = np.diff(np.concatenate([[0.0], a.starts])) - np.concatenate([[0.0], a.durations[:-1]])
+    assert np.all((pauses >= NOISE.gap[0]) & (pauses <= NOISE.gap[1]))
+    assert np.all((a.durations >= NOISE.duration[0]) & (a.durations <= NOISE.duration[1]))
+    assert np.all(a.starts < length) and np.all(ends[:-1] < a.starts[1:])
+    mag = np.abs(a.steer)
+    assert np.all((mag >= NOISE.steer[0]) & (mag <= NOISE.steer[1]))
+    both_signs = (a.steer > 0).any() and (a.steer < 0).any()
+    assert both_signs
+    acc = np.abs(a.accel[a.accel != 0])
+    assert np.all((acc >= NOISE.accel[0]) & (acc <= NOISE.accel[1]))
+    # About half the episodes perturb the acceleration too.
+    assert 0.25 < np.mean(a.accel != 0) < 0.75
+
+
+def test_offsets_ramp_up_and_down_within_an_episode():
+    sched = drive_lib.NoiseSchedule(
+        starts=np.array([2.0, 10.0]),
+        durations=np.array([1.0, 0.5]),
+        steer=np.array([0.08, -0.05]),
+        accel=np.array([1.0, 0.0]),
+    )
+    # Triangle: 0 at the start, half at a quarter, the peak halfway, 0 at the end.
+    assert sched.offsets(1.99) == (0.0, 0.0, False)
+    assert sched.offsets(2.0) == (0.0, 0.0, True)
+    steer, accel, active = sched.offsets(2.25)
+    assert active and steer == pytest.approx(0.04) and accel == pytest.approx(0.5)
+    steer, accel, _ = sched.offsets(2.5)
+    assert steer == pytest.approx(0.08) and accel == pytest.approx(1.0)
+    steer, _, _ = sched.offsets(2.9)
+    assert steer == pytest.approx(0.08 * 0.2)
+    assert sched.offsets(3.0) == (0.0, 0.0, False)
+    steer, accel, active = sched.offsets(10.25)
+    assert active and steer == pytest.approx(-0.05) and accel == 0.0
+    assert sched.offsets(20.0) == (0.0, 0.0, False)
+
+
+def test_perturb_control_gating():
+    sched = drive_lib.NoiseSchedule(
+        starts=np.array([0.0]),
+        durations=np.array([2.0]),
+        steer=np.array([0.1]),
+        accel=np.array([1.0]),
+    )
+    cruise = expert_lib.Control(steer=0.01, accel=0.2)
+    executed, ds, da, perturbed = drive_lib.perturb_control(cruise, sched, 1.0, 5.0, NOISE)
+    assert perturbed and ds == pytest.approx(0.1) and da == pytest.approx(1.0)
+    assert executed.steer == pytest.approx(0.11) and executed.accel == pytest.approx(1.2)
+    # Standing (below min_speed): nothing is added, nothing counts as perturbed.
+    assert drive_lib.perturb_control(cruise, sched, 1.0, 1.0, NOISE) == (cruise, 0.0, 0.0, False)
+    # The expert brakes: the throttle offset is dropped, the steering offset stays.
+    braking = expert_lib.Control(steer=0.0, accel=-2.0)
+    executed, ds, da, perturbed = drive_lib.perturb_control(braking, sched, 1.0, 5.0, NOISE)
+    assert perturbed and da == 0.0 and executed.accel == -2.0 and executed.steer == 0.1
+    brake_sched = dataclasses.replace(sched, accel=np.array([-1.0]))
+    executed, _, da, _ = drive_lib.perturb_control(braking, brake_sched, 1.0, 5.0, NOISE)
+    assert da == pytest.approx(-1.0) and executed.accel == pytest.approx(-3.0)
+
+
+def test_bad_noise_settings_are_clear_errors():
+    with pytest.raises(ValueError, match="ActionNoise.steer"):
+        drive_lib.ActionNoise(steer=(0.2, 0.1))
+    with pytest.raises(ValueError, match="gap and duration"):
+        drive_lib.ActionNoise(gap=(0.0, 1.0))
+    with pytest.raises(ValueError, match="accel_probability"):
+        drive_lib.ActionNoise(accel_probability=1.5)
+    with pytest.raises(ValueError, match="length"):
+        drive_lib.noise_schedule(NOISE, 0, -1.0)
+
+
+def test_label_window_and_recovery_time_hand_worked():
+    perturbed = np.array([0, 0, 0, 1, 1, 0, 0, 0, 0, 1, 0, 0], bool)
+    # Frame i's window is i .. i + 2.
+    expected = np.array([0, 1, 1, 1, 1, 0, 0, 1, 1, 1, 0, 0], bool)
+    np.testing.assert_array_equal(drive_lib.label_overlaps_perturbation(perturbed, 2), expected)
+    np.testing.assert_array_equal(drive_lib.label_overlaps_perturbation(perturbed, 0), perturbed)
+    times = 0.1 * np.arange(12)
+    since = drive_lib.seconds_since_perturbation(times, perturbed)
+    expected_since = [-1, -1, -1, -1, -1, 0.0, 0.1, 0.2, 0.3, -1, 0.0, 0.1]
+    np.testing.assert_allclose(since, expected_since, atol=1e-12)
+    with pytest.raises(ValueError, match="horizon_frames"):
+        drive_lib.label_overlaps_perturbation(perturbed, -1)
+
+
+@pytest.fixture(scope="module")
+def town():
+    return town_lib.generate_town(21)
+
+
+def _offsets(log):
+    r = log.route
+    return np.array(
+        [
+            routing.project(r.points, r.heading, r.s, p[:2], s_hint=s)[1]
+            for p, s in zip(log.poses, log.route_s, strict=True)
+        ]
+    )
+
+
+def test_noisy_recording_is_reproducible_and_flags_the_perturbed_commands(town):
+    cfg = world_lib.WorldConfig(density="regular")
+    args = (town, 3, 250, cfg)
+    a = drive_lib.record_drive(*args, warmup_frames=50, noise=NOISE)
+    b = drive_lib.record_drive(*args, warmup_frames=50, noise=NOISE)
+    clean = drive_lib.record_drive(*args, warmup_frames=50)
+    np.testing.assert_array_equal(a.poses, b.poses)
+    np.testing.assert_array_equal(a.perturbed, b.perturbed)
+    assert not clean.perturbed.any() and not clean.steer_offset.any()
+    assert a.perturbed.any()
+    # Offsets only on perturbed frames; each perturbed frame is inside a scheduled episode and
+    # the car is moving; the world executed expert + offset (the expert's own command is the
+    # clean drive's up to the first perturbation).
+    assert not a.steer_offset[~a.perturbed].any() and not a.accel_offset[~a.perturbed].any()
+    sched = drive_lib.noise_schedule(NOISE, 3, 250 * cfg.dt)
+    rel = a.times - a.times[0]
+    for i in np.flatnonzero(a.perturbed):
+        steer, _, active = sched.offsets(rel[i])
+        assert active and a.speeds[i] >= NOISE.min_speed
+        assert a.steer_offset[i] == pytest.approx(steer)
+    first = int(np.argmax(a.perturbed))
+    np.testing.assert_array_equal(a.poses[: first + 1], clean.poses[: first + 1])
+    assert a.steer[first] == pytest.approx(clean.steer[first] + a.steer_offset[first])
+    assert not np.allclose(a.poses[first + 2 :, :2], clean.poses[first + 2 : len(a), :2])
+    # The default noise is safe: no collision, no lane departure, no emergency braking.
+    assert a.collisions == 0 and a.lane_departures == 0 and a.emergencies == 0
+
+
+def test_expert_recovers_after_each_perturbation_in_an_empty_world(town):
+    strong = drive_lib.ActionNoise(
+        gap=(5.0, 5.0), duration=(1.5, 1.5), steer=(0.1, 0.1), accel=(0.0, 0.0)
+    )
+    cfg = world_lib.WorldConfig(density="empty")
+    seed = 1
+    state = world_lib.reset(town, seed, cfg)
+    assert state.static.driver.wander_sigma < 0.1  # its own wander stays well under 0.3 m
+    log = drive_lib.record_drive(town, seed, 400, cfg, warmup_frames=50, noise=strong)
+    clean = drive_lib.record_drive(town, seed, 400, cfg, warmup_frames=50)
+    n = min(len(log), len(clean))
+    offsets = _offsets(log)
+    # The clean drive has the same route and wander: the difference is what the noise did.
+    deviation = np.abs(offsets[:n] - _offsets(clean)[:n])
+    curvature = np.abs(np.interp(log.route_s, log.route.s, log.route.curvature))
+    ends = np.flatnonzero(log.seconds_since_perturbation()[:n] == 0.0)
+    assert len(ends) >= 5
+    for j, e in enumerate(ends):
+        start = e - int(np.sum(log.perturbed[:e][::-1].cumprod()))
+        assert e - start >= 10
+        if log.speeds[start] >= 5.0:
+            # The perturbation pushed the car well off the expert's own path ...
+            assert deviation[start : e + 20].max() > 0.3
+        # ... within 3 s of its end the expert is back on it, and stays there.
+        back = np.flatnonzero(deviation[e:] < 0.3)
+        assert len(back) and back[0] <= 30
+        next_start = ends[j + 1] - 15 if j + 1 < len(ends) else n
+        assert np.all(deviation[e + 40 : next_start] < 0.1)
+        if curvature[start : e + 40].max() < 0.01:
+            # On a straight road that means under 0.3 m from the lane centre within 4 s.
+            assert np.abs(offsets[e : e + 40]).min() < 0.3
+    assert log.collisions == 0 and log.lane_departures == 0
