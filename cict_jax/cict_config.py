@@ -4,6 +4,7 @@
 
     cict train --config tiny  --workdir /tmp/cict_tiny     # seconds: tests and the notebook
     cict train --config small --workdir /tmp/cict_small    # the demo on synthetic_driving/small
+    cict train --config drive --workdir /tmp/cict_drive    # closed loop: synthetic_driving/drive
     cict train --config paper --workdir /tmp/cict_paper    # full-size networks, batch 32
 
 Modes (SPEC section 8):
@@ -152,12 +153,33 @@ _SMALL = {
     "eval_limit": 128,
 }
 
-PRESETS = {"tiny": _TINY, "small": _SMALL, "paper": {}}
+# For closed-loop driving: the `small` networks trained longer, on synthetic_driving/drive (more
+# towns than `small`, three of every four drives with action noise, so the data shows the expert
+# recovering from off-centre and off-speed states; frames whose 3 s label holds noise are not
+# examples). Sized by the step time of these networks at batch 16: 3.9 CPU-seconds (7.8 s wall on
+# a 2-core machine shared with other jobs), so about 2.2 s on 2 free cores and 3000 steps
+# (~3 epochs of the ~16,000 training examples) in about 2 hours; on a busy machine lower
+# num_steps.
+_DRIVE = {
+    **_SMALL,
+    "dataset": "synthetic_driving/drive",
+    "batch_size": 16,
+    "num_steps": 3000,
+    "log_every": 50,
+    "checkpoint_every": 250,
+    "sample_every": 500,
+    "eval_every": 1000,
+    "eval_limit": 128,
+}
+
+PRESETS = {"tiny": _TINY, "small": _SMALL, "paper": {}, "drive": _DRIVE}
 
 
 def preset(name: str) -> CICTTrainConfig:
     """The named configuration: ``tiny`` (narrow networks, synthetic_driving/tiny, 8 steps),
-    ``small`` (the demo) or ``paper`` (the defaults: full-size networks, batch 32)."""
+    ``small`` (the demo), ``drive`` (the ``small`` networks for closed-loop driving, about
+    2 hours on 2 cores, on synthetic_driving/drive) or ``paper`` (the defaults: full-size
+    networks, batch 32)."""
     if name not in PRESETS:
         raise ConfigError(f"unknown config {name!r}; expected one of {sorted(PRESETS)}")
     return config_lib.replace(CICTTrainConfig(), PRESETS[name])

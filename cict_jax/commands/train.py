@@ -1,4 +1,5 @@
-"""`cict train --config tiny|small|paper --workdir DIR [--set key=value ...] [--data-dir D]`."""
+"""`cict train --config tiny|small|drive|paper --workdir DIR [--set key=value ...]
+[--data-dir D]`."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ def register(subparsers) -> None:
             "(workdir/tensorboard); sample panels go to workdir/samples/."
         ),
     )
-    p.add_argument("--config", default="small", help="preset: tiny, small or paper")
+    p.add_argument("--config", default="small", help="preset: tiny, small, drive or paper")
     p.add_argument("--workdir", required=True, help="checkpoints, logs and samples go here")
     p.add_argument("--data-dir", default=None, help="tfds data dir (built if missing)")
     p.add_argument(

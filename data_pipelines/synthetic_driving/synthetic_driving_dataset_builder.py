@@ -56,7 +56,9 @@ maps of frames t0-9 .. t0, each in its own ego frame; ``v0``; ``trajectory``; ``
 Size on disk: about 260 kB per example (LiDAR ~150 kB, the ten past maps ~55 kB, the ten
 past images ~50 kB, camera ~15 kB, route map ~6 kB); ``small`` (12,000 examples) takes 3.0 GB,
 ``tiny`` (36 examples) 8 MB, ``full`` (100,000 examples) about 26 GB.
-DRIVE_SIZE_NOTE
+``drive`` (96 drives, 72 of them perturbed, which lose about 28 % of their candidate frames
+to the label rule: about 19,000 examples) about 4.8 GB; it builds in about 25 minutes on a
+shared 2-core machine.
 
 Float64 features (``pose``, ``gps``, ``imu_yaw``, ``timestamp``) are stored by tfds as 32-bit
 floats (its example format has no 64-bit float list): town coordinates keep ~0.1 mm.
@@ -196,11 +198,11 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             name="drive",
             description=(
                 "closed-loop training: 96 drives in 24 towns (20 / 2 / 2), 3 of 4 drives a "
-                "town with action noise (recovery data); about 23,000 examples"
+                "town with action noise (recovery data); about 19,000 examples"
             ),
             towns=(("train", 20), ("validation", 2), ("test", 2)),
             drives_per_town=4,
-            examples_per_drive=300,
+            examples_per_drive=250,
             noise=drive_lib.ActionNoise(),
             perturbed_fraction=0.75,
         ),

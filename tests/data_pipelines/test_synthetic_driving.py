@@ -3,6 +3,8 @@ perturbed command are not examples (checked against the drive recorded again), t
 after a perturbation are, with the right recovery time, and the dropped frames are counted.
 (The clean configs are tested in tests/test_synthetic_driving.py.)"""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -12,10 +14,12 @@ from cict_jax.sim import world as world_lib
 from data_pipelines import build
 from data_pipelines.synthetic_driving import synthetic_driving_dataset_builder as sd
 
-# One tiny town, a clean drive and a perturbed one of 99 frames (60 candidate examples), one
-# episode every 4-5 s so that examples remain before and after it.
-NOISE = drive_lib.ActionNoise(gap=(4.0, 5.0), duration=(0.5, 0.8))
-NOISY = sd.SyntheticDrivingConfig(
+# The `drive` config shrunk to one tiny town, a clean drive and a perturbed one of 99 frames
+# (60 candidate examples), one episode every 4-5 s so that examples remain before and after it.
+DRIVE = {c.name: c for c in sd.Builder.BUILDER_CONFIGS}["drive"]
+NOISE = dataclasses.replace(DRIVE.noise, gap=(4.0, 5.0), duration=(0.5, 0.8))
+NOISY = dataclasses.replace(
+    DRIVE,
     name="noisy_test",
     town=sd.TINY_TOWN,
     towns=(("train", 1),),
