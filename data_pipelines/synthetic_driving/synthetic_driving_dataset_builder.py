@@ -310,7 +310,8 @@ class DriveTask:
 class DriveStats:
     """What the drives of a split held (a clean expert has no collisions or departures).
 
-    ``perturbations`` counts action-noise episodes; ``dropped_perturbed`` the frames that
+    ``perturbations`` counts action-noise episodes (runs of perturbed commands; one that the
+    speed gate interrupts counts twice); ``dropped_perturbed`` the frames that
     had K past frames and a complete label but were not examples because their label window
     held a perturbed command.
     """
