@@ -22,13 +22,14 @@ relabelled where the recorded future drives into an obstacle of C (``cict_jax.re
 ``relabelled`` says so). The first K - 1 frames of a recording only serve as history and the
 last 3 s only as future, so every example has K real past frames and a complete label.
 
-Recovery data (``drive``): a config with ``noise`` records a ``perturbed_fraction`` of each
-town's drives with action noise (``cict_jax.sim.drive.ActionNoise``: short seeded episodes of
-steering and throttle/brake offsets added to the command the expert executes, while the
-expert keeps driving and recovers). The label of a frame is the future actually driven, so a
-frame whose label window (frames t0 .. t0 + 3 s) holds a perturbed command would teach the
-noise: it is not an example (it may still serve as history). Frames right after an episode
-are examples: they show the expert bringing the car back to the lane centre and its speed.
+Recovery data (``drive``; ``drive_clean`` records the same drives without noise): a config
+with ``noise`` records a ``perturbed_fraction`` of each town's drives with action noise
+(``cict_jax.sim.drive.ActionNoise``: short seeded episodes of steering and throttle/brake
+offsets added to the command the expert executes, while the expert keeps driving and
+recovers). The label of a frame is the future actually driven, so a frame whose label window
+(frames t0 .. t0 + 3 s) holds a perturbed command would teach the noise: it is not an example
+(it may still serve as history). Frames right after an episode are examples: they show the
+expert bringing the car back to the lane centre and its speed.
 The builder prints how many frames were dropped (``dropped_perturbed``) per split.
 
 Features: ``data_pipelines.features.trajectory_features`` (``past_maps``: the K = 10 potential
@@ -58,7 +59,8 @@ past images ~50 kB, camera ~15 kB, route map ~6 kB); ``small`` (12,000 examples)
 ``tiny`` (36 examples) 8 MB, ``full`` (100,000 examples) about 26 GB.
 ``drive`` (96 drives, 72 of them perturbed, which lose about 28 % of their candidate frames
 to the label rule: about 19,000 examples) about 4.8 GB; it builds in about 25 minutes on a
-shared 2-core machine.
+shared 2-core machine. ``drive_clean`` (the same 96 drives without noise, 24,000 examples, the
+baseline for measuring what the recovery data does) about 6 GB.
 
 Float64 features (``pose``, ``gps``, ``imu_yaw``, ``timestamp``) are stored by tfds as 32-bit
 floats (its example format has no 64-bit float list): town coordinates keep ~0.1 mm.
@@ -161,6 +163,10 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
 
 
 TINY_TOWN = town_lib.TownConfig(num_blocks_x=2, num_blocks_y=2, link_removal=0.0)
+# `drive` and `drive_clean` record the same drives, with and without action noise.
+_DRIVE_SIZE = dict(
+    towns=(("train", 20), ("validation", 2), ("test", 2)), drives_per_town=4, examples_per_drive=250
+)
 
 
 class Builder(tfds.core.GeneratorBasedBuilder):
@@ -200,11 +206,17 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                 "closed-loop training: 96 drives in 24 towns (20 / 2 / 2), 3 of 4 drives a "
                 "town with action noise (recovery data); about 19,000 examples"
             ),
-            towns=(("train", 20), ("validation", 2), ("test", 2)),
-            drives_per_town=4,
-            examples_per_drive=250,
+            **_DRIVE_SIZE,
             noise=drive_lib.ActionNoise(),
             perturbed_fraction=0.75,
+        ),
+        SyntheticDrivingConfig(
+            name="drive_clean",
+            description=(
+                "the drives of `drive` (same towns, routes, drivers, traffic) without action "
+                "noise: the baseline that measures what the recovery data does; 24,000 examples"
+            ),
+            **_DRIVE_SIZE,
         ),
     ]
     DEFAULT_CONFIG_NAME = "small"

@@ -141,10 +141,10 @@ def test_example_frames_hand_worked(monkeypatch):
 
 def test_drive_config_and_default_name():
     # The declared default stays "small"; tfds itself resolves a bare name to the first
-    # config (it reads DEFAULT_BUILDER_CONFIG_NAME), which stays "tiny": "drive" comes last.
+    # config (it reads DEFAULT_BUILDER_CONFIG_NAME), which stays "tiny": the new ones come last.
     assert sd.Builder.DEFAULT_CONFIG_NAME == "small"
     names = [c.name for c in sd.Builder.BUILDER_CONFIGS]
-    assert names[:3] == ["tiny", "small", "full"] and names[-1] == "drive"
+    assert names == ["tiny", "small", "full", "drive", "drive_clean"]
     assert build.get_builder("synthetic_driving").builder_config.name == "tiny"
     configs = {c.name: c for c in sd.Builder.BUILDER_CONFIGS}
     drive, small = configs["drive"], configs["small"]
@@ -155,6 +155,11 @@ def test_drive_config_and_default_name():
     assert sum(flags) == round(drive.perturbed_fraction * drive.drives_per_town) > 0
     assert not all(flags)
     assert not any(sd.is_perturbed_drive(small, d) for d in range(small.drives_per_town))
+    # drive_clean records the same drives without the noise (the baseline).
+    clean = configs["drive_clean"]
+    assert clean.noise is None and clean.perturbed_fraction == 0.0
+    for field in ("town", "towns", "drives_per_town", "examples_per_drive", "densities"):
+        assert getattr(clean, field) == getattr(drive, field)
     info_keys = set(build.get_builder("synthetic_driving/drive").info.features.keys())
     assert {"perturbed_drive", "recovering"} <= info_keys
     assert "recovering" not in build.get_builder("synthetic_driving/small").info.features
