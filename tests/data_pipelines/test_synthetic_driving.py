@@ -170,3 +170,12 @@ def test_bad_noise_settings_are_clear_errors():
         sd.SyntheticDrivingConfig(name="x", noise=NOISE, perturbed_fraction=1.5)
     with pytest.raises(ValueError, match="needs noise"):
         sd.SyntheticDrivingConfig(name="x", perturbed_fraction=0.5)
+
+
+def test_noisy_examples_decode_for_training(noisy_build):
+    from cict_jax.train import cict_loop
+
+    examples, _ = noisy_build
+    host = cict_loop.decode_cict_example(examples[0])
+    assert host["maps"].shape == (NOISY.num_frames, 200, 400)
+    assert host["camera"].shape == (128, 256, 3)
