@@ -679,7 +679,21 @@ _SMALL = {
     "eval_limit": 128,
 }
 
-PRESETS = {"tiny": _TINY, "small": _SMALL, "paper": {}}
+# Closed-loop driving: the small networks on the noise-injected recordings, sized for about
+# 2 hours on 2 idle cores.
+_DRIVE = {
+    **_SMALL,
+    "dataset": "synthetic_driving/drive",
+    "batch_size": 16,
+    "num_steps": 3000,
+    "log_every": 50,
+    "checkpoint_every": 250,
+    "sample_every": 500,
+    "eval_every": 1000,
+    "eval_limit": 128,
+}
+
+PRESETS = {"tiny": _TINY, "small": _SMALL, "paper": {}, "drive": _DRIVE}
 
 TRAJECTORY_PRESETS = {
     "tiny": {
@@ -702,8 +716,9 @@ TRAJECTORY_PRESETS = {
 
 def preset(name: str) -> CICTTrainConfig:
     """The named configuration of `cict train`: ``tiny`` (narrow networks,
-    synthetic_driving/tiny, 8 steps), ``small`` (the demo) or ``paper`` (the defaults:
-    full-size networks, batch 32)."""
+    synthetic_driving/tiny, 8 steps), ``small`` (the demo), ``drive`` (the ``small`` networks
+    for closed-loop driving on synthetic_driving/drive, about 2 hours on 2 cores) or ``paper``
+    (the defaults: full-size networks, batch 32)."""
     if name not in PRESETS:
         raise ConfigError(f"unknown config {name!r}; expected one of {sorted(PRESETS)}")
     return replace(CICTTrainConfig(), PRESETS[name])

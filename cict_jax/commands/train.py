@@ -1,4 +1,4 @@
-"""`cict train --preset tiny|small|paper --workdir DIR [--steps N] [--batch-size B]
+"""`cict train --preset tiny|small|drive|paper --workdir DIR [--steps N] [--batch-size B]
 [--set key=value ...] [--data-dir D]`."""
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def register(subparsers) -> None:
             "(workdir/tensorboard); sample panels go to workdir/samples/."
         ),
     )
-    add_training_arguments(p, "tiny, small or paper", "small")
+    add_training_arguments(p, "tiny, small, drive or paper", "small")
     p.set_defaults(func=run)
 
 
