@@ -37,6 +37,8 @@ def main(
     mode: str = "staged",
     eval_limit: int | None = None,
     num_plans: int = 4,
+    drive_episodes: int = 2,
+    drive_route_length: float = 150.0,
 ) -> dict:
     workdir = Path(workdir)
     start = time.perf_counter()
@@ -72,12 +74,48 @@ def main(
         label = ex["trajectory"]["positions"][ex["trajectory"]["valid"].astype(bool)]
         files.write_png(workdir / "plans" / f"plan_{n}.png",
                         planner.plan_panel(ex["image"], out, config, label))
+    evaluated = time.perf_counter()
+    drive = None
+    if drive_episodes > 0:
+        drive = drive_demo(workdir, config, params, step, episodes=drive_episodes,
+                           route_length=drive_route_length)
     end = time.perf_counter()
-    timing = {"build_s": built - start, "train_s": trained - built, "eval_s": end - trained,
-              "total_s": end - start}
+    timing = {"build_s": built - start, "train_s": trained - built,
+              "eval_s": evaluated - trained, "drive_s": end - evaluated, "total_s": end - start}
     print(f"\nfigures: {workdir / 'plans'}, {workdir / 'samples'}\ntimes: "
           + ", ".join(f"{k} {v:.0f}" for k, v in timing.items()))
-    return {"metrics": rows, "timing": timing}
+    return {"metrics": rows, "drive": drive, "timing": timing}
+
+
+def drive_demo(workdir: Path, config, params, step: int, *, episodes: int,
+               route_length: float) -> dict:
+    """A few closed-loop episodes of the trained model (NoCrash empty and regular traffic in
+    its training towns, shortened routes), with their report and one video in
+    ``workdir/drive``; prints the table."""
+    import jax.numpy as jnp
+
+    from cict_jax.closed_loop import episodes as episodes_lib
+    from cict_jax.closed_loop import policies, report, runner, suites
+    from cict_jax.commands.drive import dataset_towns
+
+    train_towns, every_town, town_config = dataset_towns(config.dataset)
+    tasks = ("empty", "regular")
+    specs = suites.episode_specs("nocrash", "train", episodes, train_towns, tasks=tasks,
+                                 route_length=route_length)
+    suites.check_new_conditions(specs, every_town)
+    batch = len(specs)
+    policy = policies.CICTPolicy(config, params, batch, generator_dtype=jnp.bfloat16)
+    settings = {"suite": "nocrash", "towns": "train", "tasks": list(tasks), "policy": policy.name,
+                "episodes_per_task": episodes, "seed": 0, "latency_ms": 0.0,
+                "latency_jitter_ms": 0.0, "tracker": "async", "dataset": config.dataset,
+                "route_length": route_length, "workdir": str(workdir), "step": int(step),
+                "precision": "bfloat16"}
+    summary = runner.run_benchmark(workdir / "drive", specs, policy, settings,
+                                   town_config=town_config, clock=episodes_lib.ClockConfig(),
+                                   batch_size=batch, videos=1, max_failed_videos=0)
+    print(f"\nclosed loop ({workdir / 'drive' / 'report.html'}):\n\n"
+          + report.summary_markdown(summary))
+    return summary
 
 
 if __name__ == "__main__":

@@ -12,7 +12,9 @@ def register(subparsers) -> None:
         description=(
             "Build synthetic_driving/small if missing, train the `small` configuration of the "
             "hierarchical model, evaluate it on the test towns next to a constant-velocity "
-            "baseline, print the table and write figures (workdir/plans, workdir/samples)."
+            "baseline, print the table and write figures (workdir/plans, workdir/samples), then "
+            "drive a few closed-loop episodes with it (workdir/drive: report.html, a video, the "
+            "table)."
         ),
     )
     p.add_argument("--workdir", default="runs/cict_small")
@@ -20,6 +22,9 @@ def register(subparsers) -> None:
     p.add_argument("--steps", type=int, default=None, help="default: the small preset's")
     p.add_argument("--mode", default="staged", choices=("staged", "end_to_end"))
     p.add_argument("--eval-limit", type=int, default=None, help="test examples (default all)")
+    p.add_argument("--drive-episodes", type=int, default=2,
+                   help="closed-loop episodes per NoCrash task (empty, regular) at the end "
+                        "(default 2; 0: none)")
     p.set_defaults(func=run)
 
 
@@ -27,5 +32,5 @@ def run(args: argparse.Namespace) -> int:
     from experiments import cict_pipeline
 
     cict_pipeline.main(args.workdir, data_dir=args.data_dir, steps=args.steps, mode=args.mode,
-                       eval_limit=args.eval_limit)
+                       eval_limit=args.eval_limit, drive_episodes=args.drive_episodes)
     return 0
