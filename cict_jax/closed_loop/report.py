@@ -30,6 +30,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from cict_jax.io import files
+
 # Row order of the known suites' tasks (NoCrash, then the CARLA benchmark); other tasks follow
 # in the order the summary lists them.
 TASK_ORDER = (
@@ -419,17 +421,7 @@ def write_report(
       The path of ``report.html``.
     """
     page = report_html(summary, episodes, videos)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "report.html"
-    tmp = out_dir / f".report.html.{os.getpid()}.tmp"
-    try:
-        tmp.write_text(page, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return files.write_text(Path(out_dir) / "report.html", page)
 
 
 __all__ = [
