@@ -36,3 +36,15 @@ def test_a_failed_write_keeps_the_previous_file(tmp_path):
         files.write_json(tmp_path / "bad.json", {"x": object()})
     assert not (tmp_path / "bad.json").exists()
     assert [p.name for p in tmp_path.iterdir()] == ["image.png"]
+
+
+def test_written_files_get_the_mode_of_a_plain_open(tmp_path):
+    import os
+
+    umask = os.umask(0o022)
+    try:
+        path = files.write_text(tmp_path / "a.json", "{}")
+        (tmp_path / "plain").write_text("x")
+        assert path.stat().st_mode & 0o777 == (tmp_path / "plain").stat().st_mode & 0o777
+    finally:
+        os.umask(umask)
