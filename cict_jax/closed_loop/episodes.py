@@ -311,6 +311,7 @@ def run_episodes(
     on_done: Callable[[dict, _Slot], None] | None = None,
     record_frames: frozenset[str] = frozenset(),
     frame_fn: Callable | None = None,
+    observe_fn: Callable[[world_lib.WorldState], dict] = world_lib.observe,
 ) -> list[dict]:
     """Runs ``specs`` with ``policy``, ``batch_size`` cars in lockstep (a finished car's slot
     takes the next episode). Returns the episode records in the order of ``specs``.
@@ -319,6 +320,8 @@ def run_episodes(
       on_done: called with (record, slot) as each episode finishes (the runner writes JSONL).
       record_frames: episode ids whose frames are kept; ``frame_fn(slot, observation, plan)``
         makes one frame (called at every planning tick of those episodes).
+      observe_fn: what a planning car senses (default ``world.observe``; privileged policies
+        for ablations and checks may add ground truth).
     """
     if batch_size < 1:
         raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
@@ -353,7 +356,7 @@ def run_episodes(
                 if s.frames is not None and frame_fn is not None and (
                     step_index[i] % clock.plan_every == 0
                 ):
-                    s.frames.append(frame_fn(s, world_lib.observe(s.state), None))
+                    s.frames.append(frame_fn(s, observe_fn(s.state), None))
                 control, s.state = world_lib.expert_control(s.state)
                 s.held = control
         else:
@@ -361,7 +364,7 @@ def run_episodes(
             if planning:
                 observations = [None] * batch_size
                 for i in planning:
-                    observations[i] = world_lib.observe(slots[i].state)
+                    observations[i] = observe_fn(slots[i].state)
                 new_plans = policy.plan(observations)
                 for i in planning:
                     s = slots[i]

@@ -201,3 +201,62 @@ def test_clock_config_errors_are_named():
         episodes.ClockConfig(tracker="lazy")
     with pytest.raises(ValueError, match="jitter"):
         episodes.ClockConfig(latency_ms=10.0, latency_jitter_ms=20.0)
+
+
+class RouteOracle:
+    """A privileged planner: the route's lane centre ahead at a fixed speed, in the ego frame
+    at the observation (from the true pose). With it the whole chain (plan frames, query by
+    time, odometry, controller, world) must complete routes, also with late plans."""
+
+    kind = "planner"
+    name = "route_oracle"
+    horizon = 3.0
+
+    def __init__(self, batch_size, speed=6.0):
+        self.batch_size = batch_size
+        self.speed = speed
+
+    def reset_slot(self, slot):
+        pass
+
+    @staticmethod
+    def observe(state):
+        return {"speed": float(state.ego.v), "time": state.time, "pose": state.ego_pose,
+                "route": state.static.route, "route_s": state.route_s}
+
+    def plan(self, observations):
+        # The plan is the observation itself: the query follows the route from it.
+        return [None if obs is None else policies.PlanRecord(obs, self.horizon, True,
+                                                             np.zeros((16, 2)))
+                for obs in observations]
+
+    def query(self, plans, t):
+        n = len(plans)
+        pos, vel, acc = (np.full((n, 2), np.nan) for _ in range(3))
+        for i, p in enumerate(plans):
+            if p is None:
+                continue
+            obs = p.payload
+            route, (x, y, yaw) = obs["route"], obs["pose"]
+            s = min(obs["route_s"] + self.speed * t[i], route.length)
+            px = np.interp(s, route.s, route.points[:, 0])
+            py = np.interp(s, route.s, route.points[:, 1])
+            hd = np.interp(s, route.s, np.unwrap(route.heading))
+            k = np.interp(s, route.s, route.curvature)
+            c, sn = np.cos(yaw), np.sin(yaw)
+            to_ego = lambda v: np.array([c * v[0] + sn * v[1], -sn * v[0] + c * v[1]])
+            pos[i] = to_ego([px - x, py - y])
+            vel[i] = to_ego(self.speed * np.array([np.cos(hd), np.sin(hd)]))
+            acc[i] = to_ego(self.speed**2 * k * np.array([-np.sin(hd), np.cos(hd)]))
+        return pos, vel, acc
+
+
+@pytest.mark.parametrize("tracker,latency_ms", [("async", 0.0), ("async", 300.0)])
+def test_a_route_following_plan_completes_routes_through_the_whole_chain(tracker, latency_ms):
+    specs = suites.episode_specs("nocrash", "train", 1, TRAIN, tasks=("empty",),
+                                 route_length=80.0)
+    clock = episodes.ClockConfig(tracker=tracker, latency_ms=latency_ms)
+    rec = episodes.run_episodes(specs, RouteOracle(1), town_config=TOWN, clock=clock,
+                                batch_size=1, observe_fn=RouteOracle.observe)[0]
+    assert rec["success"], rec
+    assert rec["lane_departures"] == 0 and rec["route_completion"] == 100.0
