@@ -1,0 +1,366 @@
+"""The world's behaviour is pinned: episode records and world states recorded from the
+straightforward implementation must be reproduced exactly (floats within 1e-9), so that speed
+work on the world, traffic, expert and runner cannot change what the simulation does."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cict_jax.closed_loop import episodes, policies, suites
+from cict_jax.sim import town as town_lib
+from cict_jax.sim import world as world_lib
+
+TRAIN_TOWNS = (100_000,)
+
+
+STRAIGHT_EXPERT = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+  'density': 'empty',
+  'distance_m': 112.4687449400327,
+  'driving_score': 100.0,
+  'episode_id': 'carla/straight/train/000',
+  'failure': None,
+  'infraction_score': 1.0,
+  'lane_departures': 0,
+  'latency_ms': 0.0,
+  'max_abs_jerk': 2.045972198190471,
+  'max_abs_lateral_accel': 0.3252457668235055,
+  'nan_plans': 0,
+  'plans': 0,
+  'policy': 'expert',
+  'route_completion': 100.0,
+  'route_length_m': 126.86756576103743,
+  'seed': 0,
+  'stale_ticks': 0,
+  'success': True,
+  'suite': 'carla',
+  'task': 'straight',
+  'time_limit_s': 54.05415353853958,
+  'time_s': 20.15,
+  'town_seed': 100000,
+  'towns': 'train',
+  'tracker': 'async'}]
+
+STRAIGHT_CV = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+  'density': 'empty',
+  'distance_m': 112.40749888319834,
+  'driving_score': 100.0,
+  'episode_id': 'carla/straight/train/000',
+  'failure': None,
+  'infraction_score': 1.0,
+  'lane_departures': 0,
+  'latency_ms': 0.0,
+  'max_abs_jerk': 2.8999999999999915,
+  'max_abs_lateral_accel': 0.20026547133218175,
+  'nan_plans': 0,
+  'plans': 236,
+  'policy': 'constant_velocity',
+  'route_completion': 100.0,
+  'route_length_m': 126.86756576103743,
+  'seed': 0,
+  'stale_ticks': 0,
+  'success': True,
+  'suite': 'carla',
+  'task': 'straight',
+  'time_limit_s': 54.05415353853958,
+  'time_s': 23.6,
+  'town_seed': 100000,
+  'towns': 'train',
+  'tracker': 'async'}]
+
+EXPERT_RECORDS = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+  'density': 'dense',
+  'distance_m': 339.10611022903294,
+  'driving_score': 100.0,
+  'episode_id': 'nocrash/dense/train/000',
+  'failure': None,
+  'infraction_score': 1.0,
+  'lane_departures': 0,
+  'latency_ms': 0.0,
+  'max_abs_jerk': 2.045972198190782,
+  'max_abs_lateral_accel': 2.1830260735930858,
+  'nan_plans': 0,
+  'plans': 0,
+  'policy': 'expert',
+  'route_completion': 100.0,
+  'route_length_m': 354.22386968204734,
+  'seed': 0,
+  'stale_ticks': 0,
+  'success': True,
+  'suite': 'nocrash',
+  'task': 'dense',
+  'time_limit_s': 135.90242295010316,
+  'time_s': 57.1,
+  'town_seed': 100000,
+  'towns': 'train',
+  'tracker': 'async'},
+ {'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+  'density': 'regular',
+  'distance_m': 394.7411720669504,
+  'driving_score': 100.0,
+  'episode_id': 'nocrash/regular/new/000',
+  'failure': None,
+  'infraction_score': 1.0,
+  'lane_departures': 0,
+  'latency_ms': 0.0,
+  'max_abs_jerk': 2.0459721981906043,
+  'max_abs_lateral_accel': 2.069813166679986,
+  'nan_plans': 0,
+  'plans': 0,
+  'policy': 'expert',
+  'route_completion': 100.0,
+  'route_length_m': 409.48662184315447,
+  'seed': 0,
+  'stale_ticks': 0,
+  'success': True,
+  'suite': 'nocrash',
+  'task': 'regular',
+  'time_limit_s': 155.815434671166,
+  'time_s': 76.25,
+  'town_seed': 900000,
+  'towns': 'new',
+  'tracker': 'async'},
+ {'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+  'density': 'empty',
+  'distance_m': 81.22541694183585,
+  'driving_score': 100.0,
+  'episode_id': 'carla/one_turn/train/000',
+  'failure': None,
+  'infraction_score': 1.0,
+  'lane_departures': 0,
+  'latency_ms': 0.0,
+  'max_abs_jerk': 2.045972198190782,
+  'max_abs_lateral_accel': 2.0954873419519395,
+  'nan_plans': 0,
+  'plans': 0,
+  'policy': 'expert',
+  'route_completion': 100.0,
+  'route_length_m': 95.88310906469563,
+  'seed': 0,
+  'stale_ticks': 0,
+  'success': True,
+  'suite': 'carla',
+  'task': 'one_turn',
+  'time_limit_s': 42.89974912785653,
+  'time_s': 17.75,
+  'town_seed': 100000,
+  'towns': 'train',
+  'tracker': 'async'}]
+
+CV_RECORDS = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+  'density': 'regular',
+  'distance_m': 147.4074985784419,
+  'driving_score': 34.31099036245309,
+  'episode_id': 'nocrash/regular/train/000',
+  'failure': 'off_route',
+  'infraction_score': 1.0,
+  'lane_departures': 1,
+  'latency_ms': 0.0,
+  'max_abs_jerk': 2.8999999999999915,
+  'max_abs_lateral_accel': 0.20079430737788836,
+  'nan_plans': 0,
+  'plans': 306,
+  'policy': 'constant_velocity',
+  'route_completion': 34.31099036245309,
+  'route_length_m': 354.22386968204734,
+  'seed': 0,
+  'stale_ticks': 0,
+  'success': False,
+  'suite': 'nocrash',
+  'task': 'regular',
+  'time_limit_s': 135.90242295010316,
+  'time_s': 30.6,
+  'town_seed': 100000,
+  'towns': 'train',
+  'tracker': 'async'}]
+
+DENSE_TRACE = [(229.40035931741323,
+  102.65589282260257,
+  1.5703961407291693,
+  1.0060311813786667,
+  4.855960227885973,
+  1766.5701499492584,
+  314.94935536573075,
+  62995.0,
+  667.0,
+  2774.3881367441745,
+  -70.0,
+  0.0,
+  -3.947900017919892e-05,
+  1.5537582195093744,
+  -0.04301616984605566),
+ (229.39979344921403,
+  104.44433796990842,
+  1.5726484736699344,
+  2.566989238555748,
+  6.644405375191823,
+  1801.0031179346558,
+  309.73322807636697,
+  78314.0,
+  1150.0,
+  2769.8568124614203,
+  -70.0,
+  0.0,
+  0.0005263891990239244,
+  1.5666189891002311,
+  0.09199255677954066),
+ (229.39976878188483,
+  107.76729564340647,
+  1.5664041624583014,
+  4.056605748035136,
+  9.967363048689876,
+  1834.168302532859,
+  302.05054547792184,
+  89019.0,
+  1549.0,
+  2767.731190698086,
+  -70.0,
+  0.0,
+  0.0005510565282236257,
+  1.565996877515654,
+  -0.10457605405703017),
+ (229.41694133957597,
+  112.48163283967006,
+  1.5720962953048776,
+  5.3184663024458905,
+  14.681700244953461,
+  1743.5334462457738,
+  293.8650897786321,
+  90256.0,
+  2170.0,
+  2765.6055689347504,
+  -70.0,
+  0.0,
+  -0.016621501162916275,
+  1.5538190421048688,
+  0.012799630975528806),
+ (229.38329712306518,
+  118.2740148334496,
+  1.5798906057817383,
+  6.196959285255176,
+  20.474082238733004,
+  1856.492931432322,
+  282.1573754880886,
+  84612.0,
+  1796.0,
+  2765.397055229757,
+  -70.0,
+  0.0,
+  0.017022715347877693,
+  1.5859717763746763,
+  0.0798950394164637),
+ (229.33538065021003,
+  124.74561757186744,
+  1.5782636155826495,
+  6.691664544670318,
+  26.945684977150847,
+  1694.82327970887,
+  259.5837714260445,
+  76193.0,
+  1708.0,
+  2765.8422503948655,
+  -70.0,
+  0.0,
+  0.06493918820302724,
+  1.5582749326568477,
+  0.1271853881441773),
+ (229.28430239771302,
+  131.5712546297384,
+  1.5757284276045258,
+  6.928934815649088,
+  33.77132203502181,
+  1859.0364696390566,
+  258.7436618544804,
+  67799.0,
+  1239.0,
+  2764.8103359453216,
+  -70.0,
+  0.0,
+  0.11601744070003406,
+  1.5528874371181018,
+  0.09652465796326173),
+ (229.32081963367014,
+  138.55917540064513,
+  1.5616774054871225,
+  7.032619955431253,
+  40.75924280592854,
+  1640.2259394751616,
+  265.9011624651271,
+  72279.0,
+  1167.0,
+  2763.5744328838473,
+  -70.0,
+  0.0,
+  0.07950020474291364,
+  1.5372701476089112,
+  0.007782921145921967)]
+
+
+def _assert_same(ours, reference, where="record"):
+    if isinstance(reference, dict):
+        assert sorted(ours) == sorted(reference), where
+        for key in reference:
+            _assert_same(ours[key], reference[key], f"{where}.{key}")
+    elif isinstance(reference, (list, tuple)):
+        assert len(ours) == len(reference), where
+        for i, (a, b) in enumerate(zip(ours, reference, strict=True)):
+            _assert_same(a, b, f"{where}[{i}]")
+    elif isinstance(reference, float) and not isinstance(reference, bool):
+        assert abs(ours - reference) <= 1e-9, (where, ours, reference)
+    else:
+        assert ours == reference, (where, ours, reference)
+
+
+def _straight_specs():
+    return suites.episode_specs("carla", "train", 1, TRAIN_TOWNS, tasks=("straight",),
+                                route_length=80.0)
+
+
+def test_expert_episode_record_is_reproduced():
+    recs = episodes.run_episodes(_straight_specs(), policies.ExpertPolicy(),
+                                 town_config=town_lib.TownConfig(), batch_size=1)
+    _assert_same(recs, STRAIGHT_EXPERT)
+
+
+def test_constant_velocity_episode_record_is_reproduced():
+    recs = episodes.run_episodes(_straight_specs(), policies.ConstantVelocityPolicy(1),
+                                 town_config=town_lib.TownConfig(), batch_size=1)
+    _assert_same(recs, STRAIGHT_CV)
+
+
+def test_dense_traffic_world_states_are_reproduced():
+    spec = suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
+                                route_length=80.0)[0]
+    state = suites.make_world(spec, town_lib.TownConfig())
+    digest = []
+    for k in range(160):
+        control, state = world_lib.expert_control(state)
+        state = world_lib.step(state, control)
+        if k % 20 == 19:
+            c, p = state.cars, state.pedestrians
+            digest.append(tuple(float(v) for v in (
+                state.ego.x, state.ego.y, state.ego.yaw, state.ego.v, state.route_s,
+                c.s.sum(), c.v.sum(), (c.lane * np.arange(1, len(c) + 1)).sum(), c.granted.sum(),
+                p.u.sum(), p.lateral.sum(), p.crossing.sum(), world_lib.route_offset(state),
+                world_lib.measure(state)["imu_yaw"], state.expert.wander)))
+    _assert_same(digest, DENSE_TRACE, "trace")
+
+
+@pytest.mark.slow
+def test_long_episode_records_are_reproduced():
+    tc = town_lib.TownConfig()
+    specs = (
+        suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
+                             route_length=80.0)
+        + suites.episode_specs("nocrash", "new", 1, TRAIN_TOWNS, tasks=("regular",),
+                               route_length=80.0, num_new_towns=1)
+        + suites.episode_specs("carla", "train", 1, TRAIN_TOWNS, tasks=("one_turn",),
+                               route_length=80.0)
+    )
+    recs = episodes.run_episodes(specs, policies.ExpertPolicy(), town_config=tc, batch_size=2)
+    _assert_same(recs, EXPERT_RECORDS)
+    cv = episodes.run_episodes(
+        suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("regular",),
+                             route_length=80.0),
+        policies.ConstantVelocityPolicy(1), town_config=tc, batch_size=1)
+    _assert_same(cv, CV_RECORDS)
