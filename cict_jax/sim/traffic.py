@@ -116,6 +116,10 @@ class Cars:
     width: np.ndarray
     height: np.ndarray
     color: np.ndarray
+    # Poses derived from these (immutable) arrays, computed once: {"poses": (table, (x, y, yaw))}.
+    _derived: dict = dataclasses.field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def __len__(self) -> int:
         return len(self.lane)
@@ -135,6 +139,10 @@ class Pedestrians:
     speed: np.ndarray
     direction: np.ndarray
     crossing: np.ndarray
+    # Poses derived from these (immutable) arrays, computed once: {"poses": (town, (x, y, yaw))}.
+    _derived: dict = dataclasses.field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def __len__(self) -> int:
         return len(self.link)
@@ -238,14 +246,30 @@ def spawn(
     return cars, peds
 
 
+def _read_only(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
+
+
 def car_poses(table: LaneTable, cars: Cars):
-    """(x, y, yaw) of every car body centre, each (C,)."""
+    """(x, y, yaw) of every car body centre, each (C,) and read-only (computed once per
+    ``cars`` and table: the world, the expert and the collision test all ask for them)."""
+    cached = cars._derived.get("poses")
+    if cached is not None and cached[0] is table:
+        return cached[1]
     x, y, yaw, _ = table.pose(cars.lane, cars.s)
-    return x, y, yaw
+    poses = _read_only(x, y, yaw)
+    cars._derived["poses"] = (table, poses)
+    return poses
 
 
 def pedestrian_poses(town: town_lib.Town, peds: Pedestrians):
-    """(x, y, yaw) of every pedestrian, each (P,)."""
+    """(x, y, yaw) of every pedestrian, each (P,) and read-only (computed once per ``peds``
+    and town)."""
+    cached = peds._derived.get("poses")
+    if cached is not None and cached[0] is town:
+        return cached[1]
     a = town.nodes[town.links[peds.link, 0]]
     b = town.nodes[town.links[peds.link, 1]]
     d = b - a
@@ -255,7 +279,9 @@ def pedestrian_poses(town: town_lib.Town, peds: Pedestrians):
     walk_dir = np.where(
         peds.crossing[:, None], -n * np.sign(peds.side)[:, None], d * peds.direction[:, None]
     )
-    return pos[:, 0], pos[:, 1], np.arctan2(walk_dir[:, 1], walk_dir[:, 0])
+    poses = _read_only(pos[:, 0], pos[:, 1], np.arctan2(walk_dir[:, 1], walk_dir[:, 0]))
+    peds._derived["poses"] = (town, poses)
+    return poses
 
 
 def leader_gaps(

@@ -38,6 +38,7 @@ from cict_jax.sim import vehicle as vehicle_lib
 LANE_DEPARTURE_OFFSET = 1.2  # metres of rear-axle offset from the route's lane centre
 ROUTE_END_MARGIN = 10.0  # metres before the route end that count as arrived
 EGO_START_S = 4.0  # metres into the route where the ego starts
+_PEDESTRIAN_DIAGONAL = float(np.hypot(traffic_lib.PED_SIZE[0], traffic_lib.PED_SIZE[1]))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +107,12 @@ class WorldStatic:
     route_lane_start: np.ndarray  # (len(route.lanes),) route arc length at each lane start
     route_raster: route_map_lib.RouteRaster  # the offline route map of the town
     lighting: camera_lib.Lighting
+    # (S,) ground-footprint diagonal of every ``town.static_boxes`` row, m (collision prefilter).
+    static_box_diagonal: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        boxes = self.town.static_boxes
+        object.__setattr__(self, "static_box_diagonal", np.hypot(boxes[:, 4], boxes[:, 5]))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -470,14 +477,37 @@ def collided(state: WorldState) -> bool:
 
 def collision_kinds(state: WorldState) -> np.ndarray:
     """(K,) int32 ``scene.KIND_*`` of every box the ego body overlaps now (empty: no
-    collision)."""
-    sc = scene(state)
+    collision), in scene order (buildings and parked cars, traffic cars, pedestrians)."""
+    st = state.static
+    town = st.town
     box = ego_box(state)
-    near = np.hypot(sc.boxes[:, 0] - box[0], sc.boxes[:, 1] - box[1]) < 0.5 * (
-        np.hypot(sc.boxes[:, 4], sc.boxes[:, 5]) + np.hypot(box[4], box[5])
+    ego_diag = np.hypot(box[4], box[5])
+    # Bounding-circle prefilter per group; only boxes within reach get the exact overlap test
+    # (the static half-diagonals are computed once per world).
+    statics = town.static_boxes
+    near_static = np.hypot(statics[:, 0] - box[0], statics[:, 1] - box[1]) < 0.5 * (
+        st.static_box_diagonal + ego_diag
     )
-    hit = boxes_overlap(box, sc.boxes[near])
-    return sc.kinds[near][hit].astype(np.int32)
+    cars = state.cars
+    cx, cy, cyaw = traffic_lib.car_poses(st.table, cars)
+    near_car = np.hypot(cx - box[0], cy - box[1]) < 0.5 * (
+        np.hypot(cars.length, cars.width) + ego_diag
+    )
+    px, py, pyaw = traffic_lib.pedestrian_poses(town, state.pedestrians)
+    near_ped = np.hypot(px - box[0], py - box[1]) < 0.5 * (_PEDESTRIAN_DIAGONAL + ego_diag)
+    if not (near_static.any() or near_car.any() or near_ped.any()):
+        return np.zeros(0, np.int32)
+    car_b = traffic_lib.car_boxes(st.table, cars)[near_car]
+    ped_b, _ = traffic_lib.pedestrian_boxes(town, state.pedestrians)
+    near_boxes = np.concatenate([statics[near_static], car_b, ped_b[near_ped]])
+    near_kinds = np.concatenate(
+        [
+            town.static_kinds[near_static].astype(np.int32),
+            traffic_lib.kinds(int(near_car.sum()), int(near_ped.sum())),
+        ]
+    )
+    hit = boxes_overlap(box, near_boxes)
+    return near_kinds[hit].astype(np.int32)
 
 
 def measure(state: WorldState) -> dict:
