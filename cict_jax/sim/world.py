@@ -38,6 +38,9 @@ from cict_jax.sim import vehicle as vehicle_lib
 LANE_DEPARTURE_OFFSET = 1.2  # metres of rear-axle offset from the route's lane centre
 ROUTE_END_MARGIN = 10.0  # metres before the route end that count as arrived
 EGO_START_S = 4.0  # metres into the route where the ego starts
+# Distances ahead of the rear axle at which the expert reads the route curvature, metres.
+_EXPERT_AHEAD_D = np.arange(0.0, traffic_lib.LOOKAHEAD, traffic_lib.LOOKAHEAD_STEP)
+_EXPERT_AHEAD_D.setflags(write=False)
 _PEDESTRIAN_DIAGONAL = float(np.hypot(traffic_lib.PED_SIZE[0], traffic_lib.PED_SIZE[1]))
 
 
@@ -145,6 +148,11 @@ class WorldState:
     pedestrians: traffic_lib.Pedestrians
     expert: expert_lib.ExpertMemory
     gnss: gnss_lib.GnssState
+    # Values derived from the (immutable) ego pose and route_s, computed once per state:
+    # {"projection": routing.project(...) of the rear axle around route_s}.
+    _derived: dict = dataclasses.field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     @property
     def ego_pose(self) -> np.ndarray:
@@ -154,6 +162,41 @@ class WorldState:
 
 def _rng(seed: int, step_index: int, tag: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(step_index) + 1, int(tag)])
+
+
+class _DeferredRng:
+    """Stands for ``_rng(seed, step_index, tag)`` and creates it on first use: seeding a
+    generator costs tens of microseconds, and most steps draw nothing from some streams (a
+    traffic car's next turn is drawn only when it changes lanes)."""
+
+    def __init__(self, seed: int, step_index: int, tag: int):
+        self._key = (seed, step_index, tag)
+        self._generator: np.random.Generator | None = None
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        if self._generator is None:
+            self._generator = _rng(*self._key)
+        return getattr(self._generator, name)
+
+
+def _ego_projection(state: WorldState) -> tuple[float, float, float, int]:
+    """``routing.project`` of the rear axle onto the route around ``state.route_s``: (s m,
+    lateral m left +, route heading rad, segment index). Computed once per state (the runner's
+    lane check and the expert both need it)."""
+    cached = state._derived.get("projection")
+    if cached is None:
+        route = state.static.route
+        cached = routing.project(
+            route.points,
+            route.heading,
+            route.s,
+            np.array([state.ego.x, state.ego.y]),
+            s_hint=state.route_s,
+        )
+        state._derived["projection"] = cached
+    return cached
 
 
 def reset(
@@ -258,26 +301,29 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
     st = state.static
     dt = st.config.dt if dt is None else float(dt)
     table, town = st.table, st.town
-    rng_cars = _rng(st.seed, state.step_index, 1)
-    rng_peds = _rng(st.seed, state.step_index, 2)
+    rng_cars = _DeferredRng(st.seed, state.step_index, 1)
+    rng_peds = _DeferredRng(st.seed, state.step_index, 2)
     cars, peds = state.cars, state.pedestrians
     vp = st.config.vehicle
 
     # --- right of way at junctions ---
-    holders = {int(g) for g in cars.granted if g >= 0}
+    holders = set(cars.granted[cars.granted >= 0].tolist())
     ego_conn_lane = -1
     if state.ego_granted >= 0:
         ego_conn_lane = st.route.lanes[state.ego_granted]
         holders.add(ego_conn_lane)
     requests = []
     on_road = ~table.is_connector[cars.lane] if len(cars) else np.zeros(0, bool)
-    for i in np.nonzero(on_road)[0]:
-        nxt = int(cars.plan[i, 0])
-        if nxt < 0 or cars.granted[i] == nxt:
-            continue
-        dist = table.length[cars.lane[i]] - cars.s[i]
-        if dist < traffic_lib.REQUEST_DISTANCE:
-            requests.append((dist / max(cars.v[i], 1.0), int(i), nxt))
+    if len(cars):
+        nxt = cars.plan[:, 0]
+        dist = table.length[cars.lane] - cars.s
+        asking = np.nonzero(
+            on_road & (nxt >= 0) & (cars.granted != nxt) & (dist < traffic_lib.REQUEST_DISTANCE)
+        )[0]
+        time_to_line = dist[asking] / np.maximum(cars.v[asking], 1.0)
+        requests = list(
+            zip(time_to_line.tolist(), asking.tolist(), nxt[asking].tolist(), strict=True)
+        )
     j_next, dist_next = _ego_next_connector(state)
     if j_next >= 0 and state.ego_granted != j_next and dist_next < traffic_lib.REQUEST_DISTANCE:
         requests.append(
@@ -286,7 +332,7 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
     exit_blocked = set()
     if len(cars):
         near_start = cars.s < cars.length + 3.0
-        exit_blocked = {int(lane) for lane in cars.lane[near_start & on_road]}
+        exit_blocked = set(cars.lane[near_start & on_road].tolist())
     ego_lane_now = st.route.lanes[_ego_route_lane(state)]
     ego_lane_s = state.route_s - st.route_lane_start[_ego_route_lane(state)]
     if not table.is_connector[ego_lane_now] and ego_lane_s < vp.length + 3.0:
@@ -400,15 +446,9 @@ def expert_control(state: WorldState) -> tuple[expert_lib.Control, WorldState]:
     """The expert's control for this instant and the state with its updated memory."""
     st = state.static
     route = st.route
-    _, lateral, hd, _ = routing.project(
-        route.points,
-        route.heading,
-        route.s,
-        np.array([state.ego.x, state.ego.y]),
-        s_hint=state.route_s,
-    )
+    _, lateral, hd, _ = _ego_projection(state)
     heading_error = float((state.ego.yaw - hd + np.pi) % (2 * np.pi) - np.pi)
-    d = np.arange(0.0, traffic_lib.LOOKAHEAD, traffic_lib.LOOKAHEAD_STEP)
+    d = _EXPERT_AHEAD_D
     ahead_k = np.interp(np.minimum(state.route_s + d, route.length), route.s, route.curvature)
     gap, v_lead, stop = ego_perception(state)
     control, memory = expert_lib.act(
@@ -428,7 +468,9 @@ def expert_control(state: WorldState) -> tuple[expert_lib.Control, WorldState]:
         st.config.dt,
         _rng(st.seed, state.step_index, 3),
     )
-    return control, dataclasses.replace(state, expert=memory)
+    new_state = dataclasses.replace(state, expert=memory)
+    new_state._derived.update(state._derived)  # derived from the unchanged ego and route_s
+    return control, new_state
 
 
 def scene(state: WorldState) -> scene_lib.Scene:
@@ -527,15 +569,7 @@ def measure(state: WorldState) -> dict:
 
 def route_offset(state: WorldState) -> float:
     """Signed lateral offset of the rear axle from the route's lane centre, metres (left +)."""
-    route = state.static.route
-    _, lateral, _, _ = routing.project(
-        route.points,
-        route.heading,
-        route.s,
-        np.array([state.ego.x, state.ego.y]),
-        s_hint=state.route_s,
-    )
-    return lateral
+    return _ego_projection(state)[1]
 
 
 def lane_departure(state: WorldState) -> bool:
