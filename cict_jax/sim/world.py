@@ -160,8 +160,18 @@ class WorldState:
         return np.array([float(self.ego.x), float(self.ego.y), float(self.ego.yaw)])
 
 
+_UINT32_MAX = 2**32 - 1
+
+
 def _rng(seed: int, step_index: int, tag: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), int(step_index) + 1, int(tag)])
+    words = [int(seed), int(step_index) + 1, int(tag)]
+    if all(0 <= w <= _UINT32_MAX for w in words):
+        # The same entropy as the list (a SeedSequence turns each int below 2**32 into one
+        # uint32 word), handed over ready-made: a third cheaper to seed.
+        return np.random.Generator(
+            np.random.PCG64(np.random.SeedSequence(np.array(words, np.uint32)))
+        )
+    return np.random.default_rng(words)
 
 
 class _DeferredRng:
