@@ -264,16 +264,36 @@ def car_poses(table: LaneTable, cars: Cars):
     return poses
 
 
+_LINK_FRAMES: dict[int, tuple] = {}  # id(town) -> (town, start, unit direction, length)
+_LINK_FRAMES_SIZE = 16
+
+
+def _link_frames(town: town_lib.Town) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(L, 2) first node, (L, 2) unit direction and (L,) length (m) of every road link, computed
+    once per town (pedestrians walk along links)."""
+    cached = _LINK_FRAMES.get(id(town))
+    if cached is not None and cached[0] is town:
+        return cached[1:]
+    a = town.nodes[town.links[:, 0]]
+    d = town.nodes[town.links[:, 1]] - a
+    length = np.linalg.norm(d, axis=1)
+    unit = d / np.linalg.norm(d, axis=1, keepdims=True)
+    frames = _read_only(a, unit, length)
+    _LINK_FRAMES[id(town)] = (town, *frames)
+    while len(_LINK_FRAMES) > _LINK_FRAMES_SIZE:
+        _LINK_FRAMES.pop(next(iter(_LINK_FRAMES)))
+    return frames
+
+
 def pedestrian_poses(town: town_lib.Town, peds: Pedestrians):
     """(x, y, yaw) of every pedestrian, each (P,) and read-only (computed once per ``peds``
     and town)."""
     cached = peds._derived.get("poses")
     if cached is not None and cached[0] is town:
         return cached[1]
-    a = town.nodes[town.links[peds.link, 0]]
-    b = town.nodes[town.links[peds.link, 1]]
-    d = b - a
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    start, unit, _ = _link_frames(town)
+    a = start[peds.link]
+    d = unit[peds.link]
     n = np.stack([-d[:, 1], d[:, 0]], 1)
     pos = a + d * peds.u[:, None] + n * peds.lateral[:, None]
     walk_dir = np.where(
@@ -491,9 +511,7 @@ def step_pedestrians(
         return peds
     cfg = town.config
     links = town.links
-    length = np.linalg.norm(
-        town.nodes[links[peds.link, 1]] - town.nodes[links[peds.link, 0]], axis=1
-    )
+    length = _link_frames(town)[2][peds.link]
     lo = cfg.carriageway_half_width + 1.0
     walk = cfg.carriageway_half_width + cfg.sidewalk_width / 2
     u = peds.u.copy()
