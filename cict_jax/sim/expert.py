@@ -16,6 +16,7 @@ Comfort bounds that the recorded data respects (checked by the tests):
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -99,6 +100,12 @@ class ExpertMemory:
     emergencies: int
 
 
+def _clip_scalar(x: float, lo: float, hi: float) -> float:
+    """``float(np.clip(x, lo, hi))`` for one number (NaN stays NaN), without numpy's overhead
+    per call (the driver clips a handful of scalars every step)."""
+    return float(min(max(x, lo), hi))
+
+
 def initial_memory(driver: DriverParams) -> ExpertMemory:
     perceived = np.tile(np.array([np.inf, 0.0, np.inf]), (driver.reaction_steps + 1, 1))
     return ExpertMemory(perceived=perceived, accel=0.0, steer=0.0, wander=0.0, emergencies=0)
@@ -139,8 +146,8 @@ def act(
     perceived = np.concatenate([memory.perceived[1:], [[leader_gap, leader_v, stop_gap]]])
     gap_d, v_lead_d, stop_d = perceived[0]
     # Perception delay, except that a driver never misses an obstacle that got closer.
-    gap = min(gap_d, leader_gap + 1.0) if np.isfinite(leader_gap) else gap_d
-    v_lead = v_lead_d if np.isfinite(gap_d) else leader_v
+    gap = min(gap_d, leader_gap + 1.0) if math.isfinite(leader_gap) else gap_d
+    v_lead = v_lead_d if math.isfinite(gap_d) else leader_v
     stop = stop_gap if stop_gap < stop_d else stop_d
 
     v0 = min(
@@ -156,15 +163,15 @@ def act(
     )
     kw = dict(a_max=driver.accel, b=driver.brake, headway=driver.headway, s0=driver.min_gap)
     a_des = float(traffic_lib.idm_accel(v, v0, gap, v_lead, **kw))
-    if np.isfinite(stop):
+    if math.isfinite(stop):
         kw_stop = dict(kw, s0=1.5, headway=1.2)
         a_des = min(a_des, float(traffic_lib.idm_accel(v, v0, stop, 0.0, **kw_stop)))
     # Release the brake towards standstill so the car stops without a jerk.
-    a_des = max(a_des, -np.sqrt(2.0 * driver.jerk * max(v, 0.0)) - 0.05)
-    a_des = float(np.clip(a_des, -MAX_DECEL, MAX_ACCEL))
+    a_des = max(a_des, -math.sqrt(2.0 * driver.jerk * max(v, 0.0)) - 0.05)
+    a_des = _clip_scalar(a_des, -MAX_DECEL, MAX_ACCEL)
     emergency = False
     real_gap = min(leader_gap, stop_gap)
-    if np.isfinite(real_gap):
+    if math.isfinite(real_gap):
         closing = v - (leader_v if leader_gap <= stop_gap else 0.0)
         needed = closing**2 / (2 * max(real_gap - 0.5, 0.05)) if closing > 0 else 0.0
         emergency = needed > MAX_DECEL or real_gap < 0.5
@@ -172,21 +179,21 @@ def act(
         accel = -EMERGENCY_DECEL if v > 0 else 0.0
     else:
         step = driver.jerk * dt
-        accel = memory.accel + float(np.clip(a_des - memory.accel, -step, step))
+        accel = memory.accel + _clip_scalar(a_des - memory.accel, -step, step)
         # Same standstill release after the jerk limit: braking that follows
         # a = -sqrt(2 j v) reaches a = 0 exactly when v reaches 0, at jerk j.
-        accel = max(accel, -float(np.sqrt(2.0 * driver.jerk * max(v + accel * dt, 0.0))))
+        accel = max(accel, -float(math.sqrt(2.0 * driver.jerk * max(v + accel * dt, 0.0))))
     # Lateral: slow wander around the lane centre, feed-forward curvature plus feedback.
     alpha = dt / driver.wander_tau
-    wander = memory.wander * (1 - alpha) + driver.wander_sigma * np.sqrt(2 * alpha) * rng.normal()
-    wander = float(np.clip(wander, -2 * driver.wander_sigma, 2 * driver.wander_sigma))
+    wander = memory.wander * (1 - alpha) + driver.wander_sigma * math.sqrt(2 * alpha) * rng.normal()
+    wander = _clip_scalar(wander, -2 * driver.wander_sigma, 2 * driver.wander_sigma)
     k_ref = float(route_curvature_at(route_s + v * driver.preview))
     k1, k2 = 0.04, 0.36
     kappa = k_ref - k1 * (lateral - wander) - k2 * np.sin(heading_error)
     target = float(vehicle_lib.steer_for_curvature(kappa, params))
     rate = 0.8 * dt
-    steer = memory.steer + float(np.clip(target - memory.steer, -rate, rate))
-    steer = float(np.clip(steer, -params.max_steer, params.max_steer))
+    steer = memory.steer + _clip_scalar(target - memory.steer, -rate, rate)
+    steer = _clip_scalar(steer, -params.max_steer, params.max_steer)
     new_memory = ExpertMemory(
         perceived=perceived,
         accel=accel,
