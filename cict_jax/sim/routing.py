@@ -174,7 +174,8 @@ def project(
         lo = len(points) - 2
     ab = b - a
     denom = np.maximum((ab**2).sum(1), 1e-12)
-    t = np.clip(((xy - a) * ab).sum(1) / denom, 0.0, 1.0)
+    # np.clip's result without its Python wrapper (called every step).
+    t = np.minimum(np.maximum(((xy - a) * ab).sum(1) / denom, 0.0), 1.0)
     foot = a + t[:, None] * ab
     d2 = ((xy - foot) ** 2).sum(1)
     k = int(np.argmin(d2))

@@ -67,7 +67,7 @@ class LaneTable:
         Returns (x, y, yaw, curvature), each of the broadcast shape.
         """
         lane = np.asarray(lane)
-        s = np.clip(s, 0.0, self.length[lane])
+        s = np.minimum(np.maximum(s, 0.0), self.length[lane])  # np.clip, minus its wrapper
         g = self.offset[lane] + s
         x = np.interp(g, self.s, self.x)
         y = np.interp(g, self.s, self.y)
@@ -459,7 +459,7 @@ def step_cars(
     stop_gap = table.length[cars.lane] - cars.s - cars.length / 2
     acc_stop = idm_accel(cars.v, v0, stop_gap, 0.0, a_max=1.5, b=2.0, headway=1.5, s0=1.0)
     acc = np.where(must_stop, np.minimum(acc, acc_stop), acc)
-    acc = np.clip(acc, -8.0, 1.5)
+    acc = np.minimum(np.maximum(acc, -8.0), 1.5)  # np.clip, minus its wrapper
     v_new = np.maximum(cars.v + acc * dt, 0.0)
     ds = np.maximum(0.5 * (cars.v + v_new) * dt, 0.0)
     s = cars.s + ds
@@ -523,11 +523,13 @@ def step_pedestrians(
     u = np.where(walking, u + direction * peds.speed * dt, u)
     turn = walking & ((u < lo) | (u > length - lo))
     direction = np.where(turn, -direction, direction)
-    u = np.clip(u, lo, length - lo)
+    u = np.minimum(np.maximum(u, lo), length - lo)  # np.clip, minus its wrapper
     # Crossing: move across to the other sidewalk.
     target = -side * walk
     step = peds.speed * dt
-    lateral = np.where(crossing, lateral + np.clip(target - lateral, -step, step), lateral)
+    lateral = np.where(
+        crossing, lateral + np.minimum(np.maximum(target - lateral, -step), step), lateral
+    )
     done = crossing & (np.abs(lateral - target) < 1e-6)
     side = np.where(done, -side, side)
     crossing = crossing & ~done
