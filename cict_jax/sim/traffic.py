@@ -334,7 +334,9 @@ def leader_gaps(
         return best, speed
     # Only (follower, agent) pairs whose agent lies within the reach of the path's bounding
     # circle can hit it; testing those alone keeps dense traffic cheap.
-    centre_x, centre_y = path_x.mean(1), path_y.mean(1)
+    # The means as np.mean computes them (sum, then divide by the count), minus its wrapper.
+    centre_x = path_x.sum(1) / path_x.shape[1]
+    centre_y = path_y.sum(1) / path_y.shape[1]
     radius = np.sqrt(
         ((path_x - centre_x[:, None]) ** 2 + (path_y - centre_y[:, None]) ** 2).max(1)
     )
