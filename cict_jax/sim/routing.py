@@ -144,6 +144,46 @@ def random_route(
     return make_route(town, lanes)
 
 
+def _search_range(
+    s: np.ndarray, s_hint: float | None, window: float
+) -> tuple[int, int]:
+    """Segments [lo, hi) searched by :func:`project` (segment i joins points i and i + 1)."""
+    if s_hint is None:
+        return 0, len(s) - 1
+    lo = max(0, int(np.searchsorted(s, s_hint - window)) - 1)
+    hi = min(len(s) - 1, int(np.searchsorted(s, s_hint + window)) + 1)
+    return lo, hi
+
+
+def _segment_feet(points: np.ndarray, xy: np.ndarray, lo: int, hi: int):
+    """Foot of ``xy`` on each segment lo..hi-1: (squared segment lengths, segment vectors,
+    feet, squared distances), each row computed on its own (so slices of a wider range give
+    the same numbers)."""
+    a = points[lo:hi]
+    ab = points[lo + 1 : hi + 1] - a
+    denom = np.maximum((ab**2).sum(1), 1e-12)
+    # np.clip's result without its Python wrapper (called every step).
+    t = np.minimum(np.maximum(((xy - a) * ab).sum(1) / denom, 0.0), 1.0)
+    foot = a + t[:, None] * ab
+    d2 = ((xy - foot) ** 2).sum(1)
+    return denom, ab, t, foot, d2
+
+
+def _nearest(s: np.ndarray, xy: np.ndarray, base: int, feet, lo: int, hi: int):
+    """The projection onto the nearest segment of lo..hi-1, from ``_segment_feet`` of a range
+    starting at segment ``base``."""
+    denom, ab, t, foot, d2 = feet
+    k = lo - base + int(np.argmin(d2[lo - base : hi - base]))
+    i = base + k
+    seg_len = np.sqrt(denom[k])
+    s_proj = s[i] + t[k] * seg_len
+    tangent = ab[k] / seg_len
+    rel = xy - foot[k]
+    lateral = float(tangent[0] * rel[1] - tangent[1] * rel[0])
+    hd = float(np.arctan2(tangent[1], tangent[0]))
+    return float(s_proj), lateral, hd, i
+
+
 def project(
     points: np.ndarray,
     heading: np.ndarray,
@@ -162,28 +202,32 @@ def project(
     Returns:
       (s, lateral offset (left positive, metres), heading at s (rad), index of the segment).
     """
-    if s_hint is None:
-        lo, hi = 0, len(points) - 1
-    else:
-        lo = max(0, int(np.searchsorted(s, s_hint - window)) - 1)
-        hi = min(len(points) - 1, int(np.searchsorted(s, s_hint + window)) + 1)
-    a = points[lo:hi]
-    b = points[lo + 1 : hi + 1]
-    if len(a) == 0:
-        a, b = points[-2:-1], points[-1:]
-        lo = len(points) - 2
-    ab = b - a
-    denom = np.maximum((ab**2).sum(1), 1e-12)
-    # np.clip's result without its Python wrapper (called every step).
-    t = np.minimum(np.maximum(((xy - a) * ab).sum(1) / denom, 0.0), 1.0)
-    foot = a + t[:, None] * ab
-    d2 = ((xy - foot) ** 2).sum(1)
-    k = int(np.argmin(d2))
-    i = lo + k
-    seg_len = np.sqrt(denom[k])
-    s_proj = s[i] + t[k] * seg_len
-    tangent = ab[k] / seg_len
-    rel = xy - foot[k]
-    lateral = float(tangent[0] * rel[1] - tangent[1] * rel[0])
-    hd = float(np.arctan2(tangent[1], tangent[0]))
-    return float(s_proj), lateral, hd, i
+    lo, hi = _search_range(s, s_hint, window)
+    if hi <= lo:  # the hint lies past the end: the last segment
+        lo, hi = len(points) - 2, len(points) - 1
+    return _nearest(s, xy, lo, _segment_feet(points, xy, lo, hi), lo, hi)
+
+
+def project_and_reproject(
+    points: np.ndarray,
+    heading: np.ndarray,
+    s: np.ndarray,
+    xy: np.ndarray,
+    s_hint: float,
+    window: float = 30.0,
+) -> tuple[tuple[float, float, float, int], tuple[float, float, float, int]]:
+    """``first = project(..., xy, s_hint, window)`` and ``project(..., xy, first[0], window)``
+    (the same point searched again around where it was found, as the next query of a moving
+    car does), from one pass over the segments. Returns (first, second), equal to the two
+    calls."""
+    lo, hi = _search_range(s, s_hint, window)
+    wide_lo, wide_hi = _search_range(s, s_hint, 2.0 * window)
+    if hi <= lo:
+        first = project(points, heading, s, xy, s_hint, window)
+        return first, project(points, heading, s, xy, first[0], window)
+    feet = _segment_feet(points, xy, wide_lo, wide_hi)
+    first = _nearest(s, xy, wide_lo, feet, lo, hi)
+    lo2, hi2 = _search_range(s, first[0], window)
+    if wide_lo <= lo2 < hi2 <= wide_hi:
+        return first, _nearest(s, xy, wide_lo, feet, lo2, hi2)
+    return first, project(points, heading, s, xy, first[0], window)

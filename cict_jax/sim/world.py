@@ -381,7 +381,8 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
     # --- ego ---
     ego = vehicle_lib.step(state.ego, control.steer, control.accel, dt, vp)
     accel = (float(ego.v) - float(state.ego.v)) / dt
-    route_s, _, _, _ = routing.project(
+    # The new route_s, and the projection the next state will be asked for (around route_s).
+    (route_s, _, _, _), next_projection = routing.project_and_reproject(
         st.route.points,
         st.route.heading,
         st.route.s,
@@ -412,6 +413,7 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
         )
         if route_s - end_s > traffic_lib.RELEASE_DISTANCE:
             new_state = dataclasses.replace(new_state, ego_granted=-1)
+    new_state._derived["projection"] = next_projection
     return new_state
 
 
