@@ -95,7 +95,11 @@ class LaneTable:
             move = over & (nxt >= 0)
             rem = np.where(move, rem - self.length[cur], rem)
             cur = np.where(move, np.broadcast_to(nxt, rem.shape), cur)
-        x, y, _, k = self.pose(cur, rem)
+        # As ``pose`` without the heading, which the path does not need.
+        g = self.offset[cur] + np.minimum(np.maximum(rem, 0.0), self.length[cur])
+        x = np.interp(g, self.s, self.x)
+        y = np.interp(g, self.s, self.y)
+        k = np.interp(g, self.s, self.k)
         return x, y, k, cur, rem
 
 
