@@ -4,6 +4,8 @@ work on the world, traffic, expert and runner cannot change what the simulation 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -364,3 +366,49 @@ def test_long_episode_records_are_reproduced():
                              route_length=80.0),
         policies.ConstantVelocityPolicy(1), town_config=tc, batch_size=1)
     _assert_same(cv, CV_RECORDS)
+
+
+def _collision_kinds_via_scene(state):
+    """The straightforward collision test: every scene box against the ego body."""
+    sc = world_lib.scene(state)
+    box = world_lib.ego_box(state)
+    near = np.hypot(sc.boxes[:, 0] - box[0], sc.boxes[:, 1] - box[1]) < 0.5 * (
+        np.hypot(sc.boxes[:, 4], sc.boxes[:, 5]) + np.hypot(box[4], box[5])
+    )
+    hit = world_lib.boxes_overlap(box, sc.boxes[near])
+    return sc.kinds[near][hit].astype(np.int32)
+
+
+def test_collision_kinds_equals_the_scene_wide_test():
+    spec = suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
+                                route_length=80.0)[0]
+    state = suites.make_world(spec, town_lib.TownConfig())
+    sc = world_lib.scene(state)
+    rng = np.random.default_rng(0)
+    # The ego dropped onto traffic cars, pedestrians and buildings (hits of every kind, and
+    # several at once), slightly off each box, and at random places.
+    targets = np.concatenate([sc.boxes[:, :2], rng.uniform(sc.boxes[:, :2].min(0),
+                                                           sc.boxes[:, :2].max(0), (50, 2))])
+    kinds_seen = set()
+    for x, y in targets[::3]:
+        for dx in (0.0, 2.4):
+            ego = dataclasses.replace(state.ego, x=float(x + dx), y=float(y),
+                                      yaw=float(rng.uniform(-np.pi, np.pi)))
+            probe = dataclasses.replace(state, ego=ego)
+            ours = world_lib.collision_kinds(probe)
+            np.testing.assert_array_equal(ours, _collision_kinds_via_scene(probe))
+            kinds_seen.update(ours.tolist())
+    assert len(kinds_seen) >= 3  # static, car and pedestrian hits were all exercised
+
+
+@pytest.mark.parametrize("seed", [0, 7, 1_000_003, 2**32 - 1, 2**40 + 5])
+def test_step_generators_are_the_seeded_streams(seed):
+    for step_index in (-1, 0, 41):
+        for tag in range(7):
+            ours = world_lib._rng(seed, step_index, tag).normal(size=4)
+            reference = np.random.default_rng([seed, step_index + 1, tag]).normal(size=4)
+            np.testing.assert_array_equal(ours, reference)
+    deferred = world_lib._DeferredRng(seed, 3, 1)
+    np.testing.assert_array_equal(
+        deferred.choice(10, 5), np.random.default_rng([seed, 4, 1]).choice(10, 5)
+    )
