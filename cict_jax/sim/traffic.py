@@ -90,11 +90,14 @@ class LaneTable:
         rem = s[:, None] + distances[None, :]
         cur = np.broadcast_to(lane[:, None], rem.shape).copy()
         for j in range(plan.shape[1]):
-            over = rem > self.length[cur]
+            cur_length = self.length[cur]
+            over = rem > cur_length
+            if not over.any():
+                break  # nothing moves now, so nothing moves at the later lanes either
             nxt = plan[:, j : j + 1]
             move = over & (nxt >= 0)
-            rem = np.where(move, rem - self.length[cur], rem)
-            cur = np.where(move, np.broadcast_to(nxt, rem.shape), cur)
+            np.subtract(rem, cur_length, out=rem, where=move)
+            np.copyto(cur, np.broadcast_to(nxt, rem.shape), where=move)
         # As ``pose`` without the heading, which the path does not need.
         g = self.offset[cur] + np.minimum(np.maximum(rem, 0.0), self.length[cur])
         x = np.interp(g, self.s, self.x)
