@@ -67,7 +67,7 @@ class LaneTable:
         Returns (x, y, yaw, curvature), each of the broadcast shape.
         """
         lane = np.asarray(lane)
-        s = np.clip(s, 0.0, self.length[lane])
+        s = np.minimum(np.maximum(s, 0.0), self.length[lane])  # np.clip, minus its wrapper
         g = self.offset[lane] + s
         x = np.interp(g, self.s, self.x)
         y = np.interp(g, self.s, self.y)
@@ -90,12 +90,19 @@ class LaneTable:
         rem = s[:, None] + distances[None, :]
         cur = np.broadcast_to(lane[:, None], rem.shape).copy()
         for j in range(plan.shape[1]):
-            over = rem > self.length[cur]
+            cur_length = self.length[cur]
+            over = rem > cur_length
+            if not over.any():
+                break  # nothing moves now, so nothing moves at the later lanes either
             nxt = plan[:, j : j + 1]
             move = over & (nxt >= 0)
-            rem = np.where(move, rem - self.length[cur], rem)
-            cur = np.where(move, np.broadcast_to(nxt, rem.shape), cur)
-        x, y, _, k = self.pose(cur, rem)
+            np.subtract(rem, cur_length, out=rem, where=move)
+            np.copyto(cur, np.broadcast_to(nxt, rem.shape), where=move)
+        # As ``pose`` without the heading, which the path does not need.
+        g = self.offset[cur] + np.minimum(np.maximum(rem, 0.0), self.length[cur])
+        x = np.interp(g, self.s, self.x)
+        y = np.interp(g, self.s, self.y)
+        k = np.interp(g, self.s, self.k)
         return x, y, k, cur, rem
 
 
@@ -116,6 +123,10 @@ class Cars:
     width: np.ndarray
     height: np.ndarray
     color: np.ndarray
+    # Poses derived from these (immutable) arrays, computed once: {"poses": (table, (x, y, yaw))}.
+    _derived: dict = dataclasses.field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def __len__(self) -> int:
         return len(self.lane)
@@ -135,6 +146,10 @@ class Pedestrians:
     speed: np.ndarray
     direction: np.ndarray
     crossing: np.ndarray
+    # Poses derived from these (immutable) arrays, computed once: {"poses": (town, (x, y, yaw))}.
+    _derived: dict = dataclasses.field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def __len__(self) -> int:
         return len(self.link)
@@ -238,24 +253,62 @@ def spawn(
     return cars, peds
 
 
+def _read_only(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
+
+
 def car_poses(table: LaneTable, cars: Cars):
-    """(x, y, yaw) of every car body centre, each (C,)."""
+    """(x, y, yaw) of every car body centre, each (C,) and read-only (computed once per
+    ``cars`` and table: the world, the expert and the collision test all ask for them)."""
+    cached = cars._derived.get("poses")
+    if cached is not None and cached[0] is table:
+        return cached[1]
     x, y, yaw, _ = table.pose(cars.lane, cars.s)
-    return x, y, yaw
+    poses = _read_only(x, y, yaw)
+    cars._derived["poses"] = (table, poses)
+    return poses
+
+
+_LINK_FRAMES: dict[int, tuple] = {}  # id(town) -> (town, start, unit direction, length)
+_LINK_FRAMES_SIZE = 16
+
+
+def _link_frames(town: town_lib.Town) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(L, 2) first node, (L, 2) unit direction and (L,) length (m) of every road link, computed
+    once per town (pedestrians walk along links)."""
+    cached = _LINK_FRAMES.get(id(town))
+    if cached is not None and cached[0] is town:
+        return cached[1:]
+    a = town.nodes[town.links[:, 0]]
+    d = town.nodes[town.links[:, 1]] - a
+    length = np.linalg.norm(d, axis=1)
+    unit = d / np.linalg.norm(d, axis=1, keepdims=True)
+    frames = _read_only(a, unit, length)
+    _LINK_FRAMES[id(town)] = (town, *frames)
+    while len(_LINK_FRAMES) > _LINK_FRAMES_SIZE:
+        _LINK_FRAMES.pop(next(iter(_LINK_FRAMES)))
+    return frames
 
 
 def pedestrian_poses(town: town_lib.Town, peds: Pedestrians):
-    """(x, y, yaw) of every pedestrian, each (P,)."""
-    a = town.nodes[town.links[peds.link, 0]]
-    b = town.nodes[town.links[peds.link, 1]]
-    d = b - a
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    """(x, y, yaw) of every pedestrian, each (P,) and read-only (computed once per ``peds``
+    and town)."""
+    cached = peds._derived.get("poses")
+    if cached is not None and cached[0] is town:
+        return cached[1]
+    start, unit, _ = _link_frames(town)
+    a = start[peds.link]
+    d = unit[peds.link]
     n = np.stack([-d[:, 1], d[:, 0]], 1)
     pos = a + d * peds.u[:, None] + n * peds.lateral[:, None]
     walk_dir = np.where(
         peds.crossing[:, None], -n * np.sign(peds.side)[:, None], d * peds.direction[:, None]
     )
-    return pos[:, 0], pos[:, 1], np.arctan2(walk_dir[:, 1], walk_dir[:, 0])
+    poses = _read_only(pos[:, 0], pos[:, 1], np.arctan2(walk_dir[:, 1], walk_dir[:, 0]))
+    peds._derived["poses"] = (town, poses)
+    return poses
 
 
 def leader_gaps(
@@ -288,7 +341,9 @@ def leader_gaps(
         return best, speed
     # Only (follower, agent) pairs whose agent lies within the reach of the path's bounding
     # circle can hit it; testing those alone keeps dense traffic cheap.
-    centre_x, centre_y = path_x.mean(1), path_y.mean(1)
+    # The means as np.mean computes them (sum, then divide by the count), minus its wrapper.
+    centre_x = path_x.sum(1) / path_x.shape[1]
+    centre_y = path_y.sum(1) / path_y.shape[1]
     radius = np.sqrt(
         ((path_x - centre_x[:, None]) ** 2 + (path_y - centre_y[:, None]) ** 2).max(1)
     )
@@ -413,7 +468,7 @@ def step_cars(
     stop_gap = table.length[cars.lane] - cars.s - cars.length / 2
     acc_stop = idm_accel(cars.v, v0, stop_gap, 0.0, a_max=1.5, b=2.0, headway=1.5, s0=1.0)
     acc = np.where(must_stop, np.minimum(acc, acc_stop), acc)
-    acc = np.clip(acc, -8.0, 1.5)
+    acc = np.minimum(np.maximum(acc, -8.0), 1.5)  # np.clip, minus its wrapper
     v_new = np.maximum(cars.v + acc * dt, 0.0)
     ds = np.maximum(0.5 * (cars.v + v_new) * dt, 0.0)
     s = cars.s + ds
@@ -465,9 +520,7 @@ def step_pedestrians(
         return peds
     cfg = town.config
     links = town.links
-    length = np.linalg.norm(
-        town.nodes[links[peds.link, 1]] - town.nodes[links[peds.link, 0]], axis=1
-    )
+    length = _link_frames(town)[2][peds.link]
     lo = cfg.carriageway_half_width + 1.0
     walk = cfg.carriageway_half_width + cfg.sidewalk_width / 2
     u = peds.u.copy()
@@ -479,11 +532,13 @@ def step_pedestrians(
     u = np.where(walking, u + direction * peds.speed * dt, u)
     turn = walking & ((u < lo) | (u > length - lo))
     direction = np.where(turn, -direction, direction)
-    u = np.clip(u, lo, length - lo)
+    u = np.minimum(np.maximum(u, lo), length - lo)  # np.clip, minus its wrapper
     # Crossing: move across to the other sidewalk.
     target = -side * walk
     step = peds.speed * dt
-    lateral = np.where(crossing, lateral + np.clip(target - lateral, -step, step), lateral)
+    lateral = np.where(
+        crossing, lateral + np.minimum(np.maximum(target - lateral, -step), step), lateral
+    )
     done = crossing & (np.abs(lateral - target) < 1e-6)
     side = np.where(done, -side, side)
     crossing = crossing & ~done
