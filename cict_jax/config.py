@@ -76,6 +76,13 @@ def replace(config: T, overrides: Mapping[str, Any]) -> T:
 
 
 ANCHORS = ("none", "origin", "origin_velocity")
+COMPUTE_DTYPES = ("float32", "bfloat16")
+
+
+def check_compute_dtype(value: Any, where: str) -> None:
+    """Raises ConfigError unless ``value`` is one of :data:`COMPUTE_DTYPES`."""
+    if value not in COMPUTE_DTYPES:
+        raise ConfigError(f"{where}: expected one of {COMPUTE_DTYPES}, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,6 +112,10 @@ class TrajectoryConfig:
         and flax's default initialisations give them std ~ 1 / sqrt(fan_in), which makes the
         freshly initialised trajectory almost linear in t; anchored trajectories only learn
         through its curvature). 1 is the original.
+      compute_dtype: ``"float32"`` or ``"bfloat16"``: the operand dtype of the encoder's
+        matmuls (the CNN's patch matmuls and the GRU's), forward and backward, with float32
+        accumulation. Parameters, optimizer state, the GRU's gates and state, the trajectory
+        head and its time derivatives stay float32.
     """
 
     num_frames: int = 10
@@ -123,8 +134,10 @@ class TrajectoryConfig:
     max_speed: float = 10.0
     anchor: str = "none"
     time_init_scale: float = 1.0
+    compute_dtype: str = "float32"
 
     def __post_init__(self) -> None:
+        check_compute_dtype(self.compute_dtype, "TrajectoryConfig.compute_dtype")
         if self.anchor not in ANCHORS:
             raise ConfigError(
                 f"TrajectoryConfig.anchor: expected one of {ANCHORS}, got {self.anchor!r}"
@@ -253,6 +266,9 @@ class IntentionConfig:
         widths give cheap models with the same architecture, e.g. for tests).
       dropout_rate: G's dropout (0.5 on down blocks 4-7 and up blocks 1-3).
       loss, optimizer: see GANLossConfig and GANOptimizerConfig.
+      compute_dtype: ``"float32"`` or ``"bfloat16"``: the operand dtype of G's and D's matmul
+        forms, forward and backward, with float32 accumulation. Parameters, optimizer state,
+        InstanceNorm statistics, the outputs and the losses stay float32.
     """
 
     image_height: int = 128
@@ -262,8 +278,10 @@ class IntentionConfig:
     dropout_rate: float = 0.5
     loss: GANLossConfig = dataclasses.field(default_factory=GANLossConfig)
     optimizer: GANOptimizerConfig = dataclasses.field(default_factory=GANOptimizerConfig)
+    compute_dtype: str = "float32"
 
     def __post_init__(self) -> None:
+        check_compute_dtype(self.compute_dtype, "IntentionConfig.compute_dtype")
         for name in ("image_height", "image_width"):
             value = getattr(self, name)
             if value <= 0 or value % 128:

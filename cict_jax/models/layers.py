@@ -43,6 +43,7 @@ C_in * 16, for kernels and biases), which is what the original release trains fr
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Literal
 
 import flax.linen as nn
@@ -94,6 +95,99 @@ def depth_to_space(x: jax.Array) -> jax.Array:
     return x.transpose(0, 1, 3, 2, 4, 5).reshape(b, 2 * h, 2 * w, c)
 
 
+# dot_general dimension numbers of the 2-D products: (M, K) x (N, K) -> (M, N) ("NT", the
+# kernels' output-major layout), (M, K) x (K, N) -> (M, N) ("NN") and the weight gradients'
+# contraction over the rows of both operands, (M, A) x (M, B) -> (A, B) ("TN").
+_NT = (((1,), (1,)), ((), ()))
+_NN = (((1,), (0,)), ((), ()))
+_TN = (((0,), (0,)), ((), ()))
+RhsLayout = Literal["nk", "kn"]
+
+
+def is_float32(dtype: Any) -> bool:
+    """True for None or float32: the compute dtypes that take the exact float32 code path."""
+    return dtype is None or jnp.dtype(dtype) == jnp.float32
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _mixed_dot(lhs: jax.Array, rhs: jax.Array, rhs_layout: str, compute_dtype: str) -> jax.Array:
+    return _mixed_dot_forward(lhs, rhs, rhs_layout, compute_dtype)[0]
+
+
+def _mixed_dot_forward(lhs, rhs, rhs_layout, compute_dtype):
+    lhs_c, rhs_c = lhs.astype(compute_dtype), rhs.astype(compute_dtype)
+    dims = _NT if rhs_layout == "nk" else _NN
+    out = lax.dot_general(lhs_c, rhs_c, dims, preferred_element_type=jnp.float32)
+    # The residuals are the low-precision operands (half the memory of float32 ones), and the
+    # input dtypes (as zero-size arrays: residuals must be arrays) so that the cotangents
+    # return in them.
+    return out, (lhs_c, rhs_c, jnp.zeros((0,), lhs.dtype), jnp.zeros((0,), rhs.dtype))
+
+
+def _materialized_transpose(x: jax.Array) -> jax.Array:
+    """x.T (2-D) as a copy that XLA keeps: a plain transpose would be folded into the
+    consuming dot as a transposed-lhs contraction, which XLA:CPU computes by converting
+    bfloat16 operands to float32 (3-4x slower than the bfloat16 product of the copy)."""
+    m, n = x.shape
+    return jnp.swapaxes(x.reshape(m, n, 1), 0, 1).reshape(n, m)
+
+
+def _mixed_dot_backward(rhs_layout, compute_dtype, residuals, cotangent):
+    lhs_c, rhs_c, lhs_type, rhs_type = residuals
+    # The cotangent is cast at the dot boundary: a float32 operand would take XLA:CPU's float32
+    # GEMM and not the bfloat16 matrix units. The weight gradient contracts over the rows M of
+    # both operands; it is computed as g^T (N, M) times lhs (M, K) with g^T copied (g is the
+    # smaller of the two: N <= K for every layer here) so that the dot keeps bfloat16 operands.
+    g = cotangent.astype(compute_dtype)
+    g_t = _materialized_transpose(g)
+    d_rhs_nk = lax.dot_general(g_t, lhs_c, _NN, preferred_element_type=jnp.float32)  # (N, K)
+    if rhs_layout == "nk":  # out = lhs rhs^T: d lhs = g rhs, d rhs = g^T lhs
+        d_lhs = lax.dot_general(g, rhs_c, _NN, preferred_element_type=jnp.float32)
+        d_rhs = d_rhs_nk
+    else:  # out = lhs rhs: d lhs = g rhs^T, d rhs = lhs^T g = (g^T lhs)^T
+        d_lhs = lax.dot_general(g, rhs_c, _NT, preferred_element_type=jnp.float32)
+        d_rhs = _materialized_transpose(d_rhs_nk)
+    return d_lhs.astype(lhs_type.dtype), d_rhs.astype(rhs_type.dtype)
+
+
+_mixed_dot.defvjp(_mixed_dot_forward, _mixed_dot_backward)
+
+
+def matmul(
+    lhs: jax.Array,
+    rhs: jax.Array,
+    compute_dtype: Any = None,
+    *,
+    rhs_layout: RhsLayout = "nk",
+) -> jax.Array:
+    """The 2-D product of every matmul form: lhs (M, K) with rhs (N, K) (``rhs_layout="nk"``:
+    lhs rhs^T) or (K, N) (``"kn"``: lhs rhs) -> (M, N).
+
+    ``compute_dtype`` None or float32: the plain float32 product (lhs.dtype result). A lower
+    precision (``jnp.bfloat16``): both operands are cast to it, the product accumulates in
+    float32 and the result is float32; the gradient runs its two dots with the same
+    low-precision operands (the float32 cotangent is cast at the dot) and returns each
+    operand's gradient in that operand's own dtype, so float32 parameters get float32
+    gradients. On CPUs with AMX-BF16 these dots take the matrix units (several times the
+    float32 GEMM); results carry bfloat16's ~3 significant digits of the operands.
+    """
+    if lhs.ndim != 2 or rhs.ndim != 2:
+        raise ValueError(f"matmul: expected 2-D lhs and rhs, got {lhs.shape} and {rhs.shape}")
+    if rhs_layout not in ("nk", "kn"):
+        raise ValueError(f"rhs_layout: expected 'nk' or 'kn', got {rhs_layout!r}")
+    k_rhs = rhs.shape[1] if rhs_layout == "nk" else rhs.shape[0]
+    if lhs.shape[1] != k_rhs:
+        raise ValueError(
+            f"matmul: contraction sizes differ, lhs {lhs.shape} vs rhs {rhs.shape} "
+            f"(rhs_layout={rhs_layout!r})"
+        )
+    if is_float32(compute_dtype):
+        if rhs_layout == "kn":
+            return lhs @ rhs
+        return lax.dot_general(lhs, rhs, _NT, preferred_element_type=lhs.dtype)
+    return _mixed_dot(lhs, rhs, rhs_layout, jnp.dtype(compute_dtype).name)
+
+
 def conv_stride1(
     x: jax.Array, kernel: jax.Array, impl: Impl = "auto", compute_dtype: Any = None
 ) -> jax.Array:
@@ -103,20 +197,20 @@ def conv_stride1(
     concatenated along channels; ``"conv"`` calls ``lax.conv_general_dilated``; ``"auto"``
     picks the matmul unless there are few output channels (see ``_MATMUL_MIN_OUTPUTS``).
     ``compute_dtype`` (e.g. ``jnp.bfloat16``) casts both operands before the product, which
-    still accumulates and returns ``x.dtype``; None computes in ``x.dtype``.
+    accumulates in float32 (see :func:`matmul`, whose gradient also runs in ``compute_dtype``);
+    None or float32 computes in ``x.dtype``. The result is ``x.dtype`` (float32 for float32 x).
     """
     out_dtype = x.dtype
-    compute_dtype = x.dtype if compute_dtype is None else compute_dtype
-    x, kernel = x.astype(compute_dtype), kernel.astype(compute_dtype)
     o, kh, kw, c = kernel.shape
     b, h, w, _ = x.shape
     out_h, out_w = h - kh + 1, w - kw + 1
     if impl == "auto":
         impl = "matmul" if o >= _MATMUL_MIN_OUTPUTS else "conv"
     if impl == "conv":
+        compute = x.dtype if compute_dtype is None else compute_dtype
         return lax.conv_general_dilated(
-            x,
-            kernel,
+            x.astype(compute),
+            kernel.astype(compute),
             (1, 1),
             "VALID",
             dimension_numbers=_DIMENSIONS,
@@ -124,16 +218,19 @@ def conv_stride1(
         )
     if impl != "matmul":
         raise ValueError(f"impl: expected 'auto', 'conv' or 'matmul', got {impl!r}")
+    if is_float32(compute_dtype):
+        x, kernel = x.astype(out_dtype), kernel.astype(out_dtype)
+    else:  # cast before the shifted views: the im2col tensor is then built in half the bytes
+        x = x.astype(compute_dtype)
     views = [x[:, i : i + out_h, j : j + out_w, :] for i in range(kh) for j in range(kw)]
     columns = jnp.concatenate(views, axis=-1) if len(views) > 1 else views[0]
     # A plain 2-D matmul: the form XLA:CPU hands to its fastest GEMM (also for bfloat16).
-    product = lax.dot_general(
+    product = matmul(
         columns.reshape(b * out_h * out_w, kh * kw * c),
         kernel.reshape(o, kh * kw * c),
-        (((1,), (1,)), ((), ())),
-        preferred_element_type=out_dtype,
+        compute_dtype,
     )
-    return product.reshape(b, out_h, out_w, o)
+    return product.astype(out_dtype).reshape(b, out_h, out_w, o)
 
 
 def _pad_hw(x: jax.Array, top: int, bottom: int, left: int, right: int) -> jax.Array:

@@ -15,6 +15,8 @@ img_A the intention and img_B = concat(V, R).
 
 from __future__ import annotations
 
+from typing import Any
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -36,6 +38,9 @@ class PatchDiscriminator(nn.Module):
       features: base width (64 in the original).
       intention_channels: channels of I (1).
       impl: how the convolutions are computed (models/layers.py); all are exact.
+      compute_dtype: None (float32) or ``jnp.bfloat16``: the matmul forms' operands (forward
+        and backward) in bfloat16 with float32 accumulation; parameters, normalisation
+        statistics and the logits stay float32.
     """
 
     image_height: int = 128
@@ -43,6 +48,7 @@ class PatchDiscriminator(nn.Module):
     features: int = 64
     intention_channels: int = 1
     impl: Impl = "auto"
+    compute_dtype: Any = None
 
     @nn.compact
     def __call__(self, intention: jax.Array, camera: jax.Array, route: jax.Array) -> jax.Array:
@@ -70,9 +76,14 @@ class PatchDiscriminator(nn.Module):
         x = jnp.concatenate([intention, camera, route], axis=-1)
         for index, (multiplier, normalize) in enumerate(BLOCKS, start=1):
             x = Conv4x4S2(
-                self.features * multiplier, use_bias=True, impl=self.impl, name=f"block{index}"
+                self.features * multiplier,
+                use_bias=True,
+                impl=self.impl,
+                compute_dtype=self.compute_dtype,
+                name=f"block{index}",
             )(x)
             if normalize:
                 x = instance_norm(x)
             x = nn.leaky_relu(x, 0.2)
-        return PadConv4x4(1, impl=self.impl, name="head")(x)
+        head = PadConv4x4(1, impl=self.impl, compute_dtype=self.compute_dtype, name="head")
+        return head(x)

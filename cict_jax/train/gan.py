@@ -60,12 +60,24 @@ class GANState:
         return self.generator.step
 
 
-def generator_model(config: IntentionConfig, compute_dtype: Any = None) -> GeneratorUNet:
-    """G for ``config`` (image size, width, dropout).
+def model_compute_dtype(name: str) -> Any:
+    """The ``compute_dtype`` a model takes for a config's ``compute_dtype`` name: None (the
+    exact float32 path) for ``"float32"``, ``jnp.bfloat16`` for ``"bfloat16"``."""
+    return None if name == "float32" else jnp.dtype(name).type
 
-    ``compute_dtype=jnp.bfloat16`` gives the fast inference variant (bfloat16 operands, float32
-    accumulation; see GeneratorUNet); apply it to :func:`inference_params` for full speed.
+
+def generator_model(config: IntentionConfig, compute_dtype: Any = None) -> GeneratorUNet:
+    """G for ``config`` (image size, width, dropout, ``config.compute_dtype``).
+
+    ``compute_dtype`` overrides the config's (e.g. ``jnp.bfloat16`` for the fast inference
+    variant, bfloat16 operands with float32 accumulation, see GeneratorUNet; apply it to
+    :func:`inference_params` to skip the per-call cast of the weights; ``jnp.float32`` for the
+    float32 reference).
     """
+    if compute_dtype is None:
+        compute_dtype = model_compute_dtype(config.compute_dtype)
+    elif jnp.dtype(compute_dtype) == jnp.float32:
+        compute_dtype = None
     return GeneratorUNet(
         image_height=config.image_height,
         image_width=config.image_width,
@@ -82,11 +94,12 @@ def inference_params(params: Any, dtype: Any = jnp.bfloat16) -> Any:
 
 
 def discriminator_model(config: IntentionConfig) -> PatchDiscriminator:
-    """D for ``config`` (image size, width)."""
+    """D for ``config`` (image size, width, ``config.compute_dtype``)."""
     return PatchDiscriminator(
         image_height=config.image_height,
         image_width=config.image_width,
         features=config.discriminator_features,
+        compute_dtype=model_compute_dtype(config.compute_dtype),
     )
 
 

@@ -214,3 +214,165 @@ def test_bad_input_rank_names_the_argument():
         layers.conv4x4s2(jnp.zeros((1, 7, 8, 3)), jnp.zeros((4, 2, 2, 12)))
     with pytest.raises(ValueError, match="impl"):
         layers.conv_stride1(jnp.zeros((1, 4, 4, 3)), jnp.zeros((4, 2, 2, 3)), "fft")
+
+
+# ---------------------------------------------------------------------------------------------
+# Mixed precision: bfloat16 operands, float32 accumulation, bfloat16 backward dots
+# ---------------------------------------------------------------------------------------------
+
+
+def _legacy_conv_stride1(x, kernel, impl="auto", compute_dtype=None):
+    """conv_stride1 as it was before the mixed-precision matmul (the float32 reference)."""
+    out_dtype = x.dtype
+    compute_dtype = x.dtype if compute_dtype is None else compute_dtype
+    x, kernel = x.astype(compute_dtype), kernel.astype(compute_dtype)
+    o, kh, kw, c = kernel.shape
+    b, h, w, _ = x.shape
+    out_h, out_w = h - kh + 1, w - kw + 1
+    if impl == "auto":
+        impl = "matmul" if o >= 32 else "conv"
+    if impl == "conv":
+        return lax.conv_general_dilated(
+            x, kernel, (1, 1), "VALID", dimension_numbers=("NHWC", "OHWI", "NHWC"),
+            preferred_element_type=out_dtype,
+        )
+    views = [x[:, i : i + out_h, j : j + out_w, :] for i in range(kh) for j in range(kw)]
+    columns = jnp.concatenate(views, axis=-1) if len(views) > 1 else views[0]
+    product = lax.dot_general(
+        columns.reshape(b * out_h * out_w, kh * kw * c),
+        kernel.reshape(o, kh * kw * c),
+        (((1,), (1,)), ((), ())),
+        preferred_element_type=out_dtype,
+    )
+    return product.reshape(b, out_h, out_w, o)
+
+
+def _bf16_round(x):
+    return np.asarray(jnp.asarray(x, jnp.float32).astype(jnp.bfloat16).astype(jnp.float32),
+                      np.float64)
+
+
+@pytest.mark.parametrize("rhs_layout", ["nk", "kn"])
+def test_bfloat16_matmul_values_and_gradients(rhs_layout):
+    """Against float64 NumPy on the bfloat16-rounded operands (what the product computes
+    exactly up to float32 accumulation), and within bfloat16 tolerance of the float32 form; the
+    gradients are the analytic ones, g rhs and g^T lhs, returned in float32."""
+    rng = np.random.default_rng(3)
+    lhs = _rand(rng, 37, 24)
+    rhs = _rand(rng, 19, 24) if rhs_layout == "nk" else _rand(rng, 24, 19)
+    cot = _rand(rng, 37, 19)
+    rhs_nk = lambda r: r if rhs_layout == "nk" else r.T
+
+    def loss(a, b, dtype):
+        return jnp.sum(jnp.asarray(cot) * layers.matmul(a, b, dtype, rhs_layout=rhs_layout))
+
+    lo, hi = _bf16_round(lhs), _bf16_round(rhs)
+    out = layers.matmul(jnp.asarray(lhs), jnp.asarray(rhs), jnp.bfloat16, rhs_layout=rhs_layout)
+    assert out.dtype == jnp.float32
+    np.testing.assert_allclose(out, lo @ rhs_nk(hi).T, rtol=1e-5, atol=1e-5)
+    exact = layers.matmul(jnp.asarray(lhs), jnp.asarray(rhs), None, rhs_layout=rhs_layout)
+    scale = np.abs(lhs) @ np.abs(rhs_nk(rhs)).T
+    assert np.all(np.abs(np.asarray(out) - np.asarray(exact)) <= 2 * 2.0**-8 * scale + 1e-6)
+
+    grad = jax.jit(jax.grad(loss, argnums=(0, 1)), static_argnums=2)
+    g_lhs, g_rhs = grad(jnp.asarray(lhs), jnp.asarray(rhs), jnp.bfloat16)
+    assert g_lhs.dtype == g_rhs.dtype == jnp.float32
+    g = _bf16_round(cot)
+    np.testing.assert_allclose(g_lhs, g @ rhs_nk(hi), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(rhs_nk(np.asarray(g_rhs)), g.T @ lo, rtol=1e-5, atol=1e-5)
+    f_lhs, f_rhs = grad(jnp.asarray(lhs), jnp.asarray(rhs), None)
+    np.testing.assert_allclose(g_lhs, f_lhs, rtol=0.03, atol=0.03 * np.abs(f_lhs).max())
+    np.testing.assert_allclose(g_rhs, f_rhs, rtol=0.03, atol=0.03 * np.abs(f_rhs).max())
+
+
+def test_bfloat16_backward_dots_have_bfloat16_operands():
+    """Every dot XLA compiles for the forward and the gradient reads bfloat16 operands (XLA:CPU
+    rewrites a transposed-lhs bfloat16 contraction into a float32 one unless the transpose is a
+    kept copy)."""
+    import re
+
+    for layout, rhs in (("nk", jnp.ones((16, 32))), ("kn", jnp.ones((32, 16)))):
+        fn = jax.grad(
+            lambda a, b: jnp.sum(layers.matmul(a, b, jnp.bfloat16, rhs_layout=layout) ** 2),
+            argnums=(0, 1),
+        )
+        hlo = jax.jit(fn).lower(jnp.ones((64, 32)), rhs).compile().as_text()
+        types = dict(re.findall(r"%(\S+) = (\w+)\[", hlo))
+        dots = re.findall(r" dot\(%([^,\s]+), %([^,\s)]+)", hlo)
+        assert len(dots) == 3, hlo
+        for operands in dots:
+            assert [types[name] for name in operands] == ["bf16", "bf16"], (layout, operands)
+
+
+def test_matmul_checks_shapes():
+    with pytest.raises(ValueError, match="contraction sizes differ"):
+        layers.matmul(jnp.zeros((3, 4)), jnp.zeros((5, 3)))
+    with pytest.raises(ValueError, match="rhs_layout"):
+        layers.matmul(jnp.zeros((3, 4)), jnp.zeros((5, 4)), rhs_layout="nn")
+    with pytest.raises(ValueError, match="2-D"):
+        layers.matmul(jnp.zeros((3, 4, 1)), jnp.zeros((5, 4)))
+
+
+@pytest.mark.parametrize("impl", ["matmul", "conv"])
+def test_float32_path_is_bit_identical_to_the_previous_code(impl):
+    rng = np.random.default_rng(5)
+    x, kernel = jnp.asarray(_rand(rng, 2, 6, 9, 5)), jnp.asarray(_rand(rng, 33, 2, 2, 5))
+    cot = jnp.asarray(_rand(rng, 2, 5, 8, 33))
+    for fn_new, fn_old in [(layers.conv_stride1, _legacy_conv_stride1)]:
+        new = jax.jit(lambda x, k: fn_new(x, k, impl))(x, kernel)
+        old = jax.jit(lambda x, k: fn_old(x, k, impl))(x, kernel)
+        np.testing.assert_array_equal(new, old)
+        grad = lambda f: jax.jit(jax.grad(lambda x, k: jnp.sum(cot * f(x, k, impl)), (0, 1)))
+        for a, b in zip(grad(fn_new)(x, kernel), grad(fn_old)(x, kernel), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_float32_generator_is_bit_identical_to_the_previous_code(monkeypatch):
+    """G's output and parameter gradient through the layers' float32 path equal, bit for bit,
+    those computed with the previous convolution code swapped in."""
+    from cict_jax.models.unet import GeneratorUNet
+
+    model = GeneratorUNet(image_height=128, image_width=128, features=4)
+    rng = np.random.default_rng(0)
+    camera = jnp.asarray(rng.uniform(-1, 1, (1, 128, 128, 3)), jnp.float32)
+    route = jnp.asarray(rng.uniform(-1, 1, (1, 128, 128, 3)), jnp.float32)
+    params = jax.jit(model.init)(jax.random.key(1), camera, route)["params"]
+
+    def run():
+        fn = lambda p: jnp.sum(jnp.square(model.apply({"params": p}, camera, route)))
+        return jax.jit(jax.value_and_grad(fn))(params)
+
+    loss, grads = run()
+    monkeypatch.setattr(layers, "conv_stride1", _legacy_conv_stride1)
+    old_loss, old_grads = run()
+    np.testing.assert_array_equal(loss, old_loss)
+    jax.tree.map(np.testing.assert_array_equal, grads, old_grads)
+
+
+@pytest.mark.parametrize("layer", ["down", "up", "upsample"])
+def test_bfloat16_layers_match_float32_values_and_gradients(layer):
+    """Each layer with float32 parameters and compute_dtype=bfloat16: output and both
+    gradients within bfloat16 tolerance of float32 (relative to each array's scale), the
+    gradients float32."""
+    rng = np.random.default_rng(11)
+    x = jnp.asarray(_rand(rng, 2, 8, 12, 16))
+    if layer == "down":
+        kernel, fn = jnp.asarray(_rand(rng, 40, 2, 2, 64)), layers.conv4x4s2
+    elif layer == "up":
+        kernel, fn = jnp.asarray(_rand(rng, 4 * 40, 2, 2, 16)), layers.conv_transpose4x4s2
+    else:
+        kernel = jnp.asarray(_rand(rng, 40, 4, 4, 16))
+        fn = lambda x, k, impl, dtype: layers.upsample_conv4x4(x, k, None, impl, dtype)
+    out32 = fn(x, kernel, "matmul", None)
+    cot = jnp.asarray(rng.standard_normal(out32.shape).astype(np.float32))
+    grad = jax.jit(
+        jax.value_and_grad(lambda x, k, d: jnp.sum(cot * fn(x, k, "matmul", d)), (0, 1)),
+        static_argnums=2,
+    )
+    (_, g32), (_, g16) = grad(x, kernel, None), grad(x, kernel, jnp.bfloat16)
+    out16 = fn(x, kernel, "matmul", jnp.bfloat16)
+    assert out16.dtype == jnp.float32
+    for fast, exact in [(out16, out32), *zip(g16, g32, strict=True)]:
+        assert fast.dtype == jnp.float32
+        err = float(jnp.max(jnp.abs(fast - exact)) / jnp.max(jnp.abs(exact)))
+        assert 0 < err < 0.02, err
