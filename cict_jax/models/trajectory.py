@@ -20,14 +20,21 @@ tensor. Query-time derivatives propagate through the head in Taylor mode (:func:
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
 from cict_jax.config import TrajectoryConfig
+from cict_jax.models.layers import matmul
 
 LEAKY_SLOPE = 0.01  # torch.nn.functional.leaky_relu default
+
+
+def encoder_compute_dtype(config: TrajectoryConfig) -> Any:
+    """The encoder matmuls' operand dtype: None (exact float32) or ``jnp.bfloat16``."""
+    return None if config.compute_dtype == "float32" else jnp.dtype(config.compute_dtype).type
 
 
 def leaky_relu(x: jax.Array) -> jax.Array:
@@ -71,12 +78,15 @@ class PatchConv(nn.Module):
     """``nn.Conv(features, (k, k), strides=s, padding=p)`` with the same (k, k, C, features)
     kernel and bias, computed as :func:`block_patches` and one matmul. XLA:CPU runs strided
     convolutions of these shapes (1 input channel; stride 4; 4 x 8 and 2 x 4 inputs) and
-    especially their gradients far below its matmul speed; this form stays on the fast path."""
+    especially their gradients far below its matmul speed; this form stays on the fast path.
+    ``compute_dtype`` (None: float32; ``jnp.bfloat16``) is the matmul's operand dtype, forward
+    and backward (``models.layers.matmul``); the kernel, bias and output stay float32."""
 
     features: int
     kernel: int
     stride: int
     padding: int
+    compute_dtype: Any = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -86,9 +96,16 @@ class PatchConv(nn.Module):
             "kernel", nn.initializers.lecun_normal(), (k, k, c, self.features), jnp.float32
         )
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        if self.compute_dtype is not None:  # the patches are then built in half the bytes
+            x = x.astype(self.compute_dtype)
         patches = block_patches(x, k, self.stride, self.padding)
         n, ho, wo = patches.shape[:3]
-        out = patches.reshape(n * ho * wo, k * k * c) @ kernel.reshape(k * k * c, self.features)
+        out = matmul(
+            patches.reshape(n * ho * wo, k * k * c),
+            kernel.reshape(k * k * c, self.features),
+            self.compute_dtype,
+            rhs_layout="kn",
+        )
         return (out + bias[None]).reshape(n, ho, wo, self.features)
 
 
@@ -100,13 +117,14 @@ class FrameCNN(nn.Module):
     @nn.compact
     def __call__(self, frames: jax.Array) -> jax.Array:
         f1, f2, f3, f4 = self.config.conv_features
-        x = PatchConv(f1, kernel=5, stride=3, padding=2, name="conv1")(frames[..., None])
+        dtype = encoder_compute_dtype(self.config)
+        x = PatchConv(f1, 5, 3, 2, dtype, name="conv1")(frames[..., None])
         x = leaky_relu(max_pool_2x2(x))
-        x = PatchConv(f2, kernel=5, stride=4, padding=2, name="conv2")(x)
+        x = PatchConv(f2, 5, 4, 2, dtype, name="conv2")(x)
         x = leaky_relu(max_pool_2x2(x))
-        x = PatchConv(f3, kernel=3, stride=2, padding=1, name="conv3")(x)
+        x = PatchConv(f3, 3, 2, 1, dtype, name="conv3")(x)
         x = leaky_relu(max_pool_2x2(x))
-        x = PatchConv(f4, kernel=3, stride=2, padding=1, name="conv4")(x)
+        x = PatchConv(f4, 3, 2, 1, dtype, name="conv4")(x)
         x = leaky_relu(x)
         if x.shape[1:3] != (1, 1):
             x = jnp.max(x, axis=(1, 2), keepdims=True)
@@ -116,9 +134,12 @@ class FrameCNN(nn.Module):
 class TorchGRULayer(nn.Module):
     """One GRU layer with PyTorch's parameterisation (gates r, z, n; separate input and hidden
     biases): r = s(W_ir x + b_ir + W_hr h + b_hr), z = s(W_iz x + b_iz + W_hz h + b_hz),
-    n = tanh(W_in x + b_in + r * (W_hn h + b_hn)), h' = (1 - z) * n + z * h."""
+    n = tanh(W_in x + b_in + r * (W_hn h + b_hn)), h' = (1 - z) * n + z * h.
+    ``compute_dtype`` (None: float32; ``jnp.bfloat16``) is the operand dtype of the two
+    matmuls; the gates, the state and the parameters stay float32."""
 
     hidden: int
+    compute_dtype: Any = None
 
     @nn.compact
     def __call__(self, inputs: jax.Array) -> jax.Array:
@@ -131,12 +152,14 @@ class TorchGRULayer(nn.Module):
         w_hh = self.param("w_hh", shifted, (hdim, 3 * hdim))
         b_ih = self.param("b_ih", shifted, (3 * hdim,))
         b_hh = self.param("b_hh", shifted, (3 * hdim,))
-        gates_x = (inputs.reshape(b * k, f) @ w_ih + b_ih[None]).reshape(b, k, 3 * hdim)
+        dtype = self.compute_dtype
+        gates_x = matmul(inputs.reshape(b * k, f), w_ih, dtype, rhs_layout="kn") + b_ih[None]
+        gates_x = gates_x.reshape(b, k, 3 * hdim)
         h = jnp.zeros((b, hdim), inputs.dtype)
         outputs = []
         for step in range(k):  # K is small (10): unrolling compiles and runs faster than scan
             gx = gates_x[:, step]
-            gh = h @ w_hh + b_hh[None]
+            gh = matmul(h, w_hh, dtype, rhs_layout="kn") + b_hh[None]
             r = jax.nn.sigmoid(gx[:, :hdim] + gh[:, :hdim])
             z = jax.nn.sigmoid(gx[:, hdim : 2 * hdim] + gh[:, hdim : 2 * hdim])
             n = jnp.tanh(gx[:, 2 * hdim :] + r * gh[:, 2 * hdim :])
@@ -157,7 +180,9 @@ class MapEncoder(nn.Module):
     def setup(self) -> None:
         self.cnn = FrameCNN(self.config)
         self.gru = [
-            TorchGRULayer(self.config.gru_hidden, name=f"gru_{i}")
+            TorchGRULayer(
+                self.config.gru_hidden, encoder_compute_dtype(self.config), name=f"gru_{i}"
+            )
             for i in range(self.config.gru_layers)
         ]
         self.dropout = nn.Dropout(self.config.gru_dropout)
