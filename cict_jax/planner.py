@@ -18,6 +18,7 @@ front of the same scene.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -33,6 +34,10 @@ from cict_jax.train import combined
 from cict_jax.train.gan import generator_model
 
 DEFAULT_QUERY_TIMES = np.linspace(0.0, 3.0, 33, dtype=np.float32)  # 33 queries over 3 s
+# What planning runs by default: G and the trajectory encoder with bfloat16 matmul operands
+# (float32 accumulation; the trajectory queries stay float32). On the small model's test
+# plans it moves positions by well under 1 cm from float32 (tests/test_cli_train.py).
+DEFAULT_PRECISION = "bfloat16"
 
 
 class PlannerInputError(ValueError):
@@ -78,13 +83,25 @@ def check_past_maps(maps: Any, config: CICTTrainConfig, name: str = "past_maps")
     return maps
 
 
+def with_precision(config: CICTTrainConfig, precision: str) -> CICTTrainConfig:
+    """``config`` with G's, D's and the trajectory encoder's ``compute_dtype`` set to
+    ``precision`` (``"float32"`` or ``"bfloat16"``); everything else (and the parameters a
+    checkpoint of either precision holds, always float32) is unchanged."""
+    return dataclasses.replace(
+        config,
+        intention=dataclasses.replace(config.intention, compute_dtype=precision),
+        trajectory=dataclasses.replace(config.trajectory, compute_dtype=precision),
+    )
+
+
 def make_plan_fn(
     config: CICTTrainConfig, grid: ipm.IpmGrid | None = None, *, generator_dtype: Any = None
 ) -> Callable:
     """plan(params, camera, route, obstacles, past_features, v0, times) -> dict; pure.
 
-    ``generator_dtype=jnp.bfloat16`` runs G with bfloat16 operands (float32 accumulation; see
-    ``cict_jax.train.gan.generator_model``); pass ``params.generator`` cast once with
+    G and the trajectory encoder compute in ``config``'s ``compute_dtype`` (see
+    :func:`with_precision`); ``generator_dtype`` overrides G's (``jnp.bfloat16`` or
+    ``jnp.float32``). With a bfloat16 G pass ``params.generator`` cast once with
     ``gan.inference_params`` for full speed.
 
     Args of the returned function:

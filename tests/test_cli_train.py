@@ -117,16 +117,17 @@ def _check_plan(path):
 
 def test_plan_on_a_sample_and_on_saved_files(trained, data_dir, tmp_path, capsys):
     rc = cli.main(["plan", "--workdir", str(trained), "--sample", "test:1", "--data-dir",
-                   str(data_dir), "--out", str(tmp_path / "a")])
+                   str(data_dir), "--out", str(tmp_path / "a"), "--precision", "float32"])
     assert rc == 0
     reference = _check_plan(tmp_path / "a")
-    # bfloat16 G: the same plan to within a few millimetres.
+    # The default, bfloat16 G and encoder: the same plan to within 1 cm.
     rc = cli.main(["plan", "--workdir", str(trained), "--sample", "test:1", "--data-dir",
-                   str(data_dir), "--out", str(tmp_path / "a16"), "--bf16"])
+                   str(data_dir), "--out", str(tmp_path / "a16")])
     assert rc == 0
     fast = _check_plan(tmp_path / "a16")
     assert (reference["generator_compute"], fast["generator_compute"]) == ("float32", "bfloat16")
-    np.testing.assert_allclose(fast["positions"], reference["positions"], atol=0.02)
+    assert (reference["precision"], fast["precision"]) == ("float32", "bfloat16")
+    np.testing.assert_allclose(fast["positions"], reference["positions"], atol=0.01)
     ex = build.data_source(NAME, "test", data_dir)[1]
     cv2.imwrite(str(tmp_path / "v.png"), ex["image"][..., ::-1])
     cv2.imwrite(str(tmp_path / "r.png"), ex["route_map"][..., ::-1])

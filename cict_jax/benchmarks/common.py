@@ -12,6 +12,12 @@ from typing import Any
 
 import jax
 
+# The precision the unsuffixed keys of `cict bench` report (bfloat16 matmul operands with
+# float32 accumulation, what planning runs by default); each such key has a float32 twin
+# with the suffix ``_f32`` measured in the same process.
+DEFAULT_PRECISION = "bfloat16"
+PRECISIONS = ((DEFAULT_PRECISION, ""), ("float32", "_f32"))
+
 
 def block(tree: Any) -> Any:
     """Waits until every array of ``tree`` is computed."""

@@ -7,7 +7,8 @@ fusion into C(t0), the CNN on the one new frame, the GRU over the K cached frame
 <= 60 ms. The obstacle raster (NumPy, ``planner.obstacles_from_lidar``) is timed separately.
 ``combined_train_step_{staged,end_to_end}_s``: one G + D + trajectory update at batch 4, state
 donated; ``combined_train_peak_rss_bytes``: the process's peak memory after them (target
-<= 8 GiB).
+<= 8 GiB). Unsuffixed keys: G, D and the trajectory encoder in ``common.DEFAULT_PRECISION``;
+``_f32`` keys: float32 (the trajectory queries are float32 in both).
 """
 
 from __future__ import annotations
@@ -15,13 +16,17 @@ from __future__ import annotations
 import statistics
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from cict_jax import config as config_lib
 from cict_jax import planner
 from cict_jax import potential_map as pm
-from cict_jax.benchmarks.common import peak_rss_bytes, train_step_seconds, wall_and_cpu_seconds
+from cict_jax.benchmarks.common import (
+    PRECISIONS,
+    peak_rss_bytes,
+    train_step_seconds,
+    wall_and_cpu_seconds,
+)
 from cict_jax.cict_config import CICTTrainConfig
 from cict_jax.train import combined
 from cict_jax.train.gan import inference_params
@@ -72,7 +77,7 @@ def host_batch(config: CICTTrainConfig, batch: int, seed: int = 0) -> dict:
 
 
 def bench_pipeline_plan(quick: bool) -> dict:
-    """One plan at the paper's size, float32 G and bfloat16-compute G."""
+    """One plan at the paper's size in the default precision and in float32."""
     from cict_jax.train.cict_loop import CICTParams, create_state
 
     config = CICTTrainConfig()
@@ -84,11 +89,12 @@ def bench_pipeline_plan(quick: bool) -> dict:
     times = planner.DEFAULT_QUERY_TIMES
     repeats = 10 if quick else 50
     out = {}
-    variants = (("", None, params),
-                ("_bf16", jnp.bfloat16,
-                 CICTParams(inference_params(params.generator), params.trajectory)))
-    for suffix, dtype, variant_params in variants:
-        fn = jax.jit(planner.make_plan_fn(config, generator_dtype=dtype))
+    for precision, suffix in PRECISIONS:
+        variant_config = planner.with_precision(config, precision)
+        variant_params = params
+        if precision != "float32":
+            variant_params = CICTParams(inference_params(params.generator), params.trajectory)
+        fn = jax.jit(planner.make_plan_fn(variant_config))
         args = (variant_params, inputs["camera"], inputs["route"], obstacles, past,
                 inputs["v0"], times)
         wall, cpu = wall_and_cpu_seconds(lambda fn=fn, args=args: fn(*args), repeats=repeats)
@@ -103,19 +109,24 @@ def bench_pipeline_plan(quick: bool) -> dict:
 
 
 def bench_combined_train_step(quick: bool) -> dict:
-    """One combined step at batch 4 in both modes (jitted, state donated)."""
+    """One combined step at batch 4 in both modes (jitted, state donated); staged also in
+    float32."""
     from cict_jax.train.cict_loop import create_state
 
     repeats = 3 if quick else 5
     out = {}
-    for mode in ("staged", "end_to_end"):
+    (default, _), (reference, f32) = PRECISIONS
+    for mode, precision, suffix in (
+        ("staged", default, ""), ("staged", reference, f32), ("end_to_end", default, "")
+    ):
         config = config_lib.replace(CICTTrainConfig(), {"mode": mode, "batch_size": 4})
+        config = planner.with_precision(config, precision)
         state = create_state(config)
         batch = jax.device_put(host_batch(config, 4))
         step = jax.jit(combined.make_cict_train_step(config), donate_argnums=0)
         wall, cpu = train_step_seconds(step, state, batch, repeats=repeats)
-        out[f"combined_train_step_{mode}_s"] = wall
-        out[f"combined_train_step_{mode}_cpu_s"] = cpu
+        out[f"combined_train_step_{mode}{suffix}_s"] = wall
+        out[f"combined_train_step_{mode}{suffix}_cpu_s"] = cpu
         del state, step
     out["combined_train_peak_rss_bytes"] = peak_rss_bytes()
     return out

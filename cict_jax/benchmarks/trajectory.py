@@ -1,13 +1,16 @@
-"""Benchmarks of the trajectory model at the paper configuration (B = 32, K = 10, 200 x 400)."""
+"""Benchmarks of the trajectory model at the paper configuration (B = 32, K = 10, 200 x 400):
+unsuffixed keys with the encoder in ``common.DEFAULT_PRECISION``, ``_f32`` keys in float32."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from cict_jax import trajectory as traj
-from cict_jax.benchmarks.common import block, median_seconds, peak_rss_bytes
+from cict_jax.benchmarks.common import PRECISIONS, block, median_seconds, peak_rss_bytes
 from cict_jax.config import TrajectoryConfig, TrajectoryTrainConfig
 from cict_jax.train.state import create_trajectory_state
 from cict_jax.train.steps import make_trajectory_train_step
@@ -33,54 +36,70 @@ def host_batch(batch: int, config: TrajectoryConfig, seed: int = 0) -> dict[str,
 
 
 def bench_train_step(quick: bool) -> dict:
-    config = TrajectoryTrainConfig()
-    state = create_trajectory_state(jax.random.key(0), config)
-    batch = jax.device_put(host_batch(config.batch_size, config.model))
-    step = jax.jit(make_trajectory_train_step(config), donate_argnums=0)
-    holder = {"state": state}
+    out = {}
+    for precision, suffix in PRECISIONS:
+        base = TrajectoryTrainConfig()
+        config = dataclasses.replace(
+            base, model=dataclasses.replace(base.model, compute_dtype=precision)
+        )
+        state = create_trajectory_state(jax.random.key(0), config)
+        batch = jax.device_put(host_batch(config.batch_size, config.model))
+        step = jax.jit(make_trajectory_train_step(config), donate_argnums=0)
+        holder = {"state": state}
 
-    def run():
-        holder["state"], metrics = step(holder["state"], batch)
-        block(metrics)
+        def run(step=step, holder=holder, batch=batch):
+            holder["state"], metrics = step(holder["state"], batch)
+            block(metrics)
 
-    seconds = median_seconds(run, repeats=3 if quick else 7, warmup=2)
-    return {
-        "traj_train_step_s": seconds,
-        "traj_train_samples_per_s": config.batch_size / seconds,
-        "traj_train_peak_rss_bytes": peak_rss_bytes(),
-    }
+        seconds = median_seconds(run, repeats=3 if quick else 7, warmup=2)
+        out[f"traj_train_step{suffix}_s"] = seconds
+        out[f"traj_train_samples_per_s{suffix}"] = config.batch_size / seconds
+        del state, holder
+    out["traj_train_peak_rss_bytes"] = peak_rss_bytes()
+    return out
 
 
 def bench_plan(quick: bool) -> dict:
-    config = TrajectoryConfig()
-    params = traj.init(jax.random.key(0), config)
+    """``plan_latency_ms``: encode 11 frames + 33 queries (orders 0-3);
+    ``plan_latency_streaming_ms``: the CNN on one new frame, the GRU over the cached features
+    and the same queries."""
     rng = np.random.default_rng(1)
     maps = jnp.asarray(rng.uniform(-1, 1, (1, PLAN_FRAMES, 200, 400)).astype(np.float32))
     v0 = jnp.asarray([5.0], jnp.float32)
     t = jnp.linspace(0.0, 3.0, PLAN_QUERIES)
-
-    @jax.jit
-    def plan(params, maps, v0):
-        cond = traj.model(config).apply(
-            {"params": params}, maps, v0, method=traj.TrajectoryModel.encode
-        )[0]
-        return traj.kinematics(params, cond, t, config, order=3)
-
-    @jax.jit
-    def plan_streaming(params, cache, frame, v0):
-        new = traj.frame_features(params, frame, config)
-        cache = jnp.concatenate([cache[:, 1:], new[None]], axis=1)
-        cond = traj.encode_features(params, cache, v0, config)[0]
-        return cache, traj.kinematics(params, cond, t, config, order=3)
-
-    cache = jnp.zeros((1, PLAN_FRAMES, config.conv_features[-1]), jnp.float32)
-    frame = maps[0, -1:]
     repeats = 10 if quick else 50
-    full = median_seconds(lambda: block(plan(params, maps, v0)), repeats=repeats, warmup=2)
-    stream = median_seconds(
-        lambda: block(plan_streaming(params, cache, frame, v0)), repeats=repeats, warmup=2
-    )
-    return {"plan_latency_ms": 1e3 * full, "plan_latency_streaming_ms": 1e3 * stream}
+    out = {}
+    for precision, suffix in PRECISIONS:
+        config = TrajectoryConfig(compute_dtype=precision)
+        params = traj.init(jax.random.key(0), config)
+
+        @jax.jit
+        def plan(params, maps, v0, config=config):
+            cond = traj.model(config).apply(
+                {"params": params}, maps, v0, method=traj.TrajectoryModel.encode
+            )[0]
+            return traj.kinematics(params, cond, t, config, order=3)
+
+        @jax.jit
+        def plan_streaming(params, cache, frame, v0, config=config):
+            new = traj.frame_features(params, frame, config)
+            cache = jnp.concatenate([cache[:, 1:], new[None]], axis=1)
+            cond = traj.encode_features(params, cache, v0, config)[0]
+            return cache, traj.kinematics(params, cond, t, config, order=3)
+
+        cache = jnp.zeros((1, PLAN_FRAMES, config.conv_features[-1]), jnp.float32)
+        frame = maps[0, -1:]
+        full = median_seconds(
+            lambda plan=plan, params=params: block(plan(params, maps, v0)),
+            repeats=repeats, warmup=2,
+        )
+        stream = median_seconds(
+            lambda fn=plan_streaming, p=params, c=cache, f=frame: block(fn(p, c, f, v0)),
+            repeats=repeats, warmup=2,
+        )
+        out[f"plan_latency{suffix}_ms"] = 1e3 * full
+        out[f"plan_latency_streaming{suffix}_ms"] = 1e3 * stream
+    return out
 
 
 def bench_queries(quick: bool) -> dict:

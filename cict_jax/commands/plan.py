@@ -33,10 +33,12 @@ def register(subparsers) -> None:
     p.add_argument("--v0", type=float, default=None, help="current speed, m/s")
     p.add_argument("--out", default=None, help="output directory (default: workdir/plan)")
     p.add_argument(
-        "--bf16",
-        action="store_true",
-        help="run G with bfloat16 operands and float32 accumulation (about 2x faster on CPUs "
-        "with AVX512-BF16 / AMX; the plan differs from float32's by millimetres)",
+        "--precision",
+        choices=("bfloat16", "float32"),
+        default="bfloat16",
+        help="operand dtype of G's and the trajectory encoder's matmuls (accumulation and the "
+        "trajectory queries are float32). bfloat16 (default) is about 2x faster on CPUs with "
+        "AVX512-BF16 / AMX and moves the plan by millimetres; float32 is the reference",
     )
     p.set_defaults(func=run)
 
@@ -86,14 +88,12 @@ def run(args: argparse.Namespace) -> int:
         lidar, v0, past_maps = np.load(args.lidar), args.v0, None
     import jax
 
-    plan_fn = None
-    if args.bf16:
-        import jax.numpy as jnp
-
+    config = planner.with_precision(config, args.precision)
+    if args.precision != "float32":
         from cict_jax.train.gan import inference_params
 
         params = params.replace(generator=inference_params(params.generator))
-        plan_fn = jax.jit(planner.make_plan_fn(config, generator_dtype=jnp.bfloat16))
+    plan_fn = jax.jit(planner.make_plan_fn(config))
     result = planner.plan_from_sensors(params, config, camera, route, lidar, v0,
                                        past_maps=past_maps, plan_fn=plan_fn)
     out_dir = Path(args.out or Path(args.workdir) / "plan")
@@ -101,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
     record = {
         "checkpoint_step": step,
         "generator_compute": str(np.dtype(jax.tree.leaves(params.generator)[0].dtype)),
+        "precision": args.precision,
         "v0": v0,
         **{k: result[k].tolist() for k in ("times", "positions", "velocities", "accelerations",
                                            "jerk")},
