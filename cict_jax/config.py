@@ -79,6 +79,16 @@ ANCHORS = ("none", "origin", "origin_velocity")
 COMPUTE_DTYPES = ("float32", "bfloat16")
 
 
+def architecture(config_dict: Any) -> Any:
+    """A (nested) config dict without ``compute_dtype`` entries: what decides the parameters'
+    shapes and meaning. A checkpoint restores into any config with the same architecture, so
+    a model trained in one precision resumes or runs in the other (its saved parameters are
+    float32 either way), and checkpoints from before the field existed still match."""
+    if isinstance(config_dict, Mapping):
+        return {k: architecture(v) for k, v in config_dict.items() if k != "compute_dtype"}
+    return config_dict
+
+
 def check_compute_dtype(value: Any, where: str) -> None:
     """Raises ConfigError unless ``value`` is one of :data:`COMPUTE_DTYPES`."""
     if value not in COMPUTE_DTYPES:

@@ -131,7 +131,7 @@ def _check_model_kind(workdir, meta: dict) -> None:
 
 
 def _model_sections(config_dict: dict) -> dict:
-    return {k: config_dict.get(k) for k in ("intention", "trajectory")}
+    return {k: config_lib.architecture(config_dict.get(k)) for k in ("intention", "trajectory")}
 
 
 def create_state(config: CICTTrainConfig) -> combined.CICTState:

@@ -44,7 +44,8 @@ def restore_or_create(config: TrajectoryTrainConfig, workdir: str | Path):
         raise checkpoints.CheckpointError(
             f"{workdir}: checkpoint holds a {meta.get('model')!r} model, expected {MODEL_KIND!r}"
         )
-    if saved_config.get("model") != config_lib.to_dict(config.model):
+    wanted = config_lib.architecture(config_lib.to_dict(config.model))
+    if config_lib.architecture(saved_config.get("model")) != wanted:
         raise checkpoints.CheckpointError(
             f"{workdir}: checkpoint model config {saved_config.get('model')} differs from the "
             f"requested {config_lib.to_dict(config.model)}; use another workdir"

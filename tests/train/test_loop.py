@@ -93,3 +93,41 @@ def test_resume_after_the_process_is_killed(toy_data_dir, tmp_path):
     _, params_b, _ = loop.load_trajectory_checkpoint(killed)
     for a, b in zip(leaves(params_a), leaves(params_b), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def _saved_dtypes(workdir, step):
+    """The dtypes of the state's arrays as written on disk (orbax metadata, nothing cast)."""
+    import orbax.checkpoint as ocp
+
+    path = checkpoints.checkpoint_dir(workdir) / str(step) / "state"
+    metadata = ocp.StandardCheckpointer().metadata(path)
+    tree = getattr(metadata, "item_metadata", metadata)
+    return {str(np.dtype(leaf.dtype)) for leaf in jax.tree.leaves(tree) if hasattr(leaf, "dtype")}
+
+
+def test_a_checkpoint_trained_in_bfloat16_resumes_and_runs_in_float32(toy_data_dir, tmp_path):
+    from cict_jax import trajectory as traj
+
+    small = config_lib.replace(CONFIG, {
+        "model.conv_features": [8, 16, 32, 32], "model.gru_layers": 1, "model.gru_hidden": 32,
+        "model.head_hidden": [32, 32, 32], "model.basis_width": 16,
+    })
+    fast = config_lib.replace(small, {"model.compute_dtype": "bfloat16"})
+    loop.train_and_evaluate(fast, tmp_path, data_dir=toy_data_dir, progress=False, stop_after=2)
+    assert "float32" in _saved_dtypes(tmp_path, 2)
+    assert not {"bfloat16", "float16"} & _saved_dtypes(tmp_path, 2)
+    # Resuming in float32 is allowed: the precision does not change the parameters.
+    second = loop.train_and_evaluate(small, tmp_path, data_dir=toy_data_dir, progress=False)
+    assert second["start_step"] == 2 and second["step"] == 4
+    config, params, _ = loop.load_trajectory_checkpoint(tmp_path)
+    assert config.model.compute_dtype == "float32"
+    assert {x.dtype for x in jax.tree.leaves(params)} == {np.dtype("float32")}
+    # ... and the float32-trained parameters run in bfloat16.
+    rng = np.random.default_rng(0)
+    m = config.model
+    maps = rng.uniform(-1, 1, (2, m.num_frames, m.map_height, m.map_width)).astype(np.float32)
+    v0 = np.asarray([2.0, 6.0], np.float32)
+    exact = traj.encode(params, maps, v0, m)
+    approx = traj.encode(params, maps, v0, fast.model)
+    assert np.all(np.isfinite(approx))
+    assert float(np.max(np.abs(approx - exact))) < 0.05 * float(np.max(np.abs(exact))) + 1e-3
