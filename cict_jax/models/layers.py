@@ -196,9 +196,11 @@ def conv_stride1(
     ``impl="matmul"`` computes it as one matmul over the kh * kw shifted views of ``x``
     concatenated along channels; ``"conv"`` calls ``lax.conv_general_dilated``; ``"auto"``
     picks the matmul unless there are few output channels (see ``_MATMUL_MIN_OUTPUTS``).
-    ``compute_dtype`` (e.g. ``jnp.bfloat16``) casts both operands before the product, which
-    accumulates in float32 (see :func:`matmul`, whose gradient also runs in ``compute_dtype``);
-    None or float32 computes in ``x.dtype``. The result is ``x.dtype`` (float32 for float32 x).
+    ``compute_dtype`` (e.g. ``jnp.bfloat16``) casts both operands of the matmul form before the
+    product, which accumulates in float32 (see :func:`matmul`, whose gradient also runs in
+    ``compute_dtype``); None or float32 computes in ``x.dtype``. The ``"conv"`` form always
+    computes in float32 (see the comment there). The result is ``x.dtype`` (float32 for
+    float32 x).
     """
     out_dtype = x.dtype
     o, kh, kw, c = kernel.shape
@@ -207,15 +209,19 @@ def conv_stride1(
     if impl == "auto":
         impl = "matmul" if o >= _MATMUL_MIN_OUTPUTS else "conv"
     if impl == "conv":
-        compute = x.dtype if compute_dtype is None else compute_dtype
+        # lax's convolution gets no matrix units on XLA:CPU: with bfloat16 operands it ran the
+        # few-output layers that use it 2-9x slower than float32 (G's final layer, batch 8:
+        # 185 vs 21 ms forward), and their im2col matmul is slower still in either dtype, so
+        # these stay float32 under any compute_dtype (bfloat16 inputs are promoted).
+        compute = jnp.promote_types(x.dtype, jnp.float32)
         return lax.conv_general_dilated(
             x.astype(compute),
             kernel.astype(compute),
             (1, 1),
             "VALID",
             dimension_numbers=_DIMENSIONS,
-            preferred_element_type=out_dtype,
-        )
+            preferred_element_type=compute,
+        ).astype(out_dtype)
     if impl != "matmul":
         raise ValueError(f"impl: expected 'auto', 'conv' or 'matmul', got {impl!r}")
     if is_float32(compute_dtype):
