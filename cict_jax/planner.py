@@ -34,9 +34,11 @@ from cict_jax.train import combined
 from cict_jax.train.gan import generator_model
 
 DEFAULT_QUERY_TIMES = np.linspace(0.0, 3.0, 33, dtype=np.float32)  # 33 queries over 3 s
-# What planning runs by default: G and the trajectory encoder with bfloat16 matmul operands
-# (float32 accumulation; the trajectory queries stay float32). On the small model's test
-# plans it moves positions by well under 1 cm from float32 (tests/test_cli_train.py).
+# What planning runs by default: G with bfloat16 matmul operands (float32 accumulation). On
+# the small model's test plans it moves positions by well under 1 cm from float32
+# (tests/test_cli_train.py). The trajectory encoder keeps its config's compute_dtype (float32
+# by default: in bfloat16 its memory-bound patch matmuls and batch-1 GRU were not faster on
+# a 2-core AMX CPU); the trajectory queries are always float32.
 DEFAULT_PRECISION = "bfloat16"
 
 
@@ -83,14 +85,20 @@ def check_past_maps(maps: Any, config: CICTTrainConfig, name: str = "past_maps")
     return maps
 
 
-def with_precision(config: CICTTrainConfig, precision: str) -> CICTTrainConfig:
-    """``config`` with G's, D's and the trajectory encoder's ``compute_dtype`` set to
-    ``precision`` (``"float32"`` or ``"bfloat16"``); everything else (and the parameters a
-    checkpoint of either precision holds, always float32) is unchanged."""
+def with_precision(
+    config: CICTTrainConfig, precision: str, trajectory_precision: str | None = None
+) -> CICTTrainConfig:
+    """``config`` with G's and D's ``compute_dtype`` set to ``precision`` (``"float32"`` or
+    ``"bfloat16"``) and the trajectory encoder's to ``trajectory_precision`` (None: float32
+    when ``precision`` is float32, the reference, else the config's own). The parameters a
+    checkpoint of either precision holds are float32 and run in both."""
+    if trajectory_precision is None:
+        trajectory_precision = "float32" if precision == "float32" else (
+            config.trajectory.compute_dtype)
     return dataclasses.replace(
         config,
         intention=dataclasses.replace(config.intention, compute_dtype=precision),
-        trajectory=dataclasses.replace(config.trajectory, compute_dtype=precision),
+        trajectory=dataclasses.replace(config.trajectory, compute_dtype=trajectory_precision),
     )
 
 

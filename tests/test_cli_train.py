@@ -120,7 +120,7 @@ def test_plan_on_a_sample_and_on_saved_files(trained, data_dir, tmp_path, capsys
                    str(data_dir), "--out", str(tmp_path / "a"), "--precision", "float32"])
     assert rc == 0
     reference = _check_plan(tmp_path / "a")
-    # The default, bfloat16 G and encoder: the same plan to within 1 cm.
+    # The default, bfloat16 G: the same plan to within 1 cm.
     rc = cli.main(["plan", "--workdir", str(trained), "--sample", "test:1", "--data-dir",
                    str(data_dir), "--out", str(tmp_path / "a16")])
     assert rc == 0

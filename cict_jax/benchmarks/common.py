@@ -12,11 +12,14 @@ from typing import Any
 
 import jax
 
-# The precision the unsuffixed keys of `cict bench` report (bfloat16 matmul operands with
-# float32 accumulation, what planning runs by default); each such key has a float32 twin
-# with the suffix ``_f32`` measured in the same process.
+# The precisions the unsuffixed keys of `cict bench` report: G and D with bfloat16 matmul
+# operands and float32 accumulation (what planning runs by default), the trajectory encoder in
+# float32 (bfloat16 was not faster for it). Each unsuffixed key has a float32 twin with the
+# suffix ``_f32`` measured in the same process; the trajectory benchmarks add ``_bf16``.
 DEFAULT_PRECISION = "bfloat16"
+TRAJECTORY_DEFAULT_PRECISION = "float32"
 PRECISIONS = ((DEFAULT_PRECISION, ""), ("float32", "_f32"))
+TRAJECTORY_PRECISIONS = (("float32", "_f32"), ("bfloat16", "_bf16"))
 
 
 def block(tree: Any) -> Any:

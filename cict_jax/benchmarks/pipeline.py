@@ -7,8 +7,8 @@ fusion into C(t0), the CNN on the one new frame, the GRU over the K cached frame
 <= 60 ms. The obstacle raster (NumPy, ``planner.obstacles_from_lidar``) is timed separately.
 ``combined_train_step_{staged,end_to_end}_s``: one G + D + trajectory update at batch 4, state
 donated; ``combined_train_peak_rss_bytes``: the process's peak memory after them (target
-<= 8 GiB). Unsuffixed keys: G, D and the trajectory encoder in ``common.DEFAULT_PRECISION``;
-``_f32`` keys: float32 (the trajectory queries are float32 in both).
+<= 8 GiB). Unsuffixed keys: G and D in ``common.DEFAULT_PRECISION``, the trajectory model in
+float32 (``planner.with_precision``); ``_f32`` keys: everything float32.
 """
 
 from __future__ import annotations

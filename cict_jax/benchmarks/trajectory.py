@@ -1,5 +1,6 @@
 """Benchmarks of the trajectory model at the paper configuration (B = 32, K = 10, 200 x 400):
-unsuffixed keys with the encoder in ``common.DEFAULT_PRECISION``, ``_f32`` keys in float32."""
+``_f32`` keys with the encoder in float32, ``_bf16`` with bfloat16 matmul operands; the
+unsuffixed keys repeat the figure of ``common.TRAJECTORY_DEFAULT_PRECISION``."""
 
 from __future__ import annotations
 
@@ -10,7 +11,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from cict_jax import trajectory as traj
-from cict_jax.benchmarks.common import PRECISIONS, block, median_seconds, peak_rss_bytes
+from cict_jax.benchmarks.common import (
+    TRAJECTORY_DEFAULT_PRECISION,
+    TRAJECTORY_PRECISIONS,
+    block,
+    median_seconds,
+    peak_rss_bytes,
+)
 from cict_jax.config import TrajectoryConfig, TrajectoryTrainConfig
 from cict_jax.train.state import create_trajectory_state
 from cict_jax.train.steps import make_trajectory_train_step
@@ -37,7 +44,7 @@ def host_batch(batch: int, config: TrajectoryConfig, seed: int = 0) -> dict[str,
 
 def bench_train_step(quick: bool) -> dict:
     out = {}
-    for precision, suffix in PRECISIONS:
+    for precision, suffix in TRAJECTORY_PRECISIONS:
         base = TrajectoryTrainConfig()
         config = dataclasses.replace(
             base, model=dataclasses.replace(base.model, compute_dtype=precision)
@@ -55,8 +62,16 @@ def bench_train_step(quick: bool) -> dict:
         out[f"traj_train_step{suffix}_s"] = seconds
         out[f"traj_train_samples_per_s{suffix}"] = config.batch_size / seconds
         del state, holder
+    _add_default_keys(out, ("traj_train_step{}_s", "traj_train_samples_per_s{}"))
     out["traj_train_peak_rss_bytes"] = peak_rss_bytes()
     return out
+
+
+def _add_default_keys(out: dict, patterns: tuple[str, ...]) -> None:
+    """The unsuffixed keys: the figures of the default precision, under their old names."""
+    suffix = dict(TRAJECTORY_PRECISIONS)[TRAJECTORY_DEFAULT_PRECISION]
+    for pattern in patterns:
+        out[pattern.format("")] = out[pattern.format(suffix)]
 
 
 def bench_plan(quick: bool) -> dict:
@@ -69,7 +84,7 @@ def bench_plan(quick: bool) -> dict:
     t = jnp.linspace(0.0, 3.0, PLAN_QUERIES)
     repeats = 10 if quick else 50
     out = {}
-    for precision, suffix in PRECISIONS:
+    for precision, suffix in TRAJECTORY_PRECISIONS:
         config = TrajectoryConfig(compute_dtype=precision)
         params = traj.init(jax.random.key(0), config)
 
@@ -99,6 +114,7 @@ def bench_plan(quick: bool) -> dict:
         )
         out[f"plan_latency{suffix}_ms"] = 1e3 * full
         out[f"plan_latency_streaming{suffix}_ms"] = 1e3 * stream
+    _add_default_keys(out, ("plan_latency{}_ms", "plan_latency_streaming{}_ms"))
     return out
 
 

@@ -36,9 +36,10 @@ def register(subparsers) -> None:
         "--precision",
         choices=("bfloat16", "float32"),
         default="bfloat16",
-        help="operand dtype of G's and the trajectory encoder's matmuls (accumulation and the "
-        "trajectory queries are float32). bfloat16 (default) is about 2x faster on CPUs with "
-        "AVX512-BF16 / AMX and moves the plan by millimetres; float32 is the reference",
+        help="operand dtype of G's matmuls (float32 accumulation). bfloat16 (default) is about "
+        "2x faster on CPUs with AVX512-BF16 / AMX and moves the plan by millimetres; float32 "
+        "is the reference (G and the trajectory encoder in float32; the trajectory queries "
+        "are float32 in both)",
     )
     p.set_defaults(func=run)
 
