@@ -136,17 +136,24 @@ def _mixed_dot_backward(rhs_layout, compute_dtype, residuals, cotangent):
     lhs_c, rhs_c, lhs_type, rhs_type = residuals
     # The cotangent is cast at the dot boundary: a float32 operand would take XLA:CPU's float32
     # GEMM and not the bfloat16 matrix units. The weight gradient contracts over the rows M of
-    # both operands; it is computed as g^T (N, M) times lhs (M, K) with g^T copied (g is the
-    # smaller of the two: N <= K for every layer here) so that the dot keeps bfloat16 operands.
+    # both operands; it is computed as a plain product with the narrower of g (M, N) and lhs
+    # (M, K) transposed into a kept copy, so that the dot keeps bfloat16 operands and the copy
+    # is the cheaper one (g for the U-Net's layers, lhs for a 1-channel CNN input or the GRU).
     g = cotangent.astype(compute_dtype)
-    g_t = _materialized_transpose(g)
-    d_rhs_nk = lax.dot_general(g_t, lhs_c, _NN, preferred_element_type=jnp.float32)  # (N, K)
+    if g.shape[1] <= lhs_c.shape[1]:
+        d_nk = lax.dot_general(_materialized_transpose(g), lhs_c, _NN,
+                               preferred_element_type=jnp.float32)  # (N, K) = g^T lhs
+        d_kn = None
+    else:
+        d_kn = lax.dot_general(_materialized_transpose(lhs_c), g, _NN,
+                               preferred_element_type=jnp.float32)  # (K, N) = lhs^T g
+        d_nk = None
     if rhs_layout == "nk":  # out = lhs rhs^T: d lhs = g rhs, d rhs = g^T lhs
         d_lhs = lax.dot_general(g, rhs_c, _NN, preferred_element_type=jnp.float32)
-        d_rhs = d_rhs_nk
-    else:  # out = lhs rhs: d lhs = g rhs^T, d rhs = lhs^T g = (g^T lhs)^T
+        d_rhs = d_nk if d_nk is not None else _materialized_transpose(d_kn)
+    else:  # out = lhs rhs: d lhs = g rhs^T, d rhs = lhs^T g
         d_lhs = lax.dot_general(g, rhs_c, _NT, preferred_element_type=jnp.float32)
-        d_rhs = _materialized_transpose(d_rhs_nk)
+        d_rhs = d_kn if d_kn is not None else _materialized_transpose(d_nk)
     return d_lhs.astype(lhs_type.dtype), d_rhs.astype(rhs_type.dtype)
 
 

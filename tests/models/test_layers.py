@@ -252,14 +252,15 @@ def _bf16_round(x):
                       np.float64)
 
 
+@pytest.mark.parametrize("k", [24, 12])
 @pytest.mark.parametrize("rhs_layout", ["nk", "kn"])
-def test_bfloat16_matmul_values_and_gradients(rhs_layout):
+def test_bfloat16_matmul_values_and_gradients(rhs_layout, k):
     """Against float64 NumPy on the bfloat16-rounded operands (what the product computes
     exactly up to float32 accumulation), and within bfloat16 tolerance of the float32 form; the
     gradients are the analytic ones, g rhs and g^T lhs, returned in float32."""
     rng = np.random.default_rng(3)
-    lhs = _rand(rng, 37, 24)
-    rhs = _rand(rng, 19, 24) if rhs_layout == "nk" else _rand(rng, 24, 19)
+    lhs = _rand(rng, 37, k)
+    rhs = _rand(rng, 19, k) if rhs_layout == "nk" else _rand(rng, k, 19)
     cot = _rand(rng, 37, 19)
     rhs_nk = lambda r: r if rhs_layout == "nk" else r.T
 
@@ -291,12 +292,14 @@ def test_bfloat16_backward_dots_have_bfloat16_operands():
     kept copy)."""
     import re
 
-    for layout, rhs in (("nk", jnp.ones((16, 32))), ("kn", jnp.ones((32, 16)))):
+    cases = [(layout, k, n) for layout in ("nk", "kn") for k, n in ((32, 16), (8, 16))]
+    for layout, k, n in cases:  # N <= K and N > K take different transposed copies
+        rhs = jnp.ones((n, k) if layout == "nk" else (k, n))
         fn = jax.grad(
             lambda a, b: jnp.sum(layers.matmul(a, b, jnp.bfloat16, rhs_layout=layout) ** 2),
             argnums=(0, 1),
         )
-        hlo = jax.jit(fn).lower(jnp.ones((64, 32)), rhs).compile().as_text()
+        hlo = jax.jit(fn).lower(jnp.ones((64, k)), rhs).compile().as_text()
         types = dict(re.findall(r"%(\S+) = (\w+)\[", hlo))
         dots = re.findall(r" dot\(%([^,\s]+), %([^,\s)]+)", hlo)
         assert len(dots) == 3, hlo
