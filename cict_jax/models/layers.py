@@ -233,8 +233,6 @@ def conv_stride1(
         raise ValueError(f"impl: expected 'auto', 'conv' or 'matmul', got {impl!r}")
     if is_float32(compute_dtype):
         x, kernel = x.astype(out_dtype), kernel.astype(out_dtype)
-    else:  # cast before the shifted views: the im2col tensor is then built in half the bytes
-        x = x.astype(compute_dtype)
     views = [x[:, i : i + out_h, j : j + out_w, :] for i in range(kh) for j in range(kw)]
     columns = jnp.concatenate(views, axis=-1) if len(views) > 1 else views[0]
     # A plain 2-D matmul: the form XLA:CPU hands to its fastest GEMM (also for bfloat16).

@@ -96,8 +96,6 @@ class PatchConv(nn.Module):
             "kernel", nn.initializers.lecun_normal(), (k, k, c, self.features), jnp.float32
         )
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
-        if self.compute_dtype is not None:  # the patches are then built in half the bytes
-            x = x.astype(self.compute_dtype)
         patches = block_patches(x, k, self.stride, self.padding)
         n, ho, wo = patches.shape[:3]
         out = matmul(
