@@ -57,10 +57,11 @@ class GeneratorUNet(nn.Module):
       out_channels: channels of I (1).
       dropout_rate: dropout on down blocks 4-7 and up blocks 1-3 (0.5).
       impl: how the convolutions are computed (models/layers.py); all are exact.
-      compute_dtype: None (float32, exact) or ``jnp.bfloat16``: the convolutions' operands in
-        bfloat16 with float32 accumulation (parameters, normalisation and outputs stay
-        float32); ~4x the matmul throughput on CPUs with AMX / AVX512-BF16, at bfloat16's
-        ~3 significant digits. For fast inference; train in float32.
+      compute_dtype: None (float32, exact) or ``jnp.bfloat16``: the matmul forms' operands in
+        bfloat16 with float32 accumulation, forward and backward (``layers.matmul``);
+        parameters, normalisation statistics, the final few-output layer and the output stay
+        float32. Several times the matmul throughput on CPUs with AMX / AVX512-BF16, at
+        bfloat16's ~3 significant digits; float32 parameters get float32 gradients.
     """
 
     image_height: int = 128
