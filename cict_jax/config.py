@@ -274,6 +274,18 @@ def describe(config: Any) -> list[tuple[str, str, Any, Any, str]]:
 
 Anchor = Literal["none", "origin", "origin_velocity"]
 ANCHORS = typing.get_args(Anchor)
+ComputeDtype = Literal["float32", "bfloat16"]
+COMPUTE_DTYPES = typing.get_args(ComputeDtype)
+
+
+def architecture(config_dict: Any) -> Any:
+    """A (nested) config dict without ``compute_dtype`` entries: what decides the parameters'
+    shapes and meaning. A checkpoint restores into any config with the same architecture, so
+    a model trained in one precision resumes or runs in the other (its saved parameters are
+    float32 either way), and checkpoints from before the field existed still match."""
+    if isinstance(config_dict, Mapping):
+        return {k: architecture(v) for k, v in config_dict.items() if k != "compute_dtype"}
+    return config_dict
 
 
 @dataclasses.dataclass(frozen=True)
@@ -303,6 +315,10 @@ class TrajectoryConfig:
         and flax's default initialisations give them std ~ 1 / sqrt(fan_in), which makes the
         freshly initialised trajectory almost linear in t; anchored trajectories only learn
         through its curvature). 1 is the original.
+      compute_dtype: ``"float32"`` or ``"bfloat16"``: the operand dtype of the encoder's
+        matmuls (the CNN's patch matmuls and the GRU's), forward and backward, with float32
+        accumulation. Parameters, optimizer state, the GRU's gates and state, the trajectory
+        head and its time derivatives stay float32.
     """
 
     num_frames: int = 10
@@ -321,6 +337,7 @@ class TrajectoryConfig:
     max_speed: float = 10.0
     anchor: Anchor = "none"
     time_init_scale: float = 1.0
+    compute_dtype: ComputeDtype = "float32"
 
     def __post_init__(self) -> None:
         check_field_types(self)
@@ -491,6 +508,9 @@ class IntentionConfig:
         widths give cheap models with the same architecture, e.g. for tests).
       dropout_rate: G's dropout (0.5 on down blocks 4-7 and up blocks 1-3).
       loss, optimizer: see GANLossConfig and GANOptimizerConfig.
+      compute_dtype: ``"float32"`` or ``"bfloat16"``: the operand dtype of G's and D's matmul
+        forms, forward and backward, with float32 accumulation. Parameters, optimizer state,
+        InstanceNorm statistics, the outputs and the losses stay float32.
     """
 
     image_height: int = 128
@@ -500,6 +520,7 @@ class IntentionConfig:
     dropout_rate: float = 0.5
     loss: GANLossConfig = dataclasses.field(default_factory=GANLossConfig)
     optimizer: GANOptimizerConfig = dataclasses.field(default_factory=GANOptimizerConfig)
+    compute_dtype: ComputeDtype = "float32"
 
     def __post_init__(self) -> None:
         check_field_types(self)

@@ -19,6 +19,7 @@ front of the same scene.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -35,6 +36,12 @@ from cict_jax.pipeline.models import generator_model
 from cict_jax.pipeline.predict import camera_ipm_grid, config_camera
 
 DEFAULT_QUERY_TIMES = np.linspace(0.0, 3.0, 33, dtype=np.float32)  # 33 queries over 3 s
+# What planning runs by default: G with bfloat16 matmul operands (float32 accumulation). On
+# the small model's test plans it moves positions by well under 1 cm from float32
+# (tests/test_cli_train.py). The trajectory encoder keeps its config's compute_dtype (float32
+# by default: in bfloat16 its memory-bound patch matmuls and batch-1 GRU were not faster on
+# a 2-core AMX CPU); the trajectory queries are always float32.
+DEFAULT_PRECISION = "bfloat16"
 
 
 class PlannerInputError(ValueError):
@@ -95,13 +102,31 @@ def check_past_maps(maps: Any, config: CICTTrainConfig, name: str = "past_maps")
     return maps
 
 
+def with_precision(
+    config: CICTTrainConfig, precision: str, trajectory_precision: str | None = None
+) -> CICTTrainConfig:
+    """``config`` with G's and D's ``compute_dtype`` set to ``precision`` (``"float32"`` or
+    ``"bfloat16"``) and the trajectory encoder's to ``trajectory_precision`` (None: float32
+    when ``precision`` is float32, the reference, else the config's own). The parameters a
+    checkpoint of either precision holds are float32 and run in both."""
+    if trajectory_precision is None:
+        trajectory_precision = "float32" if precision == "float32" else (
+            config.trajectory.compute_dtype)
+    return dataclasses.replace(
+        config,
+        intention=dataclasses.replace(config.intention, compute_dtype=precision),
+        trajectory=dataclasses.replace(config.trajectory, compute_dtype=trajectory_precision),
+    )
+
+
 def make_plan_fn(
     config: CICTTrainConfig, grid: pm.IpmGrid | None = None, *, generator_dtype: Any = None
 ) -> Callable:
     """plan(params, camera, route, obstacles, past_features, v0, times) -> dict; pure.
 
-    ``generator_dtype=jnp.bfloat16`` runs G with bfloat16 operands (float32 accumulation; see
-    ``cict_jax.pipeline.generator_model``); pass ``params.generator`` cast once with
+    G and the trajectory encoder compute in ``config``'s ``compute_dtype`` (see
+    :func:`with_precision`); ``generator_dtype`` overrides G's (``jnp.bfloat16`` or
+    ``jnp.float32``). With a bfloat16 G pass ``params.generator`` cast once with
     ``cict_jax.pipeline.inference_params`` for full speed.
 
     Args of the returned function:

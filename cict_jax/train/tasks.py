@@ -17,6 +17,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from cict_jax import config as config_lib
 from cict_jax import parallel, viz
 from cict_jax import potential_map as pm
 from cict_jax.config import CICTTrainConfig, TrajectoryTrainConfig
@@ -96,7 +97,7 @@ def trajectory_task(
         config=config,
         create_state=create,
         abstract_state=lambda: jax.eval_shape(create),
-        model_sections=lambda saved: {"model": saved.get("model")},
+        model_sections=lambda saved: {"model": config_lib.architecture(saved.get("model"))},
         train_step=jax.jit(make_trajectory_train_step(config), donate_argnums=0),
         place_state=_identity,
         place_batch=_identity,
@@ -177,7 +178,8 @@ def cict_task(
         create_state=lambda: create_cict_state(config),
         abstract_state=lambda: jax.eval_shape(
             lambda: combined.create_cict_state(jax.random.key(0), config)),
-        model_sections=lambda saved: {k: saved.get(k) for k in ("intention", "trajectory")},
+        model_sections=lambda saved: {k: config_lib.architecture(saved.get(k))
+                                      for k in ("intention", "trajectory")},
         train_step=parallel.jit_sharded(combined.make_cict_train_step(config, grid), mesh),
         place_state=lambda state: parallel.replicate(state, mesh),
         place_batch=lambda host: parallel.shard_batch(host, mesh),
