@@ -45,14 +45,20 @@ def test_train_step_lowers_the_loss_without_recompiling(batch):
 def test_train_step_is_pure(batch):
     """Same state and batch in, the same new state and metrics out (every leaf, bit for bit),
     and the input state is left as it was."""
+    def values(tree):  # PRNG keys compare by their key data
+        is_key = lambda x: isinstance(x, jax.Array) and jax.dtypes.issubdtype(
+            x.dtype, jax.dtypes.prng_key)
+        return [np.asarray(jax.random.key_data(x) if is_key(x) else x)
+                for x in jax.tree.leaves(tree)]
+
     step = jax.jit(make_trajectory_train_step(CONFIG))
     state = create_trajectory_state(jax.random.key(0), CONFIG.model, CONFIG.optimizer)
-    before = [np.asarray(x) for x in jax.tree.leaves(state)]
+    before = values(state)
     first, second = step(state, batch), step(state, batch)
-    for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(second), strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    for a, b in zip(before, jax.tree.leaves(state), strict=True):
-        np.testing.assert_array_equal(a, np.asarray(b))
+    for a, b in zip(values(first), values(second), strict=True):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(before, values(state), strict=True):
+        np.testing.assert_array_equal(a, b)
     new_params = jax.tree.leaves(first[0].params)
     assert any(not np.array_equal(np.asarray(a), np.asarray(b))
                for a, b in zip(new_params, jax.tree.leaves(state.params), strict=True))
