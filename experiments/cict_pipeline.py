@@ -92,8 +92,6 @@ def drive_demo(workdir: Path, config, params, step: int, *, episodes: int,
     """A few closed-loop episodes of the trained model (NoCrash empty and regular traffic in
     its training towns, shortened routes), with their report and one video in
     ``workdir/drive``; prints the table."""
-    import jax.numpy as jnp
-
     from cict_jax.closed_loop import episodes as episodes_lib
     from cict_jax.closed_loop import policies, report, runner, suites
     from cict_jax.commands.drive import dataset_towns
@@ -104,7 +102,7 @@ def drive_demo(workdir: Path, config, params, step: int, *, episodes: int,
                                  route_length=route_length)
     suites.check_new_conditions(specs, every_town)
     batch = len(specs)
-    policy = policies.CICTPolicy(config, params, batch, generator_dtype=jnp.bfloat16)
+    policy = policies.CICTPolicy(config, params, batch, precision="bfloat16")
     settings = {"suite": "nocrash", "towns": "train", "tasks": list(tasks), "policy": policy.name,
                 "episodes_per_task": episodes, "seed": 0, "latency_ms": 0.0,
                 "latency_jitter_ms": 0.0, "tracker": "async", "dataset": config.dataset,

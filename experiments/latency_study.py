@@ -36,8 +36,6 @@ def run_study(
 ) -> dict:
     """Runs every (tracker, latency) point; returns ``{tracker: [{latency_ms, success_rate,
     driving_score, route_completion}, ...]}`` and writes the JSON and the figure."""
-    import jax.numpy as jnp
-
     from cict_jax.closed_loop import episodes as episodes_lib
     from cict_jax.closed_loop import policies, runner, suites
     from cict_jax.commands.drive import dataset_towns
@@ -45,7 +43,7 @@ def run_study(
 
     out = Path(out)
     config, params, step = load_cict_checkpoint(workdir)
-    policy = policies.CICTPolicy(config, params, batch_size, generator_dtype=jnp.bfloat16)
+    policy = policies.CICTPolicy(config, params, batch_size, precision="bfloat16")
     train_towns, every_town, town_config = dataset_towns(config.dataset)
     specs = suites.episode_specs(suite, "train", episodes, train_towns, seed=seed, tasks=(task,),
                                  route_length=route_length)

@@ -20,7 +20,6 @@ import statistics
 import time
 
 import jax
-import jax.numpy as jnp
 
 from cict_jax.closed_loop import episodes, policies, suites
 from cict_jax.sim import town as town_lib
@@ -40,7 +39,7 @@ def _small_policy(batch: int):
         generator=jax.jit(models.init_generator_params, static_argnums=1)(k1, config.intention),
         trajectory=jax.jit(traj.init, static_argnums=1)(k2, config.trajectory),
     )
-    return policies.CICTPolicy(config, params, batch, generator_dtype=jnp.bfloat16)
+    return policies.CICTPolicy(config, params, batch, precision="bfloat16")
 
 
 def bench_closed_loop_steps(quick: bool) -> dict:

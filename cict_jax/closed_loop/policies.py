@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -120,21 +119,24 @@ class CICTPolicy:
       config: the checkpoint's ``CICTTrainConfig``.
       params: its ``CICTParams``.
       batch_size: number of cars planned together.
-      generator_dtype: G's compute dtype (``jnp.bfloat16`` for the fast mode, None float32).
+      precision: ``"bfloat16"`` (G with bfloat16 matmul operands, float32 accumulation; the
+        trajectory encoder keeps the checkpoint's compute dtype) or ``"float32"`` (everything
+        float32, the reference); see ``pipeline.planner.with_precision``.
     """
 
     name = "cict"
     kind = "planner"
 
-    def __init__(self, config, params, batch_size: int, *, generator_dtype: Any = None):
+    def __init__(self, config, params, batch_size: int, *, precision: str = "bfloat16"):
+        config = planner.with_precision(config, precision)
         self.config = config
         self.batch_size = int(batch_size)
         self.horizon = float(config.trajectory.max_t)
         gen = params.generator
-        if generator_dtype is not None:
-            gen = inference_params(gen, generator_dtype)
+        if precision != "float32":
+            gen = inference_params(gen, jnp.dtype(precision).type)
         self.params = dataclasses.replace(params, generator=gen)
-        plan_fn = planner.make_plan_fn(config, generator_dtype=generator_dtype)
+        plan_fn = planner.make_plan_fn(config)
         axes = (None, 0, 0, 0, 0, 0, None)
         self._plan_history = jax.jit(jax.vmap(plan_fn, in_axes=axes))
         self._plan_fresh = jax.jit(

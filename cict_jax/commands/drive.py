@@ -80,8 +80,6 @@ def make_policy(args: argparse.Namespace):
     if kind == "cict":
         if not args.workdir:
             raise ValueError("--policy cict: needs --workdir with a `cict train` checkpoint")
-        import jax.numpy as jnp
-
         from cict_jax.pipeline import checkpoint
 
         kind_found = checkpoint.checkpoint_kind(args.workdir)
@@ -93,8 +91,7 @@ def make_policy(args: argparse.Namespace):
                 "needs a hierarchical model written by `cict train`"
             )
         config, params, step = checkpoint.load_cict_checkpoint(args.workdir)
-        dtype = jnp.bfloat16 if args.precision == "bfloat16" else None
-        policy = policies.CICTPolicy(config, params, args.batch_size, generator_dtype=dtype)
+        policy = policies.CICTPolicy(config, params, args.batch_size, precision=args.precision)
         return policy, {"workdir": str(args.workdir), "step": int(step),
                         "precision": args.precision}, config.dataset
     if args.workdir:
