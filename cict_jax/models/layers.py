@@ -383,15 +383,6 @@ def instance_norm(x: jax.Array, eps: float = 1e-5) -> jax.Array:
     return centred * lax.rsqrt(var + eps)
 
 
-class InstanceNorm(nn.Module):
-    """:func:`instance_norm` as a module (it has no parameters, like PyTorch's default)."""
-
-    eps: float = 1e-5
-
-    def __call__(self, x: jax.Array) -> jax.Array:
-        return instance_norm(x, self.eps)
-
-
 class Conv4x4S2(nn.Module):
     """``Conv2d(C, features, 4, stride=2, padding=1, bias=use_bias)``; kernel layout in the
     module docstring. (B, H, W, C) -> (B, H/2, W/2, features)."""

@@ -193,9 +193,8 @@ def test_instance_norm_matches_pytorch_definition():
     mean = x.mean(axis=(1, 2), keepdims=True)
     var = x.var(axis=(1, 2), keepdims=True)  # biased, as InstanceNorm2d
     expected = (x - mean) / np.sqrt(var + 1e-5)
-    out = layers.InstanceNorm().apply({}, jnp.asarray(x, jnp.float32))
+    out = layers.instance_norm(jnp.asarray(x, jnp.float32))
     np.testing.assert_allclose(out, expected, rtol=1e-4, atol=1e-4)
-    assert layers.InstanceNorm().init(jax.random.key(0), jnp.zeros((1, 2, 2, 3))) == {}
 
 
 def test_modules_have_pytorch_parameter_counts():
