@@ -103,14 +103,15 @@ def drive_demo(workdir: Path, config, params, step: int, *, episodes: int,
     suites.check_new_conditions(specs, every_town)
     batch = len(specs)
     policy = policies.CICTPolicy(config, params, batch, precision="bfloat16")
-    settings = {"suite": "nocrash", "towns": "train", "tasks": list(tasks), "policy": policy.name,
-                "episodes_per_task": episodes, "seed": 0, "latency_ms": 0.0,
-                "latency_jitter_ms": 0.0, "tracker": "async", "dataset": config.dataset,
-                "route_length": route_length, "workdir": str(workdir), "step": int(step),
-                "precision": "bfloat16"}
+    clock = episodes_lib.ClockConfig()
+    settings = runner.run_settings(
+        "nocrash", "train", policy.name, clock, tasks=tasks, episodes_per_task=episodes, seed=0,
+        dataset=config.dataset, route_length=route_length, workdir=str(workdir), step=int(step),
+        precision="bfloat16",
+    )
     summary = runner.run_benchmark(workdir / "drive", specs, policy, settings,
-                                   town_config=town_config, clock=episodes_lib.ClockConfig(),
-                                   batch_size=batch, videos=1, max_failed_videos=0)
+                                   town_config=town_config, clock=clock, batch_size=batch,
+                                   videos=1, max_failed_videos=0)
     print(f"\nclosed loop ({workdir / 'drive' / 'report.html'}):\n\n"
           + report.summary_markdown(summary))
     return summary

@@ -52,13 +52,11 @@ def run_study(
     for tracker in curves:
         for latency in latencies:
             clock = episodes_lib.ClockConfig(latency_ms=float(latency), tracker=tracker)
-            settings = {
-                "suite": suite, "towns": "train", "tasks": [task], "policy": policy.name,
-                "episodes_per_task": episodes, "seed": seed, "latency_ms": float(latency),
-                "latency_jitter_ms": 0.0, "tracker": tracker, "dataset": config.dataset,
-                "route_length": route_length, "workdir": str(workdir), "step": int(step),
-                "precision": "bfloat16",
-            }
+            settings = runner.run_settings(
+                suite, "train", policy.name, clock, tasks=(task,), episodes_per_task=episodes,
+                seed=seed, dataset=config.dataset, route_length=route_length,
+                workdir=str(workdir), step=int(step), precision="bfloat16",
+            )
             summary = runner.run_benchmark(
                 out / f"{tracker}_{int(latency)}ms", specs, policy, settings,
                 town_config=town_config, clock=clock, batch_size=batch_size, videos=0,

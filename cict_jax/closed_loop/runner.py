@@ -83,8 +83,9 @@ def video_name(episode_id: str) -> str:
     return episode_id.replace("/", "_") + ".mp4"
 
 
-def make_frame_fn(camera_model=None):
-    """frame_fn(slot, observation, plan) for :func:`episodes.run_episodes`: one video frame."""
+def make_frame_fn():
+    """frame_fn(slot, observation, plan) for :func:`episodes.run_episodes`: one video frame
+    (the plan drawn into the image with the world's own camera model)."""
 
     def frame(slot, obs, plan):
         state = slot.state
@@ -98,33 +99,60 @@ def make_frame_fn(camera_model=None):
                                    y + s * positions[:, 0] + c * positions[:, 1]], -1)
         top = top_view_lib.render_top_view(state, np.asarray(slot.path), plan_world)
         text = (f"{slot.spec.episode_id}  t {state.time:5.1f} s  v {float(state.ego.v):4.1f} m/s",)
-        kwargs = {} if camera_model is None else {"camera": camera_model}
         return video_lib.episode_frame(
             obs["camera"], top,
             intention=None if plan is None else plan.intention,
             plan_positions=positions,
             potential_map=None if plan is None else plan.potential_map,
-            text=text, **kwargs,
+            text=text, camera_model=state.static.config.sensors.camera,
         )
 
     return frame
 
 
+def run_settings(
+    suite: str,
+    towns: str,
+    policy_name: str,
+    clock: episodes_lib.ClockConfig,
+    *,
+    tasks,
+    episodes_per_task: int,
+    seed: int,
+    dataset: str,
+    route_length: float | None,
+    **policy_settings,
+) -> dict:
+    """The JSON description of a run that ``run.json`` keeps (a resumed run must match it);
+    ``policy_settings``: e.g. the checkpoint's workdir, step and precision."""
+    return {
+        "suite": suite, "towns": towns, "tasks": list(tasks) if tasks else None,
+        "policy": policy_name, "episodes_per_task": episodes_per_task, "seed": seed,
+        "latency_ms": clock.latency_ms, "latency_jitter_ms": clock.latency_jitter_ms,
+        "tracker": clock.tracker, "dataset": dataset, "route_length": route_length,
+        **policy_settings,
+    }
+
+
 def summary_of(records: list[dict], settings: dict) -> dict:
-    ok = [r for r in records]
+    """The run's summary: per-task scores (``scores.summarize``) and the overall means."""
+
+    def mean(key: str, scale: float = 1.0) -> float:
+        return scale * float(np.mean([r[key] for r in records])) if records else 0.0
+
     return {
         "suite": settings["suite"],
         "towns": settings["towns"],
         "policy": settings["policy"],
         "tracker": settings["tracker"],
         "latency_ms": settings["latency_ms"],
-        "episodes": len(ok),
-        "tasks": scores.summarize(ok),
+        "episodes": len(records),
+        "tasks": scores.summarize(records),
         "overall": {
-            "success_rate": 100.0 * float(np.mean([r["success"] for r in ok])) if ok else 0.0,
-            "driving_score": float(np.mean([r["driving_score"] for r in ok])) if ok else 0.0,
-            "route_completion": float(np.mean([r["route_completion"] for r in ok])) if ok else 0.0,
-            "infraction_score": float(np.mean([r["infraction_score"] for r in ok])) if ok else 0.0,
+            "success_rate": mean("success", 100.0),
+            "driving_score": mean("driving_score"),
+            "route_completion": mean("route_completion"),
+            "infraction_score": mean("infraction_score"),
         },
         "penalties": dict(scores.PENALTIES),
     }
@@ -162,11 +190,27 @@ def run_benchmark(
     wanted = {s.episode_id for s in specs}
     done = {r["episode_id"]: r for r in read_episodes(jsonl) if r["episode_id"] in wanted}
     todo = [s for s in specs if s.episode_id not in done]
+    video_dir = out / "videos"
+    # The first ``videos`` episodes are filmed as they run; failed ones, known only at the end,
+    # are driven again with the camera on (deterministic: the same episode).
+    first = {s.episode_id for s in specs[:videos]}
+    film_now = frozenset(s.episode_id for s in todo if s.episode_id in first
+                         and not (video_dir / video_name(s.episode_id)).exists())
+    frame_fn = make_frame_fn()
+
+    def write_video(slot) -> None:
+        if slot.frames:
+            video_dir.mkdir(exist_ok=True)
+            video_lib.write_video(slot.frames, video_dir / video_name(slot.spec.episode_id),
+                                  fps=clock.plan_hz)
+        slot.frames = None
+
     start = time.perf_counter()
     bar = tqdm(total=len(specs), initial=len(done), desc="episodes", unit="ep",
                disable=not progress)
 
     def finished(record, slot):
+        write_video(slot)
         _append_line(jsonl, record)
         done[record["episode_id"]] = record
         bar.update(1)
@@ -175,7 +219,8 @@ def run_benchmark(
     simulated = 0.0
     if todo:
         recs = episodes_lib.run_episodes(todo, policy, town_config=town_config, clock=clock,
-                                         batch_size=batch_size, on_done=finished)
+                                         batch_size=batch_size, on_done=finished,
+                                         record_frames=film_now, frame_fn=frame_fn)
         simulated = float(sum(r["time_s"] for r in recs))
     bar.close()
     drive_wall = time.perf_counter() - start
@@ -185,23 +230,16 @@ def run_benchmark(
     files.write_text(out / "summary.md", report_lib.summary_markdown(summary))
 
     failed = [r["episode_id"] for r in records if not r["success"]][:max_failed_videos]
-    chosen = [r["episode_id"] for r in records[:videos]] + failed
-    video_dir = out / "videos"
+    chosen = [s.episode_id for s in specs[:videos]] + failed
     need = [s for s in specs if s.episode_id in set(chosen)
             and not (video_dir / video_name(s.episode_id)).exists()]
     video_start = time.perf_counter()
     if need:
-        video_dir.mkdir(exist_ok=True)
-        frames: dict[str, list] = {}
         episodes_lib.run_episodes(
             need, policy, town_config=town_config, clock=clock, batch_size=batch_size,
-            record_frames=frozenset(s.episode_id for s in need),
-            frame_fn=make_frame_fn(),
-            on_done=lambda rec, slot: frames.__setitem__(rec["episode_id"], slot.frames),
+            record_frames=frozenset(s.episode_id for s in need), frame_fn=frame_fn,
+            on_done=lambda rec, slot: write_video(slot),
         )
-        for eid, fr in frames.items():
-            if fr:
-                video_lib.write_video(fr, video_dir / video_name(eid), fps=clock.plan_hz)
     video_paths = [(eid, video_dir / video_name(eid)) for eid in dict.fromkeys(chosen)
                    if (video_dir / video_name(eid)).exists()]
     report_lib.write_report(out, summary, records, video_paths)

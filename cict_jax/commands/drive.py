@@ -119,13 +119,10 @@ def run(args: argparse.Namespace) -> int:
     specs = suites.episode_specs(args.suite, args.towns, args.episodes, train_towns,
                                  seed=args.seed, tasks=tasks, route_length=args.route_length)
     suites.check_new_conditions(specs, every_town)
-    settings = {
-        "suite": args.suite, "towns": args.towns, "tasks": list(tasks) if tasks else None,
-        "policy": policy.name, "episodes_per_task": args.episodes, "seed": args.seed,
-        "latency_ms": args.latency_ms, "latency_jitter_ms": args.latency_jitter_ms,
-        "tracker": args.tracker, "dataset": dataset, "route_length": args.route_length,
-        **policy_settings,
-    }
+    settings = runner.run_settings(
+        args.suite, args.towns, policy.name, clock, tasks=tasks, episodes_per_task=args.episodes,
+        seed=args.seed, dataset=dataset, route_length=args.route_length, **policy_settings,
+    )
     summary = runner.run_benchmark(
         args.out, specs, policy, settings, town_config=town_config, clock=clock,
         batch_size=args.batch_size, videos=args.videos, max_failed_videos=args.failed_videos,
