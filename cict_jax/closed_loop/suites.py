@@ -254,10 +254,9 @@ def task_route(
 
 # --- weather -----------------------------------------------------------------------------
 
-# The ranges camera.random_lighting draws from (training weather), and the new weather's.
-TRAIN_SUN_ELEVATION_DEG = (20.0, 75.0)
-TRAIN_BRIGHTNESS = (0.8 * 0.94, 1.2 * 1.06)
-TRAIN_AMBIENT = (0.45, 0.65)
+# Training weather is what camera.random_lighting draws; the new weather lies outside it.
+TRAIN_GAIN = (camera_lib.BRIGHTNESS_RANGE[0] * camera_lib.WHITE_BALANCE_RANGE[0],
+              camera_lib.BRIGHTNESS_RANGE[1] * camera_lib.WHITE_BALANCE_RANGE[1])
 NEW_SUN_ELEVATION_DEG = (5.0, 14.0)
 NEW_BRIGHTNESS = (0.55, 0.68)
 NEW_AMBIENT = (0.30, 0.40)
@@ -289,10 +288,10 @@ def new_weather_lighting(rng: np.random.Generator) -> camera_lib.Lighting:
 def is_training_weather(lighting: camera_lib.Lighting) -> bool:
     """True when ``lighting`` lies inside the ranges of ``camera.random_lighting``."""
     elevation = math.degrees(math.asin(max(-1.0, min(1.0, lighting.sun[2]))))
-    lo, hi = TRAIN_SUN_ELEVATION_DEG
+    lo, hi = camera_lib.SUN_ELEVATION_RANGE_DEG
     in_elevation = lo - 1e-6 <= elevation <= hi + 1e-6
-    in_gain = all(TRAIN_BRIGHTNESS[0] <= g <= TRAIN_BRIGHTNESS[1] for g in lighting.gain)
-    in_ambient = TRAIN_AMBIENT[0] <= lighting.ambient <= TRAIN_AMBIENT[1]
+    in_gain = all(TRAIN_GAIN[0] <= g <= TRAIN_GAIN[1] for g in lighting.gain)
+    in_ambient = camera_lib.AMBIENT_RANGE[0] <= lighting.ambient <= camera_lib.AMBIENT_RANGE[1]
     return in_elevation and in_gain and in_ambient
 
 

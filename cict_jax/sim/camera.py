@@ -54,23 +54,30 @@ class Lighting:
     gain: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
+# The ranges random_lighting draws from: the datasets' weather.
+SUN_ELEVATION_RANGE_DEG = (20.0, 75.0)
+BRIGHTNESS_RANGE = (0.8, 1.2)
+WHITE_BALANCE_RANGE = (0.94, 1.06)  # per-channel factor on the brightness
+AMBIENT_RANGE = (0.45, 0.65)
+
+
 def random_lighting(rng: np.random.Generator) -> Lighting:
     """Draws a lighting condition: sun position, brightness, white balance and sky colours."""
     azimuth = rng.uniform(0, 2 * math.pi)
-    elevation = rng.uniform(math.radians(20), math.radians(75))
+    elevation = rng.uniform(*(math.radians(d) for d in SUN_ELEVATION_RANGE_DEG))
     sun = (
         math.cos(elevation) * math.cos(azimuth),
         math.cos(elevation) * math.sin(azimuth),
         math.sin(elevation),
     )
-    brightness = rng.uniform(0.8, 1.2)
-    gain = tuple(float(brightness * g) for g in rng.uniform(0.94, 1.06, size=3))
+    brightness = rng.uniform(*BRIGHTNESS_RANGE)
+    gain = tuple(float(brightness * g) for g in rng.uniform(*WHITE_BALANCE_RANGE, size=3))
     overcast = rng.uniform(0.0, 1.0)
     zenith = np.array([92, 142, 212]) * (1 - overcast) + np.array([165, 170, 178]) * overcast
     horizon = np.array([196, 214, 232]) * (1 - overcast) + np.array([200, 202, 206]) * overcast
     return Lighting(
         sun=sun,
-        ambient=float(rng.uniform(0.45, 0.65)),
+        ambient=float(rng.uniform(*AMBIENT_RANGE)),
         diffuse=float(rng.uniform(0.3, 0.5)),
         sky_zenith=tuple(int(v) for v in zenith),
         sky_horizon=tuple(int(v) for v in horizon),
