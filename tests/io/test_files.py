@@ -39,12 +39,6 @@ def test_a_failed_write_keeps_the_previous_file(tmp_path):
 
 
 def test_written_files_get_the_mode_of_a_plain_open(tmp_path):
-    import os
-
-    umask = os.umask(0o022)
-    try:
-        path = files.write_text(tmp_path / "a.json", "{}")
-        (tmp_path / "plain").write_text("x")
-        assert path.stat().st_mode & 0o777 == (tmp_path / "plain").stat().st_mode & 0o777
-    finally:
-        os.umask(umask)
+    path = files.write_text(tmp_path / "a.json", "{}")
+    (tmp_path / "plain").write_text("x")
+    assert path.stat().st_mode & 0o777 == (tmp_path / "plain").stat().st_mode & 0o777
