@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from cict_jax import potential_map as pm
+from cict_jax.control import tracking
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline import planner
 from cict_jax.pipeline.models import inference_params
@@ -36,15 +38,15 @@ class PlanRecord:
     """One plan of one car.
 
     Attributes:
-      payload: what :meth:`query` needs (a CICT condition vector (D,), or the speed for
-        constant velocity).
+      payload: what :meth:`query` needs (a CICT condition vector (D,), or a
+        ``control.tracking.ConstantVelocityPlan``).
       horizon: seconds the plan is defined for.
       finite: False when the plan holds a non-finite value (the tracker stops the car).
       positions: (16,) x 2 positions at ``DRAW_TIMES`` (m, plan frame), for figures.
       intention: (H, W) uint8 G's mask, or None; potential_map: (200, 400) uint8, or None.
     """
 
-    payload: np.ndarray
+    payload: Any
     horizon: float
     finite: bool
     positions: np.ndarray
@@ -86,9 +88,9 @@ class ConstantVelocityPolicy:
             if obs is None:
                 out.append(None)
                 continue
-            v = max(float(obs["speed"]), self.min_speed)
-            pos = np.stack([v * DRAW_TIMES, np.zeros_like(DRAW_TIMES)], -1)
-            out.append(PlanRecord(np.array([v], np.float32), self.horizon, np.isfinite(v), pos))
+            plan = tracking.ConstantVelocityPlan(max(float(obs["speed"]), self.min_speed),
+                                                 horizon=self.horizon)
+            out.append(PlanRecord(plan, self.horizon, True, plan.kinematics(DRAW_TIMES)[0]))
         return out
 
     def query(self, plans: list[PlanRecord | None], t: np.ndarray):
@@ -98,12 +100,8 @@ class ConstantVelocityPolicy:
         vel = np.full((n, 2), np.nan)
         acc = np.full((n, 2), np.nan)
         for i, p in enumerate(plans):
-            if p is None:
-                continue
-            v = float(p.payload[0])
-            pos[i] = (v * t[i], 0.0)
-            vel[i] = (v, 0.0)
-            acc[i] = (0.0, 0.0)
+            if p is not None:
+                pos[i], vel[i], acc[i] = p.payload.kinematics(t[i])
         return pos, vel, acc
 
 
