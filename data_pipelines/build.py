@@ -5,7 +5,9 @@ TensorFlow). Dataset names are ``NAME`` or ``NAME/CONFIG``.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import tensorflow_datasets as tfds
 
@@ -75,10 +77,39 @@ def build(
 
 def dataset_camera(dataset: str, data_dir: str | Path | None = None):
     """The ``cict_jax.config.CameraConfig`` that ``dataset`` records (its builder's metadata:
-    the camera of its images and the IPM sampling of its maps), or None when it records none."""
+    the camera of its images and the IPM sampling of its maps), or None when it records none;
+    see :func:`metadata_camera`."""
+    return metadata_camera(get_builder(dataset, data_dir).info.metadata or {}, dataset)
+
+
+def example_camera(example: Mapping[str, Any], dataset: str,
+                   data_dir: str | Path | None = None):
+    """The ``geometry.Camera`` that took a decoded example's ``image``: its own ``camera``
+    feature where the builder records one per example, else the dataset's
+    (:func:`dataset_camera`), else None."""
+    if "camera" in example:
+        from data_pipelines import features
+
+        return features.example_camera(example)
+    recorded = dataset_camera(dataset, data_dir)
+    return None if recorded is None else recorded.to_camera()
+
+
+def metadata_camera(metadata: Mapping[str, Any], dataset: str):
+    """The ``CameraConfig`` of a builder's metadata (``camera``), or None.
+
+    Raises ValueError when the build mixes cameras (``cameras`` lists several: real drives of
+    several calibration days, each example's own being its ``camera`` feature), since a
+    hierarchical model projects its intention with one camera."""
     from cict_jax import config as config_lib
 
-    metadata = get_builder(dataset, data_dir).info.metadata or {}
+    cameras = metadata.get("cameras", [])
+    if len(cameras) > 1:
+        raise ValueError(
+            f"dataset {dataset!r}: its examples come from {len(cameras)} different cameras "
+            "(metadata 'cameras'; each example's is its 'camera' feature), but a hierarchical "
+            "model projects with one: build it from drives of one calibration"
+        )
     if "camera" not in metadata:
         return None
     return config_lib.from_dict(config_lib.CameraConfig, metadata["camera"],

@@ -122,3 +122,70 @@ class BuilderMetadata(tfds.core.MetadataDict):
     def load_metadata(self, data_dir) -> None:
         if (Path(str(data_dir)) / "metadata.json").exists():
             super().load_metadata(data_dir)
+
+
+def camera_feature() -> tfds.features.FeaturesDict:
+    """The per-example ``camera`` feature: the pinhole camera that took the example's
+    ``image`` (``intrinsics`` K row-major (9,), ``rotation`` R ego -> camera (9,),
+    ``translation`` t (3,) metres with p_cam = R p_ego + t, ``height`` / ``width`` of the
+    stored image in pixels). Builders of real drives record it because calibrations change
+    between recording days."""
+    vec = lambda n: tfds.features.Tensor(shape=(n,), dtype=np.float32)
+    return tfds.features.FeaturesDict(
+        {
+            "intrinsics": vec(9),
+            "rotation": vec(9),
+            "translation": vec(3),
+            "height": tfds.features.Scalar(dtype=np.int32),
+            "width": tfds.features.Scalar(dtype=np.int32),
+        }
+    )
+
+
+def camera_example(camera) -> dict:
+    """The :func:`camera_feature` value of a ``cict_jax.geometry.Camera``."""
+    return {
+        "intrinsics": np.asarray(camera.K, np.float32).ravel(),
+        "rotation": np.asarray(camera.R, np.float32).ravel(),
+        "translation": np.asarray(camera.t, np.float32).ravel(),
+        "height": np.int32(camera.height),
+        "width": np.int32(camera.width),
+    }
+
+
+def example_camera(example: dict):
+    """The ``cict_jax.geometry.Camera`` of a decoded example's ``camera`` feature."""
+    from cict_jax import geometry
+
+    if "camera" not in example:
+        raise KeyError("example: has no 'camera' feature (its builder records no camera)")
+    c = example["camera"]
+    # The stored values are float32: R is made orthonormal again (the nearest rotation).
+    u, _, vt = np.linalg.svd(np.reshape(np.asarray(c["rotation"], np.float64), (3, 3)))
+    return geometry.Camera(
+        np.reshape(np.asarray(c["intrinsics"], np.float64), (3, 3)),
+        u @ vt,
+        np.asarray(c["translation"], np.float64),
+        int(c["height"]),
+        int(c["width"]),
+    )
+
+
+def record_camera(metadata: dict, camera, ipm_supersample: int) -> None:
+    """Adds ``camera`` (a ``geometry.Camera``; its maps sampled with ``ipm_supersample``) to a
+    builder's metadata while it generates: ``cameras`` lists every distinct camera of the
+    build, and ``camera`` is set while there is exactly one (the camera a hierarchical model
+    trained on the dataset projects with; ``data_pipelines.build.dataset_camera``)."""
+    from cict_jax import config as config_lib
+
+    # Stored examples hold float32: compare and record what a reader gets back.
+    camera = example_camera({"camera": camera_example(camera)})
+    entry = config_lib.to_dict(config_lib.CameraConfig.from_camera(camera, ipm_supersample))
+    cameras = list(metadata.get("cameras", []))
+    if entry not in cameras:
+        cameras.append(entry)
+    metadata["cameras"] = cameras
+    if len(cameras) == 1:
+        metadata["camera"] = cameras[0]
+    else:
+        metadata.pop("camera", None)

@@ -67,8 +67,7 @@ def _sample_inputs(args, config):
     ex = source[int(index)]
     maps = decode_past_maps(ex)
     label = {k: np.asarray(v) for k, v in ex["trajectory"].items()}
-    recorded = build.dataset_camera(dataset, args.data_dir)
-    camera_model = None if recorded is None else recorded.to_camera()
+    camera_model = build.example_camera(ex, dataset, args.data_dir)
     return (ex.get("image"), ex.get("route_map"), ex.get("lidar"), float(ex["v0"]), maps[:-1],
             label, camera_model)
 

@@ -79,8 +79,7 @@ def run(args: argparse.Namespace) -> int:
             f"records (0 .. {len(source) - 1})"
         )
     example = source[args.index]
-    recorded = build.dataset_camera(args.dataset, args.data_dir)
-    camera = None if recorded is None else recorded.to_camera()
+    camera = build.example_camera(example, args.dataset, args.data_dir)
     files.write_png(args.out, sample_panel(example, camera))
     drive = example.get("drive", b"")
     drive = drive.decode() if isinstance(drive, bytes) else drive

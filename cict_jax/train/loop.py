@@ -153,7 +153,13 @@ def make_task(config: TrainConfig, data_dir: str | Path | None = None) -> TrainT
         # The camera travels with the data: the dataset's, when it records one, is the one
         # the model is trained (and saved) for.
         camera = build.dataset_camera(config.dataset, data_dir)
-        if camera is not None and camera != config.camera:
+        if camera is None:
+            raise ValueError(
+                f"dataset {config.dataset!r} records no camera (builder metadata 'camera'): a "
+                "hierarchical model must know the camera of its images to project its "
+                "intention; rebuild the dataset with a builder that records it"
+            )
+        if camera != config.camera:
             config = dataclasses.replace(config, camera=camera)
         return cict_task(config, train_src, val_src)
     return trajectory_task(config, train_src, val_src)

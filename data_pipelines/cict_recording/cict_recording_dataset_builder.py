@@ -18,7 +18,9 @@ Build and load::
 
 An example holds the shared trajectory features (``data_pipelines.features``) plus ``image``
 (camera, 128 x 256 RGB), ``route`` (the route map, 128 x 256 RGB), ``intention`` (the
-recorded intention label, 128 x 256 x 1) at t0 and ``world_pose`` (x, y, yaw at t0).
+recorded intention label, 128 x 256 x 1) at t0 and ``world_pose`` (x, y, yaw at t0). The
+camera of the images, which the format does not store, is the config's ``camera`` (default
+the original's CARLA rig), recorded as the builder metadata ``camera``.
 The past maps are the recorded ``ipm`` images (K = 10, every frame), resized to 200 x 400.
 
 Conventions converted once, here:
@@ -58,6 +60,7 @@ import cv2
 import numpy as np
 import tensorflow_datasets as tfds
 
+from cict_jax import config as config_lib
 from cict_jax import labels as lb
 from cict_jax import potential_map as pm
 from cict_jax.io import cict_recording as rec
@@ -88,6 +91,11 @@ class CictRecordingConfig(tfds.core.BuilderConfig):
     origin_ahead_of_rear_axle: metres from the rear axle forward to the recorded position.
     obstacle_threshold: map values below this are obstacles (for relabelling).
     labels: :class:`LabelSettings`.
+    camera: the camera of the recorded ``img`` images at 128 x 256 (the format does not
+      record it): the default is the CARLA rig of the original's collection (horizontal field
+      of view 120 deg, 2.5 m high, 0.5 m ahead of the rear axle, level). Recordings of another
+      camera, a real vehicle's, must give theirs: it is the builder metadata's ``camera``,
+      which a hierarchical model trained on the dataset projects its intention with.
     """
 
     blocks: tuple[tuple[str, float], ...] = (("train", 0.7), ("validation", 0.1), ("test", 0.2))
@@ -95,6 +103,7 @@ class CictRecordingConfig(tfds.core.BuilderConfig):
     origin_ahead_of_rear_axle: float = 0.0
     obstacle_threshold: int = 89
     labels: LabelSettings = dataclasses.field(default_factory=LabelSettings)
+    camera: config_lib.CameraConfig = dataclasses.field(default_factory=config_lib.CameraConfig)
 
 
 def _drive_dirs(root: Path) -> list[Path]:
@@ -181,6 +190,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         return self.dataset_info_from_configs(
             features=tfds.features.FeaturesDict(features),
             homepage="https://github.com/ZJU-Robotics-Lab/CICT",
+            metadata=ft.BuilderMetadata(camera=config_lib.to_dict(self.builder_config.camera)),
         )
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):

@@ -39,9 +39,16 @@ T: -8.086759e-01 3.195559e-01 -7.997231e-01
 """  # noqa: E501
 
 
-def write_calibration(day: Path) -> None:
+def write_calibration(day: Path, focal: float | None = None) -> None:
+    """Writes the day's three calibration files (``focal``: camera 2's focal length in pixels
+    instead of 2011_09_26's, for a day with another calibration)."""
     day.mkdir(parents=True, exist_ok=True)
-    (day / "calib_cam_to_cam.txt").write_text(CALIB_CAM_TO_CAM)
+    cam_to_cam = CALIB_CAM_TO_CAM
+    if focal is not None:
+        head, rect = cam_to_cam.split("P_rect_02: ")
+        rect = rect.replace("7.215377e+02", f"{focal:.6e}")
+        cam_to_cam = head + "P_rect_02: " + rect
+    (day / "calib_cam_to_cam.txt").write_text(cam_to_cam)
     (day / "calib_velo_to_cam.txt").write_text(CALIB_VELO_TO_CAM)
     (day / "calib_imu_to_velo.txt").write_text(CALIB_IMU_TO_VELO)
 
@@ -82,8 +89,10 @@ def write_drive(
     heading: float = 0.5,
     car_ahead: float | None = 25.0,
     glitches: dict[str, int] | None = None,
+    date: str = DATE,
+    focal: float | None = None,
 ) -> Path:
-    """Writes ``root/DATE/DATE_drive_NNNN_sync`` (and the day's calibration).
+    """Writes ``root/date/date_drive_NNNN_sync`` (and the day's calibration).
 
     Args:
       root: the manual directory.
@@ -94,13 +103,15 @@ def write_drive(
       glitches: name -> frame: ``bad_oxts`` (29 fields), ``missing_oxts``, ``truncated_bin``,
         ``missing_bin``, ``undecodable_png``, ``repeated_time`` (the previous frame's
         timestamp), ``backward_time`` (0.5 s earlier than the previous frame).
+      date: the recording day's folder name.
+      focal: camera 2's focal length, pixels (None: 2011_09_26's calibration).
     Returns:
       The drive folder.
     """
     glitches = glitches or {}
-    day = root / DATE
-    write_calibration(day)
-    folder = day / f"{DATE}_drive_{drive:04d}_sync"
+    day = root / date
+    write_calibration(day, focal)
+    folder = day / f"{date}_drive_{drive:04d}_sync"
     for sub in ("oxts", "image_02", "velodyne_points"):
         (folder / sub / "data").mkdir(parents=True, exist_ok=True)
     t = 0.1 * np.arange(frames)

@@ -22,8 +22,10 @@ Build and load::
 Per frame (``data_pipelines.features`` plus): ``image`` (camera 2 resized to 128 x 256),
 ``route`` (128 x 256 route map: the drive's own path, see below), ``intention`` (I_gt, 128 x
 256 x 1: the next 30 m of path driven, vehicle half-width either side, projected with the
-calibrated camera: ``cict_jax.intention``), ``world_pose`` (x east, y north, yaw at t0) and,
-in ``with_lidar``, ``lidar`` ((N, 4) float32 points in the ego frame). The K = 10 past maps
+calibrated camera: ``cict_jax.intention``), ``world_pose`` (x east, y north, yaw at t0),
+``camera`` (that calibrated camera at 128 x 256, ``data_pipelines.features.camera_feature``:
+each recording day has its own calibration; the builder metadata lists every distinct one)
+and, in ``with_lidar``, ``lidar`` ((N, 4) float32 points in the ego frame). The K = 10 past maps
 (every frame at 10 Hz) are C = IPM(I_gt) fused with the LiDAR obstacles
 (``cict_jax.potential_map.potential_map_from_sensors``); labels that drive into those obstacles are
 relabelled (``cict_jax.relabel``).
@@ -181,12 +183,15 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             source_time_us=tfds.features.Scalar(
                 dtype=np.int64, doc="the dataset's own timestamp of t0, microseconds"
             ),
+            camera=ft.camera_feature(),
         )
         if config.with_lidar:
             features["lidar"] = tfds.features.Tensor(shape=(None, 4), dtype=np.float32)
         return self.dataset_info_from_configs(
             features=tfds.features.FeaturesDict(features),
             homepage="https://www.cvlibs.net/datasets/kitti/raw_data.php",
+            # Filled while generating: the calibration of every recording day built.
+            metadata=ft.BuilderMetadata(),
         )
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
@@ -206,6 +211,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             day = folder.parent
             if day not in calibrations:
                 calibrations[day] = _Calibration(day, config.camera)
+                ft.record_camera(self.info.metadata, calibrations[day].camera,
+                                 pm.DEFAULT_SUPERSAMPLE)
             drive = _Drive(folder, config.camera, summary)
             summary.drives += 1
             n = len(drive.frames)
@@ -298,6 +305,7 @@ class _FrameReader:
             "route": ft.png_bytes(route),
             "intention": ft.png_bytes(self.current["mask"]),
             "world_pose": pose,
+            "camera": ft.camera_example(self.calib.camera),
         }
         if self.config.with_lidar:
             out["lidar"] = self.current["points"]

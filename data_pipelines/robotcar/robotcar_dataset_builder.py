@@ -32,7 +32,9 @@ demosaiced with OpenCV, undistorted and resized to 128 x 256 RGB, ``world_pose``
 ``with_lidar``, ``lidar``: the (N, 4) float32 scan of the frame in the ego frame, empty for
 traversals without ``velodyne_left``, and, in ``with_intention``, ``intention``: I_gt, 128 x
 256 x 1, the next 30 m of path, vehicle half-width either side, projected with the camera
-of the SDK model, which that config requires: ``cict_jax.intention``): the potential maps
+of the SDK model, which that config requires: ``cict_jax.intention``; with it ``camera``,
+that undistorted camera at 128 x 256, also the builder metadata's ``camera``): the potential
+maps
 hold the intention drawn directly on the ground grid (the 30 m future path of each past
 frame in its own ego frame, as ``kitti_odometry``; no camera projection is needed for it)
 fused with the LiDAR obstacles of the frame's nearest ``velodyne_left`` scan
@@ -176,13 +178,17 @@ class _CameraModel:
         self.intrinsics = rc.read_intrinsics(self.intrinsics_path) if self.available else None
         self.maps: tuple[np.ndarray, np.ndarray] | None = None
         self.undistorted = self.kept = 0
+        self.ego_cameras: dict[tuple, object] = {}  # every camera an example was labelled with
 
     def ego_camera(self, image_shape, config) -> object:
         """The undistorted camera on the ego frame, resized to the stored image."""
         full = rc.ego_camera(
             self.intrinsics, image_shape, config.stereo_height, config.camera_ahead_of_rear_axle
         )
-        return full.resized(*IMAGE_SIZE)
+        camera = full.resized(*IMAGE_SIZE)
+        self.ego_cameras.setdefault((tuple(image_shape), config.stereo_height,
+                                     config.camera_ahead_of_rear_axle), camera)
+        return camera
 
     def apply(self, rgb: np.ndarray) -> np.ndarray:
         if not self.available:
@@ -270,9 +276,12 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             features["intention"] = tfds.features.Image(
                 shape=(*IMAGE_SIZE, 1), encoding_format="png"
             )
+            features["camera"] = ft.camera_feature()
         return self.dataset_info_from_configs(
             features=tfds.features.FeaturesDict(features),
             homepage="https://robotcar-dataset.robots.ox.ac.uk",
+            # with_intention: the undistorted camera of the images, filled while generating.
+            metadata=ft.BuilderMetadata(),
         )
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
@@ -353,6 +362,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             f"(maps without obstacles): {without_lidar}",
             flush=True,
         )
+        for ego_camera in camera.ego_cameras.values():
+            ft.record_camera(self.info.metadata, ego_camera, pm.DEFAULT_SUPERSAMPLE)
         summary.finish()
 
 
@@ -426,4 +437,5 @@ class _FrameReader:
             path = lb.future_path(self.xy, self.yaw, i, it.INTENTION_LENGTH)
             camera = self.camera.ego_camera(raw.shape[:2], self.config)
             out["intention"] = ft.png_bytes(it.intention_mask(path, camera)[..., None])
+            out["camera"] = ft.camera_example(camera)
         return out

@@ -169,6 +169,31 @@ def test_default_config_splits_in_time_blocks(tmp_path):
     assert builder.info.splits["train"].num_examples == 121
 
 
+def test_the_camera_travels_in_the_metadata(tmp_path):
+    from cict_jax import config as config_lib
+    from cict_jax import geometry
+    from data_pipelines.cict_recording import cict_recording_dataset_builder as cr
+
+    manual = tmp_path / "manual"
+    write_drive(manual / "1", carla_straight_north, n=30)
+    build.build("cict_recording/all_train", tmp_path / "data", manual)
+    # The default: the CARLA rig of the original's collection, what the synthetic world renders.
+    recorded = build.dataset_camera("cict_recording/all_train", tmp_path / "data")
+    carla = geometry.carla_camera()
+    np.testing.assert_allclose(recorded.to_camera().K, carla.K, rtol=1e-9)
+    np.testing.assert_allclose(recorded.to_camera().position_ego, carla.position_ego, atol=1e-9)
+    # A recording of another camera names its own, and the build records that one.
+    other = config_lib.CameraConfig(height=128, width=256, intrinsics=(100.0, 0, 128.0, 0, 100.0,
+                                    64.0, 0, 0, 1), ipm_supersample=1)
+    config = cr.CictRecordingConfig(name="own_camera", blocks=(("train", 1.0),), camera=other)
+    builder = cr.Builder(config=config, data_dir=str(tmp_path / "own"), file_format="array_record")
+    builder.download_and_prepare(
+        download_config=build.tfds.download.DownloadConfig(manual_dir=str(manual))
+    )
+    reread = cr.Builder(config=config, data_dir=str(tmp_path / "own"), file_format="array_record")
+    assert build.metadata_camera(reread.info.metadata, "cict_recording/own_camera") == other
+
+
 def test_state_parser_errors(tmp_path):
     path = tmp_path / "vel.txt"
     path.write_text("1.0 1 2 3\n1.1 1 2 x\n")

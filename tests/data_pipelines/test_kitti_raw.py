@@ -155,3 +155,64 @@ def test_route_map_is_the_drive_path_heading_up(built):
     cols = np.nonzero(route[64] > 128)[0]
     assert abs(cols.mean() - 127.5) < 1.5 and 22 <= len(cols) <= 30
     assert np.all(route[:, :90] == 0) and np.all(route[:, 166:] == 0)
+
+
+def _day_camera(day):
+    return kitti.ego_camera(
+        kitti.read_cam_to_cam(day / "calib_cam_to_cam.txt", 2),
+        kitti.read_rigid(day / "calib_velo_to_cam.txt"),
+        kitti.read_rigid(day / "calib_imu_to_velo.txt"),
+    ).resized(128, 256)
+
+
+def _assert_same_camera(a: geometry.Camera, b: geometry.Camera):
+    np.testing.assert_allclose(a.K, b.K, rtol=1e-6)
+    np.testing.assert_allclose(a.R, b.R, atol=1e-6)
+    np.testing.assert_allclose(a.t, b.t, atol=1e-6)
+    assert (a.height, a.width) == (b.height, b.width)
+
+
+def test_examples_and_metadata_record_the_days_camera(built):
+    root, train = built
+    from data_pipelines import features as ft
+
+    expected = _day_camera(root / "manual" / fixture.DATE)
+    for e in (train[0], train[-1]):
+        _assert_same_camera(ft.example_camera(e), expected)
+    metadata = kr.Builder(
+        config=kr.KittiRawConfig(name="test", with_lidar=True, blocks=(("train", 1.0),)),
+        data_dir=str(root / "data"), file_format="array_record",
+    ).info.metadata
+    camera = build.metadata_camera(metadata, "kitti_raw/test")
+    _assert_same_camera(camera.to_camera(), expected)
+    assert camera.ipm_supersample == pm.DEFAULT_SUPERSAMPLE
+
+
+def test_two_calibration_days_give_each_example_its_own_camera(tmp_path):
+    from data_pipelines import features as ft
+
+    manual = tmp_path / "manual"
+    fixture.write_drive(manual, drive=1, frames=24, car_ahead=None)
+    fixture.write_drive(manual, drive=2, frames=24, car_ahead=None, date="2011_09_29",
+                        focal=650.0)
+    builder = kr.Builder(config=kr.KittiRawConfig(name="test", blocks=(("train", 1.0),)),
+                         data_dir=str(tmp_path / "data"), file_format="array_record")
+    builder.download_and_prepare(
+        download_config=tfds.download.DownloadConfig(manual_dir=str(manual))
+    )
+    src = builder.as_data_source()["train"]
+    by_day = {}
+    for i in range(len(src)):
+        e = src[i]
+        by_day.setdefault(e["drive"].decode()[:10], ft.example_camera(e))
+    assert sorted(by_day) == ["2011_09_26", "2011_09_29"]
+    for day, camera in by_day.items():
+        _assert_same_camera(camera, _day_camera(manual / day))
+    # 650 px at 1242 wide is 650 * 256 / 1242 px at 256 wide.
+    assert by_day["2011_09_29"].K[0, 0] == pytest.approx(650.0 * 256 / 1242, rel=1e-5)
+    # One model cannot project with both: the dataset camera is refused, naming why.
+    reread = kr.Builder(config=kr.KittiRawConfig(name="test", blocks=(("train", 1.0),)),
+                        data_dir=str(tmp_path / "data"), file_format="array_record")
+    assert len(reread.info.metadata["cameras"]) == 2
+    with pytest.raises(ValueError, match="2 different cameras"):
+        build.metadata_camera(reread.info.metadata, "kitti_raw/test")

@@ -359,6 +359,13 @@ def test_models_undistort_and_lidar_is_stored(tmp_path, capsys):
     assert mask[pixel(5.0, on_path)] == 255
     assert mask[pixel(5.0, on_path - 2.0)] == 0 and mask[pixel(5.0, on_path + 2.0)] == 0
     assert mask[: int(cy)].max() == 0  # nothing above the horizon
+    # The example and the builder metadata carry that camera (the planner checks it).
+    camera = ft.example_camera(e)
+    np.testing.assert_allclose(camera.K, [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], rtol=1e-6)
+    np.testing.assert_allclose(camera.position_ego, [0.0, 0.0, 1.5], atol=1e-6)
+    recorded = build.metadata_camera(builder.info.metadata, "robotcar/lidar_all_train")
+    np.testing.assert_allclose(recorded.to_camera().K, camera.K, rtol=1e-6)
+    assert (recorded.height, recorded.width) == (128, 256)
 
 
 def test_with_intention_needs_the_camera_models(tmp_path):

@@ -110,6 +110,16 @@ def test_the_hierarchical_task_takes_the_datasets_camera(synthetic_tiny_dir):
         loop.make_task(object())
 
 
+def test_a_hierarchical_task_refuses_a_dataset_without_a_camera(synthetic_tiny_dir,
+                                                                 monkeypatch):
+    from data_pipelines import build
+
+    # As a build that records no camera reads (no metadata 'camera').
+    monkeypatch.setattr(build, "dataset_camera", lambda dataset, data_dir=None: None)
+    with pytest.raises(ValueError, match="records no camera"):
+        loop.make_task(config_lib.preset("tiny"), synthetic_tiny_dir)
+
+
 def _saved_dtypes(workdir, step):
     """The dtypes of the state's arrays as written on disk (orbax metadata, nothing cast)."""
     import orbax.checkpoint as ocp
