@@ -14,8 +14,9 @@ How it is made: each split has its own towns (seeds ``SPLIT_TOWN_SEEDS[split] + 
 validation and test never share a town, as the paper tests in a town it did not train in).
 In each town several drives are recorded at 10 Hz with the expert driver
 (``cict_jax.sim.expert``; a fresh route, driver style, lighting and traffic density per
-drive; recording starts after ``WARMUP_FRAMES`` (10 s) of driving, once the ego is under way
-and the traffic has left its random initial placement). Every frame is rendered (camera,
+drive; recording starts after ``warmup_frames`` of driving, by default ``WARMUP_FRAMES``
+(10 s), once the ego is under way and the traffic has left its random initial placement; the
+``drive`` configs start at rest, as closed-loop episodes do). Every frame is rendered (camera,
 LiDAR), its intention mask I_gt (next 30 m driven) and potential map C (IPM of I_gt plus
 LiDAR obstacles) are built, and its 3 s trajectory label is cut (``cict_jax.labels``) and
 relabelled where the recorded future drives into an obstacle of C (``cict_jax.relabel``;
@@ -125,6 +126,8 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
         ``round(perturbed_fraction * drives_per_town)`` drive indices of every town); their
         frames whose label window holds a perturbed command are dropped, so they give fewer
         than ``examples_per_drive`` examples.
+      warmup_frames: frames driven before the recording starts (0: it starts at rest, as a
+        closed-loop episode does).
     """
 
     town: town_lib.TownConfig = dataclasses.field(default_factory=town_lib.TownConfig)
@@ -136,8 +139,13 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
     workers: int = -1
     noise: drive_lib.ActionNoise | None = None
     perturbed_fraction: float = 0.0
+    warmup_frames: int = WARMUP_FRAMES
 
     def __post_init__(self) -> None:
+        if self.warmup_frames < 0:
+            raise ValueError(
+                f"SyntheticDrivingConfig.warmup_frames: expected >= 0, got {self.warmup_frames}"
+            )
         if not 0.0 <= self.perturbed_fraction <= 1.0:
             raise ValueError(
                 "SyntheticDrivingConfig.perturbed_fraction: expected a fraction in [0, 1], got "
@@ -165,9 +173,12 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
 
 
 TINY_TOWN = town_lib.TownConfig(num_blocks_x=2, num_blocks_y=2, link_removal=0.0)
-# `drive` and `drive_clean` record the same drives, with and without action noise.
+# `drive` and `drive_clean` record the same drives, with and without action noise. They start
+# at rest, as every closed-loop episode does: after a warm-up, slow frames are almost all
+# turns, and a model learns that low speed means turning.
 _DRIVE_SIZE = dict(
-    towns=(("train", 20), ("validation", 2), ("test", 2)), drives_per_town=4, examples_per_drive=250
+    towns=(("train", 20), ("validation", 2), ("test", 2)), drives_per_town=4,
+    examples_per_drive=250, warmup_frames=0,
 )
 
 
@@ -453,7 +464,7 @@ def drive_examples(
         seed,
         cfg.examples_per_drive + k - 1 + HORIZON_FRAMES,
         world_lib.WorldConfig(density=density),
-        warmup_frames=WARMUP_FRAMES,
+        warmup_frames=cfg.warmup_frames,
         noise=noise,
     )
     lighting = camera_lib.random_lighting(rng)

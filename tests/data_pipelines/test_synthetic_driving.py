@@ -29,14 +29,14 @@ NOISY = dataclasses.replace(
     workers=0,
     noise=NOISE,
     perturbed_fraction=0.5,
+    warmup_frames=30,  # the noise starts once the ego is under way
 )
-WARMUP = 30
+WARMUP = NOISY.warmup_frames
 
 
 @pytest.fixture(scope="module")
 def noisy_build(tmp_path_factory):
     monkeypatch = pytest.MonkeyPatch()
-    monkeypatch.setattr(sd, "WARMUP_FRAMES", WARMUP)
     builder = sd.Builder(
         config=NOISY, data_dir=str(tmp_path_factory.mktemp("noisy")), file_format="array_record"
     )
@@ -116,7 +116,6 @@ def test_noisy_config_keeps_exactly_the_frames_whose_label_is_clean(noisy_build)
 
 def test_noisy_drive_regenerates_identically(noisy_build, monkeypatch):
     examples, _ = noisy_build
-    monkeypatch.setattr(sd, "WARMUP_FRAMES", WARMUP)
     stored = {int(ex["frame"]): ex for ex in examples if ex["drive"].decode().endswith("drive1")}
     task = sd.DriveTask("train", sd.split_town_seeds("train", 1)[0], 1, NOISY)
     fresh = dict(sd.drive_examples(task))
@@ -158,8 +157,11 @@ def test_drive_config_and_default_name():
     # drive_clean records the same drives without the noise (the baseline).
     clean = configs["drive_clean"]
     assert clean.noise is None and clean.perturbed_fraction == 0.0
-    for field in ("town", "towns", "drives_per_town", "examples_per_drive", "densities"):
+    for field in ("town", "towns", "drives_per_town", "examples_per_drive", "densities",
+                  "warmup_frames"):
         assert getattr(clean, field) == getattr(drive, field)
+    # Closed-loop episodes start at rest: so do the drives recorded for them.
+    assert drive.warmup_frames == 0 and small.warmup_frames == sd.WARMUP_FRAMES
     info_keys = set(build.get_builder("synthetic_driving/drive").info.features.keys())
     assert {"perturbed_drive", "recovering"} <= info_keys
     assert "recovering" not in build.get_builder("synthetic_driving/small").info.features
@@ -170,6 +172,24 @@ def test_bad_noise_settings_are_clear_errors():
         sd.SyntheticDrivingConfig(name="x", noise=NOISE, perturbed_fraction=1.5)
     with pytest.raises(ValueError, match="needs noise"):
         sd.SyntheticDrivingConfig(name="x", perturbed_fraction=0.5)
+    with pytest.raises(ValueError, match="warmup_frames"):
+        sd.SyntheticDrivingConfig(name="x", warmup_frames=-1)
+
+
+def test_a_drive_without_warm_up_starts_at_rest(tmp_path):
+    config = dataclasses.replace(NOISY, name="rest_test", drives_per_town=1, examples_per_drive=12,
+                                 noise=None, perturbed_fraction=0.0, warmup_frames=0)
+    builder = sd.Builder(config=config, data_dir=str(tmp_path), file_format="array_record")
+    builder.download_and_prepare()
+    source = builder.as_data_source()["train"]
+    examples = sorted((source[i] for i in range(len(source))), key=lambda e: int(e["frame"]))
+    first = examples[0]
+    # The first example has K - 1 frames of history: 0.9 s after the reset, still slow.
+    assert int(first["frame"]) == NOISY.num_frames - 1
+    assert first["timestamp"] == pytest.approx(0.1 * (NOISY.num_frames - 1), abs=1e-6)
+    assert first["v0"] < 2.0
+    assert [int(e["frame"]) for e in examples] == list(range(9, 21))
+    assert np.all(np.diff([float(e["v0"]) for e in examples]) > 0)  # accelerating from rest
 
 
 def test_noisy_examples_decode_for_training(noisy_build):
