@@ -426,7 +426,7 @@ class TrajectoryTrainConfig:
       eval_every: validation every this many steps and at the end (<= 0: never).
       eval_limit: validation examples per evaluation.
       checkpoint_every: checkpoint every this many steps (and at the end).
-      max_to_keep: checkpoints kept.
+      max_to_keep: checkpoints kept (>= 1: the newest is always kept).
       log_every: log every this many steps (and at the end).
       seed: parameters, dropout and the data order.
     """
@@ -447,7 +447,7 @@ class TrajectoryTrainConfig:
 
     def __post_init__(self) -> None:
         check_field_types(self)
-        for name in ("batch_size", "num_steps"):
+        for name in ("batch_size", "num_steps", "max_to_keep"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"TrajectoryTrainConfig.{name}: expected a positive integer")
 
@@ -622,7 +622,7 @@ class CICTTrainConfig:
       log_every, checkpoint_every, sample_every, eval_every: in steps (<= 0: never; the last
         step always logs and checkpoints).
       eval_limit: validation examples per periodic evaluation.
-      max_to_keep: checkpoints kept.
+      max_to_keep: checkpoints kept (>= 1: the newest is always kept).
       seed: parameters, dropout and the data order.
     """
 
@@ -653,7 +653,7 @@ class CICTTrainConfig:
                 "CICTTrainConfig: mode 'end_to_end' sends L_T into G through G's own maps; it "
                 "needs trajectory_maps='generator'"
             )
-        for name in ("batch_size", "num_steps"):
+        for name in ("batch_size", "num_steps", "max_to_keep"):
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"CICTTrainConfig.{name}: expected a positive integer")
         if self.trajectory_loss_weight < 0:

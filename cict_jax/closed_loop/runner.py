@@ -29,7 +29,7 @@ from cict_jax.closed_loop import report as report_lib
 from cict_jax.closed_loop import scores
 from cict_jax.closed_loop import top_view as top_view_lib
 from cict_jax.closed_loop import video as video_lib
-from cict_jax.io import files
+from cict_jax.io import files, locks
 
 
 class RunMismatchError(ValueError):
@@ -184,7 +184,15 @@ def run_benchmark(
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
+    # Two runs appending to one episodes.jsonl would interleave and repeat episodes.
+    with locks.exclusive(out, "benchmark output directory"):
+        return _run_benchmark_locked(out, specs, policy, settings, town_config=town_config,
+                                     clock=clock, batch_size=batch_size, videos=videos,
+                                     max_failed_videos=max_failed_videos, progress=progress)
+
+
+def _run_benchmark_locked(out: Path, specs, policy, settings, *, town_config, clock, batch_size,
+                          videos, max_failed_videos, progress) -> dict:
     _check_settings(out, settings)
     jsonl = out / "episodes.jsonl"
     wanted = {s.episode_id for s in specs}

@@ -61,6 +61,31 @@ def latest_step(workdir: str | Path) -> int | None:
         return manager.latest_step()
 
 
+def all_steps(workdir: str | Path) -> list[int]:
+    """The complete checkpoint steps in ``workdir``, newest first (empty when none)."""
+    path = checkpoint_dir(workdir)
+    if not path.exists():
+        return []
+    with create_manager(workdir) as manager:
+        return sorted(manager.all_steps(), reverse=True)
+
+
+def quarantine(workdir: str | Path, step: int) -> Path:
+    """Moves checkpoint ``step`` out of the checkpoint directory, to
+    ``workdir/corrupt_checkpoints/STEP`` (never deleted: the user decides), so that resuming,
+    retention and ``latest_step`` see only the intact ones. Returns the new path."""
+    source = checkpoint_dir(workdir) / str(step)
+    target_dir = Path(workdir).absolute() / "corrupt_checkpoints"
+    target_dir.mkdir(parents=True, exist_ok=True)
+    target = target_dir / str(step)
+    n = 1
+    while target.exists():
+        target = target_dir / f"{step}.{n}"
+        n += 1
+    source.rename(target)
+    return target
+
+
 def read_json_items(workdir: str | Path, step: int | None = None) -> tuple[int, dict, dict]:
     """(step, config, meta) of a checkpoint without restoring the state."""
     step = _resolve_step(workdir, step)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +28,7 @@ from tqdm.auto import tqdm
 
 from cict_jax import config as config_lib
 from cict_jax.config import CICTTrainConfig, TrajectoryTrainConfig
-from cict_jax.io import checkpoints, files, writers
+from cict_jax.io import checkpoints, files, locks, writers
 from cict_jax.pipeline.checkpoint import check_model_kind
 from cict_jax.train.tasks import TrainConfig, TrainTask, cict_task, trajectory_task
 
@@ -44,20 +45,46 @@ def checkpoint_meta(task: TrainTask, step: int) -> dict[str, Any]:
 
 
 def restore_or_create(task: TrainTask, workdir: str | Path) -> tuple[Any, int]:
-    """(state, start_step): the newest checkpoint of ``workdir`` if any, else a fresh state.
-    A checkpoint of another model kind or model config is a CheckpointError."""
-    if checkpoints.latest_step(workdir) is None:
+    """(state, start_step): the newest intact checkpoint of ``workdir`` if any, else a fresh
+    state. A checkpoint of another model kind or model config is a CheckpointError. A corrupt
+    checkpoint (unreadable JSON items, or a state that does not restore although its config
+    matches) is moved to ``workdir/corrupt_checkpoints/`` with a warning naming it, and the
+    next older one is tried; when every checkpoint is corrupt, a CheckpointError names them."""
+    steps = checkpoints.all_steps(workdir)
+    if not steps:
         return task.create_state(), 0
-    step, saved, meta = checkpoints.read_json_items(workdir)
-    check_model_kind(workdir, meta, task.model_kind)
     wanted = task.model_sections(config_lib.to_dict(task.config))
-    if task.model_sections(saved) != wanted:
-        raise checkpoints.CheckpointError(
-            f"{workdir}: checkpoint model config {task.model_sections(saved)} differs from the "
-            f"requested {wanted}; use another workdir"
-        )
-    step, state = checkpoints.restore(workdir, task.abstract_state(), step)
-    return state, step
+    moved = []
+    for step in steps:
+        try:
+            _, saved, meta = checkpoints.read_json_items(workdir, step)
+        except checkpoints.CheckpointError as err:
+            moved.append(_set_aside(workdir, step, err))
+            continue
+        check_model_kind(workdir, meta, task.model_kind)
+        if task.model_sections(saved) != wanted:
+            raise checkpoints.CheckpointError(
+                f"{workdir}: checkpoint model config {task.model_sections(saved)} differs from "
+                f"the requested {wanted}; use another workdir"
+            )
+        try:
+            step, state = checkpoints.restore(workdir, task.abstract_state(), step)
+        except checkpoints.CheckpointError as err:  # its config matches: the files are damaged
+            moved.append(_set_aside(workdir, step, err))
+            continue
+        return state, step
+    raise checkpoints.CheckpointError(
+        f"{workdir}: every checkpoint is corrupt; moved them to "
+        f"{', '.join(map(str, moved))} (a new run in this workdir starts from scratch)"
+    )
+
+
+def _set_aside(workdir: str | Path, step: int, err: Exception) -> Path:
+    bad = checkpoints.checkpoint_dir(workdir) / str(step)
+    target = checkpoints.quarantine(workdir, step)
+    warnings.warn(f"checkpoint {bad} is corrupt ({err}); moved it to {target} and trying "
+                  "an older checkpoint", stacklevel=3)
+    return target
 
 
 def _every(period: int, step: int) -> bool:
@@ -79,9 +106,12 @@ def run(
       summary: ``start_step``, ``step``, last ``train`` metrics (with ``steps_per_s``,
       ``samples_per_s``), last ``validation`` metrics, ``params_finite``.
     """
+    with locks.exclusive(workdir, "training workdir"):
+        return _run_locked(task, Path(workdir), progress=progress, stop_after=stop_after)
+
+
+def _run_locked(task: TrainTask, workdir: Path, *, progress: bool, stop_after: int | None):
     config = task.config
-    workdir = Path(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
     state, start = restore_or_create(task, workdir)
     files.write_json(workdir / "config.json", config_lib.to_dict(config))
     state = task.place_state(state)

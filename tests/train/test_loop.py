@@ -156,3 +156,49 @@ def test_a_checkpoint_trained_in_bfloat16_resumes_and_runs_in_float32(toy_data_d
     approx = traj.encode(params, maps, v0, fast.model)
     assert np.all(np.isfinite(approx))
     assert float(np.max(np.abs(approx - exact))) < 0.05 * float(np.max(np.abs(exact))) + 1e-3
+
+
+def test_a_corrupt_newest_checkpoint_falls_back_to_the_newest_intact_one(toy_data_dir,
+                                                                          tmp_path):
+    import shutil
+
+    straight = tmp_path / "straight"
+    loop.train_and_evaluate(CONFIG, straight, data_dir=toy_data_dir, progress=False)
+    work = tmp_path / "work"
+    loop.train_and_evaluate(CONFIG, work, data_dir=toy_data_dir, progress=False)
+    assert checkpoints.all_steps(work) == [4, 2]
+    shutil.rmtree(checkpoints.checkpoint_dir(work) / "4" / "state" / "d")  # damaged weights
+    with pytest.warns(UserWarning, match=r"checkpoints/4 is corrupt .*corrupt_checkpoints/4"):
+        summary = loop.train_and_evaluate(CONFIG, work, data_dir=toy_data_dir, progress=False)
+    # Resumed from step 2 and trained again to 4, as the uninterrupted run did.
+    assert summary["start_step"] == 2 and summary["step"] == 4
+    assert (work / "corrupt_checkpoints" / "4" / "state").is_dir()  # kept, not deleted
+    _, params_a, _ = load_trajectory_checkpoint(straight)
+    _, params_b, _ = load_trajectory_checkpoint(work)
+    for a, b in zip(leaves(params_a), leaves(params_b), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_every_checkpoint_corrupt_is_one_clear_error(toy_data_dir, tmp_path):
+    loop.train_and_evaluate(CONFIG, tmp_path, data_dir=toy_data_dir, progress=False)
+    for step in (2, 4):
+        (checkpoints.checkpoint_dir(tmp_path) / str(step) / "meta" / "metadata").write_text("{")
+    with pytest.warns(UserWarning), pytest.raises(checkpoints.CheckpointError,
+                                                  match="every checkpoint is corrupt"):
+        loop.train_and_evaluate(CONFIG, tmp_path, data_dir=toy_data_dir, progress=False)
+
+
+def test_two_runs_on_one_workdir_are_refused(toy_data_dir, tmp_path):
+    from cict_jax.io import locks
+
+    with locks.exclusive(tmp_path, "training workdir"):
+        with pytest.raises(locks.DirectoryLockedError, match="in use by process"):
+            loop.train_and_evaluate(CONFIG, tmp_path, data_dir=toy_data_dir, progress=False)
+    assert not (tmp_path / "checkpoints").exists()  # nothing was written
+
+
+def test_keeping_no_checkpoint_is_refused():
+    with pytest.raises(config_lib.ConfigError, match="max_to_keep"):
+        config_lib.replace(CONFIG, {"max_to_keep": 0})
+    with pytest.raises(config_lib.ConfigError, match="max_to_keep"):
+        config_lib.replace(config_lib.preset("tiny"), {"max_to_keep": 0})
