@@ -15,7 +15,9 @@ Per example:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -73,8 +75,11 @@ def trajectory_features(
     }
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
 def encode_trajectory_example(
-    past_maps: np.ndarray,
+    past_maps: np.ndarray | Sequence[bytes],
     v0: float,
     times: np.ndarray,
     positions: np.ndarray,
@@ -88,16 +93,33 @@ def encode_trajectory_example(
     frame: int = 0,
     timestamp: float = 0.0,
 ) -> dict:
-    """Checks shapes and packs one example for :func:`trajectory_features`."""
-    past_maps = np.asarray(past_maps)
-    if past_maps.ndim != 3 or past_maps.shape[1:] != (pm.MAP_HEIGHT, pm.MAP_WIDTH):
-        raise ValueError(
-            f"past_maps: expected (K, {pm.MAP_HEIGHT}, {pm.MAP_WIDTH}) uint8, got {past_maps.shape}"
-        )
+    """Checks shapes and packs one example for :func:`trajectory_features`.
+
+    ``past_maps`` is (K, 200, 400) uint8, or the K maps already PNG-encoded (:func:`png_bytes`),
+    which builders that slide a window over a drive encode once per frame, not per example.
+    """
+    if isinstance(past_maps, list | tuple) and all(isinstance(m, bytes) for m in past_maps):
+        if not past_maps or not all(m.startswith(PNG_SIGNATURE) for m in past_maps):
+            raise ValueError("past_maps: expected a non-empty list of PNG-encoded maps")
+        encoded = list(past_maps)
+    else:
+        past_maps = np.asarray(past_maps)
+        if past_maps.ndim != 3 or past_maps.shape[1:] != (pm.MAP_HEIGHT, pm.MAP_WIDTH):
+            raise ValueError(
+                f"past_maps: expected (K, {pm.MAP_HEIGHT}, {pm.MAP_WIDTH}) uint8, got "
+                f"{past_maps.shape}"
+            )
+        encoded = [png_bytes(m) for m in past_maps]
     if command not in COMMANDS:
         raise ValueError(f"command: expected one of {COMMANDS}, got {command!r}")
+    n = len(np.asarray(times))
+    for name, value, shape in (("positions", positions, (n, 2)), ("velocities", velocities, (n, 2)),
+                               ("accelerations", accelerations, (n, 2)), ("valid", valid, (n,))):
+        if np.shape(value) != shape:
+            raise ValueError(f"{name}: expected shape {shape} (one per label time), got "
+                             f"{np.shape(value)}")
     return {
-        "past_maps": [png_bytes(m) for m in past_maps],
+        "past_maps": encoded,
         "v0": np.float32(v0),
         "trajectory": {
             "times": np.asarray(times, np.float32),
@@ -112,6 +134,16 @@ def encode_trajectory_example(
         "frame": int(frame),
         "timestamp": float(timestamp),
     }
+
+
+def encode_label_example(past_maps: np.ndarray | Sequence[bytes], v0: float,
+                         label: dict[str, np.ndarray], **kwargs: Any) -> dict:
+    """:func:`encode_trajectory_example` of a ``cict_jax.labels.trajectory_labels`` dict
+    (``times``, ``positions``, ``velocities``, ``accelerations``, ``valid``)."""
+    return encode_trajectory_example(
+        past_maps, v0, label["times"], label["positions"], label["velocities"],
+        label["accelerations"], label["valid"], **kwargs,
+    )
 
 
 class BuilderMetadata(tfds.core.MetadataDict):

@@ -126,23 +126,12 @@ def drive_examples(
         command = lb.command_from_heading_change(
             lb.heading_change(xy, yaw, int(i), settings.path_length)
         )
-        example = {
-            "past_maps": [png for png, _ in list(recent)[::step]],
-            "v0": np.float32(speed[i]),
-            "trajectory": {
-                "times": label["times"].astype(np.float32),
-                "positions": label["positions"].astype(np.float32),
-                "velocities": label["velocities"].astype(np.float32),
-                "accelerations": label["accelerations"].astype(np.float32),
-                "valid": label["valid"].astype(np.bool_),
-            },
-            "relabelled": bool(relabelled),
-            "command": command,
-            "drive": drive,
-            "frame": int(frame_ids[f]),
-            "timestamp": float(times[i] - time_origin),
-            "source_time_us": int(round(times[i] * 1e6)),
-        }
+        example = ft.encode_label_example(
+            [png for png, _ in list(recent)[::step]], speed[i], label, relabelled=relabelled,
+            command=command, drive=drive, frame=int(frame_ids[f]),
+            timestamp=float(times[i] - time_origin),
+        )
+        example["source_time_us"] = int(round(times[i] * 1e6))
         example.update(extra)
         summary.examples += 1
         summary.relabelled += int(relabelled)

@@ -491,21 +491,12 @@ def drive_examples(
             continue
         lab, relabelled = drive_lib.frame_labels(log, i, sensors["potential_map"])
         route_img = route_map_lib.crop_route_map(raster, gps[i], imu_yaw[i])
-        example = {
-            "past_maps": list(map_png),
-            "v0": np.float32(log.speeds[i]),
-            "trajectory": {
-                "times": lab["times"].astype(np.float32),
-                "positions": lab["positions"].astype(np.float32),
-                "velocities": lab["velocities"].astype(np.float32),
-                "accelerations": lab["accelerations"].astype(np.float32),
-                "valid": lab["valid"].astype(np.bool_),
-            },
-            "relabelled": bool(relabelled),
-            "command": routing.COMMAND_NAMES[int(log.commands[i])],
-            "drive": name,
-            "frame": i,
-            "timestamp": float(log.times[i]),
+        example = ft.encode_label_example(
+            list(map_png), log.speeds[i], lab, relabelled=relabelled,
+            command=routing.COMMAND_NAMES[int(log.commands[i])], drive=name, frame=i,
+            timestamp=float(log.times[i]),
+        )
+        example.update({
             "image": ft.png_bytes(sensors["camera"]),
             "past_images": list(image_jpeg),
             "route_map": ft.png_bytes(route_img),
@@ -518,7 +509,7 @@ def drive_examples(
             "steer": np.float32(log.steer[i]),
             "town": task.town_seed,
             "density": density,
-        }
+        })
         if cfg.noise is not None:
             example["perturbed_drive"] = noise is not None
             example["recovering"] = np.float32(since_perturbation[i])
