@@ -5,6 +5,8 @@ TensorFlow). Dataset names are ``NAME`` or ``NAME/CONFIG``.
 from __future__ import annotations
 
 import importlib
+import re
+import shutil
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -67,12 +69,42 @@ def build(
     """Builds ``dataset`` if it is not built yet and returns its builder.
 
     tfds writes into a temporary directory and renames it when complete, so an interrupted
-    build never leaves a directory that looks complete.
+    build never leaves a directory that looks complete; a killed one leaves that temporary
+    directory behind, which this removes first (:func:`remove_stale_incomplete`). Two
+    builds of one dataset config must not run at once (the second would remove the first's).
     """
     builder = get_builder(dataset, data_dir)
+    remove_stale_incomplete(builder)
     config = tfds.download.DownloadConfig(manual_dir=str(manual_dir) if manual_dir else None)
     builder.download_and_prepare(download_config=config)
     return builder
+
+
+def remove_stale_incomplete(builder: tfds.core.DatasetBuilder) -> list[Path]:
+    """Removes the temporary directories that killed builds of ``builder``'s config and
+    version left, printing each, and returns them.
+
+    tfds builds ``DATA_DIR/NAME/CONFIG/VERSION`` in ``DATA_DIR/NAME/CONFIG/incomplete.XXXXXX_
+    VERSION`` (six random capitals or digits) and renames it when done, so only directories
+    named exactly so, next to the version folder, are removed: other versions, other
+    configs, files and anything else are left alone.
+    """
+    version_dir = Path(builder.data_dir)
+    pattern = re.compile(
+        rf"{re.escape(tfds.core.constants.INCOMPLETE_PREFIX)}[A-Z0-9]{{6}}_"
+        rf"{re.escape(version_dir.name)}"
+    )
+    if not version_dir.parent.is_dir():
+        return []
+    config = builder.builder_config
+    name = builder.name if config is None else f"{builder.name}/{config.name}"
+    removed = []
+    for path in sorted(version_dir.parent.iterdir()):
+        if pattern.fullmatch(path.name) and path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+            removed.append(path)
+            print(f"removed {path}: left by an interrupted build of {name}", flush=True)
+    return removed
 
 
 def dataset_camera(dataset: str, data_dir: str | Path | None = None):

@@ -172,7 +172,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             name="all_train", description="every frame in train", blocks=(("train", 1.0),)
         ),
     ]
-    DEFAULT_CONFIG_NAME = "default"
+    DEFAULT_BUILDER_CONFIG_NAME = "default"
 
     def _info(self) -> tfds.core.DatasetInfo:
         settings = self.builder_config.labels

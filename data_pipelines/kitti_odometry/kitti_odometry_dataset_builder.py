@@ -161,7 +161,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             block_sequences=("04",),
         ),
     ]
-    DEFAULT_CONFIG_NAME = "default"
+    DEFAULT_BUILDER_CONFIG_NAME = "default"
 
     def _info(self) -> tfds.core.DatasetInfo:
         settings = self.builder_config.labels

@@ -232,7 +232,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             **_DRIVE_SIZE,
         ),
     ]
-    DEFAULT_CONFIG_NAME = "small"
+    DEFAULT_BUILDER_CONFIG_NAME = "small"
 
     def _info(self) -> tfds.core.DatasetInfo:
         k = self.builder_config.num_frames

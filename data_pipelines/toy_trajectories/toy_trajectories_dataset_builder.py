@@ -49,7 +49,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             num_test=400,
         ),
     ]
-    DEFAULT_CONFIG_NAME = "tiny"
+    DEFAULT_BUILDER_CONFIG_NAME = "tiny"
 
     def _info(self) -> tfds.core.DatasetInfo:
         feats = features.trajectory_features()

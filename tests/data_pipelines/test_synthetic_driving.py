@@ -139,12 +139,11 @@ def test_example_frames_hand_worked(monkeypatch):
 
 
 def test_drive_config_and_default_name():
-    # The declared default stays "small"; tfds itself resolves a bare name to the first
-    # config (it reads DEFAULT_BUILDER_CONFIG_NAME), which stays "tiny": the new ones come last.
-    assert sd.Builder.DEFAULT_CONFIG_NAME == "small"
+    # The default is "small", declared where tfds reads it: a bare name builds "small".
+    assert sd.Builder.DEFAULT_BUILDER_CONFIG_NAME == "small"
     names = [c.name for c in sd.Builder.BUILDER_CONFIGS]
     assert names == ["tiny", "small", "full", "drive", "drive_clean"]
-    assert build.get_builder("synthetic_driving").builder_config.name == "tiny"
+    assert build.get_builder("synthetic_driving").builder_config.name == "small"
     configs = {c.name: c for c in sd.Builder.BUILDER_CONFIGS}
     drive, small = configs["drive"], configs["small"]
     assert small.noise is None and small.perturbed_fraction == 0.0
