@@ -109,3 +109,21 @@ def match_times(query: np.ndarray, reference: np.ndarray, tolerance: float) -> n
         np.abs(reference[left] - query) <= np.abs(reference[right] - query), left, right
     )
     return np.where(np.abs(reference[nearest] - query) <= tolerance, nearest, -1)
+
+
+def covered_times(
+    query: np.ndarray, reference: np.ndarray, max_gap: float, tolerance: float
+) -> np.ndarray:
+    """Which ``query`` times (Q,) the sorted ``reference`` record times (R,) cover: within
+    ``tolerance`` seconds of a record, or between two consecutive records at most
+    ``max_gap`` seconds apart (where interpolating between them is sound). (Q,) bool."""
+    query = np.asarray(query, np.float64)
+    reference = np.asarray(reference, np.float64)
+    if len(reference) == 0:
+        return np.zeros(len(query), bool)
+    right = np.searchsorted(reference, query)
+    r = np.clip(right, 1, max(len(reference) - 1, 1))
+    bracketed = (right > 0) & (right < len(reference))
+    if len(reference) > 1:
+        bracketed &= reference[r] - reference[r - 1] <= max_gap
+    return bracketed | (match_times(query, reference, tolerance) >= 0)

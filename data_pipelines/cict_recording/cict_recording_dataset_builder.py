@@ -38,17 +38,21 @@ Conventions converted once, here:
     ``origin_ahead_of_rear_axle`` (metres, default 0) moves them back along the heading.
 
 Labels: positions from the recorded poses, velocities and accelerations from ``vel.txt`` /
-``acc.txt`` (interpolated to the pose times; when a drive lacks either file, from a 1 s local
-cubic fit of the positions); a pos.txt without attitude takes the yaw from the direction of
-motion. Splits: 70 / 10 / 20 % contiguous time blocks of every drive (``default``, the
-paper's split; each block is labelled as a drive of its own) or everything in ``train``
-(``all_train``).
+``acc.txt`` (interpolated linearly to the pose times; when a drive lacks either file, from a
+1 s local cubic fit of the positions); a pos.txt without attitude takes the yaw from the
+direction of motion. Splits: 70 / 10 / 20 % contiguous time blocks of every drive
+(``default``, the paper's split; each block is labelled as a drive of its own) or everything
+in ``train`` (``all_train``).
 
 Cleaning (``data_pipelines.drives``, counted in the summary printed per split): state records
-with non-finite values or repeated / backward timestamps are dropped, gaps over 0.5 s and
-jumps over 70 m/s split the drive; a frame with no state record within 1 ms, a missing or
-undecodable image is dropped (and restarts the K-map history). A state line with the wrong
-number of fields is an error naming the file and line.
+with non-finite values or repeated / backward timestamps are dropped, and so are those that
+``vel.txt`` and ``acc.txt`` do not cover (earlier than their first record, later than their
+last or inside a gap over 0.5 s between their records: a shorter file would otherwise hold
+its last value; a warning names the file and both line counts; files of other lengths that
+cover every pose are fine); gaps over 0.5 s and jumps over 70 m/s split the drive; a frame
+with no state record within 1 ms, a missing or undecodable image is dropped (and restarts
+the K-map history). A state line with the wrong number of fields is an error naming the file
+and line.
 """
 
 from __future__ import annotations
@@ -149,11 +153,28 @@ class _Drive:
         self.xy = np.stack([pos[:, 0], sign * pos[:, 1]], -1)
         self.yaw = sign * np.deg2rad(pos[:, 4]) if pos.shape[1] == 6 else None
         self.measured = {}
+        # Interpolation holds the first / last value outside the records and bridges any
+        # hole: state records that vel.txt and acc.txt do not cover get no measured labels.
+        self.covered = np.ones(len(self.times), bool)
+        records = {}
         for kind in ("vel", "acc"):
             path = state / f"{kind}.txt"
             if path.is_file():
                 t, v = rec.read_state(path, kind)
+                records[kind] = len(t)
                 self.measured[kind] = _increasing(t, np.stack([v[:, 0], sign * v[:, 1]], -1))
+        if len(self.measured) == 2:
+            for kind, (t, _) in self.measured.items():
+                covered = rec.covered_times(self.times, t, drives.DEFAULT_MAX_GAP, TIME_TOLERANCE)
+                if not covered.all():
+                    print(
+                        f"warning: {state / f'{kind}.txt'} has {records[kind]} lines and "
+                        f"{state / 'pos.txt'} {len(self.times)}: dropping the "
+                        f"{int(np.sum(~covered))} state records it does not cover (before its "
+                        f"first, after its last or in a gap over {drives.DEFAULT_MAX_GAP:g} s)",
+                        flush=True,
+                    )
+                self.covered &= covered
         self.images = {name: rec.frame_files(folder / name) for name in rec.IMAGE_FOLDERS}
         self.frame_times = np.array(sorted(self.images["ipm"]), np.float64)
 
@@ -226,7 +247,10 @@ def _block_examples(drive: _Drive, lo: int, hi: int, name: str, config, summary)
     in_block = (drive.times >= frames_t[0] - TIME_TOLERANCE) & (
         drive.times <= frames_t[-1] + TIME_TOLERANCE
     )
-    block = np.nonzero(in_block)[0]
+    uncovered = int(np.sum(in_block & ~drive.covered))
+    if uncovered:
+        summary.drop("state record: not covered by vel.txt and acc.txt", uncovered)
+    block = np.nonzero(in_block & drive.covered)[0]
     yaw_all = drive.yaw
     clean = drives.clean_drive(
         drive.times[block], drive.xy[block], yaw=None if yaw_all is None else yaw_all[block]

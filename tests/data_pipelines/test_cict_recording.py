@@ -221,3 +221,63 @@ def test_yaw_from_motion_without_attitude(tmp_path):
     pos = e["trajectory"]["positions"]
     np.testing.assert_allclose(np.linalg.norm(pos - [0.0, -RADIUS], axis=-1), RADIUS, atol=0.02)
     np.testing.assert_allclose(e["world_pose"][2], -SPEED / RADIUS * 1.9, atol=2e-3)
+
+
+def keep_state_lines(path, keep):
+    """Rewrites a state file with only the lines whose 0-based index ``keep`` accepts."""
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(line for i, line in enumerate(lines) if keep(i)) + "\n")
+
+
+def test_state_records_beyond_vel_and_acc_are_dropped_not_held(tmp_path, capsys):
+    manual = tmp_path / "manual"
+    stamps = write_drive(manual / "1", carla_right_turn)
+    state = manual / "1" / "state"
+    # vel.txt ends at frame 39 of 60 (a recorder killed early); acc.txt runs 2 s longer than
+    # pos.txt, which is harmless: only the pose times need velocities and accelerations.
+    keep_state_lines(state / "vel.txt", lambda i: i < 40)
+    t_extra = 1000.0 + 0.1 * np.arange(60, 80)
+    _, _, _, acc_extra = carla_right_turn(t_extra - 1000.0)
+    with open(state / "acc.txt", "a") as f:
+        f.writelines(f"{t:.6f}\t{a}\t{b}\t0.0\n" for t, (a, b) in zip(t_extra, acc_extra,
+                                                                        strict=True))
+    build.build("cict_recording/all_train", tmp_path / "data", manual)
+    out = capsys.readouterr().out
+    assert f"{state / 'vel.txt'} has 40 lines and {state / 'pos.txt'} 60" in out
+    assert "state record: not covered by vel.txt and acc.txt: 20" in out
+    turn = read_all("cict_recording/all_train", "train", tmp_path / "data")
+    # Poses end at frame 39: the last example with 1 s of future is frame 29.
+    assert [e["frame"] for e in turn] == list(range(9, 30))
+    for e in turn:
+        # Velocities from vel.txt at every labelled time: the turn's, never a held value.
+        t0 = float(stamps[e["frame"]]) - 1000.0
+        times = t0 + e["trajectory"]["times"][e["trajectory"]["valid"]]
+        _, psi, _, _ = carla_right_turn(times)
+        speed_dir = np.stack([np.cos(np.deg2rad(psi - psi[0])),
+                              -np.sin(np.deg2rad(psi - psi[0]))], -1)
+        np.testing.assert_allclose(e["trajectory"]["velocities"][e["trajectory"]["valid"]],
+                                   SPEED * speed_dir, atol=1e-3)
+
+
+def test_a_hole_in_vel_splits_the_drive(tmp_path, capsys):
+    manual = tmp_path / "manual"
+    write_drive(manual / "1", carla_straight_north, n=80)
+    keep_state_lines(manual / "1" / "state" / "vel.txt", lambda i: not 30 <= i < 40)
+    build.build("cict_recording/all_train", tmp_path / "data", manual)
+    out = capsys.readouterr().out
+    assert "state record: not covered by vel.txt and acc.txt: 10" in out
+    assert "split at state record: gap: 1" in out
+    frames = [e["frame"] for e in read_all("cict_recording/all_train", "train",
+                                            tmp_path / "data")]
+    # Frames 0-29 and 40-79 are two drives: examples 9-19 and 49-69.
+    assert frames == list(range(9, 20)) + list(range(49, 70))
+
+
+def test_time_coverage_hand_worked():
+    reference = np.array([0.0, 0.1, 0.2, 1.0, 1.1])
+    query = np.array([-0.01, -0.0005, 0.05, 0.2, 0.6, 1.0, 1.1004, 1.2])
+    np.testing.assert_array_equal(
+        rec.covered_times(query, reference, max_gap=0.5, tolerance=1e-3),
+        [False, True, True, True, False, True, True, False],
+    )
+    assert not rec.covered_times(np.array([0.0]), np.zeros(0), 0.5, 1e-3).any()
