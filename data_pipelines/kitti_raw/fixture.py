@@ -101,8 +101,9 @@ def write_drive(
       speed: m/s along ``heading`` (radians, world frame, 0 east).
       car_ahead: metres along the road from the start to a stopped car, or None.
       glitches: name -> frame: ``bad_oxts`` (29 fields), ``missing_oxts``, ``truncated_bin``,
-        ``missing_bin``, ``undecodable_png``, ``repeated_time`` (the previous frame's
-        timestamp), ``backward_time`` (0.5 s earlier than the previous frame).
+        ``empty_bin`` (0 bytes), ``missing_bin``, ``undecodable_png``, ``wrong_size_png``
+        (621 x 188 instead of the calibration's 1242 x 375), ``repeated_time`` (the previous
+        frame's timestamp), ``backward_time`` (0.5 s earlier than the previous frame).
       date: the recording day's folder name.
       focal: camera 2's focal length, pixels (None: 2011_09_26's calibration).
     Returns:
@@ -162,11 +163,15 @@ def write_drive(
         cloud = np.concatenate([velo, np.full((len(velo), 1), 0.5)], 1).astype("<f4").tobytes()
         if glitches.get("truncated_bin") == i:
             cloud = cloud[:-6]
+        if glitches.get("empty_bin") == i:
+            cloud = b""
         if glitches.get("missing_bin") != i:
             (folder / "velodyne_points" / "data" / f"{name}.bin").write_bytes(cloud)
         png = folder / "image_02" / "data" / f"{name}.png"
         if glitches.get("undecodable_png") == i:
             png.write_bytes(b"\x89PNG broken")
+        elif glitches.get("wrong_size_png") == i:
+            cv2.imwrite(str(png), image[::2, ::2])
         else:
             cv2.imwrite(str(png), image)
     return folder

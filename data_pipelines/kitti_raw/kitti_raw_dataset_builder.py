@@ -46,11 +46,14 @@ Conventions converted once, here:
 
 Splits: 70 / 10 / 20 % contiguous time blocks of every drive (paper); each block is labelled
 as its own drive. Cleaning, counted in the summary printed per split: a frame whose OXTS
-record is missing or has the wrong field count, whose image is missing or undecodable, or
-whose point cloud is missing or truncated is dropped (and restarts the K-map history;
-a warning names the file); repeated or backward timestamps drop the frame; gaps over 0.5 s
-and GPS jumps over 70 m/s split the drive (``data_pipelines.drives``). A timestamps file with
-fewer lines than data files is an error naming it.
+record is missing or has the wrong field count, whose image is missing, undecodable or not
+the size ``S_rect_02`` of ``calib_cam_to_cam.txt`` gives (never resized into it), or whose
+point cloud is missing, truncated or empty (0 bytes: a sweep always has returns, so an
+empty one is no sweep, not a sweep without obstacles) is dropped (a dropped pose or point
+cloud restarts the K-map history; a warning names the file); repeated or backward timestamps
+drop the frame; gaps over 0.5 s and GPS jumps over 70 m/s split the drive
+(``data_pipelines.drives``). A timestamps file with fewer lines than data files is an error
+naming it.
 """
 
 from __future__ import annotations
@@ -112,7 +115,10 @@ def _drive_dirs(root: Path) -> list[Path]:
 
 class _Calibration:
     def __init__(self, day: Path, camera: int):
-        cam = kitti.read_cam_to_cam(day / "calib_cam_to_cam.txt", camera)
+        self.cam_to_cam = day / "calib_cam_to_cam.txt"
+        cam = kitti.read_cam_to_cam(self.cam_to_cam, camera)
+        self.size_key = f"S_rect_{camera:02d}"
+        self.image_size = cam.image_size  # (width, height) of the rectified images
         velo_to_cam = kitti.read_rigid(day / "calib_velo_to_cam.txt")
         self.imu_to_velo = kitti.read_rigid(day / "calib_imu_to_velo.txt")
         full = kitti.ego_camera(cam, velo_to_cam, self.imu_to_velo)
@@ -269,11 +275,16 @@ class _FrameReader:
             self.summary.drop("missing point cloud")
             return None
         try:
-            return kitti.velodyne_to_ego(kitti.read_velodyne(path), self.calib.imu_to_velo)
+            points = kitti.read_velodyne(path)
         except kitti.KittiFormatError as err:
             self.summary.drop("truncated point cloud")
             print(f"warning: dropping frame {frame}: {err}", flush=True)
             return None
+        if len(points) == 0:  # a sweep always has returns (the ground): this is no sweep
+            self.summary.drop("empty point cloud")
+            print(f"warning: dropping frame {frame}: {path}: 0 bytes, an empty sweep", flush=True)
+            return None
+        return kitti.velodyne_to_ego(points, self.calib.imu_to_velo)
 
     def potential_map(self, f: int) -> np.ndarray | None:
         frame = int(self.frame_ids[f])
@@ -295,6 +306,17 @@ class _FrameReader:
             self.summary.drop(reason)
             if path.is_file():
                 print(f"warning: dropping frame {frame}: OpenCV cannot decode {path}", flush=True)
+            return None
+        width, height = self.calib.image_size
+        if image.shape[:2] != (height, width):
+            # The camera of the labels is the calibration's: another size is another image.
+            self.summary.drop(f"camera image of another size than {self.calib.size_key}")
+            print(
+                f"warning: dropping frame {frame}: {path} is {image.shape[1]} x "
+                f"{image.shape[0]}, but {self.calib.cam_to_cam} gives {self.calib.size_key} "
+                f"{width} x {height}",
+                flush=True,
+            )
             return None
         image = cv2.resize(image, IMAGE_SIZE[::-1], interpolation=cv2.INTER_AREA)[..., ::-1]
         i = int(self.pose_index[f])

@@ -131,6 +131,27 @@ def test_malformed_frames_are_dropped_and_counted(tmp_path, capsys):
     assert frames == [9, 11]
 
 
+def test_empty_scans_and_images_of_another_size_are_dropped_and_counted(tmp_path, capsys):
+    # The calibration's S_rect_02 is the 1242 x 375 that the fixture's images have.
+    calib = kitti.read_cam_to_cam(fixture.write_drive(tmp_path / "manual", frames=30,
+                                  car_ahead=None).parent / "calib_cam_to_cam.txt")
+    assert calib.image_size == (1242, 375)
+    glitches = {"empty_bin": 5, "wrong_size_png": 17}
+    folder = fixture.write_drive(tmp_path / "manual", frames=30, car_ahead=None,
+                                 glitches=glitches)
+    assert (folder / "velodyne_points" / "data" / "0000000005.bin").stat().st_size == 0
+    build.build("kitti_raw/all_train", tmp_path / "data", tmp_path / "manual")
+    out = capsys.readouterr().out
+    assert "empty point cloud: 1" in out
+    assert "camera image of another size than S_rect_02: 1" in out
+    assert "0000000005.bin: 0 bytes" in out
+    assert "0000000017.png is 621 x 188" in out and "S_rect_02 1242 x 375" in out
+    frames = [e["frame"] for e in read_all("kitti_raw/all_train", "train", tmp_path / "data")]
+    # An empty sweep is no sweep: frame 5 has no map, so the history restarts at 6 and the
+    # first example is 15; frame 17's image is not resized into one; >= 20: < 1 s future.
+    assert frames == [15, 16, 18, 19]
+
+
 def test_a_split_without_examples_is_a_clear_error(tmp_path):
     fixture.write_drive(tmp_path / "manual", frames=40, car_ahead=None)
     # 70 / 10 / 20 % of 40 frames leaves 4 frames for validation: fewer than K = 10.
