@@ -22,7 +22,11 @@ radians), the sensor's pose in the stereo camera's frame (RobotCar axes), i.e.
 ``p_stereo = se3_from_xyzrpy(e) @ p_sensor``.
 
 Velodyne (Radar RobotCar ``velodyne_left/<timestamp>.bin``): float32 ``4 x N`` (all x, then
-all y, all z, all intensities), sensor frame, metres.
+all y, all z, all intensities), sensor frame, metres. The SDK computes the points from the
+HDL-32E's raw returns: ranges are uint16 at 2 mm (at most 131.07 m), intensities the 8-bit
+reflectivity (integers 0..255). The file has no header, so a scan cut short by whole points
+still reshapes into 4 rows, each starting with the tail of the row before:
+:func:`velodyne_problems` finds those by their impossible values.
 """
 
 from __future__ import annotations
@@ -289,6 +293,30 @@ def read_velodyne(path: str | Path) -> np.ndarray:
             "y, z, intensity); the file is truncated"
         )
     return np.frombuffer(raw, dtype="<f4").reshape(4, -1).T.copy()
+
+
+# Farthest return of a valid scan, metres: the SDK's ranges end at 65535 x 2 mm = 131.07 m;
+# the margin covers the 9 cm fire-height offset of its points.
+VELODYNE_MAX_RANGE = 150.0
+VELODYNE_MAX_INTENSITY = 255  # 8-bit reflectivity, stored as float32 integers
+
+
+def velodyne_problems(points: np.ndarray) -> list[str]:
+    """Why an (N, 4) scan of :func:`read_velodyne` cannot be a real one: returns farther than
+    :data:`VELODYNE_MAX_RANGE` from the sensor, intensities that are not integers in 0..255.
+    Empty when it can. Non-finite returns are not judged (callers remove them)."""
+    points = np.asarray(points)
+    finite = points[np.all(np.isfinite(points), axis=1)]
+    out = []
+    far = int(np.sum(np.linalg.norm(finite[:, :3].astype(np.float64), axis=1) > VELODYNE_MAX_RANGE))
+    if far:
+        out.append(f"{far} returns farther than {VELODYNE_MAX_RANGE:g} m from the sensor")
+    intensity = finite[:, 3]
+    odd = int(np.sum((intensity < 0) | (intensity > VELODYNE_MAX_INTENSITY)
+                     | (intensity != np.round(intensity))))
+    if odd:
+        out.append(f"{odd} intensities not integers in 0..{VELODYNE_MAX_INTENSITY}")
+    return out
 
 
 def velodyne_to_ego(

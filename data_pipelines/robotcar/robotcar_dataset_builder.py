@@ -64,13 +64,18 @@ the ego frame with the stereo camera ``stereo_height`` metres above the ground (
 Splits: 70 / 10 / 20 % contiguous time blocks of each traversal (paper; ``default``) or
 all in train (``all_train``). Cleaning, counted in the summary printed per split: frames
 outside the odometry's time range or in an odometry gap over 1 s, with a missing or
-undecodable image, with non-finite, repeated or backward timestamps, or (traversals with
-``velodyne_left``) with no scan within ``lidar_tolerance`` (0.05 s), a listed scan whose
-file is missing or a truncated scan (a warning names the file) are dropped; non-finite
-returns of a scan are removed (a warning names the file); gaps over 0.5 s and jumps over
-70 m/s split the drive (``data_pipelines.drives``). A malformed odometry row, intrinsics
-file, extrinsics file or a LUT of the wrong size is an error naming the file (and line); a
-camera model with only one of its two files is an error.
+undecodable image, an image of another size than the traversal's first decodable one (one
+camera per traversal: never resized into the others; a warning names the file), with
+non-finite, repeated or backward timestamps, or (traversals with ``velodyne_left``) with no
+scan within ``lidar_tolerance`` (0.05 s), a listed scan whose file is missing, a truncated
+scan, a scan with values the sensor cannot give (returns beyond 150 m, intensities that are
+not integers in 0..255: what a scan cut short by whole points reads as, see
+``cict_jax.io.robotcar.velodyne_problems``) or an empty scan (no returns: a sweep always has
+some, so an empty one is no sweep, not a sweep without obstacles) are dropped, a warning
+naming the file; non-finite returns of a scan are removed (a warning names the file); gaps
+over 0.5 s and jumps over 70 m/s split the drive (``data_pipelines.drives``). A malformed
+odometry row, intrinsics file, extrinsics file or a LUT of the wrong size is an error naming
+the file (and line); a camera model with only one of its two files is an error.
 """
 
 from __future__ import annotations
@@ -160,9 +165,21 @@ def _frame_times(folder: Path) -> np.ndarray:
     return np.array(sorted(int(n) for n in names if n.isdigit()), np.int64)
 
 
+def _image_shape(folder: Path, frames_us: np.ndarray) -> tuple[int, int] | None:
+    """(H, W) of the traversal's first decodable stereo/centre image, the size all of its
+    images must have (None when none decodes: each frame is then dropped as undecodable)."""
+    for stamp in frames_us:
+        path = folder / "stereo" / "centre" / f"{int(stamp)}.png"
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
+        if raw is not None and raw.ndim == 2 and raw.dtype == np.uint8:
+            return raw.shape
+    return None
+
+
 class _CameraModel:
     """The centre camera's SDK model: intrinsics checked once, the LUT read for the first
-    image size seen (an image of another size is an error naming the LUT)."""
+    image size seen (a traversal whose images have another size is an error naming the LUT;
+    odd images within a traversal are dropped before they get here)."""
 
     def __init__(self, models: Path):
         self.intrinsics_path = models / f"{CAMERA_MODEL}.txt"
@@ -321,6 +338,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             finite = np.cumprod(np.all(np.isfinite(pose_xy), -1) & np.isfinite(pose_yaw)) > 0
             pose_t, pose_xy, pose_yaw = pose_t[finite], pose_xy[finite], pose_yaw[finite]
             frames_us = _frame_times(folder)
+            image_shape = _image_shape(folder, frames_us)
             n = len(frames_us)
             lo, hi = int(round(start * n)), int(round((start + fraction) * n))
             summary.frames_read += hi - lo
@@ -345,7 +363,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                 name = base if len(clean.pieces) == 1 else f"{base}#{p}"
                 reader = _FrameReader(
                     folder, block_us[idx], xy[idx], yaw[idx], config, summary, camera, scans,
-                    extrinsics,
+                    extrinsics, image_shape,
                 )
                 yield from drive_examples(
                     name, block_us[idx] / 1e6, xy[idx], yaw[idx], lo + idx,
@@ -370,8 +388,10 @@ class Builder(tfds.core.GeneratorBasedBuilder):
 class _FrameReader:
     """Maps and extras of one continuous piece, read lazily in order (bounded memory)."""
 
-    def __init__(self, folder, stamps_us, xy, yaw, config, summary, camera, scans, extrinsics):
+    def __init__(self, folder, stamps_us, xy, yaw, config, summary, camera, scans, extrinsics,
+                 image_shape):
         self.folder, self.stamps_us, self.xy, self.yaw = folder, stamps_us, xy, yaw
+        self.image_shape = image_shape
         self.config, self.summary, self.camera, self.scans = config, summary, camera, scans
         self.extrinsics = extrinsics
         tolerance = int(round(config.lidar_tolerance * 1e6))
@@ -389,17 +409,29 @@ class _FrameReader:
         if not path.is_file():
             self.summary.drop("missing velodyne_left scan")
             return None
+        frame = int(self.stamps_us[i])
         try:
             points = rc.read_velodyne(path)
         except rc.RobotCarFormatError as err:
             self.summary.drop("truncated velodyne_left scan")
-            print(f"warning: dropping frame {int(self.stamps_us[i])}: {err}", flush=True)
+            print(f"warning: dropping frame {frame}: {err}", flush=True)
+            return None
+        problems = rc.velodyne_problems(points)
+        if problems:
+            self.summary.drop("velodyne_left scan out of the sensor's range")
+            print(f"warning: dropping frame {frame}: {path}: {', '.join(problems)} (a scan cut "
+                  "short by whole points reads so)", flush=True)
             return None
         finite = np.all(np.isfinite(points[:, :3]), axis=1)
         if not np.all(finite):
             print(f"warning: {path}: removing {int(np.sum(~finite))} non-finite returns",
                   flush=True)
             points = points[finite]
+        if len(points) == 0:  # a sweep always has returns (the ground): this is no sweep
+            self.summary.drop("empty velodyne_left scan")
+            print(f"warning: dropping frame {frame}: {path}: no returns, an empty sweep",
+                  flush=True)
+            return None
         return rc.velodyne_to_ego(
             points, self.extrinsics, self.config.stereo_height,
             self.config.camera_ahead_of_rear_axle,
@@ -424,6 +456,13 @@ class _FrameReader:
             self.summary.drop(f"{what} stereo/centre image")
             if path.is_file():
                 print(f"warning: dropping the frame of {path}: not an 8-bit Bayer PNG", flush=True)
+            return None
+        if raw.shape != self.image_shape:
+            # One camera per traversal: another size is another (or a broken) image.
+            self.summary.drop("stereo/centre image of another size")
+            (h, w), (rh, rw) = raw.shape, self.image_shape
+            print(f"warning: dropping the frame of {path}: {path.name} is {w} x {h}, the "
+                  f"traversal's images {rw} x {rh}", flush=True)
             return None
         rgb = self.camera.apply(rc.demosaic(raw))
         rgb = cv2.resize(rgb, IMAGE_SIZE[::-1], interpolation=cv2.INTER_AREA)

@@ -58,11 +58,16 @@ def write_traversal(folder, n=80, glitches=(), raw=None, scan=None):
             data = np.ascontiguousarray(points.T, np.float32).tobytes()
             if "truncated_scan" in glitches and k == 40:
                 data = data[:-6]
+            if "scrambled_scan" in glitches and k == 25:
+                data = data[:-16]  # one point short: still a multiple of 16 bytes
+            if "empty_scan" in glitches and k == 50:
+                data = b""
             (folder / "velodyne_left" / f"{s}.bin").write_bytes(data)
     for k, s in enumerate(stamps):
         if "missing_image" in glitches and k == 30:
             continue
-        cv2.imwrite(str(folder / "stereo" / "centre" / f"{s}.png"), raw)
+        image = raw[::2, ::2] if ("wrong_size_image" in glitches and k == 46) else raw
+        cv2.imwrite(str(folder / "stereo" / "centre" / f"{s}.png"), image)
 
 
 def read_train(data_dir):
@@ -265,6 +270,44 @@ def test_velodyne_parses_the_sdk_layout_and_rejects_truncated_files(tmp_path):
     (tmp_path / "velodyne_left.txt").write_text("1 2 3 0.1 0.2\n")
     with pytest.raises(rc.RobotCarFormatError, match=r"velodyne_left\.txt:1: expected 6"):
         rc.read_extrinsics(tmp_path / "velodyne_left.txt")
+
+
+def test_velodyne_values_are_checked_against_the_sensor(tmp_path):
+    scan, _ = box_scan()
+    assert rc.velodyne_problems(scan.astype(np.float32)) == []
+    bad = scan.astype(np.float32)
+    bad[0, :3] = [0.0, 200.0, 0.0]  # 200 m: the SDK's 2 mm uint16 ranges end at 131 m
+    bad[1, 3], bad[2, 3], bad[3, 3] = -1.0, 256.0, 7.5  # 8-bit reflectivity
+    bad[4, 0] = np.nan  # not judged here: the builder removes non-finite returns
+    assert rc.velodyne_problems(bad) == [
+        "1 returns farther than 150 m from the sensor",
+        "3 intensities not integers in 0..255",
+    ]
+    # A scan cut short by whole points still reshapes into 4 rows, but the intensity row now
+    # starts with z values of the last points (and each row with the tail of the one before).
+    path = tmp_path / "1400000000000000.bin"
+    path.write_bytes(np.ascontiguousarray(scan.T, np.float32).tobytes()[:-16])
+    scrambled = rc.read_velodyne(path)
+    assert scrambled.shape == (len(scan) - 1, 4)
+    assert rc.velodyne_problems(scrambled) == ["3 intensities not integers in 0..255"]
+
+
+def test_impossible_and_empty_scans_and_odd_images_are_dropped(tmp_path, capsys):
+    scan, _ = box_scan()
+    glitches = ("scrambled_scan", "empty_scan", "wrong_size_image")
+    write_traversal(tmp_path / "manual" / "t", scan=scan, glitches=glitches)
+    build.build("robotcar/all_train", tmp_path / "data", tmp_path / "manual")
+    out = capsys.readouterr().out
+    assert "velodyne_left scan out of the sensor's range: 1" in out
+    assert "empty velodyne_left scan: 1" in out
+    assert "stereo/centre image of another size: 1" in out
+    assert "3 intensities not integers in 0..255" in out
+    assert "1400000002875000.png is 64 x 48, the traversal's images 128 x 96" in out
+    frames = [e["frame"] for e in read_train(tmp_path / "data")]
+    # Frames 25 and 50 have no map: the history restarts after each (t0 = 44 is the next
+    # with 10 maps; after 50, 69 has less than 1 s of future); frame 46's image is not
+    # resized into the others.
+    assert frames == list(range(18, 25)) + [44, 45, 47, 48, 49]
 
 
 def test_velodyne_to_ego_inverts_the_documented_chain():
