@@ -62,7 +62,7 @@ def dataset_towns(dataset: str):
             "synthetic_driving config"
         )
     configs = {c.name: c for c in sd.Builder.BUILDER_CONFIGS}
-    cfg = configs.get(config or "small")
+    cfg = configs.get(config or sd.Builder.DEFAULT_BUILDER_CONFIG_NAME)
     if cfg is None:
         raise ValueError(f"--dataset {dataset}: unknown config; expected one of {sorted(configs)}")
     towns = dict(cfg.towns)
