@@ -132,13 +132,12 @@ def test_malformed_frames_are_dropped_and_counted(tmp_path, capsys):
 
 
 def test_empty_scans_and_images_of_another_size_are_dropped_and_counted(tmp_path, capsys):
-    # The calibration's S_rect_02 is the 1242 x 375 that the fixture's images have.
-    calib = kitti.read_cam_to_cam(fixture.write_drive(tmp_path / "manual", frames=30,
-                                  car_ahead=None).parent / "calib_cam_to_cam.txt")
-    assert calib.image_size == (1242, 375)
     glitches = {"empty_bin": 5, "wrong_size_png": 17}
     folder = fixture.write_drive(tmp_path / "manual", frames=30, car_ahead=None,
                                  glitches=glitches)
+    # The calibration's S_rect_02 is the 1242 x 375 that the fixture's other images have.
+    calib = kitti.read_cam_to_cam(folder.parent / "calib_cam_to_cam.txt")
+    assert calib.image_size == (1242, 375)
     assert (folder / "velodyne_points" / "data" / "0000000005.bin").stat().st_size == 0
     build.build("kitti_raw/all_train", tmp_path / "data", tmp_path / "manual")
     out = capsys.readouterr().out
