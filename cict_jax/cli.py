@@ -52,13 +52,22 @@ def enable_compilation_cache() -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+# What a user's input can cause (bad values, files, directories, permissions): one line and
+# exit status 2. CICT_DEBUG=1 shows the traceback instead.
+USER_ERRORS = (ValueError, OSError)
+
+
 def main(argv: list[str] | None = None) -> int:
+    import os
+
     parser = make_parser()
     enable_compilation_cache()
     args = parser.parse_args(argv)
     try:
         result = args.func(args)
-    except (ValueError, FileNotFoundError) as err:
+    except USER_ERRORS as err:
+        if os.environ.get("CICT_DEBUG"):
+            raise
         print(f"cict {args.command}: error: {err}", file=sys.stderr)
         return 2
     return int(result or 0)

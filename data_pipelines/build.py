@@ -70,13 +70,27 @@ def build(
 
     tfds writes into a temporary directory and renames it when complete, so an interrupted
     build never leaves a directory that looks complete; a killed one leaves that temporary
-    directory behind, which this removes first (:func:`remove_stale_incomplete`). Two
-    builds of one dataset config must not run at once (the second would remove the first's).
+    directory behind, which this removes first (:func:`remove_stale_incomplete`). A build
+    holds the exclusive lock of ``DATA_DIR/NAME/CONFIG`` (``cict_jax.io.locks``): a second
+    build of the same config at the same time is refused, naming the first one's PID.
     """
+    from cict_jax.io import locks
+
     builder = get_builder(dataset, data_dir)
-    remove_stale_incomplete(builder)
-    config = tfds.download.DownloadConfig(manual_dir=str(manual_dir) if manual_dir else None)
-    builder.download_and_prepare(download_config=config)
+    instructions = getattr(builder, "MANUAL_DOWNLOAD_INSTRUCTIONS", None)
+    if instructions and not is_built(dataset, data_dir):
+        if manual_dir is None:
+            raise FileNotFoundError(
+                f"{dataset}: reads downloaded files; give their folder with --manual-dir "
+                f"(manual_dir). {instructions.strip()}"
+            )
+        if not Path(manual_dir).is_dir():
+            raise FileNotFoundError(f"--manual-dir {manual_dir}: no such directory. "
+                                    f"{instructions.strip()}")
+    with locks.exclusive(Path(builder.data_dir).parent, f"dataset build directory of {dataset}"):
+        remove_stale_incomplete(builder)
+        config = tfds.download.DownloadConfig(manual_dir=str(manual_dir) if manual_dir else None)
+        builder.download_and_prepare(download_config=config)
     return builder
 
 

@@ -71,3 +71,31 @@ def test_typed_overrides_on_the_command_line(capsys, tmp_path):
     assert cli.main([*args, "--set", "batch_size=eight"]) == 2
     assert "batch_size: expected int, got 'eight'" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["train", "--preset", "tiny", "--workdir", "{file}"], "exists and is not a directory"),
+        (["train", "--preset", "tiny", "--workdir", "{tmp}/w", "--batch-size", "0"],
+         "batch_size: expected a positive integer"),
+        (["train", "--preset", "tiny", "--workdir", "{tmp}/w", "--set", "max_to_keep=0"],
+         "max_to_keep: expected a positive integer"),
+        (["build-dataset", "kitti_raw", "--data-dir", "{tmp}/d"], "give their folder with "
+         "--manual-dir"),
+        (["build-dataset", "kitti_raw", "--data-dir", "{tmp}/d", "--manual-dir", "{tmp}/none"],
+         "--manual-dir .*none: no such directory"),
+        (["build-dataset", "toy_trajectories", "--config", "tiny", "--data-dir", "{file}"],
+         "Not a directory"),
+        (["drive", "--policy", "expert", "--out", "{file}"], "exists and is not a directory"),
+    ],
+)
+def test_user_errors_are_one_line_with_exit_status_2(argv, message, capsys, tmp_path):
+    import re
+
+    (tmp_path / "a_file").write_text("x")
+    argv = [a.format(file=tmp_path / "a_file", tmp=tmp_path) for a in argv]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err) and "Traceback" not in err
+    assert err.startswith(f"cict {argv[0]}: error: ")

@@ -66,3 +66,18 @@ def test_a_build_removes_stale_incomplete_directories_of_its_config(tmp_path, ca
     # A clean config folder: nothing removed, nothing printed about it.
     build.build("toy_trajectories/tiny", data_dir)
     assert "removed" not in capsys.readouterr().out
+
+
+def test_a_second_build_of_one_config_at_once_is_refused(tmp_path):
+    from cict_jax.io import locks
+
+    data_dir = tmp_path / "data"
+    config_dir = Path(build.get_builder("toy_trajectories/tiny", data_dir).data_dir).parent
+    stale = config_dir / "incomplete.ABC123_1.0.0"
+    stale.mkdir(parents=True)  # the running build's working directory
+    with locks.exclusive(config_dir):  # as a running build holds it
+        with pytest.raises(locks.DirectoryLockedError, match="toy_trajectories/tiny is in use"):
+            build.build("toy_trajectories/tiny", data_dir)
+    assert stale.is_dir()  # the running build's files were not touched
+    build.build("toy_trajectories/tiny", data_dir)  # once it is done, a build goes ahead
+    assert build.is_built("toy_trajectories/tiny", data_dir)
