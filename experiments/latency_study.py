@@ -14,7 +14,6 @@ is not meaningful here (the expert does not plan); any `cict train` checkpoint i
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from pathlib import Path
 
@@ -39,6 +38,7 @@ def run_study(
     from cict_jax.closed_loop import episodes as episodes_lib
     from cict_jax.closed_loop import policies, runner, suites
     from cict_jax.commands.drive import dataset_towns
+    from cict_jax.io import files
     from cict_jax.pipeline.checkpoint import load_cict_checkpoint
 
     out = Path(out)
@@ -71,9 +71,7 @@ def run_study(
             })
     result = {"suite": suite, "task": task, "episodes": episodes, "workdir": str(workdir),
               "step": int(step), "curves": curves}
-    tmp = out / "latency.json.tmp"
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    os.replace(tmp, out / "latency.json")
+    files.write_json(out / "latency.json", result)
     write_figure(curves, out / "latency.png", title=f"{suite} {task}, {episodes} episodes")
     return result
 
