@@ -33,6 +33,9 @@ def make_parser() -> argparse.ArgumentParser:
             "and evaluate the hierarchical driving model, and benchmark its hot paths."
         ),
     )
+    from cict_jax import __version__
+
+    parser.add_argument("--version", action="version", version=f"cict_jax {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
         importlib.import_module(f"cict_jax.commands.{name}").register(subparsers)

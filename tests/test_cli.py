@@ -99,3 +99,17 @@ def test_user_errors_are_one_line_with_exit_status_2(argv, message, capsys, tmp_
     err = capsys.readouterr().err
     assert re.search(message, err) and "Traceback" not in err
     assert err.startswith(f"cict {argv[0]}: error: ")
+
+
+def test_version_is_the_packages(capsys):
+    import tomllib
+    from pathlib import Path
+
+    import cict_jax
+
+    project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert cict_jax.__version__ == project["project"]["version"]
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"cict_jax {cict_jax.__version__}"
