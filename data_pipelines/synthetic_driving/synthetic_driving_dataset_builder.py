@@ -59,10 +59,10 @@ Size on disk: about 260 kB per example (LiDAR ~150 kB, the ten past maps ~55 kB,
 past images ~50 kB, camera ~15 kB, route map ~6 kB); ``small`` (12,000 examples) takes 3.0 GB,
 ``tiny`` (36 examples) 8 MB, ``full`` (100,000 examples) about 26 GB.
 ``drive`` (96 drives, 72 of them perturbed, which lose about 28 % of their candidate frames
-to the label rule: about 19,000 examples) about 4.7 GB; it builds in about 23 minutes (14 s a
-drive with 2 workers, measured on a 2-core machine shared with other jobs). ``drive_clean``
-(the same 96 drives without noise, 24,000 examples, the baseline for measuring what the
-recovery data does) about 6 GB, about 26 minutes.
+to the label rule: 18,293 examples, train 15,222 / validation 1,486 / test 1,585) about
+4.7 GB; it builds in 194 s with 2 workers on 2 idle cores. ``drive_clean`` (the same 96
+drives without noise, 24,000 examples, the baseline for measuring what the recovery data
+does) about 6 GB.
 
 Float64 features (``pose``, ``gps``, ``imu_yaw``, ``timestamp``) are stored by tfds as 32-bit
 floats (its example format has no 64-bit float list): town coordinates keep ~0.1 mm.
