@@ -128,8 +128,8 @@ def dataset_camera(dataset: str, data_dir: str | Path | None = None):
     return metadata_camera(get_builder(dataset, data_dir).info.metadata or {}, dataset)
 
 
-def example_camera(example: Mapping[str, Any], dataset: str,
-                   data_dir: str | Path | None = None):
+def camera_of_example(example: Mapping[str, Any], dataset: str,
+                      data_dir: str | Path | None = None):
     """The ``geometry.Camera`` that took a decoded example's ``image``: its own ``camera``
     feature where the builder records one per example, else the dataset's
     (:func:`dataset_camera`), else None."""

@@ -67,7 +67,7 @@ def _sample_inputs(args, config):
     ex = source[int(index)]
     maps = decode_past_maps(ex)
     label = {k: np.asarray(v) for k, v in ex["trajectory"].items()}
-    camera_model = build.example_camera(ex, dataset, args.data_dir)
+    camera_model = build.camera_of_example(ex, dataset, args.data_dir)
     return (ex.get("image"), ex.get("route_map"), ex.get("lidar"), float(ex["v0"]), maps[:-1],
             label, camera_model)
 

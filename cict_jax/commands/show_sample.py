@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
             f"records (0 .. {len(source) - 1})"
         )
     example = source[args.index]
-    camera = build.example_camera(example, args.dataset, args.data_dir)
+    camera = build.camera_of_example(example, args.dataset, args.data_dir)
     files.write_png(args.out, sample_panel(example, camera))
     drive = example.get("drive", b"")
     drive = drive.decode() if isinstance(drive, bytes) else drive

@@ -292,12 +292,16 @@ def test_velodyne_values_are_checked_against_the_sensor(tmp_path):
     assert rc.velodyne_problems(scrambled) == ["3 intensities not integers in 0..255"]
 
 
-def test_impossible_and_empty_scans_and_odd_images_are_dropped(tmp_path, capsys):
+def build_glitched(tmp_path, capsys, glitches) -> str:
+    """Builds a traversal of the box scan with ``glitches``; returns what the build printed."""
     scan, _ = box_scan()
-    glitches = ("scrambled_scan", "empty_scan", "wrong_size_image")
     write_traversal(tmp_path / "manual" / "t", scan=scan, glitches=glitches)
     build.build("robotcar/all_train", tmp_path / "data", tmp_path / "manual")
-    out = capsys.readouterr().out
+    return capsys.readouterr().out
+
+
+def test_impossible_and_empty_scans_and_odd_images_are_dropped(tmp_path, capsys):
+    out = build_glitched(tmp_path, capsys, ("scrambled_scan", "empty_scan", "wrong_size_image"))
     assert "velodyne_left scan out of the sensor's range: 1" in out
     assert "empty velodyne_left scan: 1" in out
     assert "stereo/centre image of another size: 1" in out
@@ -325,11 +329,8 @@ def test_velodyne_to_ego_inverts_the_documented_chain():
 
 
 def test_box_ahead_is_an_obstacle_and_relabels(tmp_path, capsys):
-    scan, _ = box_scan()
-    glitches = ("truncated_scan", "missing_scan", "scan_gap", "nan_point")
-    write_traversal(tmp_path / "manual" / "t", scan=scan, glitches=glitches)
-    build.build("robotcar/all_train", tmp_path / "data", tmp_path / "manual")
-    out = capsys.readouterr().out
+    out = build_glitched(tmp_path, capsys, ("truncated_scan", "missing_scan", "scan_gap",
+                                            "nan_point"))
     assert "truncated velodyne_left scan: 1" in out
     assert "missing velodyne_left scan: 1" in out
     # Frame 75's neighbours are 52.5 ms and 72.5 ms away from it.
