@@ -12,8 +12,13 @@ training); latency only delays results.
 Trackers:
 
 - ``"async"`` (the paper's): at every control tick the controller uses the newest plan that
-  has arrived and queries it at t = t_now - t_start, carried into the current ego frame by the
-  car's own odometry (speed and IMU yaw; never the true pose). It never waits for the planner.
+  has arrived and queries it at t = t_now - t_start + preview, carried into the current ego
+  frame by the car's own odometry (speed and IMU yaw; never the true pose). It never waits for
+  the planner. The benchmark's preview is ``DRIVE_PREVIEW_S`` = 0.3 s (0: the paper's law
+  exactly). Measured with the ``drive`` preset, NoCrash empty, 8 training-town episodes: success
+  0 / 8 at preview 0 (every car ran wide out of its first sharp turn: the model's curvature of
+  the first tenths of a second lags the turn it draws), 2 / 8 at 0.2 s, 5 / 8 at 0.3 s, 4 / 8 at
+  0.45 s. The world's expert steers with a 0.25 s preview too.
 - ``"sync"`` (the paper's comparison): when a plan arrives, the controller tracks one
   look-ahead point of it (``lookahead_s`` after the plan's start, pure pursuit) and holds that
   command until the next plan arrives.
@@ -40,6 +45,7 @@ from cict_jax.sim import world as world_lib
 
 TRACKERS = ("async", "sync")
 TOWN_CACHE_SIZE = 8  # generated towns kept by a run
+DRIVE_PREVIEW_S = 0.3  # the async tracker's preview in the benchmark (module docstring)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +60,8 @@ class ClockConfig:
       latency_jitter_ms: half-width of the uniform latency distribution (0: fixed).
       tracker: ``"async"`` or ``"sync"`` (module docstring).
       lookahead_s: the sync tracker's look-ahead time into a plan, seconds.
-      controller: the controller's gains and limits.
+      controller: the controller's gains and limits (default: the original release's, with
+        the benchmark's preview ``DRIVE_PREVIEW_S``).
     """
 
     world_hz: float = 20.0
@@ -65,7 +72,7 @@ class ClockConfig:
     tracker: str = "async"
     lookahead_s: float = 1.0
     controller: controller_lib.ControllerConfig = dataclasses.field(
-        default_factory=controller_lib.ControllerConfig
+        default_factory=lambda: controller_lib.ControllerConfig(preview=DRIVE_PREVIEW_S)
     )
 
     def __post_init__(self) -> None:
@@ -264,7 +271,7 @@ def _control_async(slots, active, policy, clock) -> None:
     t_since = np.array([s.state.time - s.plan.t_start if plans[i] is not None else 0.0
                         for i, s in enumerate(slots)])
     horizon = np.array([p.horizon if p is not None else 1.0 for p in plans])
-    pos, vel, acc = policy.query(plans, tracking.query_time(t_since, horizon))
+    pos, vel, acc = policy.query(plans, tracking.query_time(t_since, horizon, cfg.preview))
     for i in active:
         s = slots[i]
         if plans[i] is None:

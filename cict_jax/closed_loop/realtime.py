@@ -131,7 +131,8 @@ class RealtimeRuntime:
             return
         t_now = float(state["time"])
         t_since = max(t_now - plan.t_start, 0.0)
-        t_query = float(tracking.query_time(t_since, plan.horizon))
+        t_query = float(tracking.query_time(t_since, plan.horizon,
+                                                 self._config.preview))
         pos, vel, acc = (np.asarray(a, float) for a in plan.kinematics(t_query))
         control, status = tracking.track(pos, vel, acc, plan.origin, state["pose"], v, t_since,
                                          plan.horizon, self._config)

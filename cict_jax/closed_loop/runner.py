@@ -129,8 +129,8 @@ def run_settings(
         "suite": suite, "towns": towns, "tasks": list(tasks) if tasks else None,
         "policy": policy_name, "episodes_per_task": episodes_per_task, "seed": seed,
         "latency_ms": clock.latency_ms, "latency_jitter_ms": clock.latency_jitter_ms,
-        "tracker": clock.tracker, "dataset": dataset, "route_length": route_length,
-        **policy_settings,
+        "tracker": clock.tracker, "preview_s": clock.controller.preview, "dataset": dataset,
+        "route_length": route_length, **policy_settings,
     }
 
 

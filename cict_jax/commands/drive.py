@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 
 def register(subparsers) -> None:
@@ -34,6 +35,9 @@ def register(subparsers) -> None:
                    help="latency drawn uniformly from latency +- jitter (default 0: fixed)")
     p.add_argument("--tracker", default="async", choices=("async", "sync"),
                    help="async: track the trajectory by time (default); sync: point tracking")
+    p.add_argument("--preview-s", type=float, default=None,
+                   help="seconds the async tracker reads the plan ahead of the present "
+                        "(default 0.3; 0: the paper's tracking by time exactly)")
     p.add_argument("--batch-size", type=int, default=8, help="cars planned together (default 8)")
     p.add_argument("--seed", type=int, default=0, help="episode seed offset (default 0)")
     p.add_argument("--videos", type=int, default=1,
@@ -103,6 +107,7 @@ def make_policy(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from cict_jax.closed_loop import episodes, runner, suites
+    from cict_jax.control import controller as controller_lib
 
     suites.check_suite(args.suite)
     suites.check_condition(args.towns)
@@ -110,8 +115,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--episodes: expected >= 1 per task, got {args.episodes}")
     if args.batch_size < 1:
         raise ValueError(f"--batch-size: expected >= 1, got {args.batch_size}")
-    clock = episodes.ClockConfig(latency_ms=args.latency_ms,
-                                 latency_jitter_ms=args.latency_jitter_ms, tracker=args.tracker)
+    preview = episodes.DRIVE_PREVIEW_S if args.preview_s is None else args.preview_s
+    if not (math.isfinite(preview) and 0 <= preview < 1):
+        raise ValueError(f"--preview-s: expected seconds in [0, 1), got {preview}")
+    clock = episodes.ClockConfig(
+        latency_ms=args.latency_ms, latency_jitter_ms=args.latency_jitter_ms,
+        tracker=args.tracker, controller=controller_lib.ControllerConfig(preview=preview),
+    )
     policy, policy_settings, model_dataset = make_policy(args)
     dataset = args.dataset or model_dataset or "synthetic_driving/small"
     train_towns, every_town, town_config = dataset_towns(dataset)

@@ -85,6 +85,12 @@ class ControllerConfig:
         stale or broken (non-finite) plan.
       comfort_decel: deceleration (positive, m/s^2) of the smooth stop once a plan has run past
         its horizon.
+      preview: seconds (>= 0, below 1 s) by which the tracker reads the plan ahead of the present:
+        the reference at t_now is the plan at t_now - t_start + preview. 0 (the default) is
+        the paper's law exactly. A trajectory model cannot see the car's current steering
+        angle, so the curvature of its first tenths of a second lags the turn it draws;
+        tracking slightly ahead follows the turn itself (as a human driver's steering preview
+        does). ``cict drive`` uses ``closed_loop.episodes.DRIVE_PREVIEW_S``.
     """
 
     wheelbase: float = WHEELBASE
@@ -102,12 +108,13 @@ class ControllerConfig:
     start_accel: float = 0.2
     stop_decel: float = 4.0
     comfort_decel: float = 2.0
+    preview: float = 0.0
 
     def __post_init__(self) -> None:
         positive = ("wheelbase", "min_speed", "max_accel", "max_brake", "stop_decel",
                     "comfort_decel")
         non_negative = ("k_k", "k_theta", "k_e", "yaw_rate_gain", "k_v", "k_d", "stop_speed",
-                        "start_accel")
+                        "start_accel", "preview")
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -124,6 +131,10 @@ class ControllerConfig:
                 raise ValueError(
                     f"ControllerConfig.{name}: must be >= 0, got {getattr(self, name)}"
                 )
+        if self.preview >= 1.0:
+            raise ValueError(
+                f"ControllerConfig.preview: expected seconds in [0, 1), got {self.preview}"
+            )
         if not 0 < self.max_steer < math.pi / 2:
             raise ValueError(
                 f"ControllerConfig.max_steer: expected radians in (0, pi/2), got {self.max_steer}"

@@ -3,7 +3,8 @@
 The planner and the controller run at their own rates: a plan made from the sensors of
 t_start, in the ego frame the car had then (odometry pose ``origin``), is tracked until the
 next one arrives. At each control tick the caller queries the plan's kinematics at
-``query_time(t_now - t_start, horizon)`` and hands them to :func:`track` with the car's current
+``query_time(t_now - t_start, horizon, config.preview)`` and hands them to :func:`track` with the
+car's current
 odometry pose and speed; :func:`track_plan` does both for any object of the :class:`Plan`
 interface. All arrays are NumPy, batched over N cars; SI units.
 
@@ -44,12 +45,19 @@ class TrackStatus(enum.IntEnum):
     NAN = 3
 
 
-def query_time(t_since_plan: np.ndarray, horizon: np.ndarray | float) -> np.ndarray:
-    """The time at which to query a plan: t_now - t_start, clamped to [0, horizon] seconds.
+def query_time(
+    t_since_plan: np.ndarray, horizon: np.ndarray | float, preview: float = 0.0
+) -> np.ndarray:
+    """The time at which to query a plan: t_now - t_start + preview, clamped to [0, horizon]
+    seconds.
 
     A trajectory model is only trained on [0, horizon]; past it the end state is used.
+    ``preview`` (``ControllerConfig.preview``, seconds >= 0) reads the reference slightly ahead
+    of the present instant; 0 is the paper's tracking by time exactly.
     """
-    t = np.asarray(t_since_plan, dtype=np.float64)
+    if not (np.isfinite(preview) and preview >= 0):
+        raise ValueError(f"preview: expected seconds >= 0, got {preview}")
+    t = np.asarray(t_since_plan, dtype=np.float64) + preview
     return np.clip(t, 0.0, horizon)
 
 
@@ -69,7 +77,8 @@ def track(
 
     Args:
       kin_pos, kin_vel, kin_acc: (*B, 2) the plan's position (m), velocity (m/s) and
-        acceleration (m/s^2) at ``query_time(t_since_plan, horizon)``, in the plan's ego frame.
+        acceleration (m/s^2) at ``query_time(t_since_plan, horizon, config.preview)``, in the
+        plan's ego frame.
       plan_origin: (*B, 3) (or broadcastable) odometry pose (x m, y m, yaw rad) of the car
         when the plan's inputs were taken (t_start).
       current_pose: (*B, 3) (or broadcastable) odometry pose of the car now.
@@ -312,18 +321,19 @@ class ConstantVelocityPlan:
 
 
 def plan_reference(
-    plan: Plan, current_pose: np.ndarray, t_now: np.ndarray | float
+    plan: Plan, current_pose: np.ndarray, t_now: np.ndarray | float, preview: float = 0.0
 ) -> ctl.Reference:
     """The reference point :func:`track_plan` tracks, in the current ego frame (for display and
-    logging): the plan queried at ``query_time(t_now - plan.t_start, plan.horizon)``.
+    logging): the plan queried at ``query_time(t_now - plan.t_start, plan.horizon, preview)``.
 
     Args:
       plan: any :class:`Plan` (batch shape B).
       current_pose: (*B, 3) odometry pose of the car now.
       t_now: seconds, on the clock of ``plan.t_start``.
+      preview: seconds (the tracker's ``ControllerConfig.preview``).
     """
     t_since = np.asarray(t_now, dtype=np.float64) - np.asarray(plan.t_start, dtype=np.float64)
-    pos, vel, acc = plan.kinematics(query_time(t_since, plan.horizon))
+    pos, vel, acc = plan.kinematics(query_time(t_since, plan.horizon, preview))
     return ctl.reference_from_kinematics(
         *ctl.to_current_frame(pos, vel, acc, plan.origin, current_pose))
 
@@ -336,7 +346,8 @@ def track_plan(
     config: ctl.ControllerConfig = ctl.ControllerConfig(),
     age_on_arrival: np.ndarray | None = None,
 ) -> tuple[Control, np.ndarray]:
-    """Queries ``plan`` at ``query_time(t_now - plan.t_start, plan.horizon)`` and tracks it.
+    """Queries ``plan`` at ``query_time(t_now - plan.t_start, plan.horizon, config.preview)``
+    and tracks it.
 
     Args:
       plan: any :class:`Plan` (batch shape B).
@@ -347,7 +358,7 @@ def track_plan(
       As :func:`track`.
     """
     t_since = np.asarray(t_now, dtype=np.float64) - np.asarray(plan.t_start, dtype=np.float64)
-    pos, vel, acc = plan.kinematics(query_time(t_since, plan.horizon))
+    pos, vel, acc = plan.kinematics(query_time(t_since, plan.horizon, config.preview))
     return track(pos, vel, acc, plan.origin, current_pose, v, t_since, plan.horizon, config,
                  age_on_arrival=age_on_arrival)
 

@@ -32,6 +32,8 @@ def test_drive_with_the_expert_writes_the_run(tmp_path, capsys):
     (["--latency-ms", "-10"], "latency: expected >= 0 ms"),
     (["--towns", "test"], "towns: expected one of"),
     (["--episodes", "0"], "episodes: expected >= 1"),
+    (["--preview-s", "-0.1"], "--preview-s: expected seconds in [0, 1)"),
+    (["--preview-s", "nan"], "--preview-s: expected seconds in [0, 1)"),
     (["--dataset", "kitti_raw/default"], "built-in world"),
 ])
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys, args, message):

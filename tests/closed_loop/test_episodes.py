@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from cict_jax.closed_loop import episodes, policies, suites
+from cict_jax.control import controller
 from cict_jax.sim import scene
 from cict_jax.sim import town as town_lib
 
@@ -62,23 +63,33 @@ def _specs(suite="carla", tasks=("straight",), n=1, length=60.0, condition="trai
     return suites.episode_specs(suite, condition, n, TRAIN, tasks=tasks, route_length=length)
 
 
-def test_plans_are_queried_at_t_now_minus_t_start():
+PAPER_LAW = controller.ControllerConfig(preview=0.0)
+
+
+@pytest.mark.parametrize("preview", [0.0, 0.3])
+def test_plans_are_queried_at_t_now_minus_t_start_plus_the_preview(preview):
     policy = ScriptedPolicy(1, straight(5.0))
-    episodes.run_episodes(_specs(), policy, town_config=TOWN, batch_size=1)
+    clock = episodes.ClockConfig(controller=controller.ControllerConfig(preview=preview))
+    episodes.run_episodes(_specs(), policy, town_config=TOWN, clock=clock, batch_size=1)
     starts = np.array([s for s, _ in policy.log])
-    t_query = np.array([q for _, q in policy.log])
+    t_query = np.array([q for _, q in policy.log]) - preview
     now = starts + t_query
     # One query per control tick, at consecutive ticks of the 20 Hz clock.
     np.testing.assert_allclose(np.diff(now), 0.05, atol=1e-9)
-    # Plans are made every 0.1 s and the newest is used: the query time is 0 or 0.05 s.
+    # Plans are made every 0.1 s and the newest is used: t_now - t_start is 0 or 0.05 s.
     assert set(np.round(t_query, 9)) <= {0.0, 0.05}
     assert np.allclose(np.diff(policy.observed), 0.1)
+
+
+def test_the_benchmark_clock_tracks_with_its_preview():
+    assert episodes.ClockConfig().controller.preview == episodes.DRIVE_PREVIEW_S > 0
+    assert controller.ControllerConfig().preview == 0.0  # the paper's law
 
 
 @pytest.mark.parametrize("latency_ms,first_use", [(300.0, 0.3), (120.0, 0.15), (0.0, 0.0)])
 def test_latency_delays_each_plan_by_the_configured_amount(latency_ms, first_use):
     policy = ScriptedPolicy(1, straight(5.0))
-    clock = episodes.ClockConfig(latency_ms=latency_ms)
+    clock = episodes.ClockConfig(latency_ms=latency_ms, controller=PAPER_LAW)
     episodes.run_episodes(_specs(), policy, town_config=TOWN, clock=clock, batch_size=1)
     t_query = np.array([q for _, q in policy.log])
     # A plan becomes usable at the first control tick at or after t_start + latency.
@@ -251,12 +262,18 @@ class RouteOracle:
         return pos, vel, acc
 
 
-@pytest.mark.parametrize("tracker,latency_ms", [("async", 0.0), ("async", 300.0)])
-def test_a_route_following_plan_completes_routes_through_the_whole_chain(tracker, latency_ms):
+@pytest.mark.parametrize("latency_ms", [0.0, 300.0])
+def test_a_route_following_plan_completes_routes_through_the_whole_chain(latency_ms):
     specs = suites.episode_specs("nocrash", "train", 1, TRAIN, tasks=("empty",),
                                  route_length=80.0)
-    clock = episodes.ClockConfig(tracker=tracker, latency_ms=latency_ms)
+    # An exact plan is tracked exactly by the paper's law (no preview) ...
+    clock = episodes.ClockConfig(latency_ms=latency_ms, controller=PAPER_LAW)
     rec = episodes.run_episodes(specs, RouteOracle(1), town_config=TOWN, clock=clock,
                                 batch_size=1, observe_fn=RouteOracle.observe)[0]
     assert rec["success"], rec
     assert rec["lane_departures"] == 0 and rec["route_completion"] == 100.0
+    # ... and still completed with the benchmark's preview, which cuts its corners a little.
+    clock = episodes.ClockConfig(latency_ms=latency_ms)
+    rec = episodes.run_episodes(specs, RouteOracle(1), town_config=TOWN, clock=clock,
+                                batch_size=1, observe_fn=RouteOracle.observe)[0]
+    assert rec["success"] and rec["route_completion"] > 99.0, rec

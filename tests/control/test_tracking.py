@@ -186,6 +186,25 @@ def test_plan_is_queried_at_t_now_minus_t_start():
                                atol=1e-12)
 
 
+def test_preview_reads_the_plan_ahead_of_the_present():
+    plan = _RecordingPlan(t_start=np.array([10.0, 7.5]), origin=np.zeros((2, 3)))
+    config = ctl.ControllerConfig(preview=0.3)
+    _, status = tracking.track_plan(plan, np.zeros((2, 3)), np.ones(2), 10.4, config)
+    # 0.4 + 0.3 s; the second plan (2.9 s old) is read at its horizon but not yet beyond it.
+    np.testing.assert_allclose(plan.queries[-1], [0.7, 3.0])
+    np.testing.assert_array_equal(status, tracking.TrackStatus.OK)
+    ref = tracking.plan_reference(plan, np.zeros((2, 3)), 10.4, preview=0.3)
+    np.testing.assert_allclose(ref.position, [[0.7, 0.0], [3.0, 0.0]])
+    np.testing.assert_allclose(tracking.query_time(np.array([0.0, 1.0]), 3.0, 0.25),
+                               [0.25, 1.25])
+    with pytest.raises(ValueError, match="preview"):
+        tracking.query_time(0.0, 3.0, -0.1)
+    with pytest.raises(ValueError, match="preview"):
+        ctl.ControllerConfig(preview=1.5)
+    with pytest.raises(ValueError, match="preview"):
+        ctl.ControllerConfig(preview=-0.1)
+
+
 def test_sampled_plan_batched_interpolation_and_derivatives():
     times = np.linspace(0.0, 3.0, 31)
     cars = np.array([1.0, 2.0])[:, None, None]
