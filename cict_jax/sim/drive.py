@@ -53,6 +53,12 @@ class ActionNoise:
       steer: (min, max) peak |steering offset|, rad (sign random); (0, 0) disables it.
       accel: (min, max) peak |acceleration offset|, m/s^2 (sign random: throttle or brake).
       accel_probability: probability that an episode also perturbs the acceleration.
+      lateral: (min, max) peak |offset| of the lane centre the expert steers for, m (sign
+        random); (0, 0) disables it. The offset grows linearly over the episode and is
+        released at its end, so the first clean frames after it start up to that far from the
+        lane centre: the recoveries a drifting policy needs, which steering offsets alone do
+        not reach (the expert counters them within a fraction of a metre). Drawn from a
+        stream of its own, so the other draws do not depend on it.
       min_speed: m/s; below it no offset is applied (a car waiting at a stop line or behind a
         queue is not pushed into it).
     """
@@ -63,9 +69,10 @@ class ActionNoise:
     accel: tuple[float, float] = (0.5, 1.5)
     accel_probability: float = 0.5
     min_speed: float = 2.0
+    lateral: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
-        for name in ("gap", "duration", "steer", "accel"):
+        for name in ("gap", "duration", "steer", "accel", "lateral"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 raise ValueError(
@@ -94,12 +101,14 @@ class NoiseSchedule:
       durations: (E,) seconds.
       steer: (E,) signed peak steering offsets, rad.
       accel: (E,) signed peak acceleration offsets, m/s^2 (0: steering only).
+      lateral: (E,) signed peak lane-centre offsets, m (> 0: left); None: none.
     """
 
     starts: np.ndarray
     durations: np.ndarray
     steer: np.ndarray
     accel: np.ndarray
+    lateral: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.starts)
@@ -114,6 +123,16 @@ class NoiseSchedule:
         ramp = 1.0 - abs(2.0 * u - 1.0)
         return float(self.steer[i] * ramp), float(self.accel[i] * ramp), True
 
+    def lateral_offset(self, t: float) -> float:
+        """The lane-centre offset (m) the expert steers for at ``t`` seconds since the start of
+        the recording: rising linearly from 0 over an episode, 0 at and after its end."""
+        if self.lateral is None:
+            return 0.0
+        i = int(np.searchsorted(self.starts, t, side="right")) - 1
+        if i < 0 or t >= self.starts[i] + self.durations[i]:
+            return 0.0
+        return float(self.lateral[i] * (t - self.starts[i]) / self.durations[i])
+
 
 def noise_schedule(noise: ActionNoise, seed: int, length: float) -> NoiseSchedule:
     """The episodes of a recording of ``length`` seconds, drawn from ``seed`` alone (the same
@@ -121,6 +140,7 @@ def noise_schedule(noise: ActionNoise, seed: int, length: float) -> NoiseSchedul
     if not length >= 0:
         raise ValueError(f"noise_schedule: length must be >= 0 seconds, got {length}")
     rng = np.random.default_rng([int(seed), NOISE_SEED_TAG])
+    lateral_rng = np.random.default_rng([int(seed), NOISE_SEED_TAG, 1])
     rows = []
     t = 0.0
     while True:
@@ -129,14 +149,16 @@ def noise_schedule(noise: ActionNoise, seed: int, length: float) -> NoiseSchedul
         steer = rng.choice([-1.0, 1.0]) * rng.uniform(*noise.steer)
         accel = rng.choice([-1.0, 1.0]) * rng.uniform(*noise.accel)
         with_accel = rng.random() < noise.accel_probability
+        lateral = lateral_rng.choice([-1.0, 1.0]) * lateral_rng.uniform(*noise.lateral)
         t += gap
         if t >= length:
             break
-        rows.append((t, duration, steer, accel if with_accel else 0.0))
+        rows.append((t, duration, steer, accel if with_accel else 0.0, lateral))
         t += duration
-    table = np.array(rows, np.float64).reshape(-1, 4)
+    table = np.array(rows, np.float64).reshape(-1, 5)
     return NoiseSchedule(
-        starts=table[:, 0], durations=table[:, 1], steer=table[:, 2], accel=table[:, 3]
+        starts=table[:, 0], durations=table[:, 1], steer=table[:, 2], accel=table[:, 3],
+        lateral=table[:, 4] if noise.lateral[1] > 0 else None,
     )
 
 
@@ -220,7 +242,8 @@ class DriveLog:
       dynamic_colors: (D, 3) uint8; dynamic_kinds: (D,) int32.
       collisions, lane_departures, emergencies: counts over the drive (0 for a clean drive).
       perturbed: (T,) bool, True where the command executed over the step after the frame
-        carried an action-noise offset (all False for a drive without noise).
+        carried an action-noise offset or a lane-centre offset, or ended in a collision (all
+        False for a drive without noise).
       steer_offset: (T,) rad and accel_offset: (T,) m/s^2, the offsets added to the expert's
         command over the step after each frame (executed = expert + offset, before the
         vehicle's limits); zeros without noise.
@@ -343,16 +366,23 @@ def record_drive(
         rec["v"].append(float(state.ego.v))
         rec["s"].append(state.route_s)
         rec["boxes"].append(sc.boxes[len(town.static_boxes) :])
-        control, state = world_lib.expert_control(state)
+        lateral_offset = 0.0
+        if schedule is not None and float(state.ego.v) >= noise.min_speed:
+            lateral_offset = schedule.lateral_offset(state.time - record_start)
+        control, state = world_lib.expert_control(state, lateral_offset)
         if schedule is not None:
             control, steer_off, accel_off, perturbed = perturb_control(
                 control, schedule, state.time - record_start, float(state.ego.v), noise
             )
-            rec["noise"].append((perturbed, steer_off, accel_off))
+            rec["noise"].append((perturbed or lateral_offset != 0.0, steer_off, accel_off))
         state = world_lib.step(state, control)
         rec["a"].append(state.ego_accel)
         rec["steer"].append(state.ego_steer)
-        collisions += int(world_lib.collided(state))
+        collided = world_lib.collided(state)
+        collisions += int(collided)
+        if collided and schedule is not None:
+            # A perturbed drive may push the car into something: no label may teach that.
+            rec["noise"][-1] = (True,) + rec["noise"][-1][1:]
         departures += int(world_lib.lane_departure(state))
         if world_lib.route_completed(state):
             break

@@ -454,11 +454,18 @@ def ego_perception(state: WorldState) -> tuple[float, float, float]:
     return float(gap[0]), float(v_lead[0]), float(stop)
 
 
-def expert_control(state: WorldState) -> tuple[expert_lib.Control, WorldState]:
-    """The expert's control for this instant and the state with its updated memory."""
+def expert_control(
+    state: WorldState, lateral_offset: float = 0.0
+) -> tuple[expert_lib.Control, WorldState]:
+    """The expert's control for this instant and the state with its updated memory.
+
+    ``lateral_offset``: metres (> 0: left) by which the lane centre the expert steers for is
+    moved (recordings with lateral perturbations, ``sim.drive.ActionNoise.lateral``).
+    """
     st = state.static
     route = st.route
     _, lateral, hd, _ = _ego_projection(state)
+    lateral = lateral - lateral_offset
     heading_error = float((state.ego.yaw - hd + np.pi) % (2 * np.pi) - np.pi)
     d = _EXPERT_AHEAD_D
     ahead_k = np.interp(np.minimum(state.route_s + d, route.length), route.s, route.curvature)

@@ -181,6 +181,8 @@ _DRIVE_SIZE = dict(
     examples_per_drive=250, warmup_frames=0,
 )
 
+RECOVERY_NOISE = drive_lib.ActionNoise(gap=(4.0, 10.0), duration=(1.5, 3.0), lateral=(1.0, 2.5))
+
 
 class Builder(tfds.core.GeneratorBasedBuilder):
     """Synthetic driving: camera, LiDAR, GPS/IMU, route maps, intention and potential maps,
@@ -221,6 +223,17 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             ),
             **_DRIVE_SIZE,
             noise=drive_lib.ActionNoise(),
+            perturbed_fraction=0.75,
+        ),
+        SyntheticDrivingConfig(
+            name="drive_recovery",
+            description=(
+                "the drives of `drive` with lateral perturbations too: 3 of 4 drives a town "
+                "also steer for a lane centre moved 1-2.5 m aside, released at once, so the "
+                "recordings show recoveries from up to about 1.5 m off the lane centre"
+            ),
+            **_DRIVE_SIZE,
+            noise=RECOVERY_NOISE,
             perturbed_fraction=0.75,
         ),
         SyntheticDrivingConfig(

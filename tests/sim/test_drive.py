@@ -185,3 +185,57 @@ def test_expert_recovers_after_each_perturbation_in_an_empty_world(town):
             # On a straight road that means under 0.3 m from the lane centre within 4 s.
             assert np.abs(offsets[e : e + 40]).min() < 0.3
     assert log.collisions == 0 and log.lane_departures == 0
+
+
+def test_lateral_offsets_rise_over_an_episode_and_are_released_at_its_end():
+    sched = drive_lib.NoiseSchedule(
+        starts=np.array([2.0]), durations=np.array([2.0]), steer=np.array([0.0]),
+        accel=np.array([0.0]), lateral=np.array([-1.6]),
+    )
+    assert sched.lateral_offset(1.9) == 0.0
+    assert sched.lateral_offset(2.5) == pytest.approx(-0.4)
+    assert sched.lateral_offset(3.9) == pytest.approx(-1.52)
+    assert sched.lateral_offset(4.0) == 0.0
+    assert dataclasses.replace(sched, lateral=None).lateral_offset(3.0) == 0.0
+
+
+def test_lateral_draws_leave_the_other_draws_unchanged():
+    plain = drive_lib.noise_schedule(NOISE, 5, 300.0)
+    lateral = drive_lib.noise_schedule(dataclasses.replace(NOISE, lateral=(1.0, 2.5)), 5, 300.0)
+    assert plain.lateral is None
+    for field in ("starts", "durations", "steer", "accel"):
+        np.testing.assert_array_equal(getattr(plain, field), getattr(lateral, field))
+    mag = np.abs(lateral.lateral)
+    assert np.all((mag >= 1.0) & (mag <= 2.5))
+    assert (lateral.lateral > 0).any() and (lateral.lateral < 0).any()
+    with pytest.raises(ValueError, match="lateral"):
+        drive_lib.ActionNoise(lateral=(2.0, 1.0))
+
+
+def test_expert_steers_for_a_moved_lane_centre(town):
+    state = world_lib.reset(town, 1, world_lib.WorldConfig(density="empty"))
+    for _ in range(200):
+        control, state = world_lib.expert_control(state, 1.2)
+        state = world_lib.step(state, control)
+    _, lateral, _, _ = world_lib._ego_projection(state)
+    assert lateral == pytest.approx(1.2, abs=0.3)
+
+
+def test_lateral_perturbations_give_recoveries_from_metres_off_the_lane(town):
+    noise = drive_lib.ActionNoise(gap=(4.0, 4.0), duration=(2.5, 2.5), steer=(0.0, 0.0),
+                                  accel=(0.0, 0.0), lateral=(2.0, 2.0))
+    cfg = world_lib.WorldConfig(density="empty")
+    log = drive_lib.record_drive(town, 1, 300, cfg, warmup_frames=50, noise=noise)
+    offsets = _offsets(log)
+    ends = np.flatnonzero(log.seconds_since_perturbation() == 0.0)
+    assert len(ends) >= 3
+    # The first clean frame after each episode is well off the lane centre, and the expert
+    # is back within half a metre of it 3 s later.
+    assert np.median(np.abs(offsets[ends])) > 1.0
+    for e in ends[ends + 30 < len(log)]:
+        assert abs(offsets[e + 30]) < 0.5
+    # Frames steered for a moved lane centre count as perturbed (no label window holds them).
+    sched = drive_lib.noise_schedule(noise, 1, 300 * cfg.dt)
+    rel = log.times - log.times[0]
+    moved = np.array([sched.lateral_offset(t) != 0.0 for t in rel]) & (log.speeds >= 2.0)
+    assert np.all(log.perturbed[moved])
