@@ -9,6 +9,8 @@ import argparse
 import importlib
 import sys
 
+from cict_jax.io.torch_files import TorchNotInstalledError
+
 # Modules under cict_jax.commands, in the order `cict --help` lists them.
 COMMAND_MODULES = (
     "demo",
@@ -17,6 +19,8 @@ COMMAND_MODULES = (
     "train_trajectory",
     "train",
     "config",
+    "import_torch",
+    "export_torch",
     "eval",
     "plan",
     "drive",
@@ -57,7 +61,8 @@ def enable_compilation_cache() -> None:
 
 # What a user's input can cause (bad values, files, directories, permissions): one line and
 # exit status 2. CICT_DEBUG=1 shows the traceback instead.
-USER_ERRORS = (ValueError, OSError)
+# So is a missing optional dependency (PyTorch, for the .pth commands).
+USER_ERRORS = (ValueError, OSError, TorchNotInstalledError)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,6 +23,8 @@ MAY_IMPORT_DATA = {TRAIN, COMMANDS}
 def layer_of(module: str):
     """The layer (int) or the side package (str) of a module name."""
     parts = module.split(".")
+    if module == "cict_jax":  # the package root re-exports the loader: cict_jax.load
+        return PIPELINE
     if parts[0] == "experiments":
         return COMMANDS
     if parts[0] == "data_pipelines":
@@ -114,6 +116,9 @@ def test_no_module_imports_a_higher_layer():
     ("cict_jax.train.loop", "from cict_jax.evaluate import evaluate", False),
     ("cict_jax.train.loop", "from data_pipelines import build", False),
     ("cict_jax.pipeline.planner", "from cict_jax.models import trajectory_api", False),
+    ("cict_jax", "def load():\n    from cict_jax.pipeline.checkpoint import x", False),
+    ("cict_jax", "from cict_jax.train import loop", True),
+    ("cict_jax.geometry", "import cict_jax", True),
     ("data_pipelines.build", "from cict_jax.sim import drive", False),
     ("cict_jax.commands.plan", "from cict_jax.pipeline import planner", False),
 ])

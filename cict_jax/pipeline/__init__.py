@@ -22,6 +22,7 @@ from cict_jax.pipeline.checkpoint import (
     TRAJECTORY_MODEL_KIND,
     check_model_kind,
     checkpoint_kind,
+    load_checkpoint,
     load_cict_checkpoint,
     load_trajectory_checkpoint,
 )
@@ -65,6 +66,7 @@ __all__ = [
     "init_discriminator_params",
     "init_generator_params",
     "intention_iou",
+    "load_checkpoint",
     "load_cict_checkpoint",
     "load_trajectory_checkpoint",
     "make_cict_predict",

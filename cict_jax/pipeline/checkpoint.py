@@ -1,9 +1,13 @@
 """Loading trained models for inference: the config saved beside the weights, the weights
 themselves (without the optimizer states they were trained with), the model kind.
 
+    config, params, step = load_checkpoint(workdir)              # either kind, by its metadata
     config, params, step = load_cict_checkpoint(workdir)         # CICTParams
     config, params, step = load_trajectory_checkpoint(workdir)   # trajectory model params
     checkpoint_kind(workdir)                                     # "cict", "trajectory" or None
+
+Checkpoints imported from the original's PyTorch files (`cict import-torch`) are of the same
+two kinds and load the same way.
 """
 
 from __future__ import annotations
@@ -74,3 +78,23 @@ def load_trajectory_checkpoint(
     target = {"params": _abstract(lambda k: traj.init(k, config.model))}
     step, restored = checkpoints.restore_subtree(workdir, target, step)
     return config, restored["params"], step
+
+
+def load_checkpoint(
+    workdir: str | Path, step: int | None = None
+) -> tuple[CICTTrainConfig | TrajectoryTrainConfig, Any, int]:
+    """(config, params, step) of any checkpoint in ``workdir`` (newest unless ``step``), by the
+    model kind in its metadata: a hierarchical one (`cict train`, or imported with a
+    generator) gives ``(CICTTrainConfig, CICTParams, step)``, a trajectory one (`cict
+    train-trajectory`, or an imported trajectory model alone) ``(TrajectoryTrainConfig,
+    params, step)``. Raises CheckpointError for a missing checkpoint or an unknown kind."""
+    _, _, meta = checkpoints.read_json_items(workdir, step)
+    kind = meta.get("model")
+    if kind == CICT_MODEL_KIND:
+        return load_cict_checkpoint(workdir, step)
+    if kind == TRAJECTORY_MODEL_KIND:
+        return load_trajectory_checkpoint(workdir, step)
+    raise checkpoints.CheckpointError(
+        f"{workdir}: checkpoint holds a {kind!r} model; expected {CICT_MODEL_KIND!r} or "
+        f"{TRAJECTORY_MODEL_KIND!r}"
+    )
