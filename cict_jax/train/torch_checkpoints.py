@@ -185,9 +185,10 @@ def import_torch(
         state = state.replace(gan=gan, trajectory=trajectory_state)
         parts = ("generator", "discriminator", "trajectory")
     else:
-        state = create_trajectory_state(jax.random.key(config.seed), config.model,
-                                        config.optimizer)
-        state = state.replace(params=params["trajectory"])
+        # jit-compiled: eager initialisation dispatches every small op on its own
+        create = jax.jit(lambda: create_trajectory_state(jax.random.key(config.seed),
+                                                         config.model, config.optimizer))
+        state = create().replace(params=params["trajectory"])
         parts = ("trajectory",)
     initialised = [part for part in parts if part not in params]
     meta = {"model": kind, "dataset": config.dataset, "seed": config.seed,
