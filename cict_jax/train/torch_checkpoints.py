@@ -208,8 +208,9 @@ def export_torch(
     ``model_<step>.pth``, state dicts that the original's modules load with
     ``load_state_dict`` and run with its units (``torch_weights.trajectory_state_dict``).
     Everything is converted before the first file is written. Returns part -> path."""
-    step, _, meta = checkpoints.read_json_items(workdir, step)
     out_dir = Path(out_dir)
+    torch_files.import_torch(f"writing {out_dir}")  # before the (slow) loading
+    step, _, meta = checkpoints.read_json_items(workdir, step)
     state_dicts: dict[str, dict] = {}
     if meta.get("model") == CICT_MODEL_KIND:
         config, params, step = load_cict_checkpoint(workdir, step)
@@ -224,6 +225,5 @@ def export_torch(
     else:
         config, params, step = load_trajectory_checkpoint(workdir, step)
         state_dicts["model"] = torch_weights.trajectory_state_dict(params, config.model)
-    torch_files.import_torch(f"writing {out_dir}")
     return {name: torch_files.write_state_dict(out_dir / f"{name}_{step}.pth", state_dict)
             for name, state_dict in state_dicts.items()}
