@@ -79,6 +79,11 @@ def test_a_trajectory_model_alone_gives_a_trajectory_checkpoint_that_fine_tunes(
     assert_same(loaded, params["trajectory"], rtol=1e-6)
     _, _, meta = checkpoints.read_json_items(workdir)
     assert meta["imported"]["trajectory"]["path"] == str(paths["model.pth"])
+    # `cict eval` reads it like a trained checkpoint.
+    assert cli.main(["eval", "--workdir", str(workdir), "--dataset", "toy_trajectories/tiny",
+                     "--data-dir", str(toy_data_dir), "--split", "test", "--limit", "4",
+                     "--batch-size", "2"]) == 0
+    assert json.loads((workdir / "eval_test.json").read_text())["step"] == 0
     # `cict train-trajectory` resumes it: step 0, the imported weights, then trains on.
     tuned = config_lib.replace(config, {"dataset": "toy_trajectories/tiny", "batch_size": 2,
                                         "num_steps": 1, "eval_every": 0, "log_every": 1})
