@@ -24,8 +24,8 @@ import dataclasses
 import hashlib
 import os
 import shutil
-import tempfile
-from collections.abc import Mapping
+import uuid
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -89,11 +89,13 @@ def _check_new_workdir(workdir: Path) -> None:
                          "(or empty) directory")
 
 
-def _write_atomically(workdir: Path, write: Any) -> None:
+def _write_atomically(workdir: Path, write: Callable[[Path], None]) -> None:
     """Runs ``write(directory)`` on a temporary directory beside ``workdir``, then renames it to
     ``workdir`` (an empty existing ``workdir`` is replaced); on error nothing is left."""
     workdir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=workdir.parent, prefix=f".{workdir.name}.import-"))
+    # os.mkdir (not mkdtemp, which makes it private) gives the directory the umask's mode.
+    tmp = workdir.parent / f".{workdir.name}.import-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
     try:
         write(tmp)
         _check_new_workdir(workdir)
@@ -103,13 +105,6 @@ def _write_atomically(workdir: Path, write: Any) -> None:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    os.chmod(workdir, 0o777 & ~_umask())
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _save(directory: Path, state: Any, config: Any, meta: dict) -> None:
