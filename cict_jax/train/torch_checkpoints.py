@@ -154,17 +154,23 @@ def import_torch(
     sources = {part: Path(path) for part, path in sources.items() if path is not None}
     params: dict[str, Any] = {}
     dropped: list[str] = []
+    mismatches = []  # of every file, so that one run lists everything to fix
     for part, path in sources.items():
         state_dict = _read_state_dict(path)
-        if part == "generator":
-            params[part] = torch_weights.generator_params_from_torch(
-                state_dict, config.intention, str(path))
-        elif part == "discriminator":
-            params[part] = torch_weights.discriminator_params_from_torch(
-                state_dict, config.intention, str(path))
-        else:
-            params[part], dropped = torch_weights.trajectory_params_from_torch(
-                state_dict, model, str(path))
+        try:
+            if part == "generator":
+                params[part] = torch_weights.generator_params_from_torch(
+                    state_dict, config.intention, str(path))
+            elif part == "discriminator":
+                params[part] = torch_weights.discriminator_params_from_torch(
+                    state_dict, config.intention, str(path))
+            else:
+                params[part], dropped = torch_weights.trajectory_params_from_torch(
+                    state_dict, model, str(path))
+        except torch_weights.StateDictError as err:
+            mismatches.append(str(err))
+    if mismatches:
+        raise torch_weights.StateDictError("\n".join(mismatches))
     imported = {part: {"path": str(path.absolute()), "sha256": _sha256(path)}
                 for part, path in sources.items()}
 

@@ -126,9 +126,15 @@ def test_generator_and_trajectory_give_one_hierarchical_checkpoint(original_file
 def test_errors_write_nothing(original_files, tmp_path, monkeypatch):
     paths, _ = original_files
     workdir = tmp_path / "never"
-    with pytest.raises(torch_weights.StateDictError, match="names are those of the original's "
-                       "trajectory model"):
-        tc.import_torch(workdir, generator=paths["model.pth"], preset="tiny")
+    # Both files swapped: both mismatches in one error.
+    with pytest.raises(torch_weights.StateDictError) as err:
+        tc.import_torch(workdir, generator=paths["model.pth"], trajectory=paths["g.pth"],
+                        preset="tiny")
+    text = str(err.value)
+    assert "names are those of the original's trajectory model" in text
+    assert "names are those of the original's generator" in text
+    assert "missing: down1.model.0.weight, expected (8, 6, 4, 4)" in text
+    assert "missing: cnn.conv1.weight, expected (8, 1, 5, 5)" in text
     with pytest.raises(ValueError, match="nothing to import"):
         tc.import_torch(workdir)
     with pytest.raises(ValueError, match="imported with its generator"):
