@@ -25,8 +25,17 @@ COMMAND_MODULES = (
 )
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``cict train: error: argument --steps: expected an
+    integer >= 1, got '0'`` and exit status 2 (the usage is one ``--help`` away). Subcommand
+    parsers inherit the class."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
 def make_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="cict",
         description=(
             "CICT in JAX: continuous intention to continuous trajectory. Build datasets, train "
@@ -65,7 +74,12 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = make_parser()
     enable_compilation_cache()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:  # a bad argument (argparse printed why), or --help / --version
+        if exit_.code in (0, None):
+            raise
+        return int(exit_.code) if isinstance(exit_.code, int) else 2
     try:
         result = args.func(args)
     except USER_ERRORS as err:

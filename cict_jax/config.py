@@ -195,6 +195,12 @@ def _check_keys(cls: type, data: Mapping[str, Any], where: str) -> None:
         )
 
 
+def _join(where: str, name: str) -> str:
+    """The name of field ``name`` under ``where``: ``"config.model"``, or after a command-line
+    flag ``"--set model"`` and then ``"--set model.use_v0"``."""
+    return f"{where} {name}" if where.startswith("--") and " " not in where else f"{where}.{name}"
+
+
 def from_dict(cls: type[T], data: Mapping[str, Any], where: str = "config") -> T:
     """Builds the dataclass ``cls`` from a (possibly nested) dict, rejecting unknown keys and
     values of the wrong type (text is parsed for the field's type, see :func:`coerce`)."""
@@ -207,9 +213,9 @@ def from_dict(cls: type[T], data: Mapping[str, Any], where: str = "config") -> T
             continue
         value = data[name]
         if dataclasses.is_dataclass(hint) and isinstance(value, Mapping):
-            value = from_dict(hint, value, f"{where}.{name}")
+            value = from_dict(hint, value, _join(where, name))
         else:
-            value = coerce(value, hint, f"{where}.{name}")
+            value = coerce(value, hint, _join(where, name))
         kwargs[name] = value
     return cls(**kwargs)
 
@@ -219,25 +225,26 @@ def to_dict(config: Any) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(config)))
 
 
-def replace(config: T, overrides: Mapping[str, Any]) -> T:
+def replace(config: T, overrides: Mapping[str, Any], where: str = "override") -> T:
     """Returns ``config`` with dotted-key overrides applied (``{"model.use_v0": "false"}``);
-    values are checked against the field types as in :func:`from_dict`."""
+    values are checked against the field types as in :func:`from_dict`. Errors name the key
+    after ``where`` (``"--set"`` from the command line: ``--set model.use_v0: expected bool``)."""
     data = to_dict(config)
     for dotted, value in overrides.items():
         node = data
         parts = dotted.split(".")
         for part in parts[:-1]:
             if part not in node or not isinstance(node[part], dict):
-                raise ConfigError(f"override {dotted!r}: {part!r} is not a config section")
+                raise ConfigError(f"{where} {dotted!r}: {part!r} is not a config section")
             node = node[part]
         if parts[-1] not in node:
             raise ConfigError(
-                f"override {dotted!r}: unknown key {parts[-1]!r}; expected one of {sorted(node)}"
+                f"{where} {dotted!r}: unknown key {parts[-1]!r}; expected one of {sorted(node)}"
             )
         if isinstance(node[parts[-1]], dict):
-            raise ConfigError(f"override {dotted!r}: is a config section; set its keys instead")
+            raise ConfigError(f"{where} {dotted!r}: is a config section; set its keys instead")
         node[parts[-1]] = value
-    return from_dict(type(config), data, "override")
+    return from_dict(type(config), data, where)
 
 
 def parse_overrides(pairs: list[str] | None) -> dict[str, str]:

@@ -72,13 +72,18 @@ def build(
     build never leaves a directory that looks complete; a killed one leaves that temporary
     directory behind, which this removes first (:func:`remove_stale_incomplete`). A build
     holds the exclusive lock of ``DATA_DIR/NAME/CONFIG`` (``cict_jax.io.locks``): a second
-    build of the same config at the same time is refused, naming the first one's PID.
+    build of the same config at the same time is refused, naming the first one's PID. A
+    built dataset is returned as it is (so a read-only data directory serves built datasets);
+    otherwise the data directory must be writable (an OSError says why not before any work).
     """
-    from cict_jax.io import locks
+    from cict_jax.io import files, locks
 
     builder = get_builder(dataset, data_dir)
+    if is_built(dataset, data_dir):
+        return builder
     instructions = getattr(builder, "MANUAL_DOWNLOAD_INSTRUCTIONS", None)
-    if instructions and not is_built(dataset, data_dir):
+    files.check_output_dir(Path(builder.data_dir).parent, f"dataset build directory of {dataset}")
+    if instructions:
         if manual_dir is None:
             raise FileNotFoundError(
                 f"{dataset}: reads downloaded files; give their folder with --manual-dir "
@@ -165,14 +170,23 @@ def metadata_camera(metadata: Mapping[str, Any], dataset: str):
 def data_source(
     dataset: str, split: str, data_dir: str | Path | None = None, *, build_missing=False
 ):
-    """Random-access source of one split (``len``, ``__getitem__``), no TensorFlow needed."""
+    """Random-access source of one split (``len``, ``__getitem__``), no TensorFlow needed.
+
+    With ``build_missing``, a missing generated dataset (``toy_trajectories``,
+    ``synthetic_driving``) is built first; a dataset of downloaded files (KITTI, RobotCar,
+    recordings) never is: nothing is downloaded, and the error says how to build it."""
     builder = get_builder(dataset, data_dir)
-    if build_missing and not is_built(dataset, data_dir):
+    manual = bool(getattr(builder, "MANUAL_DOWNLOAD_INSTRUCTIONS", None))
+    if build_missing and not manual and not is_built(dataset, data_dir):
         builder = build(dataset, data_dir)
     if not is_built(dataset, data_dir):
+        data = data_dir or default_data_dir()
+        how = f" --data-dir {data}"
+        if manual:
+            how = " --manual-dir DOWNLOADED_FILES" + how
         raise FileNotFoundError(
             f"dataset {dataset!r} is not built under {builder.data_dir}; run "
-            f"`cict build-dataset {dataset} --data-dir {data_dir or default_data_dir()}`"
+            f"`cict build-dataset {dataset}{how}`"
         )
     sources = builder.as_data_source()
     if split not in sources:

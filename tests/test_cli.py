@@ -33,6 +33,9 @@ def test_bad_input_is_a_clear_error_with_exit_code_2(capsys, tmp_path):
     assert cli.main(["build-dataset", "no_such_dataset", "--data-dir", str(tmp_path)]) == 2
     assert "unknown dataset 'no_such_dataset'" in capsys.readouterr().err
     assert cli.main(["eval", "--workdir", str(tmp_path / "empty")]) == 2
+    assert "argument --workdir: " in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["eval", "--workdir", str(tmp_path / "empty")]) == 2
     assert "no checkpoints" in capsys.readouterr().err
     assert cli.main(["bench", "--only", "nope"]) == 2
     assert "unknown benchmark" in capsys.readouterr().err
@@ -78,15 +81,15 @@ def test_typed_overrides_on_the_command_line(capsys, tmp_path):
     [
         (["train", "--preset", "tiny", "--workdir", "{file}"], "exists and is not a directory"),
         (["train", "--preset", "tiny", "--workdir", "{tmp}/w", "--batch-size", "0"],
-         "batch_size: expected a positive integer"),
+         "argument --batch-size: expected an integer >= 1, got '0'"),
         (["train", "--preset", "tiny", "--workdir", "{tmp}/w", "--set", "max_to_keep=0"],
          "max_to_keep: expected a positive integer"),
         (["build-dataset", "kitti_raw", "--data-dir", "{tmp}/d"], "give their folder with "
          "--manual-dir"),
         (["build-dataset", "kitti_raw", "--data-dir", "{tmp}/d", "--manual-dir", "{tmp}/none"],
-         "--manual-dir .*none: no such directory"),
+         "--manual-dir: .*none: no such directory"),
         (["build-dataset", "toy_trajectories", "--config", "tiny", "--data-dir", "{file}"],
-         "Not a directory"),
+         "--data-dir: .*a_file: exists and is not a directory"),
         (["drive", "--policy", "expert", "--out", "{file}"], "exists and is not a directory"),
     ],
 )

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from cict_jax.commands import arguments
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -15,10 +17,10 @@ def register(subparsers) -> None:
             "and write workdir/trajectories.png."
         ),
     )
-    p.add_argument("--workdir", default="runs/demo")
-    p.add_argument("--steps", type=int, default=300)
-    p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--data-dir", default=None)
+    p.add_argument("--workdir", default="runs/demo", type=arguments.output_dir)
+    p.add_argument("--steps", type=arguments.positive_int, default=300)
+    p.add_argument("--batch-size", type=arguments.positive_int, default=32)
+    p.add_argument("--data-dir", default=None, type=arguments.data_dir)
     p.set_defaults(func=run)
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from cict_jax.commands import arguments
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -17,12 +19,14 @@ def register(subparsers) -> None:
             "table)."
         ),
     )
-    p.add_argument("--workdir", default="runs/cict_small")
-    p.add_argument("--data-dir", default=None)
-    p.add_argument("--steps", type=int, default=None, help="default: the small preset's")
+    p.add_argument("--workdir", default="runs/cict_small", type=arguments.output_dir)
+    p.add_argument("--data-dir", default=None, type=arguments.data_dir)
+    p.add_argument("--steps", type=arguments.positive_int, default=None,
+                   help="default: the small preset's")
     p.add_argument("--mode", default="staged", choices=("staged", "end_to_end"))
-    p.add_argument("--eval-limit", type=int, default=None, help="test examples (default all)")
-    p.add_argument("--drive-episodes", type=int, default=2,
+    p.add_argument("--eval-limit", type=arguments.positive_int, default=None,
+                   help="test examples (default all)")
+    p.add_argument("--drive-episodes", type=arguments.non_negative_int, default=2,
                    help="closed-loop episodes per NoCrash task (empty, regular) at the end "
                         "(default 2; 0: none)")
     p.set_defaults(func=run)

@@ -6,6 +6,38 @@ from __future__ import annotations
 import argparse
 import json
 
+from cict_jax.commands import arguments
+
+
+def _suite(text: str) -> str:
+    from cict_jax.closed_loop import suites
+
+    try:
+        suites.check_suite(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    return text
+
+
+def _towns(text: str) -> str:
+    from cict_jax.closed_loop import suites
+
+    try:
+        return suites.check_condition(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+# Routes must be longer than this (metres) for an episode to be a drive (closed_loop.suites).
+MIN_ROUTE_LENGTH = 30.0
+
+
+def _route_length(text: str) -> float:
+    value = arguments.positive_float(text)
+    if value <= MIN_ROUTE_LENGTH:
+        raise argparse.ArgumentTypeError(f"expected more than {MIN_ROUTE_LENGTH:g} m, got {text!r}")
+    return value
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -20,31 +52,38 @@ def register(subparsers) -> None:
             "Deterministic given --seed."
         ),
     )
-    p.add_argument("--workdir", default=None, help="a `cict train` checkpoint (policy cict)")
+    p.add_argument("--workdir", default=None, type=arguments.existing_dir,
+                   help="a `cict train` checkpoint (policy cict)")
     p.add_argument("--policy", default=None, choices=("cict", "expert", "constant_velocity"),
                    help="default: cict with --workdir, else required")
-    p.add_argument("--suite", default="nocrash", help="nocrash or carla (default nocrash)")
+    p.add_argument("--suite", default="nocrash", type=_suite,
+                   help="nocrash or carla (default nocrash)")
     p.add_argument("--tasks", default=None, help="comma-separated subset of the suite's tasks")
-    p.add_argument("--towns", default="train", help="train or new (default train)")
-    p.add_argument("--episodes", type=int, default=10, help="episodes per task (default 10)")
-    p.add_argument("--route-length", type=float, default=None,
+    p.add_argument("--towns", default="train", type=_towns, help="train or new (default train)")
+    p.add_argument("--episodes", type=arguments.positive_int, default=10,
+                   help="episodes per task (default 10)")
+    p.add_argument("--route-length", type=_route_length, default=None,
                    help="metres of every route instead of the tasks' (short smoke runs)")
-    p.add_argument("--latency-ms", type=float, default=0.0, help="planning latency (default 0)")
-    p.add_argument("--latency-jitter-ms", type=float, default=0.0,
+    p.add_argument("--latency-ms", type=arguments.non_negative_float, default=0.0,
+                   help="planning latency (default 0)")
+    p.add_argument("--latency-jitter-ms", type=arguments.non_negative_float, default=0.0,
                    help="latency drawn uniformly from latency +- jitter (default 0: fixed)")
     p.add_argument("--tracker", default="async", choices=("async", "sync"),
                    help="async: track the trajectory by time (default); sync: point tracking")
-    p.add_argument("--batch-size", type=int, default=8, help="cars planned together (default 8)")
-    p.add_argument("--seed", type=int, default=0, help="episode seed offset (default 0)")
-    p.add_argument("--videos", type=int, default=1,
+    p.add_argument("--batch-size", type=arguments.positive_int, default=8,
+                   help="cars planned together (default 8)")
+    p.add_argument("--seed", type=arguments.non_negative_int, default=0,
+                   help="episode seed offset (default 0)")
+    p.add_argument("--videos", type=arguments.non_negative_int, default=1,
                    help="videos of the first N episodes (default 1), plus failed ones")
-    p.add_argument("--failed-videos", type=int, default=3, help="videos of failed episodes")
+    p.add_argument("--failed-videos", type=arguments.non_negative_int, default=3,
+                   help="videos of failed episodes")
     p.add_argument("--precision", default="bfloat16", choices=("bfloat16", "float32"),
                    help="G's compute dtype when planning (default bfloat16)")
-    p.add_argument("--dataset", default=None,
+    p.add_argument("--dataset", default=None, type=arguments.dataset_name,
                    help="the dataset whose towns are the training towns (default: the "
                         "checkpoint's, or synthetic_driving/small)")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--out", required=True, type=arguments.output_dir, help="output directory")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -104,8 +143,12 @@ def make_policy(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from cict_jax.closed_loop import episodes, runner, suites
 
-    suites.check_suite(args.suite)
     suites.check_condition(args.towns)
+    tasks = tuple(args.tasks.split(",")) if args.tasks else None
+    known = {task.name for task in suites.check_suite(args.suite)}
+    if tasks is not None and not set(tasks) <= known:
+        raise ValueError(f"--tasks {args.tasks}: {sorted(set(tasks) - known)} not in suite "
+                         f"{args.suite!r}; expected some of {sorted(known)}")
     if args.episodes < 1:
         raise ValueError(f"--episodes: expected >= 1 per task, got {args.episodes}")
     if args.batch_size < 1:
@@ -115,7 +158,6 @@ def run(args: argparse.Namespace) -> int:
     policy, policy_settings, model_dataset = make_policy(args)
     dataset = args.dataset or model_dataset or "synthetic_driving/small"
     train_towns, every_town, town_config = dataset_towns(dataset)
-    tasks = tuple(args.tasks.split(",")) if args.tasks else None
     specs = suites.episode_specs(args.suite, args.towns, args.episodes, train_towns,
                                  seed=args.seed, tasks=tasks, route_length=args.route_length)
     suites.check_new_conditions(specs, every_town)

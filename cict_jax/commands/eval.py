@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cict_jax.commands import arguments
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -18,13 +20,16 @@ def register(subparsers) -> None:
             "intention)."
         ),
     )
-    p.add_argument("--workdir", required=True)
-    p.add_argument("--split", default="test")
-    p.add_argument("--dataset", default=None, help="default: the dataset the model trained on")
-    p.add_argument("--data-dir", default=None)
-    p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--limit", type=int, default=None, help="evaluate the first N examples only")
-    p.add_argument("--figure", default=None, help="PNG path for a figure of a few samples")
+    p.add_argument("--workdir", required=True, type=arguments.existing_dir)
+    p.add_argument("--split", default="test", choices=arguments.SPLITS)
+    p.add_argument("--dataset", default=None, type=arguments.dataset_name,
+                   help="default: the dataset the model trained on")
+    p.add_argument("--data-dir", default=None, type=arguments.data_dir)
+    p.add_argument("--batch-size", type=arguments.positive_int, default=32)
+    p.add_argument("--limit", type=arguments.positive_int, default=None,
+                   help="evaluate the first N examples only")
+    p.add_argument("--figure", default=None, type=arguments.output_file,
+                   help="PNG path for a figure of a few samples")
     p.set_defaults(func=run)
 
 

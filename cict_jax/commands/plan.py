@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cict_jax.commands import arguments
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -21,15 +23,20 @@ def register(subparsers) -> None:
             "trajectory on the potential map and in the camera image) to --out."
         ),
     )
-    p.add_argument("--workdir", required=True)
-    p.add_argument("--sample", default=None, help="SPLIT:INDEX of the dataset, e.g. test:0")
-    p.add_argument("--dataset", default=None, help="default: the dataset the model trained on")
-    p.add_argument("--data-dir", default=None)
-    p.add_argument("--camera", default=None, help="camera RGB PNG")
-    p.add_argument("--route", default=None, help="route map RGB PNG")
-    p.add_argument("--lidar", default=None, help=".npy (N, 4) LiDAR points, ego frame, metres")
-    p.add_argument("--v0", type=float, default=None, help="current speed, m/s")
-    p.add_argument("--out", default=None, help="output directory (default: workdir/plan)")
+    p.add_argument("--workdir", required=True, type=arguments.existing_dir)
+    p.add_argument("--sample", default=None, type=arguments.split_index,
+                   help="SPLIT:INDEX of the dataset, e.g. test:0")
+    p.add_argument("--dataset", default=None, type=arguments.dataset_name,
+                   help="default: the dataset the model trained on")
+    p.add_argument("--data-dir", default=None, type=arguments.data_dir)
+    p.add_argument("--camera", default=None, type=arguments.input_file, help="camera RGB PNG")
+    p.add_argument("--route", default=None, type=arguments.input_file, help="route map RGB PNG")
+    p.add_argument("--lidar", default=None, type=arguments.input_file,
+                   help=".npy (N, 4) LiDAR points, ego frame, metres")
+    p.add_argument("--v0", type=arguments.non_negative_float, default=None,
+                   help="current speed, m/s")
+    p.add_argument("--out", default=None, type=arguments.output_dir,
+                   help="output directory (default: workdir/plan)")
     p.add_argument(
         "--precision",
         choices=("bfloat16", "float32"),

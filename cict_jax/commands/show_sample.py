@@ -12,6 +12,8 @@ import argparse
 
 import numpy as np
 
+from cict_jax.commands import arguments
+
 
 # Cameras of datasets whose images we can project LiDAR points into.
 def register(subparsers) -> None:
@@ -23,11 +25,13 @@ def register(subparsers) -> None:
             "mask and LiDAR points, route map, potential map with the label trajectory."
         ),
     )
-    p.add_argument("--dataset", required=True, help="NAME/CONFIG, e.g. synthetic_driving/small")
-    p.add_argument("--split", default="train")
-    p.add_argument("--index", type=int, default=0, help="record index in the split")
-    p.add_argument("--out", required=True, help="output PNG path")
-    p.add_argument("--data-dir", default=None)
+    p.add_argument("--dataset", required=True, type=arguments.dataset_name,
+                   help="NAME/CONFIG, e.g. synthetic_driving/small")
+    p.add_argument("--split", default="train", choices=arguments.SPLITS)
+    p.add_argument("--index", type=arguments.non_negative_int, default=0,
+                   help="record index in the split")
+    p.add_argument("--out", required=True, type=arguments.output_file, help="output PNG path")
+    p.add_argument("--data-dir", default=None, type=arguments.data_dir)
     p.set_defaults(func=run)
 
 

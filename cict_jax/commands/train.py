@@ -6,15 +6,22 @@ from __future__ import annotations
 import argparse
 import json
 
+from cict_jax.commands import arguments
 
-def add_training_arguments(p: argparse.ArgumentParser, presets: str, default: str) -> None:
-    """The arguments both trainers share."""
-    p.add_argument("--preset", default=default,
-                   help=f"named configuration: {presets} (`cict config show NAME` lists its keys)")
-    p.add_argument("--workdir", required=True, help="checkpoints, logs and samples go here")
-    p.add_argument("--data-dir", default=None, help="tfds data dir (built if missing)")
-    p.add_argument("--steps", type=int, default=None, help="total training steps (num_steps)")
-    p.add_argument("--batch-size", type=int, default=None, help="global batch (batch_size)")
+
+def add_training_arguments(p: argparse.ArgumentParser, presets: dict, default: str) -> None:
+    """The arguments both trainers share (``presets``: the trainer's named configurations)."""
+    names = ", ".join(presets)
+    p.add_argument("--preset", default=default, type=arguments.preset_of(presets),
+                   help=f"named configuration: {names} (`cict config show NAME` lists its keys)")
+    p.add_argument("--workdir", required=True, type=arguments.output_dir,
+                   help="checkpoints, logs and samples go here")
+    p.add_argument("--data-dir", default=None, type=arguments.data_dir,
+                   help="tfds data dir (built if missing)")
+    p.add_argument("--steps", type=arguments.positive_int, default=None,
+                   help="total training steps (num_steps)")
+    p.add_argument("--batch-size", type=arguments.positive_int, default=None,
+                   help="global batch (batch_size)")
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
         help="config override, checked against the key's type, e.g. --set num_steps=200 "
@@ -48,7 +55,9 @@ def register(subparsers) -> None:
             "(workdir/tensorboard); sample panels go to workdir/samples/."
         ),
     )
-    add_training_arguments(p, "tiny, small, drive or paper", "small")
+    from cict_jax import config as config_lib
+
+    add_training_arguments(p, config_lib.PRESETS, "small")
     p.set_defaults(func=run)
 
 
@@ -56,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     from cict_jax import config as config_lib
     from cict_jax.train import loop
 
-    config = config_lib.replace(config_lib.preset(args.preset), overrides_from(args))
+    config = config_lib.replace(config_lib.preset(args.preset), overrides_from(args), "--set")
     summary = loop.train_and_evaluate(
         config, args.workdir, data_dir=args.data_dir, progress=not args.no_progress
     )

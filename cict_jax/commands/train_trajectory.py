@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from cict_jax.commands import arguments
 from cict_jax.commands.train import add_training_arguments, overrides_from
 
 
@@ -19,8 +20,11 @@ def register(subparsers) -> None:
             "(workdir/metrics.jsonl) and TensorBoard events (workdir/tensorboard)."
         ),
     )
-    add_training_arguments(p, "tiny or small", "small")
-    p.add_argument("--dataset", default=None, help="NAME/CONFIG (default: the preset's)")
+    from cict_jax import config as config_lib
+
+    add_training_arguments(p, config_lib.TRAJECTORY_PRESETS, "small")
+    p.add_argument("--dataset", default=None, type=arguments.dataset_name,
+                   help="NAME/CONFIG (default: the preset's)")
     p.set_defaults(func=run)
 
 
@@ -30,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
 
     extra = {} if args.dataset is None else {"dataset": args.dataset}
     config = config_lib.replace(config_lib.trajectory_preset(args.preset),
-                                overrides_from(args, **extra))
+                                overrides_from(args, **extra), "--set")
     summary = loop.train_and_evaluate(
         config, args.workdir, data_dir=args.data_dir, progress=not args.no_progress
     )

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cict_jax.io import files
+
 STATE_FIELDS = {
     "pos": ((3, 6), "timestamp x y z [pitch yaw roll]"),
     "vel": ((3,), "timestamp vx vy vz"),
@@ -49,7 +51,8 @@ def read_state(path: str | Path, kind: str) -> tuple[np.ndarray, np.ndarray]:
     path = Path(path)
     times, rows = [], []
     width = None
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    text = files.read_text(path, RecordingFormatError)
+    for lineno, line in enumerate(text.splitlines(), 1):
         fields = line.split()
         if not fields:
             continue

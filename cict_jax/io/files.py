@@ -1,5 +1,7 @@
 """Whole-file writes that are never seen half-written: the bytes go to a temporary file in the
-target's directory, which is then renamed over the target (atomic on POSIX file systems)."""
+target's directory, which is then renamed over the target (atomic on POSIX file systems); text
+reads whose decoding errors name the file; and checks of output directories that say what is
+wrong with one (a file in its place, a read-only file system) before anything is written."""
 
 from __future__ import annotations
 
@@ -21,6 +23,47 @@ def _read_umask() -> int:
 # Read once at import: os.umask can only be read by setting it, which would race with threads
 # that create files meanwhile.
 _UMASK = _read_umask()
+
+
+def read_text(path: str | Path, error: type[Exception] = ValueError) -> str:
+    """The UTF-8 text of ``path``.
+
+    Raises:
+      ``error`` (a ValueError subclass, e.g. a parser's format error): the file is not UTF-8
+        text; the message names the file and the offending byte offset.
+      OSError: the file cannot be read (its message names the file).
+    """
+    data = Path(path).read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise error(
+            f"{path}: not a UTF-8 text file (byte {err.start}: {data[err.start:err.start + 1]!r}"
+            "); expected the documented text format"
+        ) from None
+
+
+def check_output_dir(path: str | Path, what: str = "output directory") -> Path:
+    """Checks that ``path`` is, or can be made, a writable directory, without creating it.
+
+    Raises:
+      NotADirectoryError: ``path`` or one of its parents is a file.
+      PermissionError: the directory (or the nearest existing parent, where it would be made)
+        is not writable: a read-only file system or missing permission.
+    """
+    path = Path(path)
+    existing = path
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        where = "exists" if existing == path else f"has a file {existing} in its path"
+        raise NotADirectoryError(f"{what} {path}: {where} and is not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        read_only = os.statvfs(existing).f_flag & os.ST_RDONLY
+        reason = "on a read-only file system" if read_only else "no write permission"
+        where = "" if existing == path else f" (its parent {existing} is not writable)"
+        raise PermissionError(f"{what} {path}: not writable, {reason}{where}")
+    return path
 
 
 def write_bytes(path: str | Path, data: bytes) -> Path:

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cict_jax.io import files
+
 EARTH_RADIUS = 6378137.0  # metres (KITTI devkit)
 
 # Offset of the rear axle behind camera 0, metres. This project takes the OXTS (GPS/IMU)
@@ -43,10 +45,7 @@ class KittiFormatError(ValueError):
 
 
 def _read_lines(path: str | Path) -> list[str]:
-    try:
-        return Path(path).read_text().splitlines()
-    except UnicodeDecodeError as err:
-        raise KittiFormatError(f"{path}: not a text file ({err})") from err
+    return files.read_text(path, KittiFormatError).splitlines()
 
 
 def _parse_floats(path, lineno: int, text: str, count: int | None, what: str) -> np.ndarray:

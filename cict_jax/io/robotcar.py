@@ -37,6 +37,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from cict_jax.io import files
+
 
 class RobotCarFormatError(ValueError):
     """A RobotCar file does not have the documented layout (names file and line)."""
@@ -46,7 +48,7 @@ def read_relative_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """An odometry CSV -> source timestamps (N,) int64 microseconds and (N, 6) float64
     ``x, y, z, roll, pitch, yaw`` relative poses, in file order."""
     path = Path(path)
-    lines = path.read_text().splitlines()
+    lines = files.read_text(path, RobotCarFormatError).splitlines()
     if not lines:
         raise RobotCarFormatError(f"{path}: empty; expected a header and relative poses")
     stamps, rows = [], []
@@ -115,7 +117,8 @@ def read_timestamps(path: str | Path) -> np.ndarray:
     """``stereo.timestamps`` (``timestamp chunk`` a line) -> (N,) int64 microseconds."""
     path = Path(path)
     out = []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    text = files.read_text(path, RobotCarFormatError)
+    for lineno, line in enumerate(text.splitlines(), 1):
         fields = line.split()
         if not fields:
             continue
@@ -192,7 +195,8 @@ def read_intrinsics(path: str | Path) -> CameraIntrinsics:
     Raises :class:`RobotCarFormatError` naming the file and line unless the first line holds
     4 numbers ``fx fy cx cy`` (fx, fy > 0) and the next four lines 4 numbers each."""
     path = Path(path)
-    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    text = files.read_text(path, RobotCarFormatError)
+    lines = [line for line in text.splitlines() if line.strip()]
     expected = ("'fx fy cx cy'", "4 numbers (a row of G_camera_image)")
 
     def numbers(lineno: int) -> list[float]:
@@ -269,7 +273,8 @@ DEFAULT_VELODYNE_LEFT_EXTRINSICS = np.array(
 def read_extrinsics(path: str | Path) -> np.ndarray:
     """An SDK ``extrinsics/<sensor>.txt`` -> (6,) float64 ``x y z roll pitch yaw``."""
     path = Path(path)
-    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    text = files.read_text(path, RobotCarFormatError)
+    lines = [line for line in text.splitlines() if line.strip()]
     try:
         values = [float(v) for v in lines[0].split()] if lines else []
     except ValueError as err:

@@ -203,5 +203,8 @@ def train_and_evaluate(
     progress: bool = True,
     stop_after: int | None = None,
 ) -> dict[str, Any]:
-    """:func:`run` of :func:`make_task` (the model that ``config``'s type names)."""
+    """:func:`run` of :func:`make_task` (the model that ``config``'s type names). The workdir
+    is checked first, so that a file in its place or a read-only one fails before the dataset
+    is built."""
+    files.check_output_dir(workdir, "training workdir")
     return run(make_task(config, data_dir), workdir, progress=progress, stop_after=stop_after)

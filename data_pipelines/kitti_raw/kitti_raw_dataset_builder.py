@@ -48,8 +48,9 @@ Splits: 70 / 10 / 20 % contiguous time blocks of every drive (paper); each block
 as its own drive. Cleaning, counted in the summary printed per split: a frame whose OXTS
 record is missing or has the wrong field count, whose image is missing, undecodable or not
 the size ``S_rect_02`` of ``calib_cam_to_cam.txt`` gives (never resized into it), or whose
-point cloud is missing, truncated or empty (0 bytes: a sweep always has returns, so an
-empty one is no sweep, not a sweep without obstacles) is dropped (a dropped pose or point
+point cloud is missing, truncated, empty (0 bytes: a sweep always has returns, so an
+empty one is no sweep, not a sweep without obstacles) or holds a non-finite value, or whose
+OXTS pose, velocity or acceleration fields are not finite, is dropped (a dropped pose or point
 cloud restarts the K-map history; a warning names the file); repeated or backward timestamps
 drop the frame; gaps over 0.5 s and GPS jumps over 70 m/s split the drive
 (``data_pipelines.drives``). A timestamps file with fewer lines than data files is an error
@@ -125,6 +126,11 @@ class _Calibration:
         self.camera = full.resized(*IMAGE_SIZE)
 
 
+# The OXTS fields that poses and labels are made of: a record with any of them non-finite
+# (NaN or inf) is dropped and counted.
+USED_OXTS_FIELDS = ("lat", "lon", "yaw", "vf", "vl", "af", "al")
+
+
 class _Drive:
     """OXTS poses of one drive plus the paths of its frames' files (nothing else loaded)."""
 
@@ -144,11 +150,19 @@ class _Drive:
                 summary.drop("missing OXTS record")
                 continue
             try:
-                records.append(kitti.read_oxts(path))
+                record = kitti.read_oxts(path)
             except kitti.KittiFormatError as err:
                 summary.drop("OXTS record with the wrong field count")
                 print(f"warning: dropping frame {frame}: {err}", flush=True)
                 continue
+            bad = [n for n in USED_OXTS_FIELDS
+                   if not np.isfinite(record[kitti.OXTS_FIELDS.index(n)])]
+            if bad:
+                summary.drop("OXTS record with non-finite values")
+                print(f"warning: dropping frame {frame}: {path}: non-finite {', '.join(bad)}",
+                      flush=True)
+                continue
+            records.append(record)
             frames.append(frame)
         self.frames = np.array(frames, np.int64)
         self.times = stamps[self.frames] if frames else np.zeros(0)
@@ -283,6 +297,13 @@ class _FrameReader:
         if len(points) == 0:  # a sweep always has returns (the ground): this is no sweep
             self.summary.drop("empty point cloud")
             print(f"warning: dropping frame {frame}: {path}: 0 bytes, an empty sweep", flush=True)
+            return None
+        finite = np.all(np.isfinite(points), axis=1)
+        if not np.all(finite):  # the sensor writes no NaN or inf: the file is damaged
+            self.summary.drop("point cloud with non-finite values")
+            print(f"warning: dropping frame {frame}: {path}: {int(np.sum(~finite))} of "
+                  f"{len(points)} points are not finite (first row {int(np.argmin(finite))})",
+                  flush=True)
             return None
         return kitti.velodyne_to_ego(points, self.calib.imu_to_velo)
 
