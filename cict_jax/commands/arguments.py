@@ -79,7 +79,7 @@ def output_dir(text: str) -> str:
     """A directory that is written into: it exists as a directory or can be made, and is
     writable (``cict_jax.io.files.check_output_dir``)."""
     try:
-        files.check_output_dir(_nonempty(text), "directory")
+        files.check_output_dir(_nonempty(text), "")
     except OSError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
     return text
@@ -103,8 +103,8 @@ def data_dir(text: str) -> str:
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
-        where = "exists" if existing == path else f"has a file {existing} in its path"
-        raise argparse.ArgumentTypeError(f"{text}: {where} and is not a directory")
+        where = "exists and" if existing == path else f"has {existing} in its path, which"
+        raise argparse.ArgumentTypeError(f"{text}: {where} is not a directory")
     return text
 
 

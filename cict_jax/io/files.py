@@ -52,17 +52,18 @@ def check_output_dir(path: str | Path, what: str = "output directory") -> Path:
         is not writable: a read-only file system or missing permission.
     """
     path = Path(path)
+    name = f"{what} {path}" if what else str(path)
     existing = path
     while not existing.exists() and existing != existing.parent:
         existing = existing.parent
     if not existing.is_dir():
-        where = "exists" if existing == path else f"has a file {existing} in its path"
-        raise NotADirectoryError(f"{what} {path}: {where} and is not a directory")
+        where = "exists and" if existing == path else f"has {existing} in its path, which"
+        raise NotADirectoryError(f"{name}: {where} is not a directory")
     if not os.access(existing, os.W_OK | os.X_OK):
         read_only = os.statvfs(existing).f_flag & os.ST_RDONLY
         reason = "on a read-only file system" if read_only else "no write permission"
         where = "" if existing == path else f" (its parent {existing} is not writable)"
-        raise PermissionError(f"{what} {path}: not writable, {reason}{where}")
+        raise PermissionError(f"{name}: not writable, {reason}{where}")
     return path
 
 
