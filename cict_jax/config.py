@@ -582,7 +582,13 @@ class CameraConfig:
                                   f"{len(getattr(self, name))}")
         if self.ipm_supersample < 1:
             raise ConfigError("CameraConfig.ipm_supersample: expected an integer >= 1")
-        self.to_camera()  # raises ValueError naming what is wrong
+        fields = {"K": "intrinsics", "R": "rotation", "t": "translation"}
+        try:
+            self.to_camera()
+        except ValueError as err:  # geometry.Camera names its own attribute: name the field
+            attribute = str(err).partition(":")[0].removeprefix("Camera.")
+            name = fields.get(attribute, "height, width")
+            raise ConfigError(f"CameraConfig.{name}: {err}") from None
 
     @classmethod
     def from_camera(cls, camera: geometry.Camera, ipm_supersample: int) -> CameraConfig:

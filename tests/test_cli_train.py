@@ -35,7 +35,7 @@ def trained(tmp_path_factory, data_dir):
     rc = cli.main([
         "train", "--preset", "tiny", "--workdir", str(workdir), "--data-dir", str(data_dir),
         "--no-progress", "--set", f"num_steps={STEPS}", "--set", "checkpoint_every=2",
-        "--set", "sample_every=2",
+        "--set", "sample_every=2", "--set", "intention.loss.unpaired_route=False",
     ])
     assert rc == 0
     return workdir
@@ -43,8 +43,17 @@ def trained(tmp_path_factory, data_dir):
 
 def _config():
     return config_lib.replace(
-        preset("tiny"), {"num_steps": STEPS, "checkpoint_every": 2, "sample_every": 2}
+        preset("tiny"), {"num_steps": STEPS, "checkpoint_every": 2, "sample_every": 2,
+                         "intention.loss.unpaired_route": False}
     )
+
+
+def test_set_values_are_saved_with_their_types(trained):
+    # "False" was once kept as a (truthy) string and trained with unpaired routes.
+    saved = json.loads((trained / "config.json").read_text())
+    assert saved["intention"]["loss"]["unpaired_route"] is False
+    assert saved["num_steps"] == STEPS and saved["checkpoint_every"] == 2
+    assert config_lib.from_dict(config_lib.CICTTrainConfig, saved) == _config()
 
 
 def test_train_writes_logs_samples_and_checkpoints(trained):

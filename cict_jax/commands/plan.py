@@ -49,6 +49,29 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def read_lidar(path: str) -> np.ndarray:
+    """A ``--lidar`` file: an ``.npy`` (N, 3) or (N, 4) array of finite ego-frame points
+    (metres) -> float32. Raises ValueError naming the file otherwise (not an .npy array,
+    pickled data, another shape or dtype, a non-finite value)."""
+    try:
+        points = np.load(path, allow_pickle=False)
+    except Exception as err:  # noqa: BLE001 (a damaged header fails in many ways, e.g. tokenize)
+        raise ValueError(f"--lidar {path}: not a readable .npy array ({err})") from None
+    if not isinstance(points, np.ndarray) or points.dtype.kind not in "fiu":
+        raise ValueError(f"--lidar {path}: expected a numeric .npy array of (N, 4) points, got "
+                         f"{getattr(points, 'dtype', type(points))}")
+    if points.ndim != 2 or points.shape[1] not in (3, 4):
+        raise ValueError(f"--lidar {path}: expected (N, 4) or (N, 3) points (x, y, z[, "
+                         f"intensity]), got shape {points.shape}")
+    if len(points) == 0:
+        raise ValueError(f"--lidar {path}: no points (a sweep always has returns, the ground)")
+    bad = ~np.all(np.isfinite(points), axis=1)
+    if np.any(bad):
+        raise ValueError(f"--lidar {path}: {int(bad.sum())} of {len(points)} points are not "
+                         f"finite (first row {int(np.argmax(bad))})")
+    return points.astype(np.float32)
+
+
 def _read_rgb(path: str, what: str) -> np.ndarray:
     import cv2
 
@@ -57,6 +80,8 @@ def _read_rgb(path: str, what: str) -> np.ndarray:
         raise ValueError(f"--{what} {path}: not a readable image")
     if img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"--{what} {path}: expected an RGB image (3 channels), got {img.shape}")
+    if img.dtype != np.uint8:
+        raise ValueError(f"--{what} {path}: expected 8-bit channels, got {img.dtype}")
     return np.ascontiguousarray(img[..., ::-1])
 
 
@@ -94,7 +119,9 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"give --sample, or all of --camera --route --lidar --v0 "
                              f"(missing {', '.join('--' + m for m in missing)})")
         camera, route = _read_rgb(args.camera, "camera"), _read_rgb(args.route, "route")
-        lidar, v0, past_maps = np.load(args.lidar), args.v0, None
+        for image, what in ((camera, "camera"), (route, "route")):
+            planner.check_image(image, config, f"--{what} {getattr(args, what)}")
+        lidar, v0, past_maps = read_lidar(args.lidar), args.v0, None
     import jax
 
     config = planner.with_precision(config, args.precision)

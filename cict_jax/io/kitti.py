@@ -250,6 +250,8 @@ def _field(calib: dict, path, key: str, count: int) -> np.ndarray:
         raise KittiFormatError(f"{path}: missing {key!r}")
     if calib[key].size != count:
         raise KittiFormatError(f"{path}: {key!r} expected {count} numbers, got {calib[key].size}")
+    if not np.all(np.isfinite(calib[key])):
+        raise KittiFormatError(f"{path}: {key!r} has non-finite values {calib[key].tolist()}")
     return calib[key]
 
 
@@ -260,6 +262,9 @@ def read_cam_to_cam(path: str | Path, camera: int = 2) -> CameraCalibration:
     P = _field(calib, path, f"P_rect_{camera:02d}", 12).reshape(3, 4)
     R_rect = _field(calib, path, "R_rect_00", 9).reshape(3, 3)
     size = _field(calib, path, f"S_rect_{camera:02d}", 2)
+    if np.any(size < 1) or np.any(size != np.round(size)):
+        raise KittiFormatError(f"{path}: 'S_rect_{camera:02d}' expected the image width and "
+                               f"height (positive integers, pixels), got {size.tolist()}")
     return CameraCalibration(
         K=P[:, :3].copy(), P=P, R_rect=R_rect, image_size=(int(size[0]), int(size[1]))
     )

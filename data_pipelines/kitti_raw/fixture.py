@@ -103,7 +103,9 @@ def write_drive(
       glitches: name -> frame: ``bad_oxts`` (29 fields), ``missing_oxts``, ``truncated_bin``,
         ``empty_bin`` (0 bytes), ``missing_bin``, ``undecodable_png``, ``wrong_size_png``
         (621 x 188 instead of the calibration's 1242 x 375), ``repeated_time`` (the previous
-        frame's timestamp), ``backward_time`` (0.5 s earlier than the previous frame).
+        frame's timestamp), ``backward_time`` (0.5 s earlier than the previous frame),
+        ``nan_velocity`` (the OXTS forward velocity ``vf`` is nan), ``nan_point`` (one
+        return of the scan is nan).
       date: the recording day's folder name.
       focal: camera 2's focal length, pixels (None: 2011_09_26's calibration).
     Returns:
@@ -148,6 +150,8 @@ def write_drive(
                       af=0.0, al=0.0, au=9.81, navstat=4, numsats=11)  # fmt: skip
         for key, value in fields.items():
             record[kitti.OXTS_FIELDS.index(key)] = value
+        if glitches.get("nan_velocity") == i:
+            record[kitti.OXTS_FIELDS.index("vf")] = np.nan
         values = record[:29] if glitches.get("bad_oxts") == i else record
         if glitches.get("missing_oxts") != i:
             (folder / "oxts" / "data" / f"{name}.txt").write_text(
@@ -160,7 +164,10 @@ def write_drive(
                             rel[:, 2]], -1)  # fmt: skip
         ego = np.concatenate([ground, car_ego[car_ego[:, 0] > 0]])
         velo = ego @ ego_velo.R.T + ego_velo.t
-        cloud = np.concatenate([velo, np.full((len(velo), 1), 0.5)], 1).astype("<f4").tobytes()
+        cloud = np.concatenate([velo, np.full((len(velo), 1), 0.5)], 1).astype("<f4")
+        if glitches.get("nan_point") == i:
+            cloud[3, 1] = np.nan
+        cloud = cloud.tobytes()
         if glitches.get("truncated_bin") == i:
             cloud = cloud[:-6]
         if glitches.get("empty_bin") == i:

@@ -151,6 +151,24 @@ def test_empty_scans_and_images_of_another_size_are_dropped_and_counted(tmp_path
     assert frames == [15, 16, 18, 19]
 
 
+def test_non_finite_velocities_and_points_are_dropped_and_counted(tmp_path, capsys):
+    # Each used to abort the whole build with an error naming no file.
+    glitches = {"nan_velocity": 3, "nan_point": 14}
+    fixture.write_drive(tmp_path / "manual", frames=30, car_ahead=None, glitches=glitches)
+    build.build("kitti_raw/all_train", tmp_path / "data", tmp_path / "manual")
+    out = capsys.readouterr().out
+    assert "OXTS record with non-finite values: 1" in out
+    assert "point cloud with non-finite values: 1" in out
+    assert "oxts/data/0000000003.txt: non-finite vf" in out
+    assert "velodyne_points/data/0000000014.bin: 1 of " in out and "(first row 3)" in out
+    examples = read_all("kitti_raw/all_train", "train", tmp_path / "data")
+    # Frame 3 has no pose: the history restarts at 4 (first example 13); frame 14 has no
+    # map: it restarts at 15, whose 10th frame is 24, past the last with 1 s of future (19).
+    assert [e["frame"] for e in examples] == [13]
+    for e in examples:
+        assert all(np.all(np.isfinite(v)) for v in e["trajectory"].values())
+
+
 def test_a_split_without_examples_is_a_clear_error(tmp_path):
     fixture.write_drive(tmp_path / "manual", frames=40, car_ahead=None)
     # 70 / 10 / 20 % of 40 frames leaves 4 frames for validation: fewer than K = 10.
