@@ -104,6 +104,14 @@ def test_a_read_only_data_dir_or_workdir_is_named_before_any_work(places, capsys
         assert rc == 2
         assert re.search(r"--workdir: \S*ro/w: not writable, on a read-only file system", line)
         assert not (places / "data").exists()  # the dataset was not built first
+        # Commands that write into a directory they read say so before their work.
+        for argv, flag in [(["eval", "--workdir", ro], "--workdir"),
+                           (["plan", "--workdir", ro, "--sample", "test:0"], "--workdir"),
+                           (["drive", "--policy", "expert", "--out", ro / "o"], "--out"),
+                           (["show-sample", "--dataset", "toy_trajectories/tiny", "--out",
+                             ro / "x.png"], "--out")]:
+            rc, line = run_cli(argv, capsys)
+            assert rc == 2 and flag in line and "read-only file system" in line, line
 
 
 def test_a_built_dataset_on_a_read_only_data_dir_is_served(toy_data_dir, places, capsys):

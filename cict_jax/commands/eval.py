@@ -71,6 +71,11 @@ def run_hierarchical(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from cict_jax import pipeline
+    from cict_jax.io import files
+
+    # The table goes to workdir/eval_SPLIT.json: a read-only workdir fails now, not after
+    # the evaluation.
+    files.check_output_dir(args.workdir, "--workdir (eval writes its table there)")
 
     if pipeline.checkpoint_kind(args.workdir) == pipeline.CICT_MODEL_KIND:
         return run_hierarchical(args)

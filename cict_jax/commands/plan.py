@@ -109,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
     from cict_jax.io import files
     from cict_jax.pipeline import planner
 
+    out_dir = Path(args.out or Path(args.workdir) / "plan")
+    files.check_output_dir(out_dir, "--out" if args.out else "--workdir (default --out)")
     config, params, step = pipeline.load_cict_checkpoint(args.workdir)
     label, camera_model = None, None
     if args.sample:
@@ -131,7 +133,6 @@ def run(args: argparse.Namespace) -> int:
     result = planner.plan_from_sensors(params, config, camera, route, lidar, v0,
                                        past_maps=past_maps, plan_fn=plan_fn,
                                        camera_model=camera_model)
-    out_dir = Path(args.out or Path(args.workdir) / "plan")
     out_dir.mkdir(parents=True, exist_ok=True)
     record = {
         "checkpoint_step": step,
