@@ -7,10 +7,11 @@ import argparse
 import pytest
 
 from cict_jax import cli
-from cict_jax.commands import arguments
+from cict_jax.commands import arguments, drive
 
 NUMERIC_TYPES = (arguments.positive_int, arguments.non_negative_int, arguments.finite_float,
-                 arguments.positive_float, arguments.non_negative_float)
+                 arguments.positive_float, arguments.non_negative_float, drive._latency,
+                 drive._episodes, drive._route_length)
 
 # dest of a flag -> an invalid value. "{file}" is an existing file, "{dir}" an existing
 # directory, "{missing}" a path that does not exist.

@@ -39,6 +39,20 @@ def _route_length(text: str) -> float:
     return value
 
 
+def _latency(text: str) -> float:
+    value = arguments.finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"latency: expected >= 0 ms, got {text!r}")
+    return value
+
+
+def _episodes(text: str) -> int:
+    value = arguments.non_negative_int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"episodes: expected >= 1 per task, got {text!r}")
+    return value
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "drive",
@@ -60,13 +74,13 @@ def register(subparsers) -> None:
                    help="nocrash or carla (default nocrash)")
     p.add_argument("--tasks", default=None, help="comma-separated subset of the suite's tasks")
     p.add_argument("--towns", default="train", type=_towns, help="train or new (default train)")
-    p.add_argument("--episodes", type=arguments.positive_int, default=10,
+    p.add_argument("--episodes", type=_episodes, default=10,
                    help="episodes per task (default 10)")
     p.add_argument("--route-length", type=_route_length, default=None,
                    help="metres of every route instead of the tasks' (short smoke runs)")
-    p.add_argument("--latency-ms", type=arguments.non_negative_float, default=0.0,
+    p.add_argument("--latency-ms", type=_latency, default=0.0,
                    help="planning latency (default 0)")
-    p.add_argument("--latency-jitter-ms", type=arguments.non_negative_float, default=0.0,
+    p.add_argument("--latency-jitter-ms", type=_latency, default=0.0,
                    help="latency drawn uniformly from latency +- jitter (default 0: fixed)")
     p.add_argument("--tracker", default="async", choices=("async", "sync"),
                    help="async: track the trajectory by time (default); sync: point tracking")
