@@ -4,6 +4,7 @@ TensorFlow). Dataset names are ``NAME`` or ``NAME/CONFIG``.
 
 from __future__ import annotations
 
+import errno
 import importlib
 import re
 import shutil
@@ -95,7 +96,15 @@ def build(
     with locks.exclusive(Path(builder.data_dir).parent, f"dataset build directory of {dataset}"):
         remove_stale_incomplete(builder)
         config = tfds.download.DownloadConfig(manual_dir=str(manual_dir) if manual_dir else None)
-        builder.download_and_prepare(download_config=config)
+        try:
+            builder.download_and_prepare(download_config=config)
+        except RuntimeError as err:  # array_record reports a full disk as a RuntimeError
+            if "No space left on device" not in str(err):
+                raise
+            raise OSError(
+                errno.ENOSPC, f"{dataset}: no space left on the device of {builder.data_dir} "
+                f"while writing the dataset ({err})"
+            ) from None
     return builder
 
 

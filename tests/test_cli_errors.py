@@ -13,12 +13,13 @@ from data_pipelines import build
 
 
 @contextlib.contextmanager
-def mounted_read_only(target, source=None):
-    """``target`` as a read-only mount: an empty tmpfs, or ``source`` bound there. Skips the
-    test where mounting is not allowed (not root, no CAP_SYS_ADMIN)."""
+def mounted(target, source=None, options="size=1m,ro"):
+    """``target`` as a mount: an empty tmpfs with ``options`` (default read-only), or
+    ``source`` bound there read-only. Skips the test where mounting is not allowed (not root,
+    no CAP_SYS_ADMIN)."""
     target.mkdir(parents=True, exist_ok=True)
     if source is None:
-        cmds = [["mount", "-t", "tmpfs", "-o", "size=1m,ro", "tmpfs", str(target)]]
+        cmds = [["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(target)]]
     else:
         cmds = [["mount", "--bind", str(source), str(target)],
                 ["mount", "-o", "remount,bind,ro", str(target)]]
@@ -93,7 +94,7 @@ def test_bad_arguments_are_one_line_exit_2_and_write_nothing(argv, message, plac
 
 
 def test_a_read_only_data_dir_or_workdir_is_named_before_any_work(places, capsys):
-    with mounted_read_only(places / "ro") as ro:
+    with mounted(places / "ro") as ro:
         rc, line = run_cli(["build-dataset", "toy_trajectories/tiny", "--data-dir", ro], capsys)
         assert rc == 2
         assert re.search(r"dataset build directory of toy_trajectories/tiny \S*ro/"
@@ -115,11 +116,22 @@ def test_a_read_only_data_dir_or_workdir_is_named_before_any_work(places, capsys
 
 
 def test_a_built_dataset_on_a_read_only_data_dir_is_served(toy_data_dir, places, capsys):
-    with mounted_read_only(places / "ro", source=toy_data_dir) as ro:
+    with mounted(places / "ro", source=toy_data_dir) as ro:
         assert build.build("toy_trajectories/tiny", ro).data_dir.startswith(str(ro))
         assert len(build.data_source("toy_trajectories/tiny", "test", ro, build_missing=True))
         rc = cli.main(["build-dataset", "toy_trajectories/tiny", "--data-dir", str(ro)])
         assert rc == 0 and "built toy_trajectories/tiny" in capsys.readouterr().out
+
+
+def test_a_full_disk_is_one_line_and_leaves_no_partial_dataset(places, capsys):
+    with mounted(places / "small", options="size=64k") as small:
+        rc, line = run_cli(["build-dataset", "toy_trajectories/tiny", "--data-dir", small],
+                           capsys)
+        assert rc == 2
+        assert "toy_trajectories/tiny: no space left on the device of" in line, line
+        config_dir = small / "toy_trajectories" / "tiny"
+        assert not build.is_built("toy_trajectories/tiny", small)
+        assert not list(config_dir.glob("incomplete.*"))
 
 
 @pytest.mark.parametrize("dataset", ["kitti_raw/default", "robotcar/default",

@@ -68,7 +68,7 @@ def read_lidar(path: str) -> np.ndarray:
     bad = ~np.all(np.isfinite(points), axis=1)
     if np.any(bad):
         raise ValueError(f"--lidar {path}: {int(bad.sum())} of {len(points)} points are not "
-                         f"finite (first row {int(np.argmax(bad))})")
+                         f"finite (NaN or inf), first rows {np.flatnonzero(bad)[:10].tolist()}")
     return points.astype(np.float32)
 
 
