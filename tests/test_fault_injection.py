@@ -1,7 +1,9 @@
-"""Fault injection: a dataset build and a training run killed with SIGKILL at a random point
-(drawn from a seeded generator; during a checkpoint save too), then run again, end exactly
-like runs that were never interrupted. The training variant takes minutes (slow)."""
+"""Fault injection: a dataset build, a training run and a closed-loop benchmark killed with
+SIGKILL at a random point (drawn from a seeded generator; for training possibly during a
+checkpoint save), then run again, end exactly like runs that were never interrupted. The
+training variant takes minutes (slow)."""
 
+import json
 import os
 import signal
 import subprocess
@@ -104,3 +106,24 @@ def test_training_killed_at_a_random_point_resumes_to_the_same_model(
     assert step_a == step_b == STEPS
     for a, b in zip(jax.tree.leaves(resumed), jax.tree.leaves(straight), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
+DRIVE = ["drive", "--policy", "expert", "--suite", "carla", "--tasks", "straight", "--episodes",
+         "3", "--route-length", "40", "--batch-size", "1", "--videos", "0", "--failed-videos",
+         "0", "--dataset", "synthetic_driving/tiny", "--no-progress"]
+def _episodes(out: Path) -> dict:
+    records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    return {r["episode_id"]: r for r in records}
+
+
+@pytest.mark.parametrize("seed", [0])
+def test_a_drive_killed_at_a_random_point_resumes_to_the_same_episodes(seed, tmp_path):
+    delay = float(np.random.default_rng(seed).uniform(0.0, 0.5))
+    killed = tmp_path / "killed"
+    proc = _start([*DRIVE, "--out", str(killed)], tmp_path / "drive.log")
+    jsonl = killed / "episodes.jsonl"
+    _kill_when(proc, lambda: jsonl.is_file() and jsonl.read_text().count("\n") >= 1, delay)
+    assert cli.main([*DRIVE, "--out", str(killed)]) == 0  # drives only what is missing
+    assert cli.main([*DRIVE, "--out", str(tmp_path / "straight")]) == 0
+    resumed, straight = _episodes(killed), _episodes(tmp_path / "straight")
+    assert len(resumed) == 3 and resumed == straight
