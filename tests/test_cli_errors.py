@@ -8,7 +8,6 @@ import subprocess
 import pytest
 
 from cict_jax import cli
-from cict_jax.io import files
 from data_pipelines import build
 
 
@@ -147,12 +146,3 @@ def test_a_missing_real_dataset_is_never_built_or_downloaded(dataset, places, mo
     assert f"dataset '{dataset}' is not built under" in message
     assert f"cict build-dataset {dataset} --manual-dir DOWNLOADED_FILES --data-dir" in message
     assert not (places / "data").exists()
-
-
-def test_check_output_dir_says_what_is_in_the_way(places):
-    assert files.check_output_dir(places / "new" / "deeper") == places / "new" / "deeper"
-    assert not (places / "new").exists()  # checked, not made
-    with pytest.raises(NotADirectoryError, match=r"workdir \S*a_file: exists and is not"):
-        files.check_output_dir(places / "a_file", "workdir")
-    with pytest.raises(NotADirectoryError, match=r"a_file/x/y: has \S*a_file in its path"):
-        files.check_output_dir(places / "a_file" / "x" / "y", "")

@@ -42,3 +42,27 @@ def test_written_files_get_the_mode_of_a_plain_open(tmp_path):
     path = files.write_text(tmp_path / "a.json", "{}")
     (tmp_path / "plain").write_text("x")
     assert path.stat().st_mode & 0o777 == (tmp_path / "plain").stat().st_mode & 0o777
+
+
+def test_check_output_dir_says_what_is_in_the_way(tmp_path):
+    (tmp_path / "a_file").write_text("x")
+    assert files.check_output_dir(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
+    assert not (tmp_path / "new").exists()  # checked, not made
+    with pytest.raises(NotADirectoryError, match=r"workdir \S*a_file: exists and is not"):
+        files.check_output_dir(tmp_path / "a_file", "workdir")
+    with pytest.raises(NotADirectoryError, match=r"a_file/x/y: has \S*a_file in its path"):
+        files.check_output_dir(tmp_path / "a_file" / "x" / "y", "")
+
+
+def test_read_text_names_a_file_that_is_not_utf8(tmp_path):
+    class FormatError(ValueError):
+        pass
+
+    path = tmp_path / "poses.txt"
+    path.write_bytes("1 2 3\n".encode("utf-16"))
+    with pytest.raises(FormatError, match=r"poses.txt: not a UTF-8 text file \(byte 0: b'\\xff'\)"):
+        files.read_text(path, FormatError)
+    path.write_text("1 2 \u00e9\n", encoding="utf-8")
+    assert files.read_text(path) == "1 2 \u00e9\n"
+    with pytest.raises(IsADirectoryError, match="tmp"):
+        files.read_text(tmp_path)
