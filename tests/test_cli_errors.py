@@ -81,9 +81,17 @@ def places(tmp_path):
          r"--batch-size: expected an integer >= 1"),
         (["drive", "--policy", "expert", "--out", "{tmp}/o", "--batch-size", "0"],
          r"--batch-size: expected an integer >= 1"),
+        # found by the suite: trained for minutes, then failed at the first checkpoint; built
+        # a dataset, then found it has no camera images
+        (["train", "--preset", "tiny", "--workdir", "{tmp}", "--data-dir", "{tmp}/data"],
+         r"checkpoint directory \S*/checkpoints: exists and is not a directory"),
+        (["train", "--preset", "tiny", "--workdir", "{tmp}/w", "--data-dir", "{tmp}/data",
+          "--set", "dataset=toy_trajectories/tiny"],
+         r"dataset 'toy_trajectories/tiny' has no 'image', 'intention', 'route_map' feature"),
     ],
 )
 def test_bad_arguments_are_one_line_exit_2_and_write_nothing(argv, message, places, capsys):
+    (places / "checkpoints").write_text("not a directory")
     before = sorted(places.rglob("*"))
     argv = [a.format(file=places / "a_file", tmp=places) for a in argv]
     rc, line = run_cli(argv, capsys)

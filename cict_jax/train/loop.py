@@ -177,6 +177,16 @@ def make_task(config: TrainConfig, data_dir: str | Path | None = None) -> TrainT
         raise TypeError(
             f"config: expected a TrajectoryTrainConfig or a CICTTrainConfig, got {type(config)}"
         )
+    if isinstance(config, CICTTrainConfig):
+        # Checked on the builder's declared features, before a missing dataset is built.
+        declared = set(build.get_builder(config.dataset, data_dir).info.features.keys())
+        missing = sorted(set(CICT_FEATURES) - declared)
+        if missing:
+            raise ValueError(
+                f"dataset {config.dataset!r} has no {', '.join(map(repr, missing))} feature: the "
+                f"hierarchical model trains on {', '.join(CICT_FEATURES)} (it has "
+                f"{sorted(declared)})"
+            )
     train_src = build.data_source(config.dataset, "train", data_dir, build_missing=True)
     val_src = build.data_source(config.dataset, "validation", data_dir)
     if isinstance(config, CICTTrainConfig):
@@ -195,6 +205,11 @@ def make_task(config: TrainConfig, data_dir: str | Path | None = None) -> TrainT
     return trajectory_task(config, train_src, val_src)
 
 
+# The features of a dataset that `cict train` reads besides the trajectory labels
+# (``cict_jax.io.input_pipeline.decode_cict_example``).
+CICT_FEATURES = ("image", "route_map", "intention")
+
+
 def train_and_evaluate(
     config: TrainConfig,
     workdir: str | Path,
@@ -207,4 +222,5 @@ def train_and_evaluate(
     is checked first, so that a file in its place or a read-only one fails before the dataset
     is built."""
     files.check_output_dir(workdir, "training workdir")
+    files.check_output_dir(checkpoints.checkpoint_dir(workdir), "checkpoint directory")
     return run(make_task(config, data_dir), workdir, progress=progress, stop_after=stop_after)
