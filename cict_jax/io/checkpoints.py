@@ -93,7 +93,7 @@ def read_json_items(workdir: str | Path, step: int | None = None) -> tuple[int, 
     try:
         config = json.loads((base / "config" / "metadata").read_text())
         meta = json.loads((base / "meta" / "metadata").read_text())
-    except (OSError, json.JSONDecodeError) as err:
+    except (OSError, ValueError) as err:  # ValueError: not JSON, or not UTF-8 text
         raise CheckpointError(
             f"checkpoint {base}: cannot read its config/meta JSON ({err}); the checkpoint is "
             "corrupt or was not written by cict_jax"

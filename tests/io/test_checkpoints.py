@@ -41,6 +41,10 @@ def test_missing_and_corrupt_checkpoints_raise_clear_errors(tmp_path):
     (checkpoints.checkpoint_dir(tmp_path) / "5" / "config" / "metadata").write_text("{not json")
     with pytest.raises(checkpoints.CheckpointError, match="corrupt"):
         checkpoints.read_json_items(tmp_path)
+    # Bytes that are not UTF-8 (a flipped bit) name the checkpoint too.
+    (checkpoints.checkpoint_dir(tmp_path) / "5" / "config" / "metadata").write_bytes(b"{\xff}")
+    with pytest.raises(checkpoints.CheckpointError, match=r"checkpoints/5: cannot read"):
+        checkpoints.read_json_items(tmp_path)
 
 
 def test_a_failed_save_leaves_the_previous_checkpoint_intact(tmp_path):
