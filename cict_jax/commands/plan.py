@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cict_jax.commands import arguments
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -21,15 +23,20 @@ def register(subparsers) -> None:
             "trajectory on the potential map and in the camera image) to --out."
         ),
     )
-    p.add_argument("--workdir", required=True)
-    p.add_argument("--sample", default=None, help="SPLIT:INDEX of the dataset, e.g. test:0")
-    p.add_argument("--dataset", default=None, help="default: the dataset the model trained on")
-    p.add_argument("--data-dir", default=None)
-    p.add_argument("--camera", default=None, help="camera RGB PNG")
-    p.add_argument("--route", default=None, help="route map RGB PNG")
-    p.add_argument("--lidar", default=None, help=".npy (N, 4) LiDAR points, ego frame, metres")
-    p.add_argument("--v0", type=float, default=None, help="current speed, m/s")
-    p.add_argument("--out", default=None, help="output directory (default: workdir/plan)")
+    p.add_argument("--workdir", required=True, type=arguments.existing_dir)
+    p.add_argument("--sample", default=None, type=arguments.split_index,
+                   help="SPLIT:INDEX of the dataset, e.g. test:0")
+    p.add_argument("--dataset", default=None, type=arguments.dataset_name,
+                   help="default: the dataset the model trained on")
+    p.add_argument("--data-dir", default=None, type=arguments.data_dir)
+    p.add_argument("--camera", default=None, type=arguments.input_file, help="camera RGB PNG")
+    p.add_argument("--route", default=None, type=arguments.input_file, help="route map RGB PNG")
+    p.add_argument("--lidar", default=None, type=arguments.input_file,
+                   help=".npy (N, 4) LiDAR points, ego frame, metres")
+    p.add_argument("--v0", type=arguments.non_negative_float, default=None,
+                   help="current speed, m/s")
+    p.add_argument("--out", default=None, type=arguments.output_dir,
+                   help="output directory (default: workdir/plan)")
     p.add_argument(
         "--precision",
         choices=("bfloat16", "float32"),
@@ -42,6 +49,29 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def read_lidar(path: str) -> np.ndarray:
+    """A ``--lidar`` file: an ``.npy`` (N, 3) or (N, 4) array of finite ego-frame points
+    (metres) -> float32. Raises ValueError naming the file otherwise (not an .npy array,
+    pickled data, another shape or dtype, a non-finite value)."""
+    try:
+        points = np.load(path, allow_pickle=False)
+    except Exception as err:  # noqa: BLE001 (a damaged header fails in many ways, e.g. tokenize)
+        raise ValueError(f"--lidar {path}: not a readable .npy array ({err})") from None
+    if not isinstance(points, np.ndarray) or points.dtype.kind not in "fiu":
+        raise ValueError(f"--lidar {path}: expected a numeric .npy array of (N, 4) points, got "
+                         f"{getattr(points, 'dtype', type(points))}")
+    if points.ndim != 2 or points.shape[1] not in (3, 4):
+        raise ValueError(f"--lidar {path}: expected (N, 4) or (N, 3) points (x, y, z[, "
+                         f"intensity]), got shape {points.shape}")
+    if len(points) == 0:
+        raise ValueError(f"--lidar {path}: no points (a sweep always has returns, the ground)")
+    bad = ~np.all(np.isfinite(points), axis=1)
+    if np.any(bad):
+        raise ValueError(f"--lidar {path}: {int(bad.sum())} of {len(points)} points are not "
+                         f"finite (NaN or inf), first rows {np.flatnonzero(bad)[:10].tolist()}")
+    return points.astype(np.float32)
+
+
 def _read_rgb(path: str, what: str) -> np.ndarray:
     import cv2
 
@@ -50,6 +80,8 @@ def _read_rgb(path: str, what: str) -> np.ndarray:
         raise ValueError(f"--{what} {path}: not a readable image")
     if img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"--{what} {path}: expected an RGB image (3 channels), got {img.shape}")
+    if img.dtype != np.uint8:
+        raise ValueError(f"--{what} {path}: expected 8-bit channels, got {img.dtype}")
     return np.ascontiguousarray(img[..., ::-1])
 
 
@@ -77,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
     from cict_jax.io import files
     from cict_jax.pipeline import planner
 
+    out_dir = Path(args.out or Path(args.workdir) / "plan")
+    files.check_output_dir(out_dir, "--out" if args.out else "--workdir (default --out)")
     config, params, step = pipeline.load_cict_checkpoint(args.workdir)
     label, camera_model = None, None
     if args.sample:
@@ -87,7 +121,9 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"give --sample, or all of --camera --route --lidar --v0 "
                              f"(missing {', '.join('--' + m for m in missing)})")
         camera, route = _read_rgb(args.camera, "camera"), _read_rgb(args.route, "route")
-        lidar, v0, past_maps = np.load(args.lidar), args.v0, None
+        for image, what in ((camera, "camera"), (route, "route")):
+            planner.check_image(image, config, f"--{what} {getattr(args, what)}")
+        lidar, v0, past_maps = read_lidar(args.lidar), args.v0, None
     import jax
 
     config = planner.with_precision(config, args.precision)
@@ -97,7 +133,6 @@ def run(args: argparse.Namespace) -> int:
     result = planner.plan_from_sensors(params, config, camera, route, lidar, v0,
                                        past_maps=past_maps, plan_fn=plan_fn,
                                        camera_model=camera_model)
-    out_dir = Path(args.out or Path(args.workdir) / "plan")
     out_dir.mkdir(parents=True, exist_ok=True)
     record = {
         "checkpoint_step": step,

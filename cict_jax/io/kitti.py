@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cict_jax.io import files
+
 EARTH_RADIUS = 6378137.0  # metres (KITTI devkit)
 
 # Offset of the rear axle behind camera 0, metres. This project takes the OXTS (GPS/IMU)
@@ -43,10 +45,7 @@ class KittiFormatError(ValueError):
 
 
 def _read_lines(path: str | Path) -> list[str]:
-    try:
-        return Path(path).read_text().splitlines()
-    except UnicodeDecodeError as err:
-        raise KittiFormatError(f"{path}: not a text file ({err})") from err
+    return files.read_text(path, KittiFormatError).splitlines()
 
 
 def _parse_floats(path, lineno: int, text: str, count: int | None, what: str) -> np.ndarray:
@@ -251,6 +250,8 @@ def _field(calib: dict, path, key: str, count: int) -> np.ndarray:
         raise KittiFormatError(f"{path}: missing {key!r}")
     if calib[key].size != count:
         raise KittiFormatError(f"{path}: {key!r} expected {count} numbers, got {calib[key].size}")
+    if not np.all(np.isfinite(calib[key])):
+        raise KittiFormatError(f"{path}: {key!r} has non-finite values {calib[key].tolist()}")
     return calib[key]
 
 
@@ -261,6 +262,9 @@ def read_cam_to_cam(path: str | Path, camera: int = 2) -> CameraCalibration:
     P = _field(calib, path, f"P_rect_{camera:02d}", 12).reshape(3, 4)
     R_rect = _field(calib, path, "R_rect_00", 9).reshape(3, 3)
     size = _field(calib, path, f"S_rect_{camera:02d}", 2)
+    if np.any(size < 1) or np.any(size != np.round(size)):
+        raise KittiFormatError(f"{path}: 'S_rect_{camera:02d}' expected the image width and "
+                               f"height (positive integers, pixels), got {size.tolist()}")
     return CameraCalibration(
         K=P[:, :3].copy(), P=P, R_rect=R_rect, image_size=(int(size[0]), int(size[1]))
     )

@@ -33,7 +33,8 @@ def test_drive_with_the_expert_writes_the_run(tmp_path, capsys):
     (["--towns", "test"], "towns: expected one of"),
     (["--episodes", "0"], "episodes: expected >= 1"),
     (["--preview-s", "-0.1"], "--preview-s: expected seconds in [0, 1)"),
-    (["--preview-s", "nan"], "--preview-s: expected seconds in [0, 1)"),
+    (["--preview-s", "1.5"], "--preview-s: expected seconds in [0, 1)"),
+    (["--preview-s", "nan"], "--preview-s"),
     (["--dataset", "kitti_raw/default"], "built-in world"),
 ])
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys, args, message):
