@@ -26,6 +26,8 @@ INVALID = {
     "eval_limit": "0",
     "failed_videos": "-1",
     "figure": "{dir}",
+    "generator": "{missing}",
+    "discriminator": "{missing}",
     "index": "-1",
     "latency_jitter_ms": "nan",
     "latency_ms": "-5",
@@ -50,6 +52,8 @@ INVALID = {
     "tasks": "no_such_task",
     "towns": "old",
     "tracker": "psychic",
+    "trajectory": "{missing}",
+    "step": "-1",
     "trainer": "nobody",
     "v0": "inf",
     "videos": "-2",
@@ -81,6 +85,8 @@ REQUIRED = {
     ("demo",): ["--workdir", "{tmp}/w", "--data-dir", "{tmp}/data"],
     ("demo-pipeline",): ["--workdir", "{tmp}/w", "--data-dir", "{tmp}/data"],
     ("bench",): [],
+    ("import-torch",): ["--trajectory", "{file}", "--workdir", "{tmp}/w"],
+    ("export-torch",): ["--workdir", "{dir}", "--out", "{tmp}/out"],
 }
 
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from cict_jax.commands import arguments
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -21,9 +23,12 @@ def register(subparsers) -> None:
             "(pip install -e '.[torch]')."
         ),
     )
-    p.add_argument("--workdir", required=True)
-    p.add_argument("--out", required=True, help="directory for the .pth files")
-    p.add_argument("--step", type=int, default=None, help="default: the newest checkpoint")
+    p.add_argument("--workdir", required=True, type=arguments.existing_dir,
+                   help="the checkpoint to export")
+    p.add_argument("--out", required=True, type=arguments.output_dir,
+                   help="directory for the .pth files")
+    p.add_argument("--step", type=arguments.non_negative_int, default=None,
+                   help="default: the newest checkpoint")
     p.set_defaults(func=run)
 
 

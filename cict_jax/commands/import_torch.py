@@ -7,6 +7,9 @@ from __future__ import annotations
 import argparse
 import json
 
+from cict_jax import config as config_lib
+from cict_jax.commands import arguments
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -27,14 +30,16 @@ def register(subparsers) -> None:
             "(pip install -e '.[torch]')."
         ),
     )
-    p.add_argument("--generator", default=None, help="the original's G state dict, g_*.pth")
-    p.add_argument("--trajectory", default=None,
+    p.add_argument("--generator", default=None, type=arguments.input_file,
+                   help="the original's G state dict, g_*.pth")
+    p.add_argument("--trajectory", default=None, type=arguments.input_file,
                    help="the original's trajectory model state dict, model_*.pth")
-    p.add_argument("--discriminator", default=None,
+    p.add_argument("--discriminator", default=None, type=arguments.input_file,
                    help="the original's D state dict, d_*.pth (with --generator; default: D "
                    "starts from the seed)")
-    p.add_argument("--workdir", required=True, help="new (or empty) directory to write")
-    p.add_argument("--config", default="paper",
+    p.add_argument("--workdir", required=True, type=arguments.output_dir,
+                   help="new (or empty) directory to write")
+    p.add_argument("--config", default="paper", type=arguments.preset_of(config_lib.PRESETS),
                    help="`cict train` preset giving the network sizes (default: paper, the "
                    "original's)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -44,7 +49,6 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cict_jax import config as config_lib
     from cict_jax.train.torch_checkpoints import import_torch
 
     summary = import_torch(
@@ -54,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
         discriminator=args.discriminator,
         preset=args.config,
         overrides=config_lib.parse_overrides(args.set),
+        where="--set",
     )
     if summary["dropped"]:
         print(f"note: dropped {len(summary['dropped'])} entries of batch norms that the "

@@ -53,7 +53,10 @@ ORIGINAL_TRAJECTORY = {"anchor": "none", "activation": "cos", "use_v0": True}
 
 
 def original_config(
-    kind: str, preset: str = "paper", overrides: Mapping[str, Any] | None = None
+    kind: str,
+    preset: str = "paper",
+    overrides: Mapping[str, Any] | None = None,
+    where: str = "override",
 ) -> CICTTrainConfig | TrajectoryTrainConfig:
     """The config of an imported checkpoint: the `cict train` preset ``preset`` (``paper``:
     the original's sizes), its trajectory model with the original's head
@@ -68,7 +71,7 @@ def original_config(
     else:
         raise ValueError(f"kind: expected {CICT_MODEL_KIND!r} or {TRAJECTORY_MODEL_KIND!r}, "
                          f"got {kind!r}")
-    return config_lib.replace(config, dict(overrides or {}))
+    return config_lib.replace(config, dict(overrides or {}), where=where)
 
 
 def _sha256(path: Path) -> str:
@@ -122,6 +125,7 @@ def import_torch(
     discriminator: str | Path | None = None,
     preset: str = "paper",
     overrides: Mapping[str, Any] | None = None,
+    where: str = "override",
 ) -> dict[str, Any]:
     """Writes the original's weights as a checkpoint at step 0 in the new directory
     ``workdir`` (module docstring).
@@ -130,6 +134,7 @@ def import_torch(
       generator, discriminator: the original's ``g_*.pth`` / ``d_*.pth`` (D needs G).
       trajectory: its ``model_*.pth``.
       preset, overrides: the config (:func:`original_config`); the files' shapes must match it.
+      where: how override errors name their source (the CLI passes ``"--set"``).
     Returns:
       a summary: ``workdir``, ``model`` (kind), ``step``, ``imported`` (part -> path and
       sha256), ``initialised`` (parts from the seed), ``dropped`` (the unused ``cnn.bn*``
@@ -146,7 +151,7 @@ def import_torch(
     workdir = Path(workdir).absolute()
     _check_new_workdir(workdir)
     kind = CICT_MODEL_KIND if generator is not None else TRAJECTORY_MODEL_KIND
-    config = original_config(kind, preset, overrides)
+    config = original_config(kind, preset, overrides, where)
     model: TrajectoryConfig = config.trajectory if kind == CICT_MODEL_KIND else config.model
     torch_weights.check_original_trajectory_config(model)
 
