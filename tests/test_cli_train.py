@@ -65,6 +65,16 @@ def test_train_writes_logs_samples_and_checkpoints(trained):
     assert saved == config_lib.to_dict(_config())
 
 
+def test_sample_panels_go_to_tensorboard_beside_the_png_files(trained):
+    images = writers.read_tensorboard_images(trained / "tensorboard" / "validation")
+    shots = images[loop.SAMPLE_IMAGE_TAG]
+    assert [step for step, _ in shots] == [2, 4]
+    for step, png in shots:
+        from_events = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+        from_file = cv2.imread(str(trained / "samples" / f"step_{step:06d}.png"))
+        np.testing.assert_array_equal(from_events, from_file)
+
+
 def test_stopped_and_resumed_run_equals_an_uninterrupted_one(trained, tmp_path, data_dir):
     first = loop.train_and_evaluate(_config(), tmp_path, data_dir=data_dir,
                                          progress=False, stop_after=2)

@@ -1,16 +1,21 @@
-"""Metric writers: JSON lines (always; what notebooks read), TensorBoard events
-(tensorboardX, no TensorFlow) and a one-line console summary."""
+"""Metric writers: JSON lines (always; what notebooks read) and TensorBoard events
+(tensorboardX, no TensorFlow): scalars, and images such as the training loop's sample panels
+(tensorboardX encodes them as PNG with Pillow)."""
 
 from __future__ import annotations
 
 import json
 import math
+import struct
 from pathlib import Path
 from typing import Any, Protocol
+
+import numpy as np
 
 
 class MetricWriter(Protocol):
     def write_scalars(self, step: int, scalars: dict[str, float]) -> None: ...
+    def write_images(self, step: int, images: dict[str, np.ndarray]) -> None: ...
     def flush(self) -> None: ...
     def close(self) -> None: ...
 
@@ -21,6 +26,17 @@ def _clean(scalars: dict[str, Any]) -> dict[str, float]:
         v = float(v)
         out[k] = v if math.isfinite(v) else None
     return out
+
+
+def check_rgb_image(image: Any, tag: str) -> np.ndarray:
+    """``image`` as an (H, W, 3) uint8 array, or a ValueError naming ``tag``."""
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(
+            f"image {tag!r}: expected an (H, W, 3) uint8 RGB array, got {image.shape} "
+            f"{image.dtype}"
+        )
+    return image
 
 
 class JsonlWriter:
@@ -35,6 +51,9 @@ class JsonlWriter:
     def write_scalars(self, step: int, scalars: dict[str, float]) -> None:
         record = {"step": int(step), "split": self.split, **_clean(scalars)}
         self._file.write(json.dumps(record) + "\n")
+
+    def write_images(self, step: int, images: dict[str, np.ndarray]) -> None:
+        """Images have no JSON form: the training loop writes them as PNG files beside."""
 
     def flush(self) -> None:
         self._file.flush()
@@ -56,6 +75,12 @@ class TensorBoardWriter:
             if v is not None:
                 self._writer.add_scalar(k, v, int(step))
 
+    def write_images(self, step: int, images: dict[str, np.ndarray]) -> None:
+        """``images``: tag -> (H, W, 3) uint8 RGB."""
+        for tag, image in images.items():
+            image = check_rgb_image(image, tag)
+            self._writer.add_image(tag, image, int(step), dataformats="HWC")
+
     def flush(self) -> None:
         self._writer.flush()
 
@@ -70,6 +95,10 @@ class MultiWriter:
     def write_scalars(self, step: int, scalars: dict[str, float]) -> None:
         for w in self.writers:
             w.write_scalars(step, scalars)
+
+    def write_images(self, step: int, images: dict[str, np.ndarray]) -> None:
+        for w in self.writers:
+            w.write_images(step, images)
 
     def flush(self) -> None:
         for w in self.writers:
@@ -92,3 +121,40 @@ def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
     """The records of a metrics.jsonl file (for notebooks and tests)."""
     with open(path) as f:
         return [json.loads(line) for line in f if line.strip()]
+
+
+def read_tensorboard_events(logdir: str | Path) -> list[Any]:
+    """Every ``tensorboardX.proto.event_pb2.Event`` of the event files under ``logdir`` (one
+    run, e.g. ``workdir/tensorboard/validation``), file by file in name order; for notebooks
+    and tests (no TensorFlow or TensorBoard needed). The files are TFRecord-framed: a uint64
+    length, its masked CRC, the serialised event, its masked CRC (CRCs are not checked)."""
+    from tensorboardX.proto import event_pb2
+
+    paths = sorted(Path(logdir).glob("events.out.tfevents*"))
+    if not paths:
+        raise FileNotFoundError(f"{logdir}: no events.out.tfevents* file")
+    events = []
+    for path in paths:
+        data = path.read_bytes()
+        offset = 0
+        while offset < len(data):
+            if offset + 12 > len(data):
+                raise ValueError(f"{path}: truncated record header at byte {offset}")
+            (length,) = struct.unpack_from("<Q", data, offset)
+            start, stop = offset + 12, offset + 12 + length
+            if stop + 4 > len(data):
+                raise ValueError(f"{path}: truncated record at byte {offset}")
+            events.append(event_pb2.Event.FromString(data[start:stop]))
+            offset = stop + 4
+    return events
+
+
+def read_tensorboard_images(logdir: str | Path) -> dict[str, list[tuple[int, bytes]]]:
+    """tag -> [(step, PNG bytes), ...] of the image summaries under ``logdir``."""
+    images: dict[str, list[tuple[int, bytes]]] = {}
+    for event in read_tensorboard_events(logdir):
+        for value in event.summary.value:
+            if value.HasField("image"):
+                images.setdefault(value.tag, []).append(
+                    (int(event.step), value.image.encoded_image_string))
+    return images

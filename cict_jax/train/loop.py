@@ -37,6 +37,11 @@ from cict_jax.train.tasks import TrainConfig, TrainTask, cict_task, trajectory_t
 BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]"
 
 
+# TensorBoard tag (under the validation run) of the sample figures that the loop also writes
+# to workdir/samples/step_NNNNNN.png.
+SAMPLE_IMAGE_TAG = "samples/panel"
+
+
 def checkpoint_meta(task: TrainTask, step: int) -> dict[str, Any]:
     """The metadata saved with a checkpoint: model kind, dataset, seed and data position."""
     config = task.config
@@ -95,10 +100,12 @@ def run(
     task: TrainTask, workdir: str | Path, *, progress: bool = True, stop_after: int | None = None
 ) -> dict[str, Any]:
     """Trains ``task`` for ``config.num_steps`` steps (resuming from the newest checkpoint),
-    logging every ``log_every`` steps (JSONL flushed at every log, and TensorBoard), writing a
-    sample figure to ``workdir/samples/step_NNNNNN.png`` every ``sample_every`` (tasks with
-    figures), evaluating on the validation split every ``eval_every`` steps and at the end
-    (<= 0: never), and checkpointing every ``checkpoint_every`` and at the end.
+    logging every ``log_every`` steps (JSONL flushed at every log, and TensorBoard), evaluating
+    on the validation split every ``eval_every`` steps and at the end (<= 0: never), writing a
+    sample figure (tasks with figures) to ``workdir/samples/step_NNNNNN.png`` and as the
+    TensorBoard image ``SAMPLE_IMAGE_TAG`` of the validation run every ``sample_every`` steps,
+    at every evaluation and at the end, and checkpointing every ``checkpoint_every`` and at the
+    end.
 
     Args:
       stop_after: stop after this many steps of this call (tests of kill / resume).
@@ -141,13 +148,17 @@ def _run_locked(task: TrainTask, workdir: Path, *, progress: bool, stop_after: i
                 bar.update(step - start - bar.n)
                 bar.set_postfix(**task.progress(last_train), steps_s=f"{rate:.2f}",
                                 samples_s=f"{rate * config.batch_size:.1f}")
-            if task.write_sample is not None and (_every(config.sample_every, step)
-                                                  or step == end):
-                task.write_sample(state, workdir / "samples" / f"step_{step:06d}.png")
-            if _every(config.eval_every, step) or (config.eval_every > 0 and step == end):
+            evaluating = _every(config.eval_every, step) or (config.eval_every > 0
+                                                             and step == end)
+            if evaluating:
                 last_val = task.evaluate(state)
                 val_log.write_scalars(step, last_val)
-                val_log.flush()
+            if task.sample_panel is not None and (evaluating or step == end
+                                                  or _every(config.sample_every, step)):
+                panel = task.sample_panel(state)
+                files.write_png(workdir / "samples" / f"step_{step:06d}.png", panel)
+                val_log.write_images(step, {SAMPLE_IMAGE_TAG: panel})
+            val_log.flush()
             if _every(config.checkpoint_every, step) or step == end:
                 checkpoints.save(manager, step, jax.device_get(state),
                                  config_lib.to_dict(config), checkpoint_meta(task, step))

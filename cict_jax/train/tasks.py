@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable, Iterator, Sequence
-from pathlib import Path
 from typing import Any
 
 import jax
@@ -27,7 +26,7 @@ from cict_jax.evaluate import (
     make_cict_eval_step,
     make_trajectory_eval_step,
 )
-from cict_jax.io import files, input_pipeline
+from cict_jax.io import input_pipeline
 from cict_jax.pipeline import predict as predict_lib
 from cict_jax.pipeline.checkpoint import CICT_MODEL_KIND, TRAJECTORY_MODEL_KIND
 from cict_jax.pipeline.models import CICTParams
@@ -55,7 +54,8 @@ class TrainTask:
       place_state, place_batch: put a restored state / a host batch where the step wants it.
       batches: start step -> iterator of host batches (batch i a pure function of seed, i).
       evaluate: state -> validation metrics.
-      write_sample: (state, path) -> writes a sample figure, or None.
+      sample_panel: state -> (H, W, 3) uint8 sample figure of a fixed validation example
+        (the loop writes it as PNG and to TensorBoard), or None.
       params: state -> the parameters (for the final finiteness check).
       progress: train metrics -> short progress-bar fields.
     """
@@ -70,7 +70,7 @@ class TrainTask:
     place_batch: Callable[[dict], Any]
     batches: Callable[[int], Iterator[dict]]
     evaluate: Callable[[Any], dict[str, float]]
-    write_sample: Callable[[Any, Path], None] | None
+    sample_panel: Callable[[Any], np.ndarray] | None
     params: Callable[[Any], Any]
     progress: Callable[[dict[str, float]], dict[str, str]]
 
@@ -104,7 +104,7 @@ def trajectory_task(
         batches=lambda start: input_pipeline.train_iterator(
             train_source, config.batch_size, seed=config.seed, start_step=start),
         evaluate=run_eval,
-        write_sample=None,
+        sample_panel=None,
         params=lambda state: state.params,
         progress=lambda m: {"loss": f"{m['loss']:.4f}"},
     )
@@ -166,11 +166,11 @@ def cict_task(
                              eval_step=eval_step)
         return rows["CICT (CI+CT)"]
 
-    def write_sample(state, path: Path) -> None:
+    def sample_panel(state) -> np.ndarray:
         params = params_of(state)
         out = jax.device_get(predict(params.generator, params.trajectory, sample_host,
                                      sample_host["times"]))
-        files.write_png(path, cict_sample_panel(sample_host, out))
+        return cict_sample_panel(sample_host, out)
 
     return TrainTask(
         model_kind=CICT_MODEL_KIND,
@@ -187,7 +187,7 @@ def cict_task(
             train_source, config.batch_size, seed=config.seed, start_step=start,
             image_size=size),
         evaluate=run_eval,
-        write_sample=write_sample,
+        sample_panel=sample_panel,
         params=lambda state: (state.gan.generator.params, state.trajectory.params),
         progress=lambda m: {"L_int": f"{m['g_l1']:.3f}", "L_T": f"{m['traj_loss']:.4f}",
                             "D": f"{m['d_loss']:.3f}"},
