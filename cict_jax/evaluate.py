@@ -15,6 +15,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
 from cict_jax import metrics as metrics_lib
 from cict_jax import potential_map as pm
@@ -26,6 +27,14 @@ from cict_jax.pipeline.models import CICTParams
 from cict_jax.pipeline.predict import batch_from_host, intention_iou, make_cict_predict
 
 Metrics = dict[str, jax.Array]
+
+
+def sample_progress(source: Sequence, limit: int | None, desc: str, enabled: bool) -> tqdm:
+    """A progress bar over the examples that ``input_pipeline.eval_batches`` reads, counting
+    samples (its rate is in samples/s; it is advanced after each batch's metrics have been
+    copied to the host, so the rate is of finished work)."""
+    total = len(source) if limit is None else min(limit, len(source))
+    return tqdm(total=total, desc=desc, unit=" samples", disable=not enabled)
 
 
 def constant_velocity(host_batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -94,19 +103,24 @@ def evaluate(
     batch_size: int = 32,
     limit: int | None = None,
     eval_step: Callable | None = None,
+    progress: bool = False,
 ) -> dict[str, dict[str, float]]:
     """The open-loop metrics of the trajectory model and of the constant-velocity baseline.
 
+    Args:
+      progress: show a progress bar with the rate in samples/s (stderr).
     Returns:
       ``{"CICT (CT)": {...}, "constant velocity": {...}}``, each with ADE, FDE, E_x, E_y,
       E_v, S (exact jerk for the model) and ``num_samples``.
     """
     step = eval_step or jax.jit(make_trajectory_eval_step(config))
     model_rows, baseline_rows = [], []
-    for batch in input_pipeline.eval_batches(source, batch_size, limit=limit):
-        device_batch = jax.tree.map(jnp.asarray, batch)
-        model_rows.append(jax.tree.map(np.asarray, step(params, device_batch)))
-        baseline_rows.append(constant_velocity(batch))
+    with sample_progress(source, limit, "eval", progress) as bar:
+        for batch in input_pipeline.eval_batches(source, batch_size, limit=limit):
+            device_batch = jax.tree.map(jnp.asarray, batch)
+            model_rows.append(jax.tree.map(np.asarray, step(params, device_batch)))
+            baseline_rows.append(constant_velocity(batch))
+            bar.update(min(batch_size, bar.total - bar.n))
     return {
         "CICT (CT)": metrics_lib.aggregate(model_rows),
         "constant velocity": metrics_lib.aggregate(baseline_rows),
@@ -121,21 +135,27 @@ def evaluate_cict(
     batch_size: int = 16,
     limit: int | None = None,
     eval_step: Callable | None = None,
+    progress: bool = False,
 ) -> dict[str, dict[str, float]]:
     """The open-loop metrics of the hierarchical model (CI+CT), of its trajectory model on the
     dataset's potential maps (maps from I_gt), and of the constant-velocity baseline; the
-    CI+CT row also has ``IoU``, the mean intention-mask IoU of G against I_gt."""
+    CI+CT row also has ``IoU``, the mean intention-mask IoU of G against I_gt. ``progress``
+    shows a progress bar with the rate in samples/s (stderr)."""
     step = eval_step or jax.jit(make_cict_eval_step(config))
     size = (config.intention.image_height, config.intention.image_width)
     model_rows, oracle_rows, cv_rows, ious = [], [], [], []
-    for batch in input_pipeline.eval_batches(source, batch_size, limit=limit, image_size=size):
-        out = jax.tree.map(np.asarray, step(params.generator, params.trajectory,
-                                             jax.tree.map(jnp.asarray, batch)))
-        model_rows.append({k: v for k, v in out.items() if "/" not in k and "iou" not in k})
-        oracle_rows.append({k.split("/", 1)[1]: v for k, v in out.items()
-                            if k.startswith("gt_maps/")})
-        cv_rows.append(constant_velocity(batch))
-        ious.append(out["iou"][out["iou_valid"]])
+    bar = sample_progress(source, limit, "eval", progress)
+    with bar:
+        for batch in input_pipeline.eval_batches(source, batch_size, limit=limit,
+                                                 image_size=size):
+            out = jax.tree.map(np.asarray, step(params.generator, params.trajectory,
+                                                 jax.tree.map(jnp.asarray, batch)))
+            model_rows.append({k: v for k, v in out.items() if "/" not in k and "iou" not in k})
+            oracle_rows.append({k.split("/", 1)[1]: v for k, v in out.items()
+                                if k.startswith("gt_maps/")})
+            cv_rows.append(constant_velocity(batch))
+            ious.append(out["iou"][out["iou_valid"]])
+            bar.update(min(batch_size, bar.total - bar.n))
     model = metrics_lib.aggregate(model_rows)
     all_iou = np.concatenate(ious)
     model["IoU"] = float(all_iou.mean()) if all_iou.size else float("nan")

@@ -54,7 +54,8 @@ def main(
     trained = time.perf_counter()
     config, params, step = load_cict_checkpoint(workdir)
     test = build.data_source(config.dataset, "test", data_dir)
-    rows = evaluate_cict(params, config, test, batch_size=config.batch_size, limit=eval_limit)
+    rows = evaluate_cict(params, config, test, batch_size=config.batch_size, limit=eval_limit,
+                         progress=True)
     table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
     header = (f"{config.dataset} test towns, step {step}, mode {config.mode} (S: exact jerk of "
               "the neural trajectory, 0 for CV; IoU: G's intention mask vs I_gt)")

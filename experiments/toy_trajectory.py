@@ -44,7 +44,7 @@ def main(workdir: str | Path, *, steps: int = 300, batch_size: int = 32, data_di
     loop.train_and_evaluate(config, workdir, data_dir=data_dir)
     _, params, step = load_trajectory_checkpoint(workdir)
     test = build.data_source(DATASET, "test", data_dir)
-    rows = evaluate(params, config, test, batch_size=batch_size)
+    rows = evaluate(params, config, test, batch_size=batch_size, progress=True)
     table = metrics.markdown_table(rows)
     print(f"\n{DATASET} test split, step {step} (S: exact jerk of the neural trajectory)\n")
     print(table)

@@ -101,12 +101,15 @@ def test_eval_table_has_model_oracle_baseline_and_iou(trained, data_dir, capsys,
     assert rc == 0
     image = cv2.imread(str(figure))  # --figure is written for a hierarchical model too
     assert image is not None and image.shape[0] > 200 and image.shape[1] > 600
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert "| CICT (CI+CT) |" in out and "| constant velocity |" in out and "IoU" in out
     result = json.loads((trained / "eval_test.json").read_text())
     rows = result["metrics"]
     assert set(rows) == {"CICT (CI+CT)", "CT on I_gt maps", "constant velocity"}
     test_size = len(build.data_source(NAME, "test", data_dir))
+    # The progress bar counts samples (the last batch's padding excluded), rate in samples/s.
+    assert f"{test_size}/{test_size}" in captured.err and "samples/s" in captured.err
     for row in rows.values():
         assert row["num_samples"] == test_size
         assert row["ADE"] >= 0 and row["FDE"] >= 0
@@ -178,8 +181,9 @@ def test_eval_of_a_trajectory_only_checkpoint_keeps_its_table(toy_data_dir, tmp_
     })
     loop.train_and_evaluate(config, tmp_path, data_dir=toy_data_dir, progress=False)
     assert cli.main(["eval", "--workdir", str(tmp_path), "--data-dir", str(toy_data_dir),
-                     "--batch-size", "4"]) == 0
-    assert "| CICT (CT) |" in capsys.readouterr().out
+                     "--batch-size", "4", "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert "| CICT (CT) |" in captured.out and "samples/s" not in captured.err
     rows = json.loads((tmp_path / "eval_test.json").read_text())["metrics"]
     assert set(rows) == {"CICT (CT)", "constant velocity"}
 

@@ -25,6 +25,8 @@ def register(subparsers) -> None:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--limit", type=int, default=None, help="evaluate the first N examples only")
     p.add_argument("--figure", default=None, help="PNG path for a figure of a few samples")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (it shows the rate in samples/s on stderr)")
     p.set_defaults(func=run)
 
 
@@ -40,7 +42,8 @@ def run_hierarchical(args: argparse.Namespace) -> int:
     config, params, step = load_cict_checkpoint(args.workdir)
     dataset = args.dataset or config.dataset
     source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
-    rows = evaluate_cict(params, config, source, batch_size=args.batch_size, limit=args.limit)
+    rows = evaluate_cict(params, config, source, batch_size=args.batch_size, limit=args.limit,
+                         progress=not args.no_progress)
     table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
     header = (
         f"{dataset} {args.split}, step {step}, mode {config.mode}; S = mean |jerk| (exact "
@@ -77,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
     config, params, step = pipeline.load_trajectory_checkpoint(args.workdir)
     dataset = args.dataset or config.dataset
     source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
-    rows = evaluate(params, config, source, batch_size=args.batch_size, limit=args.limit)
+    rows = evaluate(params, config, source, batch_size=args.batch_size, limit=args.limit,
+                    progress=not args.no_progress)
     table = metrics.markdown_table(rows)
     print(f"{dataset} {args.split}, step {step}; S = mean |jerk| (exact for CICT, 0 for CV)\n")
     print(table)
