@@ -1,5 +1,8 @@
 """experiments/notebooks/quickstart.ipynb runs top to bottom on a tiny trained checkpoint (so
-it cannot rot): it plans, prints a vmapped batch of kinematics and draws its figure."""
+it cannot rot): it plans, prints a vmapped batch of kinematics and draws its figure;
+experiments/notebooks/trajectory_queries.ipynb runs on an initialised model and its exact
+derivatives agree with finite differences. The documentation site renders the outputs stored
+in the notebooks (tests/test_docs.py checks that they are stored)."""
 
 from pathlib import Path
 
@@ -34,4 +37,29 @@ def test_quickstart_notebook_runs(synthetic_tiny_dir, tmp_path, monkeypatch):
     assert not [o for o in outputs if o.get("output_type") == "error"]
     text = "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
     assert "step 2" in text and "positions (3, 6, 2)" in text
+    assert any("image/png" in o.get("data", {}) for o in outputs)
+
+
+TRAJECTORY_NOTEBOOK = ROOT / "experiments" / "notebooks" / "trajectory_queries.ipynb"
+
+
+def test_trajectory_queries_notebook_runs_and_its_derivatives_match_finite_differences(
+        tmp_path, monkeypatch):
+    import re
+
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
+    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    nb = nbformat.read(TRAJECTORY_NOTEBOOK, as_version=4)
+    client = nbclient.NotebookClient(nb, timeout=240, kernel_name="python3",
+                                     resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()
+    outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
+    assert not [o for o in outputs if o.get("output_type") == "error"]
+    text = "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
+    assert "jerk         (4, 61, 2)" in text
+    assert "times (B, 5) -> positions (4, 5, 2)" in text
+    # The anchor pins y'(0) = (v0, 0): v0 of the four samples, read back from the notebook.
+    assert "y'(0) = [[3.0, 0.0], [6.0, 0.0], [9.0, 0.0], [12.0, 0.0]]" in text
+    errors = [float(x) for x in re.findall(r"finite difference of [yv]\|\s+= (\S+)", text)]
+    assert len(errors) == 2 and max(errors) < 1e-3
     assert any("image/png" in o.get("data", {}) for o in outputs)

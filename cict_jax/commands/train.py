@@ -45,7 +45,8 @@ def register(subparsers) -> None:
             "Train G, D and the trajectory model with one combined step (L = L_intadv + L_int + "
             "L_T). Builds a missing synthetic dataset first. Resumes from the newest checkpoint "
             "in --workdir. Logs JSON lines (workdir/metrics.jsonl) and TensorBoard events "
-            "(workdir/tensorboard); sample panels go to workdir/samples/."
+            "(workdir/tensorboard); sample panels go to workdir/samples/ and to TensorBoard "
+            "(image samples/panel of the validation run)."
         ),
     )
     add_training_arguments(p, "tiny, small, drive or paper", "small")
