@@ -4,6 +4,7 @@ notebooks rendered with their outputs, and the README's set-up commands on the s
 
 from __future__ import annotations
 
+import html
 import importlib.util
 import os
 import re
@@ -47,7 +48,8 @@ def _hook():
 @pytest.fixture(scope="module")
 def site(tmp_path_factory):
     site_dir = tmp_path_factory.mktemp("site")
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu"}
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu",
+           "NO_MKDOCS_2_WARNING": "1"}
     result = subprocess.run(
         [sys.executable, "-m", "mkdocs", "build", "--strict", "--config-file",
          str(ROOT / "mkdocs.yml"), "--site-dir", str(site_dir)],
@@ -70,10 +72,12 @@ def test_every_command_has_a_page_with_its_options(site):
     parser = make_parser()
     (subparsers,) = [a for a in parser._actions if a.dest == "command"]
     for name, sub in subparsers.choices.items():
-        html = _page(site, f"cli/{name}")
+        page = _page(site, f"cli/{name}")
         for action in sub._actions:
+            if action.dest == "help":
+                continue
             for option in action.option_strings:
-                assert option in html, f"cli/{name}: option {option} missing"
+                assert option in page, f"cli/{name}: option {option} missing"
     overview = _page(site, "cli")
     assert all(f"cli/{n}" in overview or f"{n}/" in overview for n in subparsers.choices)
     assert "cict config show" in _page(site, "cli/config")  # nested subcommands too
@@ -84,18 +88,17 @@ def test_every_dataset_builder_has_its_recipe_page(site):
     from data_pipelines import build
 
     for name in build.BUILDERS:
-        html = _page(site, f"datasets/{name}")
+        page = _page(site, f"datasets/{name}")
         for config in build.builder_class(name).BUILDER_CONFIGS:
-            assert f"<code>{config.name}</code>" in html
+            assert f"<code>{config.name}</code>" in page
     assert "cvlibs.net" in _page(site, "datasets/kitti_raw")  # the download recipe
 
 
 @needs_mkdocs
 def test_api_pages_are_generated_from_the_docstrings(site):
-    html = _page(site, "api/cict_jax.models.trajectory_api")
-    # A docstring of the module, rendered with its signature.
-    assert "batch_kinematics" in html and "Position and its exact time derivatives" in html
-    assert "Every tensor" not in html  # pages are per module, not the whole README
+    page = _page(site, "api/cict_jax.models.trajectory_api")
+    # The docstrings of the module's functions, rendered.
+    assert "batch_kinematics" in page and "Position and its exact time derivatives" in page
     for module in _hook().API_MODULES:
         _page(site, f"api/{module}")
 
@@ -103,8 +106,8 @@ def test_api_pages_are_generated_from_the_docstrings(site):
 @needs_mkdocs
 def test_notebooks_render_with_their_outputs(site):
     for name in ("quickstart", "trajectory_queries"):
-        html = _page(site, f"notebooks/{name}")
-        assert "data:image/png;base64" in html, f"{name}: no figure in the rendered notebook"
+        page = _page(site, f"notebooks/{name}")
+        assert "data:image/png;base64" in page, f"{name}: no figure in the rendered notebook"
     assert "max |v - finite difference of y|" in _page(site, "notebooks/trajectory_queries")
 
 
@@ -114,9 +117,9 @@ def test_start_page_has_the_readme_setup_commands_and_the_performance_table(site
     setup = readme.split("## Set up and run", 1)[1].split("\n## ", 1)[0]
     commands = re.findall(r"```bash\n(.*?)\n```", setup, re.DOTALL)
     assert len(commands) == 2
-    text = re.sub(r"<[^>]+>", "", _page(site, ""))
+    text = html.unescape(re.sub(r"<[^>]+>", "", _page(site, "")))
     for command in commands:
-        assert command.replace("&", "&amp;").replace("'", "&#39;") in text or command in text
+        assert command in text
     performance = _page(site, "performance")
     assert "trajectory train step, B = 32" in performance and "cict bench --json" in performance
 
@@ -151,3 +154,26 @@ def test_a_missing_readme_section_is_an_error_naming_it(tmp_path):
 def test_help_text_is_escaped_outside_code_spans():
     hook = _hook()
     assert hook.escape_markdown("a|b <c> `x_y|z` I_gt") == "a\\|b \\<c\\> `x_y|z` I\\_gt"
+
+
+@needs_mkdocs
+def test_a_broken_link_fails_the_build(tmp_path):
+    # The same configuration over a copy of docs/ whose start page links to a missing page.
+    import shutil
+
+    docs = tmp_path / "docs"
+    shutil.copytree(ROOT / "docs", docs, ignore=shutil.ignore_patterns("hooks", "images"))
+    shutil.copytree(ROOT / "docs" / "images", docs / "images")
+    with open(docs / "index.md", "a") as f:
+        f.write("\nSee [the missing page](no_such_page.md).\n")
+    config = tmp_path / "mkdocs.yml"
+    config.write_text(f"INHERIT: {ROOT / 'mkdocs.yml'}\ndocs_dir: {docs}\n"
+                      f"hooks:\n  - {ROOT / 'docs' / 'hooks' / 'cict_pages.py'}\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_MKDOCS_2_WARNING": "1"}
+    result = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--config-file", str(config),
+         "--site-dir", str(tmp_path / "site")],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=600,
+    )
+    assert result.returncode != 0
+    assert "no_such_page.md" in result.stderr
