@@ -4,8 +4,11 @@ experiments/notebooks/trajectory_queries.ipynb runs on an initialised model and 
 derivatives agree with finite differences. The documentation site renders the outputs stored
 in the notebooks (tests/test_docs.py checks that they are stored)."""
 
+import ast
+import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 nbformat = pytest.importorskip("nbformat")
@@ -45,7 +48,6 @@ TRAJECTORY_NOTEBOOK = ROOT / "experiments" / "notebooks" / "trajectory_queries.i
 
 def test_trajectory_queries_notebook_runs_and_its_derivatives_match_finite_differences(
         tmp_path, monkeypatch):
-    import re
 
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
     monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
@@ -58,8 +60,11 @@ def test_trajectory_queries_notebook_runs_and_its_derivatives_match_finite_diffe
     text = "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
     assert "jerk         (4, 61, 2)" in text
     assert "times (B, 5) -> positions (4, 5, 2)" in text
-    # The anchor pins y'(0) = (v0, 0): v0 of the four samples, read back from the notebook.
-    assert "y'(0) = [[3.0, 0.0], [6.0, 0.0], [9.0, 0.0], [12.0, 0.0]]" in text
+    # The anchor pins y(0) = 0 and y'(0) = (v0, 0), v0 = 3, 6, 9, 12 m/s of the four samples.
+    start = np.array(ast.literal_eval(re.search(r"^y\(0\) = (.*)$", text, re.M).group(1)))
+    start_velocity = ast.literal_eval(re.search(r"^y'\(0\) = (\[\[.*?\]\])", text, re.M).group(1))
+    np.testing.assert_allclose(start, np.zeros((4, 2)), atol=1e-3)
+    np.testing.assert_allclose(start_velocity, [[3, 0], [6, 0], [9, 0], [12, 0]], atol=1e-3)
     errors = [float(x) for x in re.findall(r"finite difference of [yv]\|\s+= (\S+)", text)]
     assert len(errors) == 2 and max(errors) < 1e-3
     assert any("image/png" in o.get("data", {}) for o in outputs)
