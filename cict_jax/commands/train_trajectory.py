@@ -16,7 +16,9 @@ def register(subparsers) -> None:
         description=(
             "Train the trajectory generation model on potential maps with high-order "
             "supervision. Resumes from the newest checkpoint in --workdir. Logs JSON lines "
-            "(workdir/metrics.jsonl) and TensorBoard events (workdir/tensorboard)."
+            "(workdir/metrics.jsonl) and TensorBoard events (workdir/tensorboard); at every "
+            "evaluation and at the end, a sample panel (the trajectory on its potential map) "
+            "goes to workdir/samples/ and to TensorBoard."
         ),
     )
     add_training_arguments(p, "tiny or small", "small")

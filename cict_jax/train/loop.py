@@ -102,9 +102,9 @@ def run(
     """Trains ``task`` for ``config.num_steps`` steps (resuming from the newest checkpoint),
     logging every ``log_every`` steps (JSONL flushed at every log, and TensorBoard), evaluating
     on the validation split every ``eval_every`` steps and at the end (<= 0: never), writing a
-    sample figure (tasks with figures) to ``workdir/samples/step_NNNNNN.png`` and as the
-    TensorBoard image ``SAMPLE_IMAGE_TAG`` of the validation run every ``sample_every`` steps,
-    at every evaluation and at the end, and checkpointing every ``checkpoint_every`` and at the
+    sample figure to ``workdir/samples/step_NNNNNN.png`` and as the TensorBoard image
+    ``SAMPLE_IMAGE_TAG`` of the validation run every ``task.sample_every`` steps, at every
+    evaluation and at the end, and checkpointing every ``checkpoint_every`` and at the
     end.
 
     Args:
@@ -154,7 +154,7 @@ def _run_locked(task: TrainTask, workdir: Path, *, progress: bool, stop_after: i
                 last_val = task.evaluate(state)
                 val_log.write_scalars(step, last_val)
             if task.sample_panel is not None and (evaluating or step == end
-                                                  or _every(config.sample_every, step)):
+                                                  or _every(task.sample_every, step)):
                 panel = task.sample_panel(state)
                 files.write_png(workdir / "samples" / f"step_{step:06d}.png", panel)
                 val_log.write_images(step, {SAMPLE_IMAGE_TAG: panel})

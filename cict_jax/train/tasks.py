@@ -27,6 +27,7 @@ from cict_jax.evaluate import (
     make_trajectory_eval_step,
 )
 from cict_jax.io import input_pipeline
+from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline import predict as predict_lib
 from cict_jax.pipeline.checkpoint import CICT_MODEL_KIND, TRAJECTORY_MODEL_KIND
 from cict_jax.pipeline.models import CICTParams
@@ -56,6 +57,8 @@ class TrainTask:
       evaluate: state -> validation metrics.
       sample_panel: state -> (H, W, 3) uint8 sample figure of a fixed validation example
         (the loop writes it as PNG and to TensorBoard), or None.
+      sample_every: the loop also draws the panel every this many steps (besides every
+        evaluation and the end; <= 0: only there).
       params: state -> the parameters (for the final finiteness check).
       progress: train metrics -> short progress-bar fields.
     """
@@ -71,6 +74,7 @@ class TrainTask:
     batches: Callable[[int], Iterator[dict]]
     evaluate: Callable[[Any], dict[str, float]]
     sample_panel: Callable[[Any], np.ndarray] | None
+    sample_every: int
     params: Callable[[Any], Any]
     progress: Callable[[dict[str, float]], dict[str, str]]
 
@@ -86,6 +90,11 @@ def trajectory_task(
     create = lambda: create_trajectory_state(
         jax.random.key(config.seed), config.model, config.optimizer)
     eval_step = jax.jit(make_trajectory_eval_step(config))
+    sample_host = next(input_pipeline.eval_batches(validation_source, 1, limit=1))
+
+    def sample_panel(state) -> np.ndarray:
+        positions = jax.device_get(_predict_positions(state.params, sample_host, config.model))
+        return trajectory_sample_panel(sample_host, positions)
 
     def run_eval(state) -> dict[str, float]:
         rows = evaluate(state.params, config, validation_source, batch_size=config.batch_size,
@@ -104,10 +113,33 @@ def trajectory_task(
         batches=lambda start: input_pipeline.train_iterator(
             train_source, config.batch_size, seed=config.seed, start_step=start),
         evaluate=run_eval,
-        sample_panel=None,
+        sample_panel=sample_panel,
+        sample_every=0,  # TrajectoryTrainConfig has no sample_every: evaluations and the end
         params=lambda state: state.params,
         progress=lambda m: {"loss": f"{m['loss']:.4f}"},
     )
+
+
+@functools.partial(jax.jit, static_argnums=2)  # module level: one compilation per model config
+def _predict_positions(params, host: dict, model_config) -> jax.Array:
+    batch = predict_lib.batch_from_host(host)
+    conditions = traj.encode(params, batch.maps, batch.v0, model_config)
+    return traj.batch_kinematics(params, conditions, batch.labels.times, model_config,
+                                 order=0).position
+
+
+def trajectory_sample_panel(host: dict, positions: np.ndarray, index: int = 0) -> np.ndarray:
+    """(rows, cols, 3) uint8 panel of one sample of a trajectory model: its current potential
+    map C(t0) with the predicted (red) and ground-truth (green) positions at the label times.
+    ``host``: an ``eval_batches`` batch (NumPy); ``positions``: (B, S, 2) metres."""
+    valid = np.asarray(host["valid"][index], bool)
+    cmap_rgb = viz.potential_map_rgb(np.asarray(host["maps"][index, -1]))
+    with_traj = viz.draw_trajectory_on_map(cmap_rgb, host["positions"][index][valid],
+                                           (0, 200, 0))
+    with_traj = viz.draw_trajectory_on_map(with_traj, np.asarray(positions[index])[valid],
+                                           (230, 0, 0))
+    return viz.compose_panel([("trajectory (red) vs label (green) on C(t0)", with_traj)],
+                             columns=1, cell_height=200)
 
 
 def create_cict_state(config: CICTTrainConfig) -> combined.CICTState:
@@ -188,6 +220,7 @@ def cict_task(
             image_size=size),
         evaluate=run_eval,
         sample_panel=sample_panel,
+        sample_every=config.sample_every,
         params=lambda state: (state.gan.generator.params, state.trajectory.params),
         progress=lambda m: {"L_int": f"{m['g_l1']:.3f}", "L_T": f"{m['traj_loss']:.4f}",
                             "D": f"{m['d_loss']:.3f}"},

@@ -45,6 +45,30 @@ def test_resume_after_stop_is_bit_identical(toy_data_dir, tmp_path):
     losses_straight = {r["step"]: r["loss"] for r in writers.read_jsonl(straight / "metrics.jsonl")}
     assert losses_resumed == losses_straight
     assert (straight / "tensorboard" / "train").is_dir()
+    # Without evaluations, the sample panel is drawn at the end: PNG and TensorBoard image.
+    (panel_path,) = (straight / "samples").glob("step_*.png")
+    assert panel_path.name == "step_000004.png"
+    images = writers.read_tensorboard_images(straight / "tensorboard" / "validation")
+    assert [step for step, _ in images[loop.SAMPLE_IMAGE_TAG]] == [4]
+
+
+def test_the_trajectory_sample_panel_draws_prediction_and_label_on_the_map():
+    from cict_jax import potential_map as pm
+    from cict_jax.train.tasks import trajectory_sample_panel
+
+    maps = np.full((1, 2, pm.MAP_HEIGHT, pm.MAP_WIDTH), 127, np.uint8)
+    times = np.linspace(0.0, 3.0, 7, dtype=np.float32)[None]
+    label = np.stack([times[0] * 5.0, np.zeros(7)], -1)[None]           # straight ahead
+    predicted = np.stack([times[0] * 5.0, times[0] * 2.0], -1)[None]    # drifting left
+    host = {"maps": maps, "positions": label, "valid": np.ones((1, 7), bool)}
+    panel = trajectory_sample_panel(host, predicted)
+    red = np.all(panel == (230, 0, 0), axis=-1)
+    green = np.all(panel == (0, 200, 0), axis=-1)
+    assert red.sum() > 20 and green.sum() > 20
+    # The label runs straight up the middle; the prediction leaves it towards the left.
+    green_cols, red_cols = np.nonzero(green)[1], np.nonzero(red)[1]
+    assert np.ptp(green_cols) <= 6 and abs(np.median(green_cols) - 200) <= 2
+    assert red_cols.min() < green_cols.min() - 10
 
 
 def test_checkpoint_of_another_model_config_is_refused(toy_data_dir, tmp_path):
