@@ -74,6 +74,16 @@ def test_train_writes_logs_samples_and_checkpoints(trained):
     assert saved == config_lib.to_dict(_config())
 
 
+def test_sample_panels_go_to_tensorboard_beside_the_png_files(trained):
+    images = writers.read_tensorboard_images(trained / "tensorboard" / "validation")
+    shots = images[loop.SAMPLE_IMAGE_TAG]
+    assert [step for step, _ in shots] == [2, 4]
+    for step, png in shots:
+        from_events = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+        from_file = cv2.imread(str(trained / "samples" / f"step_{step:06d}.png"))
+        np.testing.assert_array_equal(from_events, from_file)
+
+
 def test_stopped_and_resumed_run_equals_an_uninterrupted_one(trained, tmp_path, data_dir):
     first = loop.train_and_evaluate(_config(), tmp_path, data_dir=data_dir,
                                          progress=False, stop_after=2)
@@ -100,12 +110,15 @@ def test_eval_table_has_model_oracle_baseline_and_iou(trained, data_dir, capsys,
     assert rc == 0
     image = cv2.imread(str(figure))  # --figure is written for a hierarchical model too
     assert image is not None and image.shape[0] > 200 and image.shape[1] > 600
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert "| CICT (CI+CT) |" in out and "| constant velocity |" in out and "IoU" in out
     result = json.loads((trained / "eval_test.json").read_text())
     rows = result["metrics"]
     assert set(rows) == {"CICT (CI+CT)", "CT on I_gt maps", "constant velocity"}
     test_size = len(build.data_source(NAME, "test", data_dir))
+    # The progress bar counts samples (the last batch's padding excluded), rate in samples/s.
+    assert f"{test_size}/{test_size}" in captured.err and "samples/s" in captured.err
     for row in rows.values():
         assert row["num_samples"] == test_size
         assert row["ADE"] >= 0 and row["FDE"] >= 0
@@ -177,8 +190,9 @@ def test_eval_of_a_trajectory_only_checkpoint_keeps_its_table(toy_data_dir, tmp_
     })
     loop.train_and_evaluate(config, tmp_path, data_dir=toy_data_dir, progress=False)
     assert cli.main(["eval", "--workdir", str(tmp_path), "--data-dir", str(toy_data_dir),
-                     "--batch-size", "4"]) == 0
-    assert "| CICT (CT) |" in capsys.readouterr().out
+                     "--batch-size", "4", "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert "| CICT (CT) |" in captured.out and "samples/s" not in captured.err
     rows = json.loads((tmp_path / "eval_test.json").read_text())["metrics"]
     assert set(rows) == {"CICT (CT)", "constant velocity"}
 

@@ -30,6 +30,8 @@ def register(subparsers) -> None:
                    help="evaluate the first N examples only")
     p.add_argument("--figure", default=None, type=arguments.output_file,
                    help="PNG path for a figure of a few samples")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar (it shows the rate in samples/s on stderr)")
     p.set_defaults(func=run)
 
 
@@ -45,7 +47,8 @@ def run_hierarchical(args: argparse.Namespace) -> int:
     config, params, step = load_cict_checkpoint(args.workdir)
     dataset = args.dataset or config.dataset
     source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
-    rows = evaluate_cict(params, config, source, batch_size=args.batch_size, limit=args.limit)
+    rows = evaluate_cict(params, config, source, batch_size=args.batch_size, limit=args.limit,
+                         progress=not args.no_progress)
     table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
     header = (
         f"{dataset} {args.split}, step {step}, mode {config.mode}; S = mean |jerk| (exact "
@@ -87,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
     config, params, step = pipeline.load_trajectory_checkpoint(args.workdir)
     dataset = args.dataset or config.dataset
     source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
-    rows = evaluate(params, config, source, batch_size=args.batch_size, limit=args.limit)
+    rows = evaluate(params, config, source, batch_size=args.batch_size, limit=args.limit,
+                    progress=not args.no_progress)
     table = metrics.markdown_table(rows)
     print(f"{dataset} {args.split}, step {step}; S = mean |jerk| (exact for CICT, 0 for CV)\n")
     print(table)
