@@ -1,6 +1,6 @@
 """The paper's latency study: closed-loop success rate against planning latency, for the
-asynchronous tracker (the trajectory tracked by time, t = t_now - t_start) and the synchronous
-point tracker, on NoCrash regular traffic in the training towns.
+asynchronous tracker (the trajectory tracked by time, t = t_now - t_start plus the benchmark's
+0.3 s preview) and the synchronous point tracker, on NoCrash regular traffic in the training towns.
 
     python -m experiments.latency_study --workdir runs/cict_drive --episodes 10 \
         --out runs/latency [--latencies 0,100,200,300,400,500] [--suite nocrash --task regular]
