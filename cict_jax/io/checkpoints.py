@@ -7,7 +7,14 @@ that fails (or a process killed mid-save) leaves the previous checkpoint intact.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
+import logging
+import os
+import sys
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +39,58 @@ def create_manager(workdir: str | Path, max_to_keep: int = 3) -> ocp.CheckpointM
     )
 
 
+@contextlib.contextmanager
+def _background_errors_kept() -> Iterator[None]:
+    """Orbax writes on threads of its own. A failed write reaches the caller as the save's
+    exception, but each thread also prints its traceback and absl logs it again: pages of
+    output for one error. While saving, those copies are dropped (``CICT_DEBUG=1`` keeps
+    them)."""
+    if os.environ.get("CICT_DEBUG"):
+        yield
+        return
+    previous = threading.excepthook, sys.excepthook, sys.unraisablehook
+    absl_logger = logging.getLogger("absl")
+    previous_level = absl_logger.level
+    threading.excepthook = lambda args: None
+    _drop_closed_loop_errors()
+    absl_logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        threading.excepthook, sys.excepthook, sys.unraisablehook = previous
+        absl_logger.setLevel(previous_level)
+
+
+def _is_closed_loop_error(value: BaseException | None) -> bool:
+    return isinstance(value, RuntimeError) and str(value) == "Event loop is closed"
+
+
+def _is_orbax_coroutine(obj: Any) -> bool:
+    code = getattr(obj, "cr_code", None)
+    return code is not None and f"{os.sep}orbax{os.sep}" in code.co_filename
+
+
+def _drop_closed_loop_errors() -> None:
+    """After a failed write or read, tensorstore's pending callbacks keep calling into the
+    event loop orbax has closed, and orbax's abandoned coroutines are closed at garbage
+    collection; each prints a traceback. Those (and only those) are dropped from then on."""
+    if getattr(sys.excepthook, "drops_closed_loop_errors", False):
+        return
+    excepthook, unraisablehook = sys.excepthook, sys.unraisablehook
+
+    def quiet_excepthook(kind, value, tb):
+        if not _is_closed_loop_error(value):
+            excepthook(kind, value, tb)
+
+    def quiet_unraisablehook(unraisable):
+        if not (_is_closed_loop_error(unraisable.exc_value)
+                or _is_orbax_coroutine(unraisable.object)):
+            unraisablehook(unraisable)
+
+    quiet_excepthook.drops_closed_loop_errors = True
+    sys.excepthook, sys.unraisablehook = quiet_excepthook, quiet_unraisablehook
+
+
 def save(
     manager: ocp.CheckpointManager,
     step: int,
@@ -39,17 +98,35 @@ def save(
     config: dict[str, Any],
     meta: dict[str, Any],
 ) -> None:
-    """Saves ``state`` (any pytree), ``config`` and ``meta`` (JSON dicts) at ``step``."""
-    manager.save(
-        int(step),
-        args=ocp.args.Composite(
-            state=ocp.args.StandardSave(state),
-            config=ocp.args.JsonSave(config),
-            meta=ocp.args.JsonSave(meta),
-        ),
-        force=True,
-    )
-    manager.wait_until_finished()
+    """Saves ``state`` (any pytree), ``config`` and ``meta`` (JSON dicts) at ``step``.
+
+    Raises:
+      OSError: the disk is full (``errno.ENOSPC``, naming the checkpoint directory); the
+        previous checkpoints stay intact.
+    """
+    try:
+        with _background_errors_kept():
+            manager.save(
+                int(step),
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardSave(state),
+                    config=ocp.args.JsonSave(config),
+                    meta=ocp.args.JsonSave(meta),
+                ),
+                force=True,
+            )
+            manager.wait_until_finished()
+    except Exception as err:
+        if not os.environ.get("CICT_DEBUG"):
+            _drop_closed_loop_errors()
+        text = str(err)
+        if "No space left on device" in text or "RESOURCE_EXHAUSTED" in text:
+            raise OSError(
+                errno.ENOSPC,
+                f"checkpoint {int(step)} in {manager.directory}: no space left on device (the "
+                "previous checkpoints are intact)",
+            ) from None
+        raise
 
 
 def latest_step(workdir: str | Path) -> int | None:
@@ -119,8 +196,11 @@ def _restore_state(workdir: str | Path, step: int, args: Any, what: str) -> Any:
     becomes a CheckpointError naming the checkpoint and ``what`` was restored."""
     with create_manager(workdir) as manager:
         try:
-            restored = manager.restore(step, args=ocp.args.Composite(state=args))
+            with _background_errors_kept():
+                restored = manager.restore(step, args=ocp.args.Composite(state=args))
         except Exception as err:  # orbax raises many types for damaged or mismatched trees
+            if not os.environ.get("CICT_DEBUG"):
+                _drop_closed_loop_errors()
             raise CheckpointError(
                 f"checkpoint {checkpoint_dir(workdir) / str(step)}: cannot restore {what} "
                 f"({type(err).__name__}: {str(err)[:300]}); it is corrupt or of another model "

@@ -1,4 +1,6 @@
+import errno
 import shutil
+import subprocess
 
 import jax
 import jax.numpy as jnp
@@ -55,6 +57,29 @@ def test_a_failed_save_leaves_the_previous_checkpoint_intact(tmp_path):
     assert checkpoints.latest_step(tmp_path) == 1
     step, restored = checkpoints.restore(tmp_path, state(0))
     assert step == 1 and float(restored["w"][0, 0]) == 1.0
+
+
+def test_a_full_disk_is_one_clear_error_and_no_traceback(tmp_path, capfd):
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mount = ["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(disk)]
+    if subprocess.run(mount, capture_output=True).returncode:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+    try:
+        with checkpoints.create_manager(disk) as m:
+            checkpoints.save(m, 1, state(1.0), {}, {"model": "x"})
+            capfd.readouterr()
+            noise = np.random.default_rng(0).random((512, 1024), np.float32)
+            big = {"w": jnp.asarray(noise), "step": jnp.asarray(2)}  # 2 MB, incompressible
+            with pytest.raises(OSError, match="checkpoint 2 in .*: no space left") as err:
+                checkpoints.save(m, 2, big, {}, {"model": "x"})
+            assert err.value.errno == errno.ENOSPC
+        out = capfd.readouterr()
+        # orbax's writer threads and tensorstore's callbacks print nothing of their own.
+        assert "Traceback" not in out.err + out.out and "ERROR" not in out.err
+        assert checkpoints.latest_step(disk) == 1
+    finally:
+        subprocess.run(["umount", str(disk)], check=True)
 
 
 def test_restore_subtree_reads_only_the_named_part(tmp_path):
