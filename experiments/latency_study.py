@@ -7,7 +7,8 @@ asynchronous tracker (the trajectory tracked by time, t = t_now - t_start plus t
 
 Each (tracker, latency) runs as a resumable ``cict drive`` benchmark in ``OUT/<tracker>_<ms>ms``;
 the script then writes ``OUT/latency.json`` (success rate, driving score and route completion of
-every point) and ``OUT/latency.png`` (success rate vs latency, both curves). ``--policy expert``
+every point) and ``OUT/latency.png`` (success rate and Driving Score vs latency, both curves).
+``--policy expert``
 is not meaningful here (the expert does not plan); any `cict train` checkpoint is.
 """
 
@@ -77,23 +78,27 @@ def run_study(
 
 
 def write_figure(curves: dict, path: Path, title: str = "") -> None:
-    """Success rate (%) against latency (ms), one line per tracker."""
+    """Success rate (%) and Driving Score against latency (ms), one line per tracker (with few
+    episodes per point the success rate moves in coarse steps; the Driving Score shows the
+    trend between them)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 3.4))
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     labels = {"async": "asynchronous (track by time)", "sync": "synchronous (point tracking)"}
-    for tracker, points in curves.items():
-        ax.plot([p["latency_ms"] for p in points], [p["success_rate"] for p in points], "o-",
-                label=labels.get(tracker, tracker))
-    ax.set_xlabel("planning latency (ms)")
-    ax.set_ylabel("success rate (%)")
-    ax.set_ylim(-2, 102)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title, fontsize=9)
+    for ax, key, name in zip(axes, ("success_rate", "driving_score"),
+                             ("success rate (%)", "Driving Score"), strict=True):
+        for tracker, points in curves.items():
+            ax.plot([p["latency_ms"] for p in points], [p[key] for p in points], "o-",
+                    label=labels.get(tracker, tracker))
+        ax.set_xlabel("planning latency (ms)")
+        ax.set_ylabel(name)
+        ax.set_ylim(-2, 102)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=110)
