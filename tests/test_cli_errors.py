@@ -34,11 +34,17 @@ def mounted(target, source=None, options="size=1m,ro"):
             subprocess.run(["umount", str(target)], check=True)
 
 
+PROGRESS = re.compile(r"\d+%\||[\d.?]+ \w+/s\]")  # a tqdm bar (tfds's build bars)
+
+
 def run_cli(argv, capsys):
     rc = cli.main([str(a) for a in argv])
     err = capsys.readouterr().err
     assert "Traceback" not in err
-    lines = err.strip().splitlines()
+    # Progress bars redraw with carriage returns and cursor-up codes: what they leave between
+    # their redraws is not a line of the error.
+    pieces = (p.strip() for p in re.split(r"[\r\n]|\x1b\[A", err))
+    lines = [p for p in pieces if p and not PROGRESS.search(p)]
     assert len(lines) == 1, err
     return rc, lines[0]
 
