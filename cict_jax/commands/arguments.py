@@ -10,19 +10,23 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from cict_jax.io import files
 
 
-def _integer(text: str) -> int:
+def integer(text: str) -> int:
+    """Any integer."""
     try:
         return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
-def _finite(text: str) -> float:
+def finite_float(text: str) -> float:
+    """A finite number (no nan or inf)."""
     try:
         value = float(text)
     except ValueError:
@@ -32,41 +36,29 @@ def _finite(text: str) -> float:
     return value
 
 
-def positive_int(text: str) -> int:
-    """An integer >= 1 (a count of steps, examples, episodes; a batch size)."""
-    value = _integer(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return value
+def bounded(parse: Callable[[str], Any], accepts: Callable[[Any], bool], expected: str,
+            doc: str = "") -> Callable[[str], Any]:
+    """An argument type: the value ``parse`` reads, where ``accepts(value)`` holds; anything
+    else is the error ``"{expected}, got '<text>'"``."""
+
+    def check(text: str):
+        value = parse(text)
+        if not accepts(value):
+            raise argparse.ArgumentTypeError(f"{expected}, got {text!r}")
+        return value
+
+    check.__doc__ = doc
+    return check
 
 
-def non_negative_int(text: str) -> int:
-    """An integer >= 0 (an index; a count where 0 means none)."""
-    value = _integer(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return value
-
-
-def finite_float(text: str) -> float:
-    """A finite number (no nan or inf)."""
-    return _finite(text)
-
-
-def positive_float(text: str) -> float:
-    """A finite number > 0 (a length, a speed)."""
-    value = _finite(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return value
-
-
-def non_negative_float(text: str) -> float:
-    """A finite number >= 0 (a latency)."""
-    value = _finite(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return value
+positive_int = bounded(integer, lambda v: v >= 1, "expected an integer >= 1",
+                       "An integer >= 1 (a count of steps, examples, episodes; a batch size).")
+non_negative_int = bounded(integer, lambda v: v >= 0, "expected an integer >= 0",
+                           "An integer >= 0 (an index; a count where 0 means none).")
+positive_float = bounded(finite_float, lambda v: v > 0, "expected a number > 0",
+                         "A finite number > 0 (a length, a speed).")
+non_negative_float = bounded(finite_float, lambda v: v >= 0, "expected a number >= 0",
+                             "A finite number >= 0 (a latency).")
 
 
 def _nonempty(text: str) -> Path:

@@ -32,32 +32,14 @@ def _towns(text: str) -> str:
 MIN_ROUTE_LENGTH = 30.0
 
 
-def _route_length(text: str) -> float:
-    value = arguments.positive_float(text)
-    if value <= MIN_ROUTE_LENGTH:
-        raise argparse.ArgumentTypeError(f"expected more than {MIN_ROUTE_LENGTH:g} m, got {text!r}")
-    return value
-
-
-def _latency(text: str) -> float:
-    value = arguments.finite_float(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"latency: expected >= 0 ms, got {text!r}")
-    return value
-
-
-def _preview(text: str) -> float:
-    value = arguments.finite_float(text)
-    if not 0 <= value < 1:
-        raise argparse.ArgumentTypeError(f"expected seconds in [0, 1), got {text!r}")
-    return value
-
-
-def _episodes(text: str) -> int:
-    value = arguments.non_negative_int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"episodes: expected >= 1 per task, got {text!r}")
-    return value
+_route_length = arguments.bounded(arguments.finite_float, lambda v: v > MIN_ROUTE_LENGTH,
+                                  f"expected more than {MIN_ROUTE_LENGTH:g} m")
+_latency = arguments.bounded(arguments.finite_float, lambda v: v >= 0,
+                             "latency: expected >= 0 ms")
+_preview = arguments.bounded(arguments.finite_float, lambda v: 0 <= v < 1,
+                             "expected seconds in [0, 1)")
+_episodes = arguments.bounded(arguments.integer, lambda v: v >= 1,
+                              "episodes: expected >= 1 per task")
 
 
 def register(subparsers) -> None:
