@@ -22,6 +22,22 @@ ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK = ROOT / "experiments" / "notebooks" / "quickstart.ipynb"
 
 
+def execute(notebook, tmp_path, monkeypatch):
+    """Runs ``notebook`` in a fresh kernel (in ``tmp_path``); asserts no cell failed and returns
+    (every output of its code cells, their stream text)."""
+    # Share the test suite's compilation cache with the kernel.
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
+    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    nb = nbformat.read(notebook, as_version=4)
+    client = nbclient.NotebookClient(nb, timeout=240, kernel_name="python3",
+                                     resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()
+    outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
+    assert not [o for o in outputs if o.get("output_type") == "error"]
+    text = "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
+    return outputs, text
+
+
 def test_quickstart_notebook_runs(synthetic_tiny_dir, tmp_path, monkeypatch):
     data_dir = synthetic_tiny_dir
     workdir = tmp_path / "model"
@@ -29,16 +45,7 @@ def test_quickstart_notebook_runs(synthetic_tiny_dir, tmp_path, monkeypatch):
     loop.train_and_evaluate(config, workdir, data_dir=data_dir, progress=False)
     monkeypatch.setenv("CICT_WORKDIR", str(workdir))
     monkeypatch.setenv("CICT_DATA_DIR", str(data_dir))
-    # Share the test suite's compilation cache with the kernel.
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
-    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-    nb = nbformat.read(NOTEBOOK, as_version=4)
-    client = nbclient.NotebookClient(nb, timeout=240, kernel_name="python3",
-                                     resources={"metadata": {"path": str(tmp_path)}})
-    client.execute()
-    outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
-    assert not [o for o in outputs if o.get("output_type") == "error"]
-    text = "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
+    outputs, text = execute(NOTEBOOK, tmp_path, monkeypatch)
     assert "step 2" in text and "positions (3, 6, 2)" in text
     assert any("image/png" in o.get("data", {}) for o in outputs)
 
@@ -48,16 +55,7 @@ TRAJECTORY_NOTEBOOK = ROOT / "experiments" / "notebooks" / "trajectory_queries.i
 
 def test_trajectory_queries_notebook_runs_and_its_derivatives_match_finite_differences(
         tmp_path, monkeypatch):
-
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(ROOT / ".jax_cache"))
-    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-    nb = nbformat.read(TRAJECTORY_NOTEBOOK, as_version=4)
-    client = nbclient.NotebookClient(nb, timeout=240, kernel_name="python3",
-                                     resources={"metadata": {"path": str(tmp_path)}})
-    client.execute()
-    outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
-    assert not [o for o in outputs if o.get("output_type") == "error"]
-    text = "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
+    outputs, text = execute(TRAJECTORY_NOTEBOOK, tmp_path, monkeypatch)
     assert "jerk         (4, 61, 2)" in text
     assert "times (B, 5) -> positions (4, 5, 2)" in text
     # The anchor pins y(0) = 0 and y'(0) = (v0, 0), v0 = 3, 6, 9, 12 m/s of the four samples.
