@@ -18,7 +18,7 @@ Trackers:
   exactly). Measured with the ``drive`` preset, NoCrash empty, 8 training-town episodes: success
   0 / 8 at preview 0 (every car ran wide out of its first sharp turn: the model's curvature of
   the first tenths of a second lags the turn it draws), 2 / 8 at 0.2 s, 5 / 8 at 0.3 s, 4 / 8 at
-  0.45 s. The world's expert steers with a 0.25 s preview too.
+  0.45 s. The world's drivers steer with a 0.15-0.35 s preview too.
 - ``"sync"`` (the paper's comparison): when a plan arrives, the controller tracks one
   look-ahead point of it (``lookahead_s`` after the plan's start, pure pursuit) and holds that
   command until the next plan arrives.

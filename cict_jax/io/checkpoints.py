@@ -40,7 +40,7 @@ def create_manager(workdir: str | Path, max_to_keep: int = 3) -> ocp.CheckpointM
 
 
 @contextlib.contextmanager
-def _background_errors_kept() -> Iterator[None]:
+def _background_error_copies_dropped() -> Iterator[None]:
     """Orbax writes on threads of its own. A failed write reaches the caller as the save's
     exception, but each thread also prints its traceback and absl logs it again: pages of
     output for one error. While saving, those copies are dropped (``CICT_DEBUG=1`` keeps
@@ -105,7 +105,7 @@ def save(
         previous checkpoints stay intact.
     """
     try:
-        with _background_errors_kept():
+        with _background_error_copies_dropped():
             manager.save(
                 int(step),
                 args=ocp.args.Composite(
@@ -196,7 +196,7 @@ def _restore_state(workdir: str | Path, step: int, args: Any, what: str) -> Any:
     becomes a CheckpointError naming the checkpoint and ``what`` was restored."""
     with create_manager(workdir) as manager:
         try:
-            with _background_errors_kept():
+            with _background_error_copies_dropped():
                 restored = manager.restore(step, args=ocp.args.Composite(state=args))
         except Exception as err:  # orbax raises many types for damaged or mismatched trees
             if not os.environ.get("CICT_DEBUG"):
