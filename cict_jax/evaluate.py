@@ -1,8 +1,11 @@
 """Open-loop evaluation of the trained models on a dataset split (the step functions are pure;
 ``evaluate`` and ``evaluate_cict`` are the impure edge that reads the data).
 
-    rows = evaluate(params, config, source)                 # trajectory model (CT) vs CV
-    rows = evaluate_cict(params, config, source)            # CI+CT, CT on I_gt maps, CV
+    rows = evaluate(params, config, source)        # trajectory model (CT) + kinematic rows
+    rows = evaluate_cict(params, config, source)   # CI+CT, CT on I_gt maps + kinematic rows
+
+The kinematic rows (``cict_jax.baselines.kinematic``) are constant velocity, constant
+acceleration and constant turn rate and velocity (CTRV), extrapolated from the state at t0.
 
 The metrics (ADE, FDE, E_x, E_y, E_v, S) are defined in ``docs/conventions.md``.
 """
@@ -19,8 +22,8 @@ from tqdm.auto import tqdm
 
 from cict_jax import metrics as metrics_lib
 from cict_jax import potential_map as pm
+from cict_jax.baselines import kinematic
 from cict_jax.config import CICTTrainConfig, TrajectoryTrainConfig
-from cict_jax.datatypes import Kinematics, TrajectoryLabels
 from cict_jax.io import input_pipeline
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline.models import CICTParams
@@ -35,25 +38,6 @@ def sample_progress(source: Sequence, limit: int | None, desc: str, enabled: boo
     copied to the host, so the rate is of finished work)."""
     total = len(source) if limit is None else min(limit, len(source))
     return tqdm(total=total, desc=desc, unit=" samples", disable=not enabled)
-
-
-def constant_velocity(host_batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Per-sample metrics of the constant-velocity baseline: straight ahead at v0 (the
-    heading of t0 is the ego x axis), zero acceleration and jerk."""
-    t = host_batch["times"]
-    v0 = host_batch["v0"][:, None]
-    zeros = np.zeros_like(t)
-    position = np.stack([v0 * t, zeros], -1)
-    velocity = np.stack([np.broadcast_to(v0, t.shape), zeros], -1)
-    predicted = Kinematics(position, velocity, np.zeros_like(position), np.zeros_like(position))
-    labels = TrajectoryLabels(
-        host_batch["times"],
-        host_batch["positions"],
-        host_batch["velocities"],
-        host_batch["accelerations"],
-        host_batch["valid"],
-    )
-    return jax.tree.map(np.asarray, metrics_lib.trajectory_metrics(predicted, labels))
 
 
 def make_trajectory_eval_step(config: TrajectoryTrainConfig) -> Callable:
@@ -105,13 +89,14 @@ def evaluate(
     eval_step: Callable | None = None,
     progress: bool = False,
 ) -> dict[str, dict[str, float]]:
-    """The open-loop metrics of the trajectory model and of the constant-velocity baseline.
+    """The open-loop metrics of the trajectory model and of the kinematic baselines.
 
     Args:
       progress: show a progress bar with the rate in samples/s (stderr).
     Returns:
-      ``{"CICT (CT)": {...}, "constant velocity": {...}}``, each with ADE, FDE, E_x, E_y,
-      E_v, S (exact jerk for the model) and ``num_samples``.
+      ``{"CICT (CT)": {...}, "constant velocity": {...}, "constant acceleration": {...},
+      "CTRV": {...}}``, each with ADE, FDE, E_x, E_y, E_v, S (exact jerk) and
+      ``num_samples``.
     """
     step = eval_step or jax.jit(make_trajectory_eval_step(config))
     model_rows, baseline_rows = [], []
@@ -119,12 +104,14 @@ def evaluate(
         for batch in input_pipeline.eval_batches(source, batch_size, limit=limit):
             device_batch = jax.tree.map(jnp.asarray, batch)
             model_rows.append(jax.tree.map(np.asarray, step(params, device_batch)))
-            baseline_rows.append(constant_velocity(batch))
+            baseline_rows.append(kinematic.kinematic_metrics(batch))
             bar.update(min(batch_size, bar.total - bar.n))
-    return {
-        "CICT (CT)": metrics_lib.aggregate(model_rows),
-        "constant velocity": metrics_lib.aggregate(baseline_rows),
-    }
+    return {"CICT (CT)": metrics_lib.aggregate(model_rows), **_kinematic_rows(baseline_rows)}
+
+
+def _kinematic_rows(batches: list[dict[str, dict]]) -> dict[str, dict[str, float]]:
+    return {name: metrics_lib.aggregate([b[name] for b in batches])
+            for name in kinematic.BASELINES}
 
 
 def evaluate_cict(
@@ -138,12 +125,12 @@ def evaluate_cict(
     progress: bool = False,
 ) -> dict[str, dict[str, float]]:
     """The open-loop metrics of the hierarchical model (CI+CT), of its trajectory model on the
-    dataset's potential maps (maps from I_gt), and of the constant-velocity baseline; the
+    dataset's potential maps (maps from I_gt), and of the kinematic baselines; the
     CI+CT row also has ``IoU``, the mean intention-mask IoU of G against I_gt. ``progress``
     shows a progress bar with the rate in samples/s (stderr)."""
     step = eval_step or jax.jit(make_cict_eval_step(config))
     size = (config.intention.image_height, config.intention.image_width)
-    model_rows, oracle_rows, cv_rows, ious = [], [], [], []
+    model_rows, oracle_rows, baseline_rows, ious = [], [], [], []
     bar = sample_progress(source, limit, "eval", progress)
     with bar:
         for batch in input_pipeline.eval_batches(source, batch_size, limit=limit,
@@ -153,7 +140,7 @@ def evaluate_cict(
             model_rows.append({k: v for k, v in out.items() if "/" not in k and "iou" not in k})
             oracle_rows.append({k.split("/", 1)[1]: v for k, v in out.items()
                                 if k.startswith("gt_maps/")})
-            cv_rows.append(constant_velocity(batch))
+            baseline_rows.append(kinematic.kinematic_metrics(batch))
             ious.append(out["iou"][out["iou_valid"]])
             bar.update(min(batch_size, bar.total - bar.n))
     model = metrics_lib.aggregate(model_rows)
@@ -162,5 +149,5 @@ def evaluate_cict(
     return {
         "CICT (CI+CT)": model,
         "CT on I_gt maps": metrics_lib.aggregate(oracle_rows),
-        "constant velocity": metrics_lib.aggregate(cv_rows),
+        **_kinematic_rows(baseline_rows),
     }

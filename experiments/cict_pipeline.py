@@ -1,6 +1,6 @@
 """The main job of the hierarchical model: build ``synthetic_driving/small`` if missing, train
 the ``small`` configuration (G + D + trajectory model, one combined step), evaluate CI+CT on
-the test towns next to the trajectory model on I_gt maps and a constant-velocity baseline,
+the test towns next to the trajectory model on I_gt maps and the kinematic baselines,
 write figures and print the metrics table (docs/conventions.md, "Metrics").
 
     cict demo-pipeline --workdir runs/cict_small [--data-dir D] [--steps N] [--mode staged]
@@ -58,7 +58,8 @@ def main(
                          progress=True)
     table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
     header = (f"{config.dataset} test towns, step {step}, mode {config.mode} (S: exact jerk of "
-              "the neural trajectory, 0 for CV; IoU: G's intention mask vs I_gt)")
+              "the neural trajectory, analytic for the kinematic rows; IoU: G's intention mask "
+              "vs I_gt)")
     print(f"\n{header}\n\n{table}")
     result = {"dataset": config.dataset, "split": "test", "step": step, "mode": config.mode,
               "metrics": rows}

@@ -1,5 +1,5 @@
 """The main job on built-in data: build ``toy_trajectories/small`` if missing, train the
-trajectory model, evaluate it on the test split against a constant-velocity baseline, print
+trajectory model, evaluate it on the test split against the kinematic baselines, print
 the metrics table (docs/conventions.md, "Metrics") and write a figure.
 
     cict demo --workdir runs/demo            # or: python -m experiments.toy_trajectory runs/demo

@@ -12,9 +12,9 @@ def register(subparsers) -> None:
         "demo",
         help="main job: build the toy dataset, train, evaluate, print the table, write a figure",
         description=(
-            "Build toy_trajectories/small if missing, train the trajectory model, evaluate it "
-            "on the test split next to a constant-velocity baseline, print the metrics table "
-            "and write workdir/trajectories.png."
+            "Build toy_trajectories/small if missing, train the trajectory model, evaluate it on "
+            "the test split next to the kinematic baselines (constant velocity, constant "
+            "acceleration, CTRV), print the metrics table and write workdir/trajectories.png."
         ),
     )
     p.add_argument("--workdir", default="runs/demo", type=arguments.output_dir)

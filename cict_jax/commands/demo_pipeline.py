@@ -13,10 +13,10 @@ def register(subparsers) -> None:
         help="main job of the full pipeline: build synthetic_driving/small, train, evaluate",
         description=(
             "Build synthetic_driving/small if missing, train the `small` configuration of the "
-            "hierarchical model, evaluate it on the test towns next to a constant-velocity "
-            "baseline, print the table and write figures (workdir/plans, workdir/samples), then "
-            "drive a few closed-loop episodes with it (workdir/drive: report.html, a video, the "
-            "table)."
+            "hierarchical model, evaluate it on the test towns next to the kinematic baselines "
+            "(constant velocity, constant acceleration, CTRV), print the table and write figures "
+            "(workdir/plans, workdir/samples), then drive a few closed-loop episodes with it "
+            "(workdir/drive: report.html, a video, the table)."
         ),
     )
     p.add_argument("--workdir", default="runs/cict_small", type=arguments.output_dir)

@@ -13,11 +13,11 @@ def register(subparsers) -> None:
         "eval",
         help="evaluate a trained model: ADE, FDE, E_x, E_y, E_v, S",
         description=(
-            "Evaluate the checkpoint in --workdir on a dataset split. Prints a markdown table "
-            "(the model and a constant-velocity baseline) and writes it as JSON to "
-            "workdir/eval_<split>.json; --figure writes predicted vs. ground-truth trajectories "
-            "drawn on their potential maps (for a hierarchical model: on the maps made from G's "
-            "intention)."
+            "Evaluate the checkpoint in --workdir on a dataset split. Prints a markdown table (the"
+            " model and the kinematic baselines: constant velocity, constant acceleration, CTRV) "
+            "and writes it as JSON to workdir/eval_<split>.json; --figure writes predicted vs. "
+            "ground-truth trajectories drawn on their potential maps (for a hierarchical model: on"
+            " the maps made from G's intention)."
         ),
     )
     p.add_argument("--workdir", required=True, type=arguments.existing_dir)
@@ -36,7 +36,7 @@ def register(subparsers) -> None:
 
 
 def run_hierarchical(args: argparse.Namespace) -> int:
-    """The hierarchical model (``cict train``): CI+CT, CT on I_gt maps, constant velocity,
+    """The hierarchical model (``cict train``): CI+CT, CT on I_gt maps, the kinematic rows,
     plus the intention-mask IoU of G; markdown printed, JSON (and a .md copy) written."""
     from cict_jax import metrics, plots
     from cict_jax.evaluate import evaluate_cict
@@ -52,7 +52,7 @@ def run_hierarchical(args: argparse.Namespace) -> int:
     table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
     header = (
         f"{dataset} {args.split}, step {step}, mode {config.mode}; S = mean |jerk| (exact "
-        "for CICT, 0 for CV); IoU = intention mask of G vs I_gt"
+        "for CICT, analytic for the kinematic rows); IoU = intention mask of G vs I_gt"
     )
     print(header + "\n")
     print(table)
@@ -93,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
     rows = evaluate(params, config, source, batch_size=args.batch_size, limit=args.limit,
                     progress=not args.no_progress)
     table = metrics.markdown_table(rows)
-    print(f"{dataset} {args.split}, step {step}; S = mean |jerk| (exact for CICT, 0 for CV)\n")
+    print(f"{dataset} {args.split}, step {step}; S = mean |jerk| (exact for CICT, analytic for "
+          "the kinematic rows)\n")
     print(table)
     result = {"dataset": dataset, "split": args.split, "step": step, "metrics": rows}
     files.write_json(Path(args.workdir) / f"eval_{args.split}.json", result)
