@@ -318,7 +318,7 @@ def run_episodes(
     on_done: Callable[[dict, _Slot], None] | None = None,
     record_frames: frozenset[str] = frozenset(),
     frame_fn: Callable | None = None,
-    observe_fn: Callable[[world_lib.WorldState], dict] = world_lib.observe,
+    observe_fn: Callable[[world_lib.WorldState], dict] | None = None,
 ) -> list[dict]:
     """Runs ``specs`` with ``policy``, ``batch_size`` cars in lockstep (a finished car's slot
     takes the next episode). Returns the episode records in the order of ``specs``.
@@ -327,9 +327,12 @@ def run_episodes(
       on_done: called with (record, slot) as each episode finishes (the runner writes JSONL).
       record_frames: episode ids whose frames are kept; ``frame_fn(slot, observation, plan)``
         makes one frame (called at every planning tick of those episodes).
-      observe_fn: what a planning car senses (default ``world.observe``; privileged policies
-        for ablations and checks may add ground truth).
+      observe_fn: what a planning car senses (default: the policy's ``observe`` if it has
+        one, else ``world.observe``; privileged policies for ablations and checks may add
+        ground truth).
     """
+    if observe_fn is None:
+        observe_fn = getattr(policy, "observe", world_lib.observe)
     if batch_size < 1:
         raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
     if policy.kind == "planner" and getattr(policy, "batch_size", batch_size) != batch_size:

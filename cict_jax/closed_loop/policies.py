@@ -10,8 +10,12 @@ Two kinds:
 
 Planner policies here: the trained CICT model (:class:`CICTPolicy`: G + potential map +
 trajectory model, one batched call per planning tick over all cars, the CNN feature cache kept
-per car across plans), and the constant-velocity baseline (:class:`ConstantVelocityPolicy`:
-straight ahead at the measured speed).
+per car across plans; with ``intention="oracle"`` the route's lane centre drawn as I_gt replaces
+G, which separates perception failures from planning ones), and the constant-velocity baseline
+(:class:`ConstantVelocityPolicy`: straight ahead at the measured speed).
+
+A policy may have an ``observe`` attribute: what its cars sense (the runner's default is
+``world.observe``).
 """
 
 from __future__ import annotations
@@ -29,6 +33,9 @@ from cict_jax.control import tracking
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline import planner
 from cict_jax.pipeline.models import inference_params
+from cict_jax.sim import world as world_lib
+
+INTENTION_SOURCES = ("generator", "oracle")
 
 DRAW_TIMES = np.linspace(0.0, 3.0, 16, dtype=np.float32)  # plan positions kept for videos
 
@@ -120,12 +127,22 @@ class CICTPolicy:
       precision: ``"bfloat16"`` (G with bfloat16 matmul operands, float32 accumulation; the
         trajectory encoder keeps the checkpoint's compute dtype) or ``"float32"`` (everything
         float32, the reference); see ``pipeline.planner.with_precision``.
+      intention: ``"generator"`` (G's mask: the model under test) or ``"oracle"`` (the
+        route's lane centre rendered as I_gt, ``world.route_intention``, in place of G: a
+        privileged ablation; the policy's name is then ``cict_oracle_intention``).
     """
 
-    name = "cict"
     kind = "planner"
 
-    def __init__(self, config, params, batch_size: int, *, precision: str = "bfloat16"):
+    def __init__(self, config, params, batch_size: int, *, precision: str = "bfloat16",
+                 intention: str = "generator"):
+        if intention not in INTENTION_SOURCES:
+            raise ValueError(f"intention: expected one of {', '.join(INTENTION_SOURCES)}, "
+                             f"got {intention!r}")
+        self.intention_source = intention
+        self.name = "cict" if intention == "generator" else "cict_oracle_intention"
+        if intention == "oracle":
+            self.observe = world_lib.observe_with_intention
         config = planner.with_precision(config, precision)
         self.config = config
         self.batch_size = int(batch_size)
@@ -134,7 +151,14 @@ class CICTPolicy:
         if precision != "float32":
             gen = inference_params(gen, jnp.dtype(precision).type)
         self.params = dataclasses.replace(params, generator=gen)
-        plan_fn = planner.make_plan_fn(config)
+        if intention == "oracle":
+            from_mask = planner.make_plan_from_intention_fn(config)
+            # G's argument pair (camera, route) becomes (intention, unused) so that both
+            # sources share one calling convention.
+            def plan_fn(p, intention_image, _unused, o, f, v, t):
+                return from_mask(p, intention_image, o, f, v, t)
+        else:
+            plan_fn = planner.make_plan_fn(config)
         axes = (None, 0, 0, 0, 0, 0, None)
         self._plan_history = jax.jit(jax.vmap(plan_fn, in_axes=axes))
         self._plan_fresh = jax.jit(
@@ -158,14 +182,33 @@ class CICTPolicy:
         route = np.zeros((n, h, w, 3), np.uint8)
         obstacles = np.zeros((n, cfg.trajectory.map_height, cfg.trajectory.map_width), bool)
         v0 = np.zeros((n,), np.float32)
+        if self.intention_source == "oracle":
+            camera = np.zeros((n, h, w, 1), np.float32)  # the intention in [-1, 1]
+            route = np.zeros((n,), np.float32)
         for i, obs in enumerate(observations):
             if obs is None:
                 continue
-            camera[i] = planner.check_image(obs["camera"], cfg, "camera")
-            route[i] = planner.check_image(obs["route_map"], cfg, "route_map")
+            if self.intention_source == "oracle":
+                camera[i] = self._oracle_intention(obs, h, w)
+            else:
+                camera[i] = planner.check_image(obs["camera"], cfg, "camera")
+                route[i] = planner.check_image(obs["route_map"], cfg, "route_map")
             obstacles[i] = planner.obstacles_from_lidar(obs["lidar"])
             v0[i] = obs["speed"]
         return camera, route, obstacles, v0
+
+    @staticmethod
+    def _oracle_intention(obs: dict, h: int, w: int) -> np.ndarray:
+        mask = obs.get("intention")
+        if mask is None:
+            raise ValueError("observation: the oracle-intention policy needs 'intention' (I_gt, "
+                             "world.observe_with_intention); the observation has "
+                             f"{sorted(obs)}")
+        mask = np.asarray(mask)
+        if mask.shape != (h, w) or mask.dtype != np.uint8:
+            raise ValueError(f"observation['intention']: expected ({h}, {w}) uint8 I_gt, got "
+                             f"{mask.shape} {mask.dtype}")
+        return pm.to_network_input(mask)[..., None]
 
     def plan(self, observations: list[dict | None]) -> list[PlanRecord | None]:
         """Plans for every slot whose observation is not None (``len == batch_size``)."""

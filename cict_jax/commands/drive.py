@@ -86,6 +86,10 @@ def register(subparsers) -> None:
                    help="videos of failed episodes")
     p.add_argument("--precision", default="bfloat16", choices=("bfloat16", "float32"),
                    help="G's compute dtype when planning (default bfloat16)")
+    p.add_argument("--intention", default="generator", choices=("generator", "oracle"),
+                   help="policy cict: G's intention (default) or the oracle, the route's lane "
+                        "centre drawn as I_gt in place of G (a privileged ablation that "
+                        "separates perception from planning failures)")
     p.add_argument("--dataset", default=None, type=arguments.dataset_name,
                    help="the dataset whose towns are the training towns (default: the "
                         "checkpoint's, or synthetic_driving/small)")
@@ -136,11 +140,17 @@ def make_policy(args: argparse.Namespace):
                 "needs a hierarchical model written by `cict train`"
             )
         config, params, step = checkpoint.load_cict_checkpoint(args.workdir)
-        policy = policies.CICTPolicy(config, params, args.batch_size, precision=args.precision)
-        return policy, {"workdir": str(args.workdir), "step": int(step),
-                        "precision": args.precision}, config.dataset
+        policy = policies.CICTPolicy(config, params, args.batch_size, precision=args.precision,
+                                     intention=args.intention)
+        settings = {"workdir": str(args.workdir), "step": int(step), "precision": args.precision}
+        if args.intention != "generator":
+            settings["intention"] = args.intention
+        return policy, settings, config.dataset
     if args.workdir:
         raise ValueError(f"--policy {kind}: takes no --workdir")
+    if args.intention != "generator":
+        raise ValueError(f"--intention {args.intention}: only for --policy cict (a trained "
+                         "model with --workdir)")
     if kind == "expert":
         return policies.ExpertPolicy(), {}, None
     return policies.ConstantVelocityPolicy(args.batch_size), {}, None

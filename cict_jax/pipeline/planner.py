@@ -144,13 +144,30 @@ def make_plan_fn(
     """
     grid = grid if grid is not None else camera_ipm_grid(config)
     g_model = generator_model(config.intention, generator_dtype)
-    m = config.trajectory
+    plan_from_intention = make_plan_from_intention_fn(config, grid)
 
     def plan(params, camera, route, obstacles, past_features, v0, times):
         v = pm.to_network_input(jnp.asarray(camera)[None])
         r = pm.to_network_input(jnp.asarray(route)[None])
         intention = g_model.apply({"params": params.generator}, v, r, deterministic=True)[0]
-        intention = intention.astype(jnp.float32)
+        return plan_from_intention(params, intention.astype(jnp.float32), obstacles,
+                                   past_features, v0, times)
+
+    return plan
+
+
+def make_plan_from_intention_fn(config: CICTTrainConfig, grid: pm.IpmGrid | None = None
+                                ) -> Callable:
+    """plan(params, intention, obstacles, past_features, v0, times) -> dict; pure: the
+    planner below G (:func:`make_plan_fn` is G followed by this). ``intention`` is (H, W, 1)
+    in [-1, 1], G's output range (``potential_map.to_network_input`` of a uint8 mask); the
+    other arguments and the returned dict are :func:`make_plan_fn`'s (``params.generator``
+    is not read)."""
+    grid = grid if grid is not None else camera_ipm_grid(config)
+    m = config.trajectory
+
+    def plan(params, intention, obstacles, past_features, v0, times):
+        intention = jnp.asarray(intention, jnp.float32)
         cmap = pm.potential_map_jnp(intention, obstacles, grid)
         feature = traj.frame_features(params.trajectory, cmap[None], m)[0]
         if past_features is None:

@@ -615,6 +615,34 @@ def route_raster(town: town_lib.Town, route: routing.Route) -> route_map_lib.Rou
     )
 
 
+# Where the oracle intention rejoins the lane centre, metres ahead along the route: about the
+# distance over which the expert steers back from an offset.
+ORACLE_JOIN_DISTANCE = 8.0
+
+
+def route_intention(state: WorldState, join: float = ORACLE_JOIN_DISTANCE) -> np.ndarray:
+    """The intention an ideal perception would draw now: the route's lane centre from ``join``
+    metres ahead of the ego's projection onto the route, joined by a straight segment to the
+    ego, the first ``intention_length`` metres rendered as I_gt is (255 on the band, 0
+    elsewhere, the camera's (H, W) uint8). Privileged (it reads the true pose): for oracle
+    ablations, never for a driving policy under test."""
+    if not join >= 0:
+        raise ValueError(f"route_intention: join must be >= 0 metres, got {join}")
+    st = state.static
+    rig = st.config.sensors
+    route = st.route
+    s_now = _ego_projection(state)[0]
+    ahead = (route.s >= s_now + join) & (route.s <= s_now + join + rig.intention_length)
+    points = np.concatenate([np.array([[state.ego.x, state.ego.y]]), route.points[ahead]])
+    path = intention.path_ahead(points, state.ego_pose, rig.intention_length)
+    return intention.intention_mask(path, rig.camera, length=rig.intention_length)
+
+
+def observe_with_intention(state: WorldState) -> dict:
+    """:func:`observe` plus ``intention``: :func:`route_intention` (privileged)."""
+    return {**observe(state), "intention": route_intention(state)}
+
+
 def observe(state: WorldState) -> dict:
     """What the ego's sensors read now (deterministic given the world seed).
 

@@ -36,6 +36,8 @@ def test_drive_with_the_expert_writes_the_run(tmp_path, capsys):
     (["--preview-s", "1.5"], "--preview-s: expected seconds in [0, 1)"),
     (["--preview-s", "nan"], "--preview-s"),
     (["--dataset", "kitti_raw/default"], "built-in world"),
+    (["--intention", "oracle"], "only for --policy cict"),
+    (["--intention", "lidar"], "--intention: invalid choice"),
 ])
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys, args, message):
     assert _drive(tmp_path, *args) == 2

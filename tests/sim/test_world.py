@@ -150,3 +150,42 @@ def test_observe_returns_the_sensors_deterministically(town):
     assert np.linalg.norm(obs["gps"] - state.ego_pose[:2]) < 10.0
     assert abs(obs["imu_yaw"] - state.ego_pose[2]) < 0.2
     assert obs["speed"] == pytest.approx(float(state.ego.v))
+
+
+def _iou(a, b):
+    a, b = a > 127, b > 127
+    return (a & b).sum() / max((a | b).sum(), 1)
+
+
+def test_route_intention_is_the_lane_centre_ahead_drawn_as_i_gt(town):
+    from cict_jax import intention
+
+    state = world_lib.reset(town, 0, world_lib.WorldConfig(density="empty"))
+    mask = world_lib.route_intention(state)
+    rig = state.static.config.sensors
+    assert mask.shape == (rig.camera.height, rig.camera.width) and mask.dtype == np.uint8
+    # The car starts on the lane centre, so the mask is I_gt of the centreline itself.
+    route = state.static.route
+    ahead = route.points[route.s >= state.route_s]
+    centreline = intention.path_ahead(ahead, state.ego_pose, rig.intention_length)
+    expected = intention.intention_mask(centreline, rig.camera, length=rig.intention_length)
+    assert _iou(mask, expected) > 0.9
+    np.testing.assert_array_equal(world_lib.observe_with_intention(state)["intention"], mask)
+
+
+def test_route_intention_of_a_car_off_the_lane_leads_back_to_it(town):
+    state = world_lib.reset(town, 0, world_lib.WorldConfig(density="empty"))
+    yaw = float(state.ego.yaw)
+    left = dataclasses.replace(state.ego, x=state.ego.x - 2 * np.sin(yaw),
+                               y=state.ego.y + 2 * np.cos(yaw))
+    shifted = dataclasses.replace(state, ego=left)  # a fresh state: no cached projection
+    mask = world_lib.route_intention(shifted) > 127
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.arange(mask.shape[1])
+    centre = lambda r: (mask[r] * cols).sum() / mask[r].sum()  # noqa: E731
+    # It starts under the car (the image's centre column) and ends to the right of it, 2 m
+    # to the right of the car where the lane centre is.
+    assert abs(centre(rows.max()) - mask.shape[1] / 2) < 0.1 * mask.shape[1]
+    assert centre(rows.min()) > mask.shape[1] / 2 + 5
+    with pytest.raises(ValueError, match="join must be >= 0"):
+        world_lib.route_intention(state, join=-1.0)
