@@ -3,9 +3,12 @@
 
     rows = evaluate(params, config, source)        # trajectory model (CT) + kinematic rows
     rows = evaluate_cict(params, config, source)   # CI+CT, CT on I_gt maps + kinematic rows
+    rows = evaluate_dwa(source, dwa.DWAConfig())   # CI+DWA on the dataset's maps
 
 The kinematic rows (``cict_jax.baselines.kinematic``) are constant velocity, constant
 acceleration and constant turn rate and velocity (CTRV), extrapolated from the state at t0.
+The CI+DWA row (``cict_jax.baselines.dwa``) plans on the potential map with the dynamic window
+approach, nothing learned.
 
 The metrics (ADE, FDE, E_x, E_y, E_v, S) are defined in ``docs/conventions.md``.
 """
@@ -22,7 +25,7 @@ from tqdm.auto import tqdm
 
 from cict_jax import metrics as metrics_lib
 from cict_jax import potential_map as pm
-from cict_jax.baselines import kinematic
+from cict_jax.baselines import dwa, kinematic
 from cict_jax.config import CICTTrainConfig, TrajectoryTrainConfig
 from cict_jax.io import input_pipeline
 from cict_jax.models import trajectory_api as traj
@@ -151,3 +154,34 @@ def evaluate_cict(
         "CT on I_gt maps": metrics_lib.aggregate(oracle_rows),
         **_kinematic_rows(baseline_rows),
     }
+
+
+def evaluate_dwa(
+    source: Sequence,
+    config: dwa.DWAConfig | None = None,
+    *,
+    batch_size: int = 32,
+    limit: int | None = None,
+    progress: bool = False,
+) -> dict[str, dict[str, float]]:
+    """The open-loop metrics of the dynamic window approach on the dataset's potential maps of
+    t0 (``cict_jax.baselines.dwa``; the maps are made from I_gt, so the row compares with "CT
+    on I_gt maps"; the paper's CI+DWA plans on G's).
+
+    Args:
+      source: a dataset split (``data_pipelines.build.data_source``).
+      config: the planner's window, arcs and weights (default ``DWAConfig()``).
+      batch_size: maps planned per vmapped call.
+      limit: evaluate the first N examples only.
+      progress: show a progress bar with the rate in samples/s (stderr).
+    Returns:
+      ``{"CI+DWA": {...}}`` with ADE, FDE, E_x, E_y, E_v, S (exact jerk of the arc) and
+      ``num_samples``.
+    """
+    config = config or dwa.DWAConfig()
+    rows = []
+    with sample_progress(source, limit, "eval CI+DWA", progress) as bar:
+        for batch in input_pipeline.eval_batches(source, batch_size, limit=limit):
+            rows.append(dwa.dwa_metrics(batch, config))
+            bar.update(min(batch_size, bar.total - bar.n))
+    return {"CI+DWA": metrics_lib.aggregate(rows)}

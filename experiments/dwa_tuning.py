@@ -1,0 +1,142 @@
+"""The score weights of CI+DWA (``cict_jax.baselines.dwa``) chosen on a validation split: a
+small grid, every point evaluated on the same examples, beside the constant-velocity row.
+
+    python -m experiments.dwa_tuning --out runs/dwa_tuning [--dataset synthetic_driving/small] \
+        [--split validation] [--data-dir D] [--limit 512] [--grid small|weights]
+
+Writes ``OUT/results.json`` (every grid point: its config fields and metrics; the
+constant-velocity row; the dataset, split, limit and machine) and ``OUT/table.md`` (the grid
+sorted by ADE). The examples are decoded once and only their map of t0 is kept, so a grid point
+costs one planner compilation plus the planning itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+from pathlib import Path
+
+from cict_jax import metrics as metrics_lib
+
+COLUMNS = ("ADE", "FDE", "E_x", "E_y", "E_v", "S")
+
+# The weights' grid. "small": each weight alone around the default (one at a time);
+# "weights": the full product of the four weight axes (3^4 = 81 points).
+WEIGHT_AXES = {
+    "w_intention": (0.5, 1.0, 2.0),
+    "w_clearance": (0.0, 0.2, 0.5),
+    "w_progress": (0.5, 1.0, 2.0),
+    "w_smoothness": (0.0, 0.1, 0.5),
+}
+WINDOWS_S = (0.25, 0.5, 1.0)
+
+
+def grid(name: str) -> list[dict]:
+    """The overrides of ``DWAConfig()`` to try (the default first)."""
+    if name == "weights":
+        keys = list(WEIGHT_AXES)
+        return [dict(zip(keys, values, strict=True))
+                for values in itertools.product(*WEIGHT_AXES.values())]
+    if name == "small":
+        points: list[dict] = [{}]
+        for key, values in WEIGHT_AXES.items():
+            points += [{key: v} for v in values]
+        points += [{"window_s": w} for w in WINDOWS_S]
+        unique, seen = [], set()
+        for p in points:
+            tag = tuple(sorted(dataclasses.asdict(_config(p)).items()))
+            if tag not in seen:
+                seen.add(tag)
+                unique.append(p)
+        return unique
+    raise ValueError(f"--grid: expected 'small' or 'weights', got {name!r}")
+
+
+def _config(overrides: dict):
+    from cict_jax.baselines.dwa import DWAConfig
+
+    return dataclasses.replace(DWAConfig(), **overrides)
+
+
+def load_batches(source, batch_size: int, limit: int | None) -> list[dict]:
+    """The eval batches with only the map of t0 kept (``maps`` (B, 1, H, W))."""
+    from cict_jax.io import input_pipeline
+
+    out = []
+    for batch in input_pipeline.eval_batches(source, batch_size, limit=limit):
+        batch["maps"] = batch["maps"][:, -1:].copy()
+        out.append(batch)
+    return out
+
+
+def evaluate_grid(batches: list[dict], points: list[dict], progress: bool = True) -> list[dict]:
+    """Each grid point's config and aggregated metrics over ``batches``."""
+    from cict_jax.baselines import dwa
+
+    results = []
+    for i, overrides in enumerate(points):
+        config = _config(overrides)
+        rows = [dwa.dwa_metrics(b, config) for b in batches]
+        metrics = metrics_lib.aggregate(rows)
+        results.append({"overrides": overrides, "config": dataclasses.asdict(config),
+                         "metrics": metrics})
+        if progress:
+            print(f"[{i + 1}/{len(points)}] {overrides or 'default'}: ADE {metrics['ADE']:.3f} "
+                  f"FDE {metrics['FDE']:.3f} E_v {metrics['E_v']:.3f}", flush=True)
+    return results
+
+
+def constant_velocity_row(batches: list[dict]) -> dict[str, float]:
+    from cict_jax.baselines import kinematic
+
+    return metrics_lib.aggregate(
+        [kinematic.kinematic_metrics(b)["constant velocity"] for b in batches]
+    )
+
+
+def markdown(results: list[dict], cv: dict[str, float]) -> str:
+    lines = ["| overrides of DWAConfig() | " + " | ".join(COLUMNS) + " |",
+             "|---" * (len(COLUMNS) + 1) + "|"]
+    for r in sorted(results, key=lambda r: r["metrics"]["ADE"]):
+        name = ", ".join(f"{k}={v}" for k, v in r["overrides"].items()) or "default"
+        lines.append(f"| {name} | " + " | ".join(f"{r['metrics'][c]:.3f}" for c in COLUMNS)
+                     + " |")
+    lines.append("| constant velocity | " + " | ".join(f"{cv[c]:.3f}" for c in COLUMNS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--dataset", default="synthetic_driving/small")
+    parser.add_argument("--split", default="validation")
+    parser.add_argument("--data-dir", default=None)
+    parser.add_argument("--limit", type=int, default=512)
+    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--grid", default="small", choices=("small", "weights"))
+    args = parser.parse_args(argv)
+    if args.split == "test":
+        parser.error("--split: tune on a validation split, not on the test split")
+
+    from cict_jax.benchmarks.common import machine
+    from cict_jax.io import files
+    from data_pipelines import build
+
+    out = files.check_output_dir(args.out, "--out")
+    source = build.data_source(args.dataset, args.split, args.data_dir)
+    batches = load_batches(source, args.batch_size, args.limit)
+    results = evaluate_grid(batches, grid(args.grid))
+    cv = constant_velocity_row(batches)
+    files.write_json(out / "results.json", {
+        "dataset": args.dataset, "split": args.split, "limit": args.limit,
+        "grid": args.grid, "machine": machine(), "constant_velocity": cv, "points": results,
+    })
+    table = markdown(results, cv)
+    files.write_text(out / "table.md", table)
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
