@@ -1,13 +1,14 @@
 """The score weights of CI+DWA (``cict_jax.baselines.dwa``) chosen on a validation split: a
-small grid, every point evaluated on the same examples, beside the constant-velocity row.
+small grid, every point evaluated on the same examples, beside the kinematic rows.
 
     python -m experiments.dwa_tuning --out runs/dwa_tuning [--dataset synthetic_driving/small] \
         [--split validation] [--data-dir D] [--limit 512] [--grid small|weights]
 
-Writes ``OUT/results.json`` (every grid point: its config fields and metrics; the
-constant-velocity row; the dataset, split, limit and machine) and ``OUT/table.md`` (the grid
-sorted by ADE). The examples are decoded once and only their map of t0 is kept, so a grid point
-costs one planner compilation plus the planning itself.
+Writes ``OUT/results.json`` (every grid point: its config fields and metrics; the kinematic
+rows, constant velocity, constant acceleration and CTRV; the dataset, split, limit and machine)
+and ``OUT/table.md`` (the grid sorted by ADE, then the kinematic rows). The examples are decoded
+once and only their map of t0 is kept, so a grid point costs one planner compilation plus the
+planning itself.
 """
 
 from __future__ import annotations
@@ -15,21 +16,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
-from pathlib import Path
 
 from cict_jax import metrics as metrics_lib
 
 COLUMNS = ("ADE", "FDE", "E_x", "E_y", "E_v", "S")
 
-# The weights' grid. "small": each weight alone around the default (one at a time);
-# "weights": the full product of the four weight axes (3^4 = 81 points).
+# The grid. "small": each weight, and the window, alone around the default (one at a time);
+# "weights": the full product of the four weight axes (54 points) at the default window.
 WEIGHT_AXES = {
     "w_intention": (0.5, 1.0, 2.0),
     "w_clearance": (0.0, 0.2, 0.5),
-    "w_progress": (0.5, 1.0, 2.0),
-    "w_smoothness": (0.0, 0.1, 0.5),
+    "w_progress": (0.25, 0.5, 1.0),
+    "w_smoothness": (0.1, 0.5),
 }
-WINDOWS_S = (0.25, 0.5, 1.0)
+WINDOWS_S = (0.1, 0.25, 0.5, 1.0)
 
 
 def grid(name: str) -> list[dict]:
@@ -87,22 +87,24 @@ def evaluate_grid(batches: list[dict], points: list[dict], progress: bool = True
     return results
 
 
-def constant_velocity_row(batches: list[dict]) -> dict[str, float]:
+def kinematic_rows(batches: list[dict]) -> dict[str, dict[str, float]]:
+    """The kinematic baselines' rows on the same examples (constant velocity, ..., CTRV)."""
     from cict_jax.baselines import kinematic
 
-    return metrics_lib.aggregate(
-        [kinematic.kinematic_metrics(b)["constant velocity"] for b in batches]
-    )
+    per_batch = [kinematic.kinematic_metrics(b) for b in batches]
+    return {name: metrics_lib.aggregate([b[name] for b in per_batch])
+            for name in kinematic.BASELINES}
 
 
-def markdown(results: list[dict], cv: dict[str, float]) -> str:
+def markdown(results: list[dict], baselines: dict[str, dict[str, float]]) -> str:
     lines = ["| overrides of DWAConfig() | " + " | ".join(COLUMNS) + " |",
              "|---" * (len(COLUMNS) + 1) + "|"]
     for r in sorted(results, key=lambda r: r["metrics"]["ADE"]):
         name = ", ".join(f"{k}={v}" for k, v in r["overrides"].items()) or "default"
         lines.append(f"| {name} | " + " | ".join(f"{r['metrics'][c]:.3f}" for c in COLUMNS)
                      + " |")
-    lines.append("| constant velocity | " + " | ".join(f"{cv[c]:.3f}" for c in COLUMNS) + " |")
+    for name, row in baselines.items():
+        lines.append(f"| {name} | " + " | ".join(f"{row[c]:.3f}" for c in COLUMNS) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -127,12 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     source = build.data_source(args.dataset, args.split, args.data_dir)
     batches = load_batches(source, args.batch_size, args.limit)
     results = evaluate_grid(batches, grid(args.grid))
-    cv = constant_velocity_row(batches)
+    baselines = kinematic_rows(batches)
     files.write_json(out / "results.json", {
         "dataset": args.dataset, "split": args.split, "limit": args.limit,
-        "grid": args.grid, "machine": machine(), "constant_velocity": cv, "points": results,
+        "grid": args.grid, "machine": machine(), "kinematic": baselines, "points": results,
     })
-    table = markdown(results, cv)
+    table = markdown(results, baselines)
     files.write_text(out / "table.md", table)
     print(table)
     return 0

@@ -107,7 +107,7 @@ class DWAConfig:
     num_speeds: int = 11
     num_yaw_rates: int = 21
     num_arc_points: int = 61
-    window_s: float = 0.5
+    window_s: float = 0.25
     max_accel: float = 2.0
     max_decel: float = 4.0
     max_speed: float = 10.0
@@ -165,6 +165,7 @@ class DWAConfig:
 # --------------------------------------------------------------------------------------------
 
 
+@functools.partial(jax.jit, static_argnames="cap_px")
 def obstacle_distance(obstacles: jax.Array, cap_px: int) -> jax.Array:
     """Euclidean distance (pixels) from every pixel centre to the nearest obstacle pixel
     centre, capped at ``cap_px``: exact wherever the distance is at most ``cap_px``.
@@ -175,24 +176,27 @@ def obstacle_distance(obstacles: jax.Array, cap_px: int) -> jax.Array:
     minima per pass). Beyond the map there are no obstacles.
 
     Args:
-      obstacles: (H, W) bool.
+      obstacles: (..., H, W) bool; leading axes are a batch.
       cap_px: positive int (static).
     Returns:
-      (H, W) float32 pixels in [0, cap_px].
+      (..., H, W) float32 pixels in [0, cap_px].
     """
     far = jnp.float32(2 * (cap_px + 1) ** 2)  # above any squared distance the passes keep
     squared = jnp.where(obstacles, 0.0, far).astype(jnp.float32)
-    for axis in (1, 0):
+    for axis in (squared.ndim - 1, squared.ndim - 2):
         size = squared.shape[axis]
-        pad = [(0, 0), (0, 0)]
+        pad = [(0, 0)] * squared.ndim
         pad[axis] = (cap_px, cap_px)
         padded = jnp.pad(squared, pad, constant_values=far)
-        best = squared
-        for offset in range(-cap_px, cap_px + 1):
-            shifted = jax.lax.slice_in_dim(padded, cap_px + offset, cap_px + offset + size,
-                                           axis=axis)
-            best = jnp.minimum(best, shifted + jnp.float32(offset * offset))
-        squared = best
+
+        def shifted_min(i, best, padded=padded, axis=axis, size=size):
+            offset = (i - cap_px).astype(jnp.float32)
+            window = jax.lax.dynamic_slice_in_dim(padded, i, size, axis=axis)
+            return jnp.minimum(best, window + offset * offset)
+
+        # A loop, not 2 cap_px + 1 unrolled minima: XLA fuses those into every consumer (the
+        # next pass, each bilinear tap of the arc lookups) and recomputes them per element read.
+        squared = jax.lax.fori_loop(0, 2 * cap_px + 1, shifted_min, squared)
     return jnp.minimum(jnp.sqrt(squared), jnp.float32(cap_px))
 
 
@@ -259,9 +263,10 @@ def dynamic_window(v0: jax.Array, yaw_rate0: jax.Array,
     return speeds, yaw_rates
 
 
+@functools.partial(jax.jit, static_argnames="config")
 def score_arcs(cmap_unit: jax.Array, obstacles: jax.Array, v0: jax.Array, yaw_rate0: jax.Array,
                config: DWAConfig) -> dict[str, jax.Array]:
-    """Every candidate of the dynamic window, scored on one map (pure; jit it).
+    """Every candidate of the dynamic window, scored on one map (pure, jitted per config).
 
     Args:
       cmap_unit: (H, W) float32 potential map in [-1, 1].
@@ -273,6 +278,7 @@ def score_arcs(cmap_unit: jax.Array, obstacles: jax.Array, v0: jax.Array, yaw_ra
       ``free_distance`` (m along the arc before its first obstacle point, inf if none within
       the horizon) and ``admissible`` (bool).
     """
+    distance_px = obstacle_distance(obstacles, config.clearance_cap_px)
     speeds, yaw_rates = dynamic_window(v0, yaw_rate0, config)
     speed = jnp.broadcast_to(speeds[:, None], (config.num_speeds, config.num_yaw_rates))
     yaw_rate = jnp.broadcast_to(yaw_rates[None, :], speed.shape)
@@ -282,8 +288,7 @@ def score_arcs(cmap_unit: jax.Array, obstacles: jax.Array, v0: jax.Array, yaw_ra
     h, w = cmap_unit.shape
     inside = (row >= -0.5) & (row <= h - 0.5) & (col >= -0.5) & (col <= w - 0.5)
     value = sample_bilinear(cmap_unit, row, col)
-    distance_m = sample_bilinear(obstacle_distance(obstacles, config.clearance_cap_px), row,
-                                 col) * pm.RESOLUTION
+    distance_m = sample_bilinear(distance_px, row, col) * pm.RESOLUTION
     hit = sample_nearest(obstacles, row, col) & inside
 
     arc_length = speed[..., None] * t  # (S, Y, P) metres from the origin
@@ -325,7 +330,7 @@ def choose_arc(arcs: dict[str, jax.Array]) -> tuple[jax.Array, jax.Array]:
 
 
 def _map_in_unit_scale(potential_map: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """(H, W) uint8 or float [-1, 1] -> (float32 [-1, 1], bool obstacles)."""
+    """(..., H, W) uint8 or float [-1, 1] -> (float32 [-1, 1], bool obstacles)."""
     if potential_map.dtype == jnp.uint8:
         values = potential_map.astype(jnp.float32)
         return values / 127.5 - 1.0, values < OBSTACLE_THRESHOLD_UINT8
@@ -333,19 +338,29 @@ def _map_in_unit_scale(potential_map: jax.Array) -> tuple[jax.Array, jax.Array]:
     return values, values < OBSTACLE_THRESHOLD_UNIT
 
 
-@functools.partial(jax.jit, static_argnames="config")
-def _plan_one(potential_map: jax.Array, v0: jax.Array, yaw_rate0: jax.Array,
-              config: DWAConfig) -> tuple[jax.Array, jax.Array]:
+def _plan_core(potential_map: jax.Array, v0: jax.Array, yaw_rate0: jax.Array,
+               config: DWAConfig) -> tuple[jax.Array, jax.Array]:
     cmap_unit, obstacles = _map_in_unit_scale(potential_map)
     v0 = jnp.asarray(v0, jnp.float32)
     yaw_rate0 = jnp.asarray(yaw_rate0, jnp.float32)
     return choose_arc(score_arcs(cmap_unit, obstacles, v0, yaw_rate0, config))
 
 
+_plan_one = jax.jit(_plan_core, static_argnames="config")
+
+
 @functools.partial(jax.jit, static_argnames="config")
 def _plan_many(maps: jax.Array, v0: jax.Array, yaw_rate0: jax.Array,
                config: DWAConfig) -> tuple[jax.Array, jax.Array]:
-    return jax.vmap(lambda m, v, w: _plan_one(m, v, w, config))(maps, v0, yaw_rate0)
+    def one(args):
+        return _plan_core(*args, config)
+
+    if jax.default_backend() == "cpu":
+        # One map after the other inside the compiled call: on XLA:CPU this is 3-6 times
+        # faster than vmap, whose batched gathers and window slices of a (B, H, W) batch miss
+        # the cache a single map's working set (about 1 MB) fits in.
+        return jax.lax.map(one, (maps, v0, yaw_rate0))
+    return jax.vmap(lambda m, v, w: one((m, v, w)))(maps, v0, yaw_rate0)
 
 
 def _is_concrete(x: Any) -> bool:
@@ -414,7 +429,7 @@ def plan(potential_map: jax.Array | np.ndarray, v0: float | jax.Array, config: D
     """The DWA choice (speed m/s, yaw rate rad/s, each a () float32) on one potential map.
 
     Jit-compiled (per ``config``) and vmap-able: ``jax.vmap(lambda m, v: plan(m, v, cfg))``
-    works; :func:`plan_batch` is that, after checking the whole batch.
+    works; :func:`plan_batch` checks a whole batch and plans it in one compiled call.
 
     Args:
       potential_map: (200, 400) uint8 (obstacle 0, free 127, intention 255) or float in
@@ -435,8 +450,9 @@ def plan(potential_map: jax.Array | np.ndarray, v0: float | jax.Array, config: D
 
 def plan_batch(maps: jax.Array | np.ndarray, v0: Any, config: DWAConfig,
                yaw_rate0: Any = 0.0) -> tuple[jax.Array, jax.Array]:
-    """:func:`plan` vmapped over a batch: ``maps`` (B, 200, 400), ``v0`` and ``yaw_rate0``
-    (B,) or scalars; returns (speed, yaw_rate) (B,) each."""
+    """:func:`plan` of every map of a batch in one compiled call (``jax.vmap``; on the CPU
+    ``jax.lax.map``, one map after the other, which is faster there): ``maps`` (B, 200, 400),
+    ``v0`` and ``yaw_rate0`` (B,) or scalars; returns (speed, yaw_rate) (B,) each."""
     config = _check_config(config)
     maps = check_potential_map(maps, "maps", batched=True)
     batch = maps.shape[0]

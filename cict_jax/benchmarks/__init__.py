@@ -11,4 +11,5 @@ BENCHMARK_MODULES = (
     "cict_jax.benchmarks.gan",
     "cict_jax.benchmarks.pipeline",
     "cict_jax.benchmarks.closed_loop",
+    "cict_jax.benchmarks.dwa",
 )

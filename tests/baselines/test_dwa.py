@@ -1,3 +1,5 @@
+import dataclasses
+
 import cv2
 import jax
 import numpy as np
@@ -7,8 +9,8 @@ from cict_jax import potential_map as pm
 from cict_jax.baselines import dwa, kinematic
 from cict_jax.config import ConfigError
 
-# A fast config: few arcs, the default window (0.5 s: +1 m/s, -2 m/s, +-0.5 rad/s).
-CONFIG = dwa.DWAConfig(num_speeds=5, num_yaw_rates=11, num_arc_points=31)
+# A fast config: few arcs; a window of 0.5 s: +1 m/s, -2 m/s, +-0.5 rad/s.
+CONFIG = dwa.DWAConfig(num_speeds=5, num_yaw_rates=11, num_arc_points=31, window_s=0.5)
 
 
 def straight_lane_map(obstacle_boxes=None) -> np.ndarray:
@@ -101,7 +103,8 @@ def test_plan_batch_and_vmap_of_plan_agree_with_single_plans():
     v0 = np.array([5.0, 8.0], np.float32)
     batched = np.asarray(dwa.plan_batch(maps, v0, CONFIG))
     vmapped = np.asarray(jax.vmap(lambda m, v: dwa.plan(m, v, CONFIG))(maps, v0))
-    singles = np.array([[float(x) for x in dwa.plan(m, v, CONFIG)] for m, v in zip(maps, v0)]).T
+    singles = np.array([[float(x) for x in dwa.plan(m, v, CONFIG)]
+                        for m, v in zip(maps, v0, strict=True)]).T
     np.testing.assert_allclose(batched, singles, atol=1e-6)
     np.testing.assert_allclose(vmapped, singles, atol=1e-6)
 
@@ -117,6 +120,9 @@ def test_obstacle_distance_is_opencvs_euclidean_transform_capped():
     reference = cv2.distanceTransform((~obstacles).astype(np.uint8), cv2.DIST_L2,
                                       cv2.DIST_MASK_PRECISE)
     np.testing.assert_allclose(ours, np.minimum(reference, cap), atol=1e-4)
+    # Leading axes are a batch.
+    batch = np.stack([obstacles, obstacles[::-1]])
+    np.testing.assert_allclose(np.asarray(dwa.obstacle_distance(batch, cap))[1], ours[::-1])
 
 
 def test_arc_positions_are_the_ctrv_arc():
@@ -180,7 +186,7 @@ def test_metrics_of_a_label_that_is_the_chosen_arc_are_near_zero():
     # t0 is the label's (a_y(0) = v0 w); with max_speed = v0 the window's fastest speed is v0
     # and the window's centre is the current yaw rate, so the arc is a candidate.
     v, w = 5.0, 0.2
-    config = dwa.DWAConfig(num_speeds=5, num_yaw_rates=11, num_arc_points=31, max_speed=v)
+    config = dataclasses.replace(CONFIG, max_speed=v)
     t = np.linspace(0.0, 3.0, 31, dtype=np.float32)[None]
     label = kinematic.constant_turn_rate(np.array([v]), np.array([w]), t)
     cmap = pm.render_potential_map(label.position[0])
