@@ -2,7 +2,8 @@
 small grid, every point evaluated on the same examples, beside the kinematic rows.
 
     python -m experiments.dwa_tuning --out runs/dwa_tuning [--dataset synthetic_driving/small] \
-        [--split validation] [--data-dir D] [--limit 512] [--grid small|weights]
+        [--split validation] [--data-dir D] [--limit 512] [--grid small|weights] \
+        [--points '[{"window_s": 0.1, "w_progress": 0.25}, ...]']
 
 Writes ``OUT/results.json`` (every grid point: its config fields and metrics; the kinematic
 rows, constant velocity, constant acceleration and CTRV; the dataset, split, limit and machine)
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
+import json
 
 from cict_jax import metrics as metrics_lib
 
@@ -57,6 +59,22 @@ def _config(overrides: dict):
     from cict_jax.baselines.dwa import DWAConfig
 
     return dataclasses.replace(DWAConfig(), **overrides)
+
+
+def points_argument(text: str) -> list[dict]:
+    """``--points``: a JSON list of objects, each a valid set of DWAConfig overrides."""
+    try:
+        points = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise argparse.ArgumentTypeError(f"not JSON ({err})") from None
+    if not isinstance(points, list) or not all(isinstance(p, dict) for p in points):
+        raise argparse.ArgumentTypeError("expected a JSON list of objects of DWAConfig fields")
+    for p in points:
+        try:
+            _config(p)
+        except (TypeError, ValueError) as err:
+            raise argparse.ArgumentTypeError(f"{p}: {err}") from None
+    return points
 
 
 def load_batches(source, batch_size: int, limit: int | None) -> list[dict]:
@@ -117,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--limit", type=int, default=512)
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--grid", default="small", choices=("small", "weights"))
+    parser.add_argument("--points", default=None, type=points_argument,
+                        help="a JSON list of DWAConfig overrides to try instead of --grid")
     args = parser.parse_args(argv)
     if args.split == "test":
         parser.error("--split: tune on a validation split, not on the test split")
@@ -128,11 +148,12 @@ def main(argv: list[str] | None = None) -> int:
     out = files.check_output_dir(args.out, "--out")
     source = build.data_source(args.dataset, args.split, args.data_dir)
     batches = load_batches(source, args.batch_size, args.limit)
-    results = evaluate_grid(batches, grid(args.grid))
+    results = evaluate_grid(batches, args.points if args.points is not None else grid(args.grid))
     baselines = kinematic_rows(batches)
     files.write_json(out / "results.json", {
         "dataset": args.dataset, "split": args.split, "limit": args.limit,
-        "grid": args.grid, "machine": machine(), "kinematic": baselines, "points": results,
+        "grid": args.grid if args.points is None else "points", "machine": machine(),
+        "kinematic": baselines, "points": results,
     })
     table = markdown(results, baselines)
     files.write_text(out / "table.md", table)

@@ -107,17 +107,20 @@ class DWAConfig:
     num_speeds: int = 11
     num_yaw_rates: int = 21
     num_arc_points: int = 61
-    window_s: float = 0.25
+    window_s: float = 0.1
     max_accel: float = 2.0
     max_decel: float = 4.0
     max_speed: float = 10.0
     max_yaw_rate: float = 1.0
     max_yaw_accel: float = 1.0
     clearance_cap_m: float = 2.0
-    w_intention: float = 1.0
-    w_clearance: float = 0.2
-    w_progress: float = 1.0
-    w_smoothness: float = 0.1
+    # The weights and the window chosen on synthetic_driving/small's validation split
+    # (experiments/dwa_tuning.py). The clearance term did not help there, so its weight is 0:
+    # obstacles count through admissibility and the intention term (obstacle pixels are -1).
+    w_intention: float = 0.5
+    w_clearance: float = 0.0
+    w_progress: float = 0.1
+    w_smoothness: float = 0.5
 
     def __post_init__(self) -> None:
         check_field_types(self)

@@ -75,6 +75,18 @@ def test_a_wall_it_can_stop_before_is_admissible_and_a_nearer_one_is_not():
     assert arcs["admissible"].any() and not arcs["admissible"].all()
 
 
+def test_the_clearance_term_steers_away_from_an_obstacle_beside_the_arc():
+    # A thin obstacle 1.6 m right of the lane centre (dilated: 0.6 m from the straight arc): the
+    # clearance term turns the choice left, away from it; without it DWA goes straight.
+    cmap = straight_lane_map(np.array([[6.0, -1.8, 0.0, 4.0, 0.4]]))
+    assert cmap[pixels_of(np.array([[6.0, -0.75]]))][0] == pm.OBSTACLE
+    base = dataclasses.replace(CONFIG, w_intention=0.1, w_progress=0.1, w_smoothness=0.0)
+    _, straight = dwa.plan(cmap, 5.0, dataclasses.replace(base, w_clearance=0.0))
+    _, away = dwa.plan(cmap, 5.0, dataclasses.replace(base, w_clearance=1.0))
+    assert abs(float(straight)) < 1e-6
+    assert float(away) > 0.05
+
+
 def _unit(cmap: np.ndarray):
     return pm.to_network_input(cmap), cmap < 64
 
