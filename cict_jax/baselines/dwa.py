@@ -352,16 +352,13 @@ def _plan_core(potential_map: jax.Array, v0: jax.Array, yaw_rate0: jax.Array,
 _plan_one = jax.jit(_plan_core, static_argnames="config")
 
 
-@functools.partial(jax.jit, static_argnames="config")
-def _plan_many(maps: jax.Array, v0: jax.Array, yaw_rate0: jax.Array,
-               config: DWAConfig) -> tuple[jax.Array, jax.Array]:
+@functools.partial(jax.jit, static_argnames=("config", "sequential"))
+def _plan_many(maps: jax.Array, v0: jax.Array, yaw_rate0: jax.Array, config: DWAConfig,
+               sequential: bool) -> tuple[jax.Array, jax.Array]:
     def one(args):
         return _plan_core(*args, config)
 
-    if jax.default_backend() == "cpu":
-        # One map after the other inside the compiled call: on XLA:CPU this is 3-6 times
-        # faster than vmap, whose batched gathers and window slices of a (B, H, W) batch miss
-        # the cache a single map's working set (about 1 MB) fits in.
+    if sequential:
         return jax.lax.map(one, (maps, v0, yaw_rate0))
     return jax.vmap(lambda m, v, w: one((m, v, w)))(maps, v0, yaw_rate0)
 
@@ -452,16 +449,23 @@ def plan(potential_map: jax.Array | np.ndarray, v0: float | jax.Array, config: D
 
 
 def plan_batch(maps: jax.Array | np.ndarray, v0: Any, config: DWAConfig,
-               yaw_rate0: Any = 0.0) -> tuple[jax.Array, jax.Array]:
-    """:func:`plan` of every map of a batch in one compiled call (``jax.vmap``; on the CPU
-    ``jax.lax.map``, one map after the other, which is faster there): ``maps`` (B, 200, 400),
-    ``v0`` and ``yaw_rate0`` (B,) or scalars; returns (speed, yaw_rate) (B,) each."""
+               yaw_rate0: Any = 0.0, *, sequential: bool | None = None
+               ) -> tuple[jax.Array, jax.Array]:
+    """:func:`plan` of every map of a batch in one compiled call: ``maps`` (B, 200, 400),
+    ``v0`` and ``yaw_rate0`` (B,) or scalars; returns (speed, yaw_rate) (B,) each.
+
+    ``sequential``: plan one map after the other (``jax.lax.map``) instead of ``jax.vmap``;
+    None (the default) picks it on the CPU, where it is faster."""
     config = _check_config(config)
     maps = check_potential_map(maps, "maps", batched=True)
     batch = maps.shape[0]
     v0 = _check_state(v0, "v0", 0.0, batch)
     yaw_rate0 = _check_state(yaw_rate0, "yaw_rate0", None, batch)
-    return _plan_many(maps, v0, yaw_rate0, config)
+    # On XLA:CPU one map after the other inside the compiled call is 3-6 times faster than
+    # vmap, whose batched gathers and window slices of a (B, H, W) batch miss the cache that a
+    # single map's working set (about 1 MB) fits in.
+    sequential = jax.default_backend() == "cpu" if sequential is None else sequential
+    return _plan_many(maps, v0, yaw_rate0, config, sequential)
 
 
 def trajectory(speed: Any, yaw_rate: Any, t: Any) -> Kinematics:

@@ -114,6 +114,9 @@ def test_plan_batch_and_vmap_of_plan_agree_with_single_plans():
     maps = np.stack([straight_lane_map(), straight_lane_map(np.array([[6.0, 0, 0, 1, 60]]))])
     v0 = np.array([5.0, 8.0], np.float32)
     batched = np.asarray(dwa.plan_batch(maps, v0, CONFIG))
+    for sequential in (True, False):
+        np.testing.assert_allclose(dwa.plan_batch(maps, v0, CONFIG, sequential=sequential),
+                                   batched, atol=1e-6)
     vmapped = np.asarray(jax.vmap(lambda m, v: dwa.plan(m, v, CONFIG))(maps, v0))
     singles = np.array([[float(x) for x in dwa.plan(m, v, CONFIG)]
                         for m, v in zip(maps, v0, strict=True)]).T
