@@ -3,7 +3,7 @@ classical planner with nothing learned.
 
     config = DWAConfig()                                   # 11 speeds x 21 yaw rates, 3 s
     speed, yaw_rate = plan(cmap, v0, config)               # one map (H, W), jitted
-    speed, yaw_rate = plan_batch(maps, v0, config)         # (B, H, W), one vmapped call
+    speed, yaw_rate = plan_batch(maps, v0, config)         # (B, H, W), one compiled call
     kin = trajectory(speed, yaw_rate, t)                   # the chosen arc, analytic derivatives
     rows = dwa_metrics(host_batch, config)                 # per-sample metrics, like kinematic
 
@@ -44,7 +44,7 @@ neither ramps from v0 to v nor brakes for an obstacle it has judged stoppable la
 
 The obstacle distance is a JAX transform (:func:`obstacle_distance`), not OpenCV's
 ``cv2.distanceTransform`` on the host, so that :func:`plan` is one pure function of the map,
-jit-compiled and vmapped over a batch without a host round trip per map; since the clearance is
+jit-compiled and batched (vmap or lax.map) without a host round trip per map; since the clearance is
 capped, an exact separable transform over a window of the cap's size is cheap.
 
 Maps are the potential-map grid of ``docs/conventions.md``, "Potential map" (200 x 400 at
