@@ -54,6 +54,8 @@ API_MODULES = (
     "cict_jax.losses",
     "cict_jax.metrics",
     "cict_jax.evaluate",
+    "cict_jax.baselines.kinematic",
+    "cict_jax.baselines.dwa",
     "cict_jax.viz",
     "cict_jax.train.loop",
     "cict_jax.io.writers",
