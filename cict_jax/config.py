@@ -283,16 +283,32 @@ Anchor = Literal["none", "origin", "origin_velocity"]
 ANCHORS = typing.get_args(Anchor)
 ComputeDtype = Literal["float32", "bfloat16"]
 COMPUTE_DTYPES = typing.get_args(ComputeDtype)
+TrajectoryHeadKind = Literal["neural", "polynomial", "discrete"]
+TRAJECTORY_HEADS = typing.get_args(TrajectoryHeadKind)
+# The TrajectoryConfig fields that only one head reads: the other heads' parameters do not
+# depend on them.
+_HEAD_ONLY_FIELDS = {"poly_degree": "polynomial", "discrete_steps": "discrete"}
 
 
 def architecture(config_dict: Any) -> Any:
-    """A (nested) config dict without ``compute_dtype`` entries: what decides the parameters'
-    shapes and meaning. A checkpoint restores into any config with the same architecture, so
-    a model trained in one precision resumes or runs in the other (its saved parameters are
-    float32 either way), and checkpoints from before the field existed still match."""
-    if isinstance(config_dict, Mapping):
-        return {k: architecture(v) for k, v in config_dict.items() if k != "compute_dtype"}
-    return config_dict
+    """A (nested) config dict reduced to what decides the parameters' shapes and meaning.
+
+    ``compute_dtype`` entries are left out: a checkpoint restores into any config with the
+    same architecture, so a model trained in one precision resumes or runs in the other (its
+    saved parameters are float32 either way), and checkpoints from before the field existed
+    still match. Of a trajectory model's head fields, ``head`` and the size of the head it
+    names (``poly_degree`` of the polynomial head, ``discrete_steps`` of the discrete one) are
+    kept, the other head's size is left out; a saved trajectory config without ``head`` (from
+    before the field existed) is the neural head's."""
+    if not isinstance(config_dict, Mapping):
+        return config_dict
+    out = {k: architecture(v) for k, v in config_dict.items() if k != "compute_dtype"}
+    if "gru_hidden" in out:  # a TrajectoryConfig
+        out.setdefault("head", "neural")
+        for name, head in _HEAD_ONLY_FIELDS.items():
+            if out["head"] != head:
+                out.pop(name, None)
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -326,6 +342,20 @@ class TrajectoryConfig:
         matmuls (the CNN's patch matmuls and the GRU's), forward and backward, with float32
         accumulation. Parameters, optimizer state, the GRU's gates and state, the trajectory
         head and its time derivatives stay float32.
+      head: the trajectory head on the shared encoder. ``"neural"`` (CI+CT, the paper's
+        model: an MLP of time, above), ``"polynomial"`` (CI+Poly: an MLP of the condition
+        (``head_hidden`` widths, tanh) gives the coefficients of a polynomial in t / max_t of
+        degree ``poly_degree`` without constant term; its derivatives are analytic) or
+        ``"discrete"`` (CI+DT: an MLP of the condition gives positions and velocities at
+        ``discrete_steps`` fixed times; queries interpolate them, acceleration and jerk are
+        finite differences). ``anchor`` applies to all three; the discrete and polynomial
+        positions start at the origin whatever the anchor. ``basis_width``, ``activation``
+        and ``time_init_scale`` belong to the neural head only. Torch import and export have
+        the neural head only.
+      poly_degree: K, the polynomial head's degree (2 K coefficients: c_1..c_K per axis);
+        >= 1, 5 in the paper.
+      discrete_steps: N, the discrete head's output times t_i = i max_t / N, i = 1..N; >= 4
+        (a third finite difference needs four positions).
     """
 
     num_frames: int = 10
@@ -345,9 +375,22 @@ class TrajectoryConfig:
     anchor: Anchor = "none"
     time_init_scale: float = 1.0
     compute_dtype: ComputeDtype = "float32"
+    head: TrajectoryHeadKind = "neural"
+    poly_degree: int = 5
+    discrete_steps: int = 30
 
     def __post_init__(self) -> None:
         check_field_types(self)
+        if self.poly_degree < 1:
+            raise ConfigError(
+                "TrajectoryConfig.poly_degree: expected an integer >= 1 (the polynomial head's "
+                f"degree K; 5 in the paper), got {self.poly_degree}"
+            )
+        if self.discrete_steps < 4:
+            raise ConfigError(
+                "TrajectoryConfig.discrete_steps: expected an integer >= 4 (the discrete head's "
+                f"output times; its jerk is a third finite difference), got {self.discrete_steps}"
+            )
         if self.anchor == "origin_velocity" and not self.use_v0:
             raise ConfigError(
                 "TrajectoryConfig.anchor: 'origin_velocity' pins y'(0) to (v0, 0) and needs "

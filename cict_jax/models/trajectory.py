@@ -16,10 +16,17 @@ patch extraction from stride x stride blocks plus one matmul (:class:`PatchConv`
 is the maximum of its four strided phases instead of ``reduce_window`` (whose gradient is slow
 on CPU); LeakyReLU runs after the pool (it is monotonic, so the two commute), on a 4x smaller
 tensor. Query-time derivatives propagate through the head in Taylor mode (:func:`head_taylor`).
+
+Two comparison heads share the encoder (``TrajectoryConfig.head``): the polynomial head
+(CI+Poly, :class:`PolynomialHead`: an MLP of the condition gives polynomial coefficients, whose
+derivatives are analytic) and the discrete head (CI+DT, :class:`DiscreteHead`: an MLP of the
+condition gives positions and velocities at fixed times; acceleration and jerk are finite
+differences). :func:`head_kinematics` gives any head's trajectory and derivatives.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -405,14 +412,231 @@ def position_taylor(
     return tuple(anchored(derivs, head_params, condition, tau, config))
 
 
+# --------------------------------------------------------------------------------------------
+# The comparison heads on the same condition: polynomial (CI+Poly) and discrete (CI+DT)
+# --------------------------------------------------------------------------------------------
+
+
+def condition_mlp_layers(config: TrajectoryConfig, outputs: int) -> list[tuple[str, int, str]]:
+    """The layers of an MLP over the condition, as (parameter name, width, activation after
+    it): ``fc1..`` with the ``head_hidden`` widths and tanh, then ``out`` (``outputs`` wide,
+    linear). The polynomial and discrete heads are such MLPs."""
+    names = [f"fc{i + 1}" for i in range(len(config.head_hidden))] + ["out"]
+    widths = (*config.head_hidden, outputs)
+    activations = ["tanh"] * len(config.head_hidden) + ["linear"]
+    return list(zip(names, widths, activations, strict=True))
+
+
+def condition_mlp(layer_params, condition: jax.Array, layers: list[tuple[str, int, str]]):
+    """The MLP of :func:`condition_mlp_layers` on one condition (D,) -> (outputs,)."""
+    x = condition
+    for name, _, activation in layers:
+        x = x @ layer_params[name]["kernel"] + layer_params[name]["bias"]
+        if activation != "linear":
+            x = ACTIVATIONS[activation](x)
+    return x
+
+
+def declare_condition_mlp(module: nn.Module, in_dim: int, layers) -> dict:
+    """Declares the parameters of :func:`condition_mlp_layers` in ``module`` (a compact
+    method): per layer ``{"kernel": (in, out) lecun normal, "bias": (out,) zeros}``, flax's
+    Dense initialisation and layout. Returns them as a dict keyed by layer name."""
+    params = {}
+    for name, width, _ in layers:
+        def init(key, fan_in=in_dim, width=width):
+            return {"kernel": nn.initializers.lecun_normal()(key, (fan_in, width), jnp.float32),
+                    "bias": jnp.zeros((width,), jnp.float32)}
+
+        params[name] = module.param(name, init)
+        in_dim = width
+    return params
+
+
+def initial_velocity(condition: jax.Array, config: TrajectoryConfig) -> jax.Array:
+    """u0 = (v0 max_t / max_dist, 0): the velocity (v0, 0) in normalised units (position /
+    max_dist per tau = t / max_t), v0 read from the condition (needs ``use_v0``)."""
+    v0 = condition[config.gru_hidden] * config.max_speed
+    return jnp.stack([v0 * config.max_t / config.max_dist, jnp.zeros_like(v0)])
+
+
+def polynomial_coefficients(
+    head_params, condition: jax.Array, config: TrajectoryConfig
+) -> jax.Array:
+    """(K, 2) normalised coefficients c_1..c_K of the polynomial head, y_hat(tau) =
+    sum_k c_k tau^k (position / max_dist against tau = t / max_t). With ``anchor=
+    "origin_velocity"`` c_1 is u0 (:func:`initial_velocity`), so y'(0) = (v0, 0); the MLP's
+    two outputs for c_1 are then unused."""
+    k = config.poly_degree
+    out = condition_mlp(head_params, condition, condition_mlp_layers(config, 2 * k))
+    coefficients = out.reshape(k, 2)
+    if config.anchor == "origin_velocity":
+        coefficients = coefficients.at[0].set(initial_velocity(condition, config))
+    return coefficients
+
+
+def polynomial_derivatives(
+    coefficients: jax.Array, tau: jax.Array, order: int
+) -> tuple[jax.Array, ...]:
+    """d^n y_hat / d tau^n, n = 0..order, of y_hat(tau) = sum_{k=1..K} c_k tau^k: the
+    analytic sum_{k>=n} k! / (k - n)! c_k tau^(k - n).
+
+    Args:
+      coefficients: (K, 2), rows c_1..c_K; tau: (*S).
+    Returns:
+      order + 1 arrays (*S, 2).
+    """
+    k_max = coefficients.shape[0]
+    powers = [jnp.ones_like(tau)]
+    for _ in range(k_max):  # products, not jnp.power: no 0 ** 0 or 0 ** -1 in derivatives
+        powers.append(powers[-1] * tau)
+    out = []
+    for n in range(order + 1):
+        total = jnp.zeros(tau.shape + (2,), coefficients.dtype)
+        for k in range(max(n, 1), k_max + 1):
+            factor = float(math.factorial(k) // math.factorial(k - n))
+            total = total + factor * powers[k - n][..., None] * coefficients[k - 1]
+        out.append(total)
+    return tuple(out)
+
+
+class PolynomialHead(nn.Module):
+    """CI+Poly: (condition c, tau = t / max_t) -> normalised position sum_k c_k(c) tau^k, the
+    coefficients from an MLP of the condition (:func:`polynomial_coefficients`). ``condition``
+    (D,), ``tau`` (*S) -> (*S, 2)."""
+
+    config: TrajectoryConfig
+
+    @nn.compact
+    def __call__(self, condition: jax.Array, tau: jax.Array) -> jax.Array:
+        cfg = self.config
+        layers = condition_mlp_layers(cfg, 2 * cfg.poly_degree)
+        params = declare_condition_mlp(self, condition.shape[-1], layers)
+        return polynomial_derivatives(polynomial_coefficients(params, condition, cfg), tau, 0)[0]
+
+
+def discrete_grid(
+    head_params, condition: jax.Array, config: TrajectoryConfig
+) -> tuple[jax.Array, jax.Array]:
+    """The discrete head's normalised outputs on its grid tau_i = i / N, i = 0..N: positions
+    (N + 1, 2) / max_dist and velocities (N + 1, 2) / (max_dist / max_t). The MLP gives
+    i = 1..N; at i = 0 the position is the origin and the velocity u0 (:func:`initial_velocity`)
+    with ``anchor="origin_velocity"``, else the linear extrapolation 2 v_1 - v_2."""
+    n = config.discrete_steps
+    out = condition_mlp(head_params, condition, condition_mlp_layers(config, 4 * n))
+    positions, velocities = out[: 2 * n].reshape(n, 2), out[2 * n :].reshape(n, 2)
+    if config.anchor == "origin_velocity":
+        v_start = initial_velocity(condition, config)
+    else:
+        v_start = 2.0 * velocities[0] - velocities[1]
+    positions = jnp.concatenate([jnp.zeros((1, 2), positions.dtype), positions])
+    velocities = jnp.concatenate([v_start[None], velocities])
+    return positions, velocities
+
+
+def grid_coordinate(tau: jax.Array, steps: int) -> tuple[jax.Array, jax.Array]:
+    """(segment index i (*S) int32 in 0..steps - 1, fraction w (*S)) of tau on the grid
+    tau_i = i / steps: tau = (i + w) / steps. A tau within float32 rounding of a grid time is
+    snapped to it (so a query at t_i gets the grid value exactly); beyond the ends w leaves
+    [0, 1] and the first or last segment is extrapolated linearly."""
+    s = tau * steps
+    nearest = jnp.round(s)
+    s = jnp.where(jnp.abs(s - nearest) <= 1e-6 * jnp.maximum(1.0, jnp.abs(s)), nearest, s)
+    index = jnp.clip(jnp.floor(s), 0, steps - 1)
+    return index.astype(jnp.int32), s - index
+
+
+def interpolate_grid(values: jax.Array, index: jax.Array, fraction: jax.Array) -> jax.Array:
+    """Linear interpolation of grid values (M, 2) at segment ``index`` and ``fraction`` (*S)
+    (:func:`grid_coordinate`) -> (*S, 2); (1 - w) v_i + w v_{i+1} is exact at both ends."""
+    w = fraction[..., None]
+    return (1.0 - w) * values[index] + w * values[index + 1]
+
+
+def discrete_kinematics(
+    positions: jax.Array, velocities: jax.Array, tau: jax.Array, order: int
+) -> tuple[jax.Array, ...]:
+    """The discrete trajectory at tau (*S), normalised (each order n in units of max_dist /
+    max_t^n), from its grid values at tau_i = i / N (N + 1 rows each):
+
+    position and velocity: linear interpolation of the grid's positions and velocities;
+    acceleration: the finite difference (v_{i+1} - v_i) N of the velocities on tau's segment
+    (the slope of the interpolated velocity); jerk: the third finite differences of the
+    positions, (x_{m+3} - 3 x_{m+2} + 3 x_{m+1} - x_m) N^3 at tau = (m + 1.5) / N,
+    interpolated linearly and held constant beyond the first and last of them. Returns
+    order + 1 arrays (*S, 2).
+    """
+    steps = positions.shape[0] - 1
+    index, fraction = grid_coordinate(tau, steps)
+    out = [interpolate_grid(positions, index, fraction)]
+    if order >= 1:
+        out.append(interpolate_grid(velocities, index, fraction))
+    if order >= 2:
+        out.append((velocities[index + 1] - velocities[index]) * steps)
+    if order >= 3:
+        x = positions
+        jerks = (x[3:] - 3.0 * x[2:-1] + 3.0 * x[1:-2] - x[:-3]) * float(steps) ** 3
+        # jerks[m] sits at s = m + 1.5; clamp s to [1.5, N - 1.5] and interpolate.
+        last = jerks.shape[0] - 1
+        s = jnp.clip(tau * steps - 1.5, 0.0, float(last))
+        if last == 0:
+            out.append(jnp.broadcast_to(jerks[0], tau.shape + (2,)))
+        else:
+            m = jnp.clip(jnp.floor(s), 0, last - 1)
+            out.append(interpolate_grid(jerks, m.astype(jnp.int32), s - m))
+    return tuple(out)
+
+
+class DiscreteHead(nn.Module):
+    """CI+DT: (condition c, tau = t / max_t) -> normalised position, linearly interpolated
+    between the positions that an MLP of the condition gives at the N fixed times
+    (:func:`discrete_grid`). ``condition`` (D,), ``tau`` (*S) -> (*S, 2)."""
+
+    config: TrajectoryConfig
+
+    @nn.compact
+    def __call__(self, condition: jax.Array, tau: jax.Array) -> jax.Array:
+        cfg = self.config
+        layers = condition_mlp_layers(cfg, 4 * cfg.discrete_steps)
+        params = declare_condition_mlp(self, condition.shape[-1], layers)
+        positions, velocities = discrete_grid(params, condition, cfg)
+        return discrete_kinematics(positions, velocities, tau, 0)[0]
+
+
+HEADS: dict[str, type[nn.Module]] = {
+    "neural": TrajectoryHead,
+    "polynomial": PolynomialHead,
+    "discrete": DiscreteHead,
+}
+
+
+def head_kinematics(
+    head_params, condition: jax.Array, tau: jax.Array, config: TrajectoryConfig, order: int
+) -> tuple[jax.Array, ...]:
+    """The trajectory of ``config.head`` at tau (*S) and its time derivatives, k = 0..order,
+    each (*S, 2) in normalised units (x max_dist / max_t^k for metres and seconds): exact
+    Taylor-mode derivatives of the neural head (:func:`position_taylor`), the polynomial's
+    analytic ones (:func:`polynomial_derivatives`), or the discrete head's interpolated
+    outputs and finite differences (:func:`discrete_kinematics`)."""
+    if not 0 <= order <= 3:
+        raise ValueError(f"order: expected 0 to 3, got {order}")
+    if config.head == "polynomial":
+        coefficients = polynomial_coefficients(head_params, condition, config)
+        return polynomial_derivatives(coefficients, tau, order)
+    if config.head == "discrete":
+        positions, velocities = discrete_grid(head_params, condition, config)
+        return discrete_kinematics(positions, velocities, tau, order)
+    return position_taylor(head_params, condition, tau, config, order)
+
+
 class TrajectoryModel(nn.Module):
-    """Encoder + head; used for ``init`` and as the ``apply`` target of every method."""
+    """Encoder + head (``config.head``: :data:`HEADS`); used for ``init`` and as the ``apply``
+    target of every method. The head's parameters are under ``head`` whichever it is."""
 
     config: TrajectoryConfig
 
     def setup(self) -> None:
         self.encoder = MapEncoder(self.config)
-        self.head = TrajectoryHead(self.config)
+        self.head = HEADS[self.config.head](self.config)
 
     def condition(self, r: jax.Array, v0: jax.Array) -> jax.Array:
         """Concatenates r (B, hidden) and v0 / max_speed (B,) into the condition (B, D)."""
@@ -436,7 +660,7 @@ class TrajectoryModel(nn.Module):
         normalisation (t / max_t in, x max_dist out) happens here."""
         tau = t / self.config.max_t
         y_hat = self.head(condition, tau)
-        if self.config.anchor != "none":
+        if self.config.head == "neural" and self.config.anchor != "none":
             params = self.head.variables["params"]
             y_hat = anchored([y_hat], params, condition, tau, self.config)[0]
         return self.config.max_dist * y_hat

@@ -1,4 +1,6 @@
-"""Pure functional API of the neural trajectory (docs/conventions.md, "Trajectory model").
+"""Pure functional API of the trajectory model (docs/conventions.md, "Trajectory model"), for
+every head (``TrajectoryConfig.head``: the neural trajectory, the polynomial or the discrete
+head).
 
     params = init(rng, config)
     condition = encode(params, maps, v0, config)          # (B, D), once per plan
@@ -11,6 +13,9 @@ normalisation is inside the model, so velocity is m/s, acceleration m/s^2, jerk 
 Streaming: ``frame_features`` runs the CNN on one new frame; ``encode_features`` runs the GRU
 over the K cached per-frame features, so a planner that keeps a ring buffer of features encodes
 one frame per plan instead of K.
+
+The discrete head's grid outputs themselves: ``times, positions, velocities =
+discrete_outputs(params, condition[0], config)``.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ import numpy as np
 from cict_jax import kinematics as kin_lib
 from cict_jax.config import TrajectoryConfig
 from cict_jax.datatypes import Kinematics
-from cict_jax.models.trajectory import TrajectoryModel, position_taylor
+from cict_jax.models.trajectory import TrajectoryModel, discrete_grid, head_kinematics
 
 Params = Any
 
@@ -164,16 +169,22 @@ def kinematics(
     *,
     method: str = "taylor",
 ) -> Kinematics:
-    """Position and its exact time derivatives for one condition.
+    """Position and its time derivatives for one condition.
+
+    The neural and polynomial heads' derivatives are exact; the discrete head's velocity is
+    its interpolated velocity outputs and its acceleration and jerk finite differences
+    (:func:`cict_jax.models.trajectory.discrete_kinematics`), for every ``method``: the
+    derivatives of its piecewise linear positions are not its velocities.
 
     Args:
       params: from :func:`init`.
       condition: (D,) one row of :func:`encode`'s output (``jax.vmap`` for a batch).
       t: (*S) float32 seconds after t0 (>= 0), any shape.
       order: 0 position only, 1 + velocity, 2 + acceleration, 3 + jerk.
-      method: ``"taylor"`` (default: forward Taylor-mode propagation through the head,
-        :func:`cict_jax.models.trajectory.position_taylor`), ``"jvp"`` (nested ``jax.jvp`` of the
-        position function) or ``"jet"`` (``jax.experimental.jet``; not with relu).
+      method: ``"taylor"`` (default: forward Taylor-mode propagation through the neural
+        head, :func:`cict_jax.models.trajectory.position_taylor`; the polynomial head's
+        analytic derivatives), ``"jvp"`` (nested ``jax.jvp`` of the position function) or
+        ``"jet"`` (``jax.experimental.jet``; not with relu).
     Returns:
       :class:`Kinematics` with arrays (*S, 2) in m, m/s, m/s^2, m/s^3 (None above ``order``).
     """
@@ -188,8 +199,12 @@ def kinematics(
     t = jnp.asarray(t)
     if not jnp.issubdtype(t.dtype, jnp.floating):
         t = t.astype(jnp.float32)
-    if method == "taylor":
-        derivs = position_taylor(params["head"], condition, t / config.max_t, config, order)
+    if method != "taylor" and method not in kin_lib.METHODS:
+        raise ValueError(
+            f"method: expected 'taylor' or one of {kin_lib.METHODS}, got {method!r}"
+        )
+    if method == "taylor" or config.head == "discrete":
+        derivs = head_kinematics(params["head"], condition, t / config.max_t, config, order)
         values = [config.max_dist / config.max_t**k * d for k, d in enumerate(derivs)]
     else:
         fn = lambda s: position(params, condition, s, config)
@@ -218,3 +233,32 @@ def batch_kinematics(
     return jax.vmap(lambda c, s: kinematics(params, c, s, config, order, method=method))(
         conditions, t
     )
+
+
+def discrete_outputs(
+    params: Params, condition: jax.Array, config: TrajectoryConfig
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The discrete head's grid for one condition: what its MLP outputs, in physical units.
+
+    Args:
+      params: from :func:`init` with ``config.head == "discrete"``.
+      condition: (D,) one row of :func:`encode`'s output (``jax.vmap`` for a batch).
+    Returns:
+      times (N + 1,) seconds t_i = i max_t / N, positions (N + 1, 2) metres (the origin at
+      t_0) and velocities (N + 1, 2) m/s, N = ``config.discrete_steps``.
+    """
+    if config.head != "discrete":
+        raise ValueError(
+            f"discrete_outputs: needs the discrete head (TrajectoryConfig.head='discrete'), "
+            f"got head={config.head!r}"
+        )
+    if np.ndim(condition) != 1 or np.shape(condition)[0] != config.condition_dim:
+        raise ValueError(
+            f"condition: expected shape ({config.condition_dim},) for one sample (use jax.vmap "
+            f"over a batch), got {tuple(np.shape(condition))}"
+        )
+    positions, velocities = discrete_grid(params["head"], condition, config)
+    n = config.discrete_steps
+    times = jnp.arange(n + 1, dtype=positions.dtype) * (config.max_t / n)
+    return (times, config.max_dist * positions,
+            config.max_dist / config.max_t * velocities)
