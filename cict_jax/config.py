@@ -311,6 +311,17 @@ def architecture(config_dict: Any) -> Any:
     return out
 
 
+def differences(a: Any, b: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """(dotted key, value in a, value in b) for every leaf where the nested dicts ``a`` and
+    ``b`` differ (a key missing on one side has the value None there)."""
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        out = []
+        for key in sorted(set(a) | set(b), key=str):
+            out += differences(a.get(key), b.get(key), f"{prefix}{key}.")
+        return out
+    return [] if a == b else [(prefix.rstrip(".") or "(config)", a, b)]
+
+
 @dataclasses.dataclass(frozen=True)
 class TrajectoryConfig:
     """The trajectory generation model (paper appendix, table "Architecture of the Trajectory

@@ -37,7 +37,8 @@ and ``max_speed`` (the defaults 3 s, 25 m and 10 m/s leave only the v0 weight sc
 the first layer's time row is scaled by max_t / 3, its v0 row by max_speed, and the last
 layer by 25 / max_dist. The export undoes exactly that. The original's head is not anchored
 and has the cos basis and the v0 input: an ``anchor``, the ``relu`` basis or ``use_v0=False``
-has no counterpart (:func:`check_original_trajectory_config`).
+has no counterpart, nor have the polynomial and discrete heads
+(:func:`check_original_trajectory_config`).
 """
 
 from __future__ import annotations
@@ -361,8 +362,14 @@ def discriminator_params_from_torch(
 
 
 def check_original_trajectory_config(config: TrajectoryConfig) -> None:
-    """Raises ValueError unless ``config`` can compute the original's trajectory: no anchor,
-    the cos basis and the v0 input (its sizes come from the state dict's shapes)."""
+    """Raises ValueError unless ``config`` can compute the original's trajectory: the neural
+    head, no anchor, the cos basis and the v0 input (its sizes come from the state dict's
+    shapes). The polynomial and discrete heads' parameters have no counterpart at all."""
+    if config.head != "neural":
+        raise ValueError(
+            "trajectory config: the original's model has the neural head only; got "
+            f"head={config.head!r} (its parameters have no PyTorch counterpart)"
+        )
     wrong = []
     if config.anchor != "none":
         wrong.append(f"anchor={config.anchor!r} (the original's head is not anchored: 'none')")

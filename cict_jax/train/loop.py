@@ -68,9 +68,14 @@ def restore_or_create(task: TrainTask, workdir: str | Path) -> tuple[Any, int]:
             continue
         check_model_kind(workdir, meta, task.model_kind)
         if task.model_sections(saved) != wanted:
+            differences = "; ".join(
+                f"{key}: {found!r} in the checkpoint, {asked!r} requested"
+                for key, found, asked in config_lib.differences(task.model_sections(saved),
+                                                                wanted))
             raise checkpoints.CheckpointError(
-                f"{workdir}: checkpoint model config {task.model_sections(saved)} differs from "
-                f"the requested {wanted}; use another workdir"
+                f"{workdir}: checkpoint model config differs from the requested one "
+                f"({differences}); a checkpoint restores only into the architecture it was "
+                f"trained with: use another workdir"
             )
         try:
             step, state = checkpoints.restore(workdir, task.abstract_state(), step)

@@ -47,9 +47,9 @@ from cict_jax.train.state import create_trajectory_state
 from cict_jax.train.tasks import create_cict_state
 
 IMPORTED_STEP = 0
-# The trajectory fields whose only value the original has (the head is not anchored, has the
-# cos basis and reads v0); its sizes come from the preset and are checked against the files.
-ORIGINAL_TRAJECTORY = {"anchor": "none", "activation": "cos", "use_v0": True}
+# The trajectory fields whose only value the original has (the neural head, not anchored, with
+# the cos basis, reading v0); its sizes come from the preset and are checked against the files.
+ORIGINAL_TRAJECTORY = {"head": "neural", "anchor": "none", "activation": "cos", "use_v0": True}
 
 
 def original_config(
@@ -215,8 +215,14 @@ def export_torch(
     ``load_state_dict`` and run with its units (``torch_weights.trajectory_state_dict``).
     Everything is converted before the first file is written. Returns part -> path."""
     out_dir = Path(out_dir)
+    step, saved, meta = checkpoints.read_json_items(workdir, step)
+    # A head without a PyTorch counterpart is refused before anything else (torch included).
+    if meta.get("model") == CICT_MODEL_KIND:
+        model = config_lib.from_dict(CICTTrainConfig, saved, f"{workdir} config").trajectory
+    else:
+        model = config_lib.from_dict(TrajectoryTrainConfig, saved, f"{workdir} config").model
+    torch_weights.check_original_trajectory_config(model)
     torch_files.import_torch(f"writing {out_dir}")  # before the (slow) loading
-    step, _, meta = checkpoints.read_json_items(workdir, step)
     state_dicts: dict[str, dict] = {}
     if meta.get("model") == CICT_MODEL_KIND:
         config, params, step = load_cict_checkpoint(workdir, step)
