@@ -354,7 +354,7 @@ class TrajectoryConfig:
         accumulation. Parameters, optimizer state, the GRU's gates and state, the trajectory
         head and its time derivatives stay float32.
       head: the trajectory head on the shared encoder. ``"neural"`` (CI+CT, the paper's
-        model: an MLP of time, above), ``"polynomial"`` (CI+Poly: an MLP of the condition
+        model, an MLP of time as above), ``"polynomial"`` (CI+Poly: an MLP of the condition
         (``head_hidden`` widths, tanh) gives the coefficients of a polynomial in t / max_t of
         degree ``poly_degree`` without constant term; its derivatives are analytic) or
         ``"discrete"`` (CI+DT: an MLP of the condition gives positions and velocities at

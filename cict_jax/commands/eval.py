@@ -93,8 +93,10 @@ def run(args: argparse.Namespace) -> int:
     rows = evaluate(params, config, source, batch_size=args.batch_size, limit=args.limit,
                     progress=not args.no_progress)
     table = metrics.markdown_table(rows)
-    print(f"{dataset} {args.split}, step {step}; S = mean |jerk| (exact for CICT, analytic for "
-          "the kinematic rows)\n")
+    jerk = {"neural": "exact", "polynomial": "analytic (polynomial head)",
+            "discrete": "third finite differences (discrete head)"}[config.model.head]
+    print(f"{dataset} {args.split}, step {step}; S = mean |jerk| ({jerk} for CICT, analytic "
+          "for the kinematic rows)\n")
     print(table)
     result = {"dataset": dataset, "split": args.split, "step": step, "metrics": rows}
     files.write_json(Path(args.workdir) / f"eval_{args.split}.json", result)

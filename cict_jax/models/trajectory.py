@@ -489,12 +489,13 @@ def polynomial_derivatives(
     powers = [jnp.ones_like(tau)]
     for _ in range(k_max):  # products, not jnp.power: no 0 ** 0 or 0 ** -1 in derivatives
         powers.append(powers[-1] * tau)
+    rows = coefficients.reshape((k_max,) + (1,) * tau.ndim + (2,))
     out = []
     for n in range(order + 1):
         total = jnp.zeros(tau.shape + (2,), coefficients.dtype)
         for k in range(max(n, 1), k_max + 1):
             factor = float(math.factorial(k) // math.factorial(k - n))
-            total = total + factor * powers[k - n][..., None] * coefficients[k - 1]
+            total = total + factor * powers[k - n][..., None] * rows[k - 1]
         out.append(total)
     return tuple(out)
 
