@@ -19,10 +19,7 @@ from cict_jax.config import ConfigError, TrajectoryConfig, TrajectoryTrainConfig
 from cict_jax.io import checkpoints, input_pipeline
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline import torch_weights
-from cict_jax.pipeline.predict import batch_from_host
 from cict_jax.train import loop, torch_checkpoints
-from cict_jax.train.state import create_trajectory_state
-from cict_jax.train.steps import make_trajectory_loss, make_trajectory_train_step
 from data_pipelines import build
 
 # The encoder's smallest maps that keep every pooling stage non-empty are about 128 x 128; the
@@ -308,24 +305,21 @@ def toy_batch(toy_data_dir):
 def test_hos_training_lowers_the_loss_and_eval_prints_a_table(head, toy_batch, toy_data_dir,
                                                               tmp_path, capsys):
     config = _train_config(head)
-    step = jax.jit(make_trajectory_train_step(config), donate_argnums=0)
-    state = create_trajectory_state(jax.random.key(0), config.model, config.optimizer)
+    task = loop.make_task(config, toy_data_dir)  # `cict train-trajectory`'s task and step
+    state = task.create_state()
     head_before = jax.tree.map(np.array, state.params["head"])
     losses = []
-    for _ in range(6):
-        state, out = step(state, toy_batch)
+    for _ in range(6):  # the same batch: the HOS loss of a working head must drop
+        state, out = task.train_step(state, toy_batch)
         losses.append(float(out["loss"]))
     assert losses[-1] < 0.7 * losses[0], losses
+    for term in ("loss_position", "loss_velocity", "loss_acceleration"):
+        assert np.isfinite(float(out[term])) and float(out[term]) > 0, term
     moved = jax.tree.map(lambda a, b: np.abs(np.asarray(a) - b).max(), state.params["head"],
                          head_before)
     assert min(jax.tree.leaves(moved)) > 0  # the HOS gradient reached every head parameter
-    # the velocity and acceleration terms are supervised through batch_kinematics too
-    loss_fn = make_trajectory_loss(config.model, config.loss, 0)
-    _, (terms, _, _) = loss_fn(state.params, batch_from_host(jax.tree.map(jnp.asarray, toy_batch)),
-                               jax.random.key(0), False)
-    assert all(np.isfinite(float(v)) and float(v) > 0 for v in terms.values())
 
-    loop.train_and_evaluate(config, tmp_path, data_dir=toy_data_dir, progress=False)
+    loop.run(task, tmp_path, progress=False)
     assert cli.main(["eval", "--workdir", str(tmp_path), "--data-dir", str(toy_data_dir),
                      "--batch-size", "4", "--no-progress"]) == 0
     printed = capsys.readouterr().out
