@@ -42,7 +42,9 @@ def sample_progress(source: Sequence, limit: int | None, desc: str, enabled: boo
 
 def make_trajectory_eval_step(config: TrajectoryTrainConfig) -> Callable:
     """eval_step(params, host_batch) -> per-sample metric arrays (B,) + their valid mask:
-    ADE, FDE, E_x, E_y, E_v, S (exact jerk), for aggregation on host. Pure; jit it."""
+    ADE, FDE, E_x, E_y, E_v, S (the head's jerk: exact for the neural trajectory, analytic
+    for the polynomial head, finite differences for the discrete head), for aggregation on
+    host. Pure; jit it."""
     model_cfg = config.model
 
     def eval_step(params, host_batch: dict) -> Metrics:

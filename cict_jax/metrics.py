@@ -87,8 +87,9 @@ def finite_difference_jerk(positions: np.ndarray, times: np.ndarray) -> np.ndarr
 
 
 def trajectory_metrics(predicted: Kinematics, labels: TrajectoryLabels) -> dict[str, jax.Array]:
-    """All the metrics (docs/conventions.md, "Metrics") per sample for a continuous model
-    (exact jerk).
+    """All the metrics (docs/conventions.md, "Metrics") per sample of a model whose
+    Kinematics carry the jerk: exact for the neural trajectory, analytic for the polynomial
+    head, the third finite difference of the positions for the discrete head.
 
     Args:
       predicted: Kinematics (B, N, 2) at ``labels.times`` with velocity and jerk.

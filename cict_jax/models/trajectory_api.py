@@ -169,7 +169,8 @@ def kinematics(
     *,
     method: str = "taylor",
 ) -> Kinematics:
-    """Position and its time derivatives for one condition.
+    """Position and its exact time derivatives for one condition (the discrete head's: its
+    outputs and their finite differences).
 
     The neural and polynomial heads' derivatives are exact; the discrete head's velocity is
     its interpolated velocity outputs and its acceleration and jerk finite differences
