@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cict_jax.commands import arguments
+
+if TYPE_CHECKING:
+    from cict_jax.config import TrajectoryConfig
 
 
 def register(subparsers) -> None:
@@ -35,6 +39,12 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def jerk_kind(model: TrajectoryConfig) -> str:
+    """How the model row's S is computed, for the table's header."""
+    return {"neural": "exact", "polynomial": "analytic (polynomial head)",
+            "discrete": "third finite differences (discrete head)"}[model.head]
+
+
 def run_hierarchical(args: argparse.Namespace) -> int:
     """The hierarchical model (``cict train``): CI+CT, CT on I_gt maps, the kinematic rows,
     plus the intention-mask IoU of G; markdown printed, JSON (and a .md copy) written."""
@@ -51,8 +61,9 @@ def run_hierarchical(args: argparse.Namespace) -> int:
                          progress=not args.no_progress)
     table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
     header = (
-        f"{dataset} {args.split}, step {step}, mode {config.mode}; S = mean |jerk| (exact "
-        "for CICT, analytic for the kinematic rows); IoU = intention mask of G vs I_gt"
+        f"{dataset} {args.split}, step {step}, mode {config.mode}; S = mean |jerk| "
+        f"({jerk_kind(config.trajectory)} for CICT, analytic for the kinematic rows); IoU = "
+        "intention mask of G vs I_gt"
     )
     print(header + "\n")
     print(table)
@@ -93,10 +104,8 @@ def run(args: argparse.Namespace) -> int:
     rows = evaluate(params, config, source, batch_size=args.batch_size, limit=args.limit,
                     progress=not args.no_progress)
     table = metrics.markdown_table(rows)
-    jerk = {"neural": "exact", "polynomial": "analytic (polynomial head)",
-            "discrete": "third finite differences (discrete head)"}[config.model.head]
-    print(f"{dataset} {args.split}, step {step}; S = mean |jerk| ({jerk} for CICT, analytic "
-          "for the kinematic rows)\n")
+    print(f"{dataset} {args.split}, step {step}; S = mean |jerk| ({jerk_kind(config.model)} "
+          "for CICT, analytic for the kinematic rows)\n")
     print(table)
     result = {"dataset": dataset, "split": args.split, "step": step, "metrics": rows}
     files.write_json(Path(args.workdir) / f"eval_{args.split}.json", result)
