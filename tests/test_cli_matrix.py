@@ -29,6 +29,7 @@ INVALID = {
     "generator": "{missing}",
     "discriminator": "{missing}",
     "index": "-1",
+    "intention": "telepathy",
     "latency_jitter_ms": "nan",
     "latency_ms": "-5",
     "lidar": "{dir}",
