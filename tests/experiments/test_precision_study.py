@@ -44,6 +44,7 @@ def test_unknown_precision_and_no_seeds_are_refused(tmp_path):
         precision_study.run_study(tmp_path, seeds=0)
 
 
+@pytest.mark.slow  # two trainings of G, D and the trajectory model: ~2 minutes on 2 cores
 def test_both_precisions_train_and_evaluate_on_tiny(tmp_path, synthetic_tiny_dir):
     out = tmp_path / "study"
     extra = {"checkpoint_every": 2, "intention.loss.unpaired_route": False}
