@@ -212,15 +212,15 @@ def test_drive_runs_the_trained_model_and_the_latency_study(trained, tmp_path, c
     assert json.loads((out / "run.json").read_text())["precision"] == "bfloat16"
     assert list((out / "videos").glob("*.mp4")) or list((out / "videos").glob("*.gif"))
 
-    oracle = tmp_path / "drive_oracle"
-    rc = cli.main(["drive", "--workdir", str(trained), "--suite", "carla", "--tasks",
-                   "straight", "--episodes", "1", "--route-length", "40", "--batch-size", "1",
-                   "--videos", "0", "--failed-videos", "0", "--no-progress", "--intention",
-                   "oracle", "--out", str(oracle)])
-    assert rc == 0
-    record = json.loads((oracle / "episodes.jsonl").read_text().splitlines()[0])
-    assert record["policy"] == "cict_oracle_intention" and record["nan_plans"] == 0
-    assert json.loads((oracle / "run.json").read_text())["intention"] == "oracle"
+    # --intention oracle builds the oracle policy and records it (its planning is tested in
+    # tests/closed_loop/test_policies.py; building compiles nothing).
+    from cict_jax.commands import drive as drive_command
+
+    args = cli.make_parser().parse_args(["drive", "--workdir", str(trained), "--intention",
+                                          "oracle", "--batch-size", "1", "--out",
+                                          str(tmp_path / "oracle")])
+    policy, settings, _ = drive_command.make_policy(args)
+    assert policy.name == "cict_oracle_intention" and settings["intention"] == "oracle"
 
     from experiments import latency_study
 
