@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "eval",
     "plan",
     "drive",
+    "collect_takeovers",
     "bench",
     "show_sample",
 )

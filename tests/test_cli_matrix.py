@@ -7,11 +7,12 @@ import argparse
 import pytest
 
 from cict_jax import cli
-from cict_jax.commands import arguments, drive
+from cict_jax.commands import arguments, collect_takeovers, drive
 
 NUMERIC_TYPES = (arguments.positive_int, arguments.non_negative_int, arguments.finite_float,
                  arguments.positive_float, arguments.non_negative_float, drive._latency,
-                 drive._episodes, drive._route_length, drive._preview)
+                 drive._episodes, drive._route_length, drive._preview,
+                 collect_takeovers._positive, collect_takeovers._hold, collect_takeovers._seed)
 
 # dest of a flag -> an invalid value. "{file}" is an existing file, "{dir}" an existing
 # directory, "{missing}" a path that does not exist.
@@ -27,6 +28,7 @@ INVALID = {
     "failed_videos": "-1",
     "figure": "{dir}",
     "generator": "{missing}",
+    "hold_s": "2.5",
     "discriminator": "{missing}",
     "index": "-1",
     "intention": "telepathy",
@@ -35,6 +37,7 @@ INVALID = {
     "lidar": "{dir}",
     "limit": "0",
     "manual_dir": "{missing}",
+    "max_offset": "0",
     "mode": "sideways",
     "only": "no_such_benchmark",
     "out": "{file}",
@@ -42,6 +45,7 @@ INVALID = {
     "precision": "float8",
     "preview_s": "-0.2",
     "preset": "huge",
+    "random_gap": "6,2",
     "route": "{missing}",
     "route_length": "10",
     "sample": "test:first",
@@ -64,6 +68,7 @@ INVALID = {
 # differently (drive's --dataset must be a synthetic_driving config).
 INVALID_FOR = {
     ("drive", "dataset"): "kitti_raw",
+    ("collect-takeovers", "seed"): "0",
     ("eval", "workdir"): "{missing}",
     ("plan", "workdir"): "{missing}",
     ("show-sample", "out"): "{dir}",
@@ -80,6 +85,7 @@ REQUIRED = {
     ("eval",): ["--workdir", "{dir}", "--data-dir", "{tmp}/data"],
     ("plan",): ["--workdir", "{dir}", "--data-dir", "{tmp}/data"],
     ("drive",): ["--policy", "expert", "--out", "{tmp}/out"],
+    ("collect-takeovers",): ["--workdir", "{dir}", "--out", "{tmp}/out"],
     ("show-sample",): ["--dataset", "toy_trajectories/tiny", "--out", "{tmp}/x.png",
                        "--data-dir", "{tmp}/data"],
     ("config", "show"): ["tiny"],

@@ -319,6 +319,7 @@ def run_episodes(
     record_frames: frozenset[str] = frozenset(),
     frame_fn: Callable | None = None,
     observe_fn: Callable[[world_lib.WorldState], dict] | None = None,
+    supervisor=None,
 ) -> list[dict]:
     """Runs ``specs`` with ``policy``, ``batch_size`` cars in lockstep (a finished car's slot
     takes the next episode). Returns the episode records in the order of ``specs``.
@@ -330,11 +331,17 @@ def run_episodes(
       observe_fn: what a planning car senses (default: the policy's ``observe`` if it has
         one, else ``world.observe``; privileged policies for ablations and checks may add
         ground truth).
+      supervisor: decides the control each car executes (e.g. expert takeovers,
+        :class:`cict_jax.closed_loop.takeover.TakeoverRecorder`): ``start(i, slot)`` when a
+        car's episode begins, ``command(i, slot, control) -> control`` before every world step
+        (``control`` is the policy's), ``finish(i, slot, record)`` when it ends.
     """
     if observe_fn is None:
         observe_fn = getattr(policy, "observe", world_lib.observe)
     if batch_size < 1:
         raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
+    if supervisor is not None and policy.kind != "planner":
+        raise ValueError(f"supervisor: needs a planner policy to supervise, got {policy.name!r}")
     if policy.kind == "planner" and getattr(policy, "batch_size", batch_size) != batch_size:
         raise ValueError(f"policy plans {policy.batch_size} cars at once, runner {batch_size}")
     queue = list(specs)
@@ -354,6 +361,8 @@ def run_episodes(
             plan_index[i] = 0
             if hasattr(policy, "reset_slot"):
                 policy.reset_slot(i)
+            if supervisor is not None:
+                supervisor.start(i, slot)
 
     for i in range(batch_size):
         refill(i)
@@ -408,10 +417,13 @@ def run_episodes(
                     _control_sync(slots, controlling, arrived, policy, clock)
         for i in active:
             s = slots[i]
-            _advance(s, s.held, clock)
+            control = s.held if supervisor is None else supervisor.command(i, s, s.held)
+            _advance(s, control, clock)
             if s.done:
                 rec = _record(s, policy.name, clock)
                 records[s.spec.episode_id] = rec
+                if supervisor is not None:
+                    supervisor.finish(i, s, rec)
                 if on_done is not None:
                     on_done(rec, s)
                 refill(i)

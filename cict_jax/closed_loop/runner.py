@@ -57,14 +57,14 @@ def read_episodes(path: Path) -> list[dict]:
     return records
 
 
-def _append_line(path: Path, record: dict) -> None:
+def append_line(path: Path, record: dict) -> None:
     with open(path, "a", encoding="utf-8") as f:
         f.write(json.dumps(record, sort_keys=True) + "\n")
         f.flush()
         os.fsync(f.fileno())
 
 
-def _check_settings(out: Path, settings: dict) -> None:
+def check_settings(out: Path, settings: dict) -> None:
     path = out / "run.json"
     if path.exists():
         saved = json.loads(path.read_text(encoding="utf-8"))
@@ -193,7 +193,7 @@ def run_benchmark(
 
 def _run_benchmark_locked(out: Path, specs, policy, settings, *, town_config, clock, batch_size,
                           videos, max_failed_videos, progress) -> dict:
-    _check_settings(out, settings)
+    check_settings(out, settings)
     jsonl = out / "episodes.jsonl"
     wanted = {s.episode_id for s in specs}
     done = {r["episode_id"]: r for r in read_episodes(jsonl) if r["episode_id"] in wanted}
@@ -219,7 +219,7 @@ def _run_benchmark_locked(out: Path, specs, policy, settings, *, town_config, cl
 
     def finished(record, slot):
         write_video(slot)
-        _append_line(jsonl, record)
+        append_line(jsonl, record)
         done[record["episode_id"]] = record
         bar.update(1)
         bar.set_postfix(success=f"{100 * np.mean([r['success'] for r in done.values()]):.0f}%")

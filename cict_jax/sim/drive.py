@@ -354,7 +354,6 @@ def record_drive(
     for _ in range(warmup_frames):
         control, state = world_lib.expert_control(state)
         state = world_lib.step(state, control)
-    route = state.static.route
     schedule = None if noise is None else noise_schedule(noise, seed, num_frames * config.dt)
     record_start = state.time
     rec = {k: [] for k in ("t", "pose", "v", "a", "steer", "s", "boxes", "noise")}
@@ -386,24 +385,57 @@ def record_drive(
         departures += int(world_lib.lane_departure(state))
         if world_lib.route_completed(state):
             break
+    noise_rec = np.array(rec["noise"], np.float64).reshape(-1, 3) if schedule is not None else None
+    return drive_log_from_frames(
+        state, rec, collisions=collisions, lane_departures=departures, noise=noise_rec
+    )
+
+
+def drive_log_from_frames(
+    state: world_lib.WorldState,
+    frames: dict,
+    *,
+    collisions: int,
+    lane_departures: int,
+    noise: np.ndarray | None = None,
+) -> DriveLog:
+    """The :class:`DriveLog` of frames recorded from one world.
+
+    Args:
+      state: the world's last state (its town, route, driver, settings and traffic colours).
+      frames: lists over the T frames: ``t`` seconds, ``pose`` (3,) true (x, y, yaw), ``v``
+        m/s, ``s`` route progress m, ``boxes`` (D, 7) moving boxes, and ``a`` m/s^2 and
+        ``steer`` rad applied over the step after each frame.
+      collisions, lane_departures: counts over the drive.
+      noise: (T, 3) per frame (perturbed flag, steering offset rad, acceleration offset m/s^2),
+        or None for a clean expert drive.
+    """
+    st = state.static
+    town, route, config = st.town, st.route, st.config
+    lengths = {k: len(frames[k]) for k in ("t", "pose", "v", "s", "boxes", "a", "steer")}
+    if len(set(lengths.values())) != 1 or not lengths["t"]:
+        raise ValueError(f"drive_log_from_frames: expected T >= 1 of every field, got {lengths}")
+    if noise is not None and np.shape(noise) != (lengths["t"], 3):
+        raise ValueError(
+            f"drive_log_from_frames: noise must be ({lengths['t']}, 3), got {np.shape(noise)}"
+        )
     sc = world_lib.scene(state)
-    poses = np.array(rec["pose"])
-    speeds = np.array(rec["v"])
-    accel = np.array(rec["a"])
-    steer = np.array(rec["steer"])
+    poses = np.array(frames["pose"], np.float64)
+    speeds = np.array(frames["v"], np.float64)
+    accel = np.array(frames["a"], np.float64)
+    steer = np.array(frames["steer"], np.float64)
     heading = np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], -1)
     normal = np.stack([-heading[:, 1], heading[:, 0]], -1)
     kappa = np.tan(steer) / config.vehicle.wheelbase
-    route_s = np.array(rec["s"])
+    route_s = np.array(frames["s"], np.float64)
     cmd_idx = np.clip(np.searchsorted(route.s, route_s), 0, len(route.s) - 1)
-    noise_rec = np.array(rec["noise"], np.float64).reshape(-1, 3)
     return DriveLog(
         town=town,
         route=route,
-        seed=int(seed),
+        seed=int(st.seed),
         density=config.density,
-        driver=state.static.driver,
-        times=np.array(rec["t"]),
+        driver=st.driver,
+        times=np.array(frames["t"], np.float64),
         poses=poses,
         speeds=speeds,
         accel=accel,
@@ -412,15 +444,15 @@ def record_drive(
         accelerations=heading * accel[:, None] + normal * (speeds**2 * kappa)[:, None],
         route_s=route_s,
         commands=route.commands[cmd_idx],
-        dynamic_boxes=np.array(rec["boxes"]),
+        dynamic_boxes=np.array(frames["boxes"]),
         dynamic_colors=sc.colors[len(town.static_boxes) :],
         dynamic_kinds=sc.kinds[len(town.static_boxes) :],
-        collisions=collisions,
-        lane_departures=departures,
+        collisions=int(collisions),
+        lane_departures=int(lane_departures),
         emergencies=state.expert.emergencies,
-        perturbed=noise_rec[:, 0] > 0 if schedule is not None else None,
-        steer_offset=noise_rec[:, 1] if schedule is not None else None,
-        accel_offset=noise_rec[:, 2] if schedule is not None else None,
+        perturbed=noise[:, 0] > 0 if noise is not None else None,
+        steer_offset=noise[:, 1] if noise is not None else None,
+        accel_offset=noise[:, 2] if noise is not None else None,
     )
 
 

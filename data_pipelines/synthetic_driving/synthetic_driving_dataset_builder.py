@@ -81,6 +81,7 @@ import dataclasses
 import multiprocessing
 import os
 from collections.abc import Iterator
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -128,6 +129,10 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
         than ``examples_per_drive`` examples.
       warmup_frames: frames driven before the recording starts (0: it starts at rest, as a
         closed-loop episode does).
+      takeover_logs: the train split also holds the examples of the closed-loop takeover
+        recordings in the manual directory (``cict collect-takeovers``: a trained policy
+        drives, the expert takes over; ``cict_jax.closed_loop.takeover``), DAgger's aggregate
+        of the expert data and the on-policy data.
     """
 
     town: town_lib.TownConfig = dataclasses.field(default_factory=town_lib.TownConfig)
@@ -140,6 +145,7 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
     noise: drive_lib.ActionNoise | None = None
     perturbed_fraction: float = 0.0
     warmup_frames: int = WARMUP_FRAMES
+    takeover_logs: bool = False
 
     def __post_init__(self) -> None:
         if self.warmup_frames < 0:
@@ -150,6 +156,11 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
             raise ValueError(
                 "SyntheticDrivingConfig.perturbed_fraction: expected a fraction in [0, 1], got "
                 f"{self.perturbed_fraction}"
+            )
+        if self.takeover_logs and self.noise is None:
+            raise ValueError(
+                "SyntheticDrivingConfig: takeover_logs needs noise (an ActionNoise): its "
+                "examples carry perturbed_drive and recovering"
             )
         if self.perturbed_fraction > 0 and self.noise is None:
             raise ValueError(
@@ -237,6 +248,19 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             perturbed_fraction=0.75,
         ),
         SyntheticDrivingConfig(
+            name="drive_takeover",
+            description=(
+                "the drives of `drive_recovery` plus, in the train split, the frames of "
+                "closed-loop takeover recordings (`cict collect-takeovers`, read from "
+                "--manual-dir) that the expert drove: states a trained policy reached, "
+                "labelled by the expert (DAgger)"
+            ),
+            **_DRIVE_SIZE,
+            noise=RECOVERY_NOISE,
+            perturbed_fraction=0.75,
+            takeover_logs=True,
+        ),
+        SyntheticDrivingConfig(
             name="drive_clean",
             description=(
                 "the drives of `drive` (same towns, routes, drivers, traffic) without action "
@@ -246,6 +270,13 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         ),
     ]
     DEFAULT_BUILDER_CONFIG_NAME = "small"
+
+    @property
+    def MANUAL_DOWNLOAD_INSTRUCTIONS(self) -> str | None:  # noqa: N802 (the tfds name)
+        """Only configs with ``takeover_logs`` read a manual directory."""
+        if not self.builder_config.takeover_logs:
+            return None
+        return TAKEOVER_INSTRUCTIONS
 
     def _info(self) -> tfds.core.DatasetInfo:
         k = self.builder_config.num_frames
@@ -310,15 +341,23 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         )
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
-        return {split: self._generate_examples(split) for split, _ in self.builder_config.towns}
+        logs = []
+        if self.builder_config.takeover_logs:
+            logs = takeover_log_files(dl_manager.manual_dir)
+        return {
+            split: self._generate_examples(split, logs if split == "train" else [])
+            for split, _ in self.builder_config.towns
+        }
 
-    def _generate_examples(self, split: str) -> Iterator[tuple[str, dict]]:
+    def _generate_examples(
+        self, split: str, takeover_logs: list[str] = ()
+    ) -> Iterator[tuple[str, dict]]:
         cfg = self.builder_config
         tasks = [
             DriveTask(split, town_seed, d, cfg)
             for town_seed in split_town_seeds(split, dict(cfg.towns)[split])
             for d in range(cfg.drives_per_town)
-        ]
+        ] + [TakeoverTask(split, path, cfg) for path in takeover_logs]
         # tfds' shuffler keeps up to 1 GB of examples in memory before it spills to disk
         # (which without TensorFlow needs data_pipelines.tfds_compat); with the worker
         # processes that would pass the 2 GiB budget of a build, so it spills earlier.
@@ -333,6 +372,24 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         print(f"synthetic_driving {split}: {stats.report()}", flush=True)
 
 
+TAKEOVER_INSTRUCTIONS = """
+The manual directory holds the takeover logs (`*.npz`) that `cict collect-takeovers --workdir W
+--out DIR` writes into DIR/logs: give that folder as --manual-dir. Their episodes must have been
+driven in this config's training towns (the command takes them from the dataset).
+"""
+
+
+def takeover_log_files(manual_dir) -> list[str]:
+    """The takeover logs of a manual directory, sorted (the example order depends only on
+    them); a directory without any is refused."""
+    paths = sorted(str(p) for p in Path(manual_dir).glob("*.npz"))
+    if not paths:
+        raise FileNotFoundError(
+            f"{manual_dir}: no takeover logs (*.npz) found. {TAKEOVER_INSTRUCTIONS.strip()}"
+        )
+    return paths
+
+
 def split_town_seeds(split: str, num_towns: int) -> list[int]:
     """The town seeds of a split (disjoint between splits)."""
     return [SPLIT_TOWN_SEEDS[split] + i for i in range(num_towns)]
@@ -345,6 +402,15 @@ class DriveTask:
     split: str
     town_seed: int
     drive_index: int
+    config: SyntheticDrivingConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class TakeoverTask:
+    """The examples of one takeover log (``cict_jax.closed_loop.takeover``) to generate."""
+
+    split: str
+    path: str
     config: SyntheticDrivingConfig
 
 
@@ -385,7 +451,7 @@ def resolve_workers(workers: int) -> int:
 
 
 def run_tasks(
-    tasks: list[DriveTask], workers: int, stats: DriveStats | None = None
+    tasks: list[DriveTask | TakeoverTask], workers: int, stats: DriveStats | None = None
 ) -> Iterator[tuple[str, dict]]:
     """Runs drive tasks in order, in ``workers`` processes (0: here), keeping at most
     2 x workers drives in flight so memory stays bounded; adds their counts to ``stats``."""
@@ -406,7 +472,9 @@ def run_tasks(
             yield from examples
 
 
-def _drive_examples_list(task: DriveTask) -> tuple[list[tuple[str, dict]], DriveStats]:
+def _drive_examples_list(
+    task: DriveTask | TakeoverTask,
+) -> tuple[list[tuple[str, dict]], DriveStats]:
     stats = DriveStats()
     return list(drive_examples(task, stats=stats)), stats
 
@@ -458,13 +526,17 @@ def example_frames(perturbed: np.ndarray, num_frames: int) -> tuple[np.ndarray, 
 
 
 def drive_examples(
-    task: DriveTask, rig: drive_lib.SensorRig | None = None, stats: DriveStats | None = None
+    task: DriveTask | TakeoverTask,
+    rig: drive_lib.SensorRig | None = None,
+    stats: DriveStats | None = None,
 ) -> Iterator[tuple[str, dict]]:
-    """Records one expert drive and yields its examples ``(key, example)`` in frame order;
-    adds the drive's counts to ``stats`` once it is done."""
+    """Records one expert drive (or reads one takeover log) and yields its examples
+    ``(key, example)`` in frame order; adds the drive's counts to ``stats`` once it is done."""
     cfg = task.config
     rig = rig or drive_lib.SensorRig(lidar=lidar_lib.LidarConfig(azimuth_steps=LIDAR_AZIMUTH_STEPS))
-    k = cfg.num_frames
+    if isinstance(task, TakeoverTask):
+        yield from _takeover_examples(task, rig, stats)
+        return
     seed = drive_seed(task.town_seed, task.drive_index)
     rng = np.random.default_rng([seed, 17])
     names = [d for d, _ in cfg.densities]
@@ -475,15 +547,59 @@ def drive_examples(
     log = drive_lib.record_drive(
         town,
         seed,
-        cfg.examples_per_drive + k - 1 + HORIZON_FRAMES,
+        cfg.examples_per_drive + cfg.num_frames - 1 + HORIZON_FRAMES,
         world_lib.WorldConfig(density=density),
         warmup_frames=cfg.warmup_frames,
         noise=noise,
     )
     lighting = camera_lib.random_lighting(rng)
+    name = f"{task.split}/town{task.town_seed}/drive{task.drive_index}"
+    yield from log_examples(
+        log, name, cfg, rig, rng, lighting, perturbed=noise is not None, stats=stats
+    )
+
+
+def _takeover_examples(
+    task: TakeoverTask, rig: drive_lib.SensorRig, stats: DriveStats | None
+) -> Iterator[tuple[str, dict]]:
+    from cict_jax.closed_loop import suites, takeover
+
+    cfg = task.config
+    spec = takeover.read_spec(task.path)
+    train_towns = split_town_seeds("train", dict(cfg.towns)["train"])
+    if task.split != "train" or spec.town_seed not in train_towns:
+        raise ValueError(
+            f"{task.path}: episode {spec.episode_id} was driven in town {spec.town_seed}, not "
+            f"a training town of synthetic_driving/{cfg.name} ({train_towns[0]}.."
+            f"{train_towns[-1]}); takeover logs only join the train split"
+        )
+    spec, log = takeover.load_log(task.path, cfg.town, town=_town(spec.town_seed, cfg.town))
+    rng = np.random.default_rng([spec.seed, spec.town_seed, 17])
+    # The lighting the policy drove in, so that the rendered frames are the ones it saw.
+    lighting = suites.episode_lighting(spec)
+    name = f"{task.split}/takeover/{spec.episode_id.replace('/', '_')}"
+    yield from log_examples(log, name, cfg, rig, rng, lighting, perturbed=True, stats=stats)
+
+
+def log_examples(
+    log: drive_lib.DriveLog,
+    name: str,
+    cfg: SyntheticDrivingConfig,
+    rig: drive_lib.SensorRig,
+    rng: np.random.Generator,
+    lighting: camera_lib.Lighting,
+    *,
+    perturbed: bool,
+    stats: DriveStats | None = None,
+) -> Iterator[tuple[str, dict]]:
+    """The examples ``(key, example)`` of one recorded drive, in frame order: its frames with
+    K past frames, a complete label and no perturbed command in the label window, rendered
+    under ``lighting`` (GPS, LiDAR noise drawn from ``rng``); ``perturbed`` says whether the
+    drive carried perturbations (the ``perturbed_drive`` feature)."""
+    k = cfg.num_frames
+    density = log.density
     gps, imu_yaw = drive_lib.gnss_track(log, rng)
     raster = drive_lib.route_raster(log)
-    name = f"{task.split}/town{task.town_seed}/drive{task.drive_index}"
     last = len(log) - HORIZON_FRAMES  # examples need 3 s of recorded future
     is_example, needed = example_frames(log.perturbed, k)
     since_perturbation = log.seconds_since_perturbation()
@@ -520,11 +636,11 @@ def drive_examples(
             "pose": log.poses[i].astype(np.float64),
             "accel": np.float32(log.accel[i]),
             "steer": np.float32(log.steer[i]),
-            "town": task.town_seed,
+            "town": int(log.town.seed),
             "density": density,
         })
         if cfg.noise is not None:
-            example["perturbed_drive"] = noise is not None
+            example["perturbed_drive"] = perturbed
             example["recovering"] = np.float32(since_perturbation[i])
         relabelled_count += bool(relabelled)
         yield f"{name}/{i:05d}", example
@@ -537,7 +653,7 @@ def drive_examples(
                 frames=len(log),
                 examples=int(is_example.sum()),
                 relabelled=relabelled_count,
-                perturbed_drives=int(noise is not None),
+                perturbed_drives=int(perturbed),
                 perturbations=int(starts.sum()),
                 dropped_perturbed=int(overlaps[k - 1 : max(last, k - 1)].sum()),
                 collisions=log.collisions,

@@ -1,0 +1,109 @@
+"""`cict collect-takeovers`: a trained model drives the training towns while the expert takes
+over when it drifts or fails to brake, and every episode is saved as a takeover log; building
+``synthetic_driving/drive_takeover`` with ``--manual-dir DIR/logs`` aggregates them with the
+expert recordings (DAgger)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from cict_jax.commands import arguments
+from cict_jax.commands import drive as drive_command
+
+_positive = arguments.bounded(arguments.finite_float, lambda v: v > 0, "expected > 0")
+_hold = arguments.bounded(arguments.finite_float, lambda v: v >= 3.0,
+                          "expected >= 3 s (the label horizon): a shorter takeover gives no "
+                          "frame whose label the expert drove")
+_seed = arguments.bounded(arguments.integer, lambda v: v >= 1,
+                          "expected >= 1: seed 0 draws the episodes `cict drive` evaluates on, "
+                          "which must not become training data")
+
+
+def _random_gap(text: str):
+    if text == "none":
+        return None
+    parts = text.split(",")
+    try:
+        lo, hi = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected MIN,MAX seconds (e.g. 2,6) or none, got {text!r}"
+        ) from None
+    if not 0 < lo <= hi:
+        raise argparse.ArgumentTypeError(f"expected 0 < MIN <= MAX seconds, got {text!r}")
+    return (lo, hi)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "collect-takeovers",
+        help="record on-policy drives with expert takeovers (DAgger data)",
+        description=(
+            "Drive NoCrash-style episodes in the training towns with a trained model while the "
+            "expert takes control when the car leaves the lane centre by more than "
+            "--max-offset, when the model does not brake where the expert brakes hard, and at "
+            "random times; it then drives --hold-s seconds. Writes DIR/logs/*.npz (one per "
+            "episode), DIR/takeovers.jsonl and DIR/run.json; resumable. Build "
+            "synthetic_driving/drive_takeover with --manual-dir DIR/logs to train on them."
+        ),
+    )
+    p.add_argument("--workdir", required=True, type=arguments.existing_dir,
+                   help="a `cict train` workdir (its newest checkpoint drives)")
+    p.add_argument("--episodes", type=drive_command._episodes, default=8,
+                   help="episodes per NoCrash task (default 8)")
+    p.add_argument("--tasks", default=None, help="comma-separated NoCrash tasks (default all)")
+    p.add_argument("--seed", type=_seed, default=1,
+                   help="episode seed offset, >= 1 (0 draws the benchmark's own episodes)")
+    p.add_argument("--route-length", type=drive_command._route_length, default=None,
+                   help="metres of every route (default: the tasks')")
+    p.add_argument("--max-offset", type=_positive, default=0.6,
+                   help="metres off the lane centre that make the expert take over")
+    p.add_argument("--hold-s", type=_hold, default=5.0,
+                   help="seconds the expert keeps control (>= 3, the label horizon)")
+    p.add_argument("--random-gap", type=_random_gap, default=(2.0, 6.0),
+                   help="MIN,MAX seconds of model driving before a random takeover, or none")
+    p.add_argument("--batch-size", type=arguments.positive_int, default=8,
+                   help="cars driven in lockstep")
+    p.add_argument("--precision", default="bfloat16", choices=("bfloat16", "float32"))
+    p.add_argument("--out", required=True, type=arguments.output_dir, help="output directory")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from cict_jax.closed_loop import episodes, suites, takeover
+
+    tasks = tuple(args.tasks.split(",")) if args.tasks else None
+    known = {task.name for task in suites.check_suite("nocrash")}
+    if tasks is not None and not set(tasks) <= known:
+        raise ValueError(f"--tasks {args.tasks}: {sorted(set(tasks) - known)} not NoCrash "
+                         f"tasks; expected some of {sorted(known)}")
+    args.policy, args.intention = "cict", "generator"
+    policy, policy_settings, dataset = drive_command.make_policy(args)
+    train_towns, _, town_config = drive_command.dataset_towns(dataset)
+    specs = suites.episode_specs("nocrash", "train", args.episodes, train_towns, seed=args.seed,
+                                 tasks=tasks, route_length=args.route_length)
+    config = takeover.TakeoverConfig(max_offset=args.max_offset, hold_s=args.hold_s,
+                                     random_gap=args.random_gap)
+    settings = {
+        "kind": "takeovers", "dataset": dataset, "seed": args.seed, "tasks": tasks,
+        "episodes_per_task": args.episodes, "route_length": args.route_length,
+        "takeover": {"max_offset": config.max_offset, "hold_s": config.hold_s,
+                     "random_gap": config.random_gap, "brake_trigger": config.brake_trigger,
+                     "brake_margin": config.brake_margin, "min_speed": config.min_speed},
+        **policy_settings,
+    }
+    infos = takeover.collect_takeovers(
+        args.out, specs, policy, json.loads(json.dumps(settings)), town_config=town_config,
+        clock=episodes.ClockConfig(), batch_size=args.batch_size, config=config,
+        progress=not args.no_progress,
+    )
+    frames = sum(i["frames"] for i in infos)
+    causes = {k: sum(i["takeovers"][k] for i in infos) for k in ("offset", "brake", "random")}
+    learner = sum(i["learner_share"] * i["frames"] for i in infos) / max(frames, 1)
+    print(json.dumps({"episodes": len(infos), "frames": frames, "learner_share": learner,
+                      "takeovers": causes,
+                      "success_rate": 100.0 * sum(bool(i["success"]) for i in infos)
+                      / len(infos)}))
+    return 0

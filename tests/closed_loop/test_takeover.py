@@ -1,0 +1,251 @@
+"""Expert takeovers: when the expert takes control, that the recorded log lines up with the
+drive the runner made, that only expert-driven label windows become examples, the log files
+(round trip, bad files) and the collection run on disk (resume, settings)."""
+
+import dataclasses
+import itertools
+import json
+
+import numpy as np
+import pytest
+
+from cict_jax.closed_loop import episodes, policies, runner, suites, takeover
+from cict_jax.sim import town as town_lib
+from data_pipelines.synthetic_driving import synthetic_driving_dataset_builder as sd
+
+TOWN = sd.TINY_TOWN
+TOWN_SEED = sd.SPLIT_TOWN_SEEDS["train"]  # the first training town of every config
+
+
+def _specs(n=1, route_length=80.0, seed=1):
+    # Straight routes in an empty town: the shortest drives that hold several takeovers.
+    return suites.episode_specs("carla", "train", n, (TOWN_SEED,), seed=seed,
+                                tasks=("straight",), route_length=route_length)
+
+
+class BlindConstantVelocity(policies.ConstantVelocityPolicy):
+    """Constant velocity sensing only the speed (rendering the camera would only cost time)."""
+
+    @staticmethod
+    def observe(state):
+        return {"speed": float(state.ego.v)}
+
+
+class DriftingPolicy(BlindConstantVelocity):
+    """Constant velocity along a heading 0.1 rad left of the car's: it leaves its lane."""
+
+    def query(self, plans, t):
+        pos, vel, acc = super().query(plans, t)
+        c, s = np.cos(0.1), np.sin(0.1)
+        rot = np.array([[c, -s], [s, c]])
+        return pos @ rot.T, vel @ rot.T, acc @ rot.T
+
+
+def _drive(config=takeover.TakeoverConfig(), specs=None, policy=None):
+    """Drives a policy (default: constant velocity) under takeovers; returns
+    [(spec, log, info, record, path)]."""
+    out, paths = [], {}
+
+    def on_log(spec, log, info):
+        out.append([spec, log, info])
+
+    def on_done(record, slot):
+        paths[slot.spec.episode_id] = (record, np.array(slot.path))
+
+    recorder = takeover.TakeoverRecorder(config, 0.05, on_log)
+    policy = policy or BlindConstantVelocity(1)
+    episodes.run_episodes(specs or _specs(), policy, town_config=TOWN,
+                          batch_size=1, supervisor=recorder, on_done=on_done)
+    return [(s, log, info, *paths[s.episode_id]) for s, log, info in out]
+
+
+@pytest.fixture(scope="module")
+def driven():
+    # Without random takeovers the expert only steps in when the car drifts or does not brake.
+    return _drive(takeover.TakeoverConfig(random_gap=None), policy=DriftingPolicy(1))
+
+
+def test_the_trigger_rules_by_hand():
+    cfg = takeover.TakeoverConfig(max_offset=0.6, brake_trigger=2.0, brake_margin=1.5)
+    assert takeover.takeover_trigger(cfg, 0.61, 0.0, 0.0) == "offset"
+    assert takeover.takeover_trigger(cfg, -0.61, 0.0, 0.0) == "offset"
+    assert takeover.takeover_trigger(cfg, 0.59, 0.0, 0.0) is None
+    # The expert brakes at 3 m/s^2: a learner braking at 0.5 (2.5 less) is stopped ...
+    assert takeover.takeover_trigger(cfg, 0.0, -3.0, -0.5) == "brake"
+    # ... one braking at 2 (1 less, within the 1.5 margin) is not, nor mild expert braking.
+    assert takeover.takeover_trigger(cfg, 0.0, -3.0, -2.0) is None
+    assert takeover.takeover_trigger(cfg, 0.0, -1.9, 1.0) is None
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("max_offset", 0.0, "max_offset"),
+    ("hold_s", -1.0, "hold_s"),
+    ("random_gap", (3.0, 2.0), "random_gap"),
+    ("random_gap", (0.0, 2.0), "random_gap"),
+    ("min_speed", -0.5, "min_speed"),
+])
+def test_bad_settings_are_refused(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        takeover.TakeoverConfig(**{field: value})
+
+
+def test_the_frame_rate_must_divide_the_world_step():
+    with pytest.raises(ValueError, match="must divide"):
+        takeover.TakeoverRecorder(takeover.TakeoverConfig(), 0.03, lambda *a: None)
+
+
+def test_the_log_is_the_drive_at_10_hz(driven):
+    spec, log, info, record, path = driven[0]
+    # The runner's path holds the pose after every 0.05 s step, starting at the reset pose:
+    # every other one is a 10 Hz frame.
+    n = len(log)
+    assert info["frames"] == n and n == len(path) // 2  # frames at steps 0, 2, ...
+    np.testing.assert_array_equal(log.poses[:, :2], path[: 2 * n : 2])
+    np.testing.assert_allclose(np.diff(log.times), 0.1, atol=1e-9)
+    assert log.times[0] == 0.0
+    assert record["success"] == info["success"]
+
+
+def test_takeovers_happen_and_the_flags_match_the_learner_share(driven):
+    _, log, info, _, _ = driven[0]
+    assert info["takeovers"]["offset"] >= 2
+    assert info["takeovers"]["random"] == 0
+    # A frame is flagged when either of its two steps was the learner's: the flagged share lies
+    # between the learner's share of steps and twice it.
+    share = log.perturbed.mean()
+    assert info["learner_share"] - 1e-9 <= share <= 2 * info["learner_share"] + 1 / len(log)
+    # The expert holds control for hold_s = 5 s: every unflagged run but the last is >= 49
+    # frames (a takeover starting between two frames loses at most one).
+    runs, count = [], 0
+    for flagged in log.perturbed:
+        if flagged:
+            if count:
+                runs.append(count)
+            count = 0
+        else:
+            count += 1
+    assert runs and min(runs) >= 49
+
+
+def test_offsets_are_the_learner_minus_the_expert_and_zero_when_the_expert_drives(driven):
+    _, log, _, _, _ = driven[0]
+    assert np.all(log.steer_offset[~log.perturbed] == 0)
+    assert np.all(log.accel_offset[~log.perturbed] == 0)
+    assert np.any(log.steer_offset[log.perturbed] != 0)
+
+
+def test_only_expert_label_windows_become_examples(driven):
+    _, log, _, _, _ = driven[0]
+    k = sd.ft.DEFAULT_NUM_FRAMES
+    is_example, _ = sd.example_frames(log.perturbed, k)
+    assert is_example.sum() > 10
+    for i in np.flatnonzero(is_example):
+        assert not log.perturbed[i : i + sd.HORIZON_FRAMES + 1].any()
+
+
+def test_a_log_round_trips_through_its_file(driven, tmp_path):
+    spec, log, _, _, _ = driven[0]
+    path = tmp_path / takeover.log_file_name(spec.episode_id)
+    takeover.save_log(path, spec, log)
+    assert not list(tmp_path.glob("*.tmp"))
+    spec2, log2 = takeover.load_log(path, TOWN)
+    assert spec2 == spec
+    for f in dataclasses.fields(log):
+        a, b = getattr(log, f.name), getattr(log2, f.name)
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b, err_msg=f.name)
+        elif isinstance(a, (int, float, str)):
+            assert a == b, f.name
+    assert log2.route.length == log.route.length
+
+
+def test_a_bad_log_file_is_named(tmp_path):
+    bad = tmp_path / "x.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="x.npz: not a takeover log"):
+        takeover.load_log(bad, TOWN)
+    other = tmp_path / "y.npz"
+    np.savez(other, meta=np.array(json.dumps({"format": 99})))
+    with pytest.raises(ValueError, match="y.npz: log format 99"):
+        takeover.load_log(other, TOWN)
+
+
+def _takeover_config():
+    return sd.SyntheticDrivingConfig(
+        name="takeover_test", town=TOWN, towns=(("train", 1), ("validation", 1), ("test", 1)),
+        drives_per_town=1, examples_per_drive=12, warmup_frames=0, noise=sd.RECOVERY_NOISE,
+        perturbed_fraction=0.0, workers=0, takeover_logs=True,
+    )
+
+
+def test_the_builder_makes_examples_of_the_expert_frames_only(driven, tmp_path):
+    spec, log, _, _, _ = driven[0]
+    path = tmp_path / "a.npz"
+    takeover.save_log(path, spec, log)
+    cfg = _takeover_config()
+    # The first three examples (rendering all of them would only repeat the check).
+    examples = list(itertools.islice(sd.drive_examples(sd.TakeoverTask("train", str(path), cfg)),
+                                     3))
+    is_example, _ = sd.example_frames(log.perturbed, cfg.num_frames)
+    assert [ex["frame"] for _, ex in examples] == list(np.flatnonzero(is_example)[:3])
+    key, ex = examples[0]
+    assert key.startswith("train/takeover/carla_straight_train_000/")
+    assert ex["perturbed_drive"] and ex["recovering"] >= 0 and ex["density"] == spec.density
+    i = ex["frame"]
+    np.testing.assert_allclose(ex["pose"], log.poses[i])
+    np.testing.assert_allclose(ex["v0"], log.speeds[i], rtol=1e-6)
+    # The label's end point is the pose recorded 3 s later, in the frame's ego frame.
+    assert not ex["relabelled"]
+    traj = ex["trajectory"]
+    assert traj["times"][-1] == pytest.approx(3.0)
+    x0, y0, yaw = log.poses[i]
+    dx, dy = log.poses[i + 30, :2] - (x0, y0)
+    expected = [np.cos(yaw) * dx + np.sin(yaw) * dy, -np.sin(yaw) * dx + np.cos(yaw) * dy]
+    np.testing.assert_allclose(traj["positions"][-1], expected, atol=1e-4)
+
+
+def test_a_log_from_another_town_is_refused(driven, tmp_path):
+    spec, log, _, _, _ = driven[0]
+    path = tmp_path / "b.npz"
+    takeover.save_log(path, dataclasses.replace(spec, town_seed=TOWN_SEED + 5), log)
+    with pytest.raises(ValueError, match="not a training town"):
+        list(sd.drive_examples(sd.TakeoverTask("train", str(path), _takeover_config())))
+
+
+def test_a_manual_dir_without_logs_is_refused(tmp_path):
+    with pytest.raises(FileNotFoundError, match="collect-takeovers"):
+        sd.takeover_log_files(tmp_path)
+
+
+def test_the_collection_run_resumes_and_checks_its_settings(tmp_path):
+    out = tmp_path / "run"
+    specs = _specs(n=2, route_length=35.0)
+    kwargs = dict(town_config=TOWN, clock=episodes.ClockConfig(), batch_size=1,
+                  config=takeover.TakeoverConfig(), progress=False)
+    infos = takeover.collect_takeovers(out, specs[:1], BlindConstantVelocity(1),
+                                       {"a": 1}, **kwargs)
+    first = (out / "logs" / takeover.log_file_name(specs[0].episode_id)).stat().st_mtime_ns
+    infos2 = takeover.collect_takeovers(out, specs, BlindConstantVelocity(1),
+                                        {"a": 1}, **kwargs)
+    assert infos2[0] == infos[0]
+    assert sum(i["takeovers"]["random"] for i in infos2) >= 1
+    assert (out / "logs" / takeover.log_file_name(specs[0].episode_id)).stat().st_mtime_ns == first
+    assert len(runner.read_episodes(out / "takeovers.jsonl")) == 2
+    with pytest.raises(runner.RunMismatchError):
+        takeover.collect_takeovers(out, specs, BlindConstantVelocity(1), {"a": 2},
+                                   **kwargs)
+
+
+def test_a_supervisor_needs_a_planner_policy():
+    recorder = takeover.TakeoverRecorder(takeover.TakeoverConfig(), 0.05, lambda *a: None)
+    with pytest.raises(ValueError, match="planner policy"):
+        episodes.run_episodes(_specs(), policies.ExpertPolicy(), town_config=TOWN,
+                              batch_size=1, supervisor=recorder)
+
+
+def test_the_town_config_is_the_builder_s(driven):
+    # Logs are read back with the dataset's town generator settings: the tiny test town here.
+    spec, log, _, _, _ = driven[0]
+    assert log.town.seed == spec.town_seed
+    assert town_lib.generate_town(spec.town_seed, TOWN).static_boxes.shape == \
+        log.town.static_boxes.shape
