@@ -14,6 +14,7 @@ import dataclasses
 
 import numpy as np
 
+from cict_jax.sim import frozen
 from cict_jax.sim import scene as scene_lib
 from cict_jax.sim import town as town_lib
 
@@ -60,6 +61,7 @@ class LaneTable:
         )
         self.successors = [np.array(lane.successors, np.int64) for lane in town.lanes]
         self.num_lanes = n
+        self._knot_lookup = _KnotLookup(self.s, self.offset, self.length, (self.x, self.y, self.k))
 
     def pose(self, lane: np.ndarray, s: np.ndarray):
         """Poses at arc length ``s`` of ``lane`` (broadcasting arrays).
@@ -88,22 +90,79 @@ class LaneTable:
           (x, y, curvature, lane_at, s_at), each (C, D).
         """
         rem = s[:, None] + distances[None, :]
-        cur = np.broadcast_to(lane[:, None], rem.shape).copy()
+        cur = np.empty(rem.shape, np.int64)
+        cur[:] = lane[:, None]
+        cur_length = self.length[cur]
         for j in range(plan.shape[1]):
-            cur_length = self.length[cur]
             over = rem > cur_length
             if not over.any():
                 break  # nothing moves now, so nothing moves at the later lanes either
             nxt = plan[:, j : j + 1]
             move = over & (nxt >= 0)
             np.subtract(rem, cur_length, out=rem, where=move)
-            np.copyto(cur, np.broadcast_to(nxt, rem.shape), where=move)
+            np.copyto(cur, nxt, where=move)
+            cur_length = self.length[cur]
         # As ``pose`` without the heading, which the path does not need.
-        g = self.offset[cur] + np.minimum(np.maximum(rem, 0.0), self.length[cur])
-        x = np.interp(g, self.s, self.x)
-        y = np.interp(g, self.s, self.y)
-        k = np.interp(g, self.s, self.k)
+        local = np.minimum(np.maximum(rem, 0.0), cur_length)
+        g = self.offset[cur] + local
+        if rem.max() < np.inf:  # finite (NaN fails too)
+            x, y, k = self._knot_lookup.interp(g, cur, local)
+        else:
+            x, y, k = (np.interp(g, self.s, f) for f in (self.x, self.y, self.k))
         return x, y, k, cur, rem
+
+
+class _KnotLookup:
+    """``np.interp(g, s, f)`` for several ``f`` at points ``g = offset[lane] + local`` of a
+    :class:`LaneTable` (0 <= local <= length[lane]), the same numbers bit for bit, without a
+    binary search over all knots per point (the cost of ``np.interp`` on long tables).
+
+    Each lane's arc length is cut into buckets of ``BUCKET`` metres (narrower than the
+    knot spacing of generated towns, about 0.3-0.5 m); a bucket stores the last knot at or
+    before its start, and a point steps forward from there over the (at most ``steps``)
+    knots its bucket can hold. The value is then NumPy's own formula,
+    ``slope[j] * (g - s[j]) + f[j]`` with ``slope[j] = (f[j+1] - f[j]) / (s[j+1] - s[j])``
+    (``f[-1]`` past the last knot), which equals ``f[j]`` on a knot unless ``f[j]`` is -0.0:
+    tables holding a -0.0 are left to ``np.interp``.
+    """
+
+    BUCKET = 0.125  # metres
+    _MARGIN = 1e-6  # metres; far above the rounding of offset + local, far below a bucket
+
+    def __init__(self, s: np.ndarray, offset: np.ndarray, length: np.ndarray, values):
+        self.s = s
+        self.s_ext = np.concatenate([s, [np.inf]])  # s[j + 1] for the last knot: never passed
+        self.bucket = self.BUCKET
+        self.inv_bucket = 1.0 / self.bucket
+        counts = (length // self.bucket).astype(np.intp) + 2
+        self.lane_bucket = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+        lane_of = np.repeat(np.arange(len(length)), counts)
+        b = np.arange(int(counts.sum())) - self.lane_bucket[lane_of]
+        lo = offset[lane_of] + (b * self.bucket - self._MARGIN)
+        hi = offset[lane_of] + ((b + 1) * self.bucket + self._MARGIN)
+        self.bucket_first = np.maximum(np.searchsorted(s, lo, side="right") - 1, 0)
+        last = np.searchsorted(s, hi, side="right") - 1
+        self.steps = int((last - self.bucket_first).max())
+        self.values = tuple(values)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self.slopes = tuple(
+                np.concatenate([(f[1:] - f[:-1]) / (s[1:] - s[:-1]), [0.0]]) for f in values
+            )
+        negative_zero = any(bool((np.signbit(f) & (f == 0)).any()) for f in values)
+        # No point lies before the first knot (np.interp's ``left``).
+        self.exact = len(s) > 1 and s[0] <= offset.min() and not negative_zero
+
+    def interp(self, g: np.ndarray, lane: np.ndarray, local: np.ndarray) -> tuple:
+        """``np.interp(g, s, f)`` for every ``f`` of the table; g, lane, local: same shapes."""
+        if not self.exact:
+            return tuple(np.interp(g, self.s, f) for f in self.values)
+        j = self.bucket_first[self.lane_bucket[lane] + (local * self.inv_bucket).astype(np.intp)]
+        for _ in range(self.steps):
+            j += self.s_ext[j + 1] <= g
+        dg = g - self.s[j]
+        return tuple(
+            slope[j] * dg + f[j] for f, slope in zip(self.values, self.slopes, strict=True)
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -491,7 +550,7 @@ def step_cars(
     )
     release |= (granted >= 0) & table.is_connector[lane] & (lane != granted)
     granted = np.where(release, -1, granted)
-    return dataclasses.replace(cars, lane=lane, s=s, v=v_new, a=acc, plan=plan, granted=granted)
+    return frozen.replace(cars, lane=lane, s=s, v=v_new, a=acc, plan=plan, granted=granted)
 
 
 def step_pedestrians(
@@ -547,7 +606,7 @@ def step_pedestrians(
     want = (~crossing) & ~done & (rng.random(p) < cross_rate * dt)
     want &= (u > margin) & (u < length - margin)
     if want.any() and len(vehicles_xy):
-        x, y, _ = pedestrian_poses(town, dataclasses.replace(peds, u=u, lateral=lateral))
+        x, y, _ = pedestrian_poses(town, frozen.replace(peds, u=u, lateral=lateral))
         a = town.nodes[links[peds.link, 0]]
         b = town.nodes[links[peds.link, 1]]
         d = (b - a) / length[:, None]
@@ -561,7 +620,7 @@ def step_pedestrians(
                 want[i] = False
         del x, y
     crossing = crossing | want
-    return dataclasses.replace(
+    return frozen.replace(
         peds, u=u, lateral=lateral, side=side, direction=direction, crossing=crossing
     )
 

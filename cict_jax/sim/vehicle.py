@@ -11,6 +11,7 @@ negative: braking to a stop within a step stops there.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -100,6 +101,52 @@ def step(
         yaw=_wrap(state.yaw + dyaw),
         v=v_new,
     )
+
+
+def step_one(
+    state: VehicleState,
+    steer: float,
+    accel: float,
+    dt: float,
+    params: VehicleParams = VehicleParams(),
+) -> VehicleState:
+    """:func:`step` for one vehicle (scalar state and inputs), the same numbers bit for bit at
+    a fraction of the cost (the world steps its ego this way every step).
+
+    The arithmetic runs on Python floats (IEEE double, as NumPy's); the transcendental
+    functions stay NumPy's ufuncs, whose vectorised implementations can differ from libm's in
+    the last bit.
+    """
+    if dt <= 0:
+        raise ValueError(f"vehicle.step_one: dt must be > 0 seconds, got {dt}")
+    steer = min(max(float(steer), -params.max_steer), params.max_steer)
+    accel = min(max(float(accel), -params.max_brake), params.max_accel)
+    v = float(state.v)
+    v_new = v + accel * dt
+    if v_new < 0:
+        dist = v * v / max(-2.0 * accel, 1e-12)
+    else:
+        dist = v * dt + 0.5 * accel * dt**2
+    dist = max(dist, 0.0)
+    v_new = max(v_new, 0.0)
+    kappa = float(np.tan(steer)) / params.wheelbase
+    dyaw = kappa * dist
+    # np.sinc(dyaw / (2 pi)) as NumPy computes it: sin(pi x) / (pi x), eps at x = 0.
+    sinc_arg = math.pi * (dyaw / (2 * math.pi))
+    if not sinc_arg:
+        sinc_arg = _EPS
+    chord = dist * (float(np.sin(sinc_arg)) / sinc_arg)
+    yaw = float(state.yaw)
+    mid = yaw + dyaw / 2
+    return VehicleState(
+        x=float(state.x) + chord * float(np.cos(mid)),
+        y=float(state.y) + chord * float(np.sin(mid)),
+        yaw=(yaw + dyaw + math.pi) % (2 * math.pi) - math.pi,
+        v=v_new,
+    )
+
+
+_EPS = float(np.finfo(np.float64).eps)
 
 
 def steer_for_curvature(kappa: np.ndarray, params: VehicleParams = VehicleParams()) -> np.ndarray:

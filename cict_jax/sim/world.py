@@ -27,9 +27,9 @@ from cict_jax import geometry, intention
 from cict_jax import route_map as route_map_lib
 from cict_jax.sim import camera as camera_lib
 from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import frozen, routing
 from cict_jax.sim import gnss as gnss_lib
 from cict_jax.sim import lidar as lidar_lib
-from cict_jax.sim import routing
 from cict_jax.sim import scene as scene_lib
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import traffic as traffic_lib
@@ -379,7 +379,7 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
     )
 
     # --- ego ---
-    ego = vehicle_lib.step(state.ego, control.steer, control.accel, dt, vp)
+    ego = vehicle_lib.step_one(state.ego, control.steer, control.accel, dt, vp)
     accel = (float(ego.v) - float(state.ego.v)) / dt
     # The new route_s, and the projection the next state will be asked for (around route_s).
     (route_s, _, _, _), next_projection = routing.project_and_reproject(
@@ -389,7 +389,7 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
         np.array([ego.x, ego.y]),
         s_hint=state.route_s,
     )
-    new_state = dataclasses.replace(
+    new_state = frozen.replace(
         state,
         step_index=state.step_index + 1,
         time=state.time + dt,
@@ -412,7 +412,7 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
             else st.route.length
         )
         if route_s - end_s > traffic_lib.RELEASE_DISTANCE:
-            new_state = dataclasses.replace(new_state, ego_granted=-1)
+            new_state = frozen.replace(new_state, ego_granted=-1)
     new_state._derived["projection"] = next_projection
     return new_state
 
@@ -487,7 +487,7 @@ def expert_control(
         st.config.dt,
         _rng(st.seed, state.step_index, 3),
     )
-    new_state = dataclasses.replace(state, expert=memory)
+    new_state = frozen.replace(state, expert=memory)
     new_state._derived.update(state._derived)  # derived from the unchanged ego and route_s
     return control, new_state
 
