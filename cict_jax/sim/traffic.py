@@ -393,7 +393,32 @@ def leader_gaps(
       (distance (C,) along the path to the nearest agent's rear (the agent's place on the
       path is the path point nearest to it), inf if none; its speed (C,)).
     """
-    c, m = path_x.shape[0], agents_xy.shape[0]
+    agents_xy = np.asarray(agents_xy, np.float64).reshape(-1, 2)
+    return nearest_leaders(
+        path_x, path_y, path_d, agents_xy[:, 0].copy(), agents_xy[:, 1].copy(), agents_v,
+        agents_half_length, corridor, exclude=exclude,
+    )
+
+
+def nearest_leaders(
+    path_x: np.ndarray,
+    path_y: np.ndarray,
+    path_d: np.ndarray,
+    agents_x: np.ndarray,
+    agents_y: np.ndarray,
+    agents_v: np.ndarray,
+    agents_half_length: np.ndarray,
+    corridor: np.ndarray,
+    *,
+    exclude: np.ndarray | None = None,
+    exclude_own_index: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`leader_gaps` with the agents' x and y as (M,) arrays, ``path_d`` either (D,) or
+    (C, D) (one row of distances per follower), and, with ``exclude_own_index``, follower c
+    ignoring agent c (the followers are the first agents, as traffic cars are). Each
+    follower's result depends only on its own row, so followers of different kinds (traffic
+    cars and the ego) can share one call."""
+    c, m = path_x.shape[0], agents_x.shape[0]
     best = np.full(c, np.inf)
     speed = np.zeros(c)
     if c == 0 or m == 0:
@@ -401,33 +426,42 @@ def leader_gaps(
     # Only (follower, agent) pairs whose agent lies within the reach of the path's bounding
     # circle can hit it; testing those alone keeps dense traffic cheap.
     # The means as np.mean computes them (sum, then divide by the count), minus its wrapper.
-    centre_x = path_x.sum(1) / path_x.shape[1]
-    centre_y = path_y.sum(1) / path_y.shape[1]
+    centre_x = np.add.reduce(path_x, axis=1) / path_x.shape[1]
+    centre_y = np.add.reduce(path_y, axis=1) / path_y.shape[1]
     radius = np.sqrt(
-        ((path_x - centre_x[:, None]) ** 2 + (path_y - centre_y[:, None]) ** 2).max(1)
+        np.maximum.reduce(
+            (path_x - centre_x[:, None]) ** 2 + (path_y - centre_y[:, None]) ** 2, axis=1
+        )
     )
     reach = radius[:, None] + corridor[None, :]
-    near = (centre_x[:, None] - agents_xy[None, :, 0]) ** 2 + (
-        centre_y[:, None] - agents_xy[None, :, 1]
+    near = (centre_x[:, None] - agents_x[None, :]) ** 2 + (
+        centre_y[:, None] - agents_y[None, :]
     ) ** 2 < reach**2
     if exclude is not None:
         near &= ~exclude
+    if exclude_own_index:
+        own = np.arange(min(c, m))
+        near[own, own] = False
     ci, mi = np.nonzero(near)
     if len(ci) == 0:
         return best, speed
-    dx = path_x[ci] - agents_xy[mi, 0][:, None]
-    dy = path_y[ci] - agents_xy[mi, 1][:, None]
+    dx = path_x[ci] - agents_x[mi][:, None]
+    dy = path_y[ci] - agents_y[mi][:, None]
     d2 = dx**2 + dy**2
-    hit = (d2 < (corridor[mi] ** 2)[:, None]).any(1)
+    hit = np.logical_or.reduce(d2 < (corridor[mi] ** 2)[:, None], axis=1)
     ci, mi = ci[hit], mi[hit]
     if len(ci) == 0:
         return best, speed
     # The agent's place along the path: the path point nearest to it.
-    dist = path_d[np.argmin(d2[hit], axis=1)] - agents_half_length[mi]
+    nearest = np.argmin(d2[hit], axis=1)
+    along = path_d[nearest] if path_d.ndim == 1 else path_d[ci, nearest]
+    dist = along - agents_half_length[mi]
     # Nearest agent per follower: sort pairs by (follower, distance), keep the first of each.
     order = np.lexsort((dist, ci))
     ci, mi, dist = ci[order], mi[order], dist[order]
-    first = np.concatenate([[True], ci[1:] != ci[:-1]])
+    first = np.empty(len(ci), bool)
+    first[0] = True
+    np.not_equal(ci[1:], ci[:-1], out=first[1:])
     best[ci[first]] = dist[first]
     speed[ci[first]] = agents_v[mi[first]]
     return best, speed
@@ -481,6 +515,10 @@ def grant_right_of_way(
     return granted
 
 
+PATH_D = np.arange(1.0, LOOKAHEAD + LOOKAHEAD_STEP, LOOKAHEAD_STEP)
+PATH_D.setflags(write=False)  # metres ahead of a car's centre at which it reads its path
+
+
 def step_cars(
     table: LaneTable,
     cars: Cars,
@@ -498,27 +536,48 @@ def step_cars(
       others_xy etc.: (M, ...) non-car agents (the ego, pedestrians) that cars must not hit.
       grants: {car index: connector} granted this step.
     """
+    if len(cars) == 0:
+        return cars
+    others_xy = np.asarray(others_xy, np.float64).reshape(-1, 2)
+    x, y, _ = car_poses(table, cars)
+    px, py, pk, _, _ = table.path_ahead(cars.lane, cars.s, cars.plan, PATH_D)
+    gap, v_lead = nearest_leaders(
+        px, py, PATH_D,
+        np.concatenate([x, others_xy[:, 0]]),
+        np.concatenate([y, others_xy[:, 1]]),
+        np.concatenate([cars.v, others_v]),
+        np.concatenate([cars.length / 2, others_half_length]),
+        np.concatenate([np.full(len(cars), VEHICLE_CORRIDOR), others_corridor]),
+        exclude_own_index=True,
+    )
+    return advance_cars(table, cars, gap, v_lead, pk, grants, dt, rng)
+
+
+def advance_cars(
+    table: LaneTable,
+    cars: Cars,
+    leader_gap: np.ndarray,
+    leader_v: np.ndarray,
+    path_k: np.ndarray,
+    grants: dict[int, int],
+    dt: float,
+    rng: np.random.Generator,
+) -> Cars:
+    """The IDM step of :func:`step_cars` from what the cars see: ``leader_gap``, ``leader_v``
+    (C,) from :func:`nearest_leaders` (distance of the leader's rear from the car's centre, m;
+    its speed, m/s) and ``path_k`` (C, D) the curvature of their paths at ``PATH_D``."""
     c = len(cars)
     if c == 0:
         return cars
     granted = cars.granted.copy()
     for i, conn in grants.items():
         granted[i] = conn
-    d = np.arange(1.0, LOOKAHEAD + LOOKAHEAD_STEP, LOOKAHEAD_STEP)
-    px, py, pk, plane, _ = table.path_ahead(cars.lane, cars.s, cars.plan, d)
-    x, y, _ = car_poses(table, cars)
-    agents_xy = np.concatenate([np.stack([x, y], 1), others_xy.reshape(-1, 2)])
-    agents_v = np.concatenate([cars.v, others_v])
-    agents_half = np.concatenate([cars.length / 2, others_half_length])
-    corridor = np.concatenate([np.full(c, VEHICLE_CORRIDOR), others_corridor])
-    exclude = np.zeros((c, len(agents_xy)), bool)
-    exclude[np.arange(c), np.arange(c)] = True
-    gap, v_lead = leader_gaps(px, py, d, agents_xy, agents_v, agents_half, corridor, exclude)
-    gap = gap - cars.length / 2
+    d = PATH_D
+    gap = leader_gap - cars.length / 2
     v0 = np.minimum(
-        cars.desired_speed, curvature_speed(pk, d, lateral_accel=LATERAL_ACCEL, brake=2.0)
+        cars.desired_speed, curvature_speed(path_k, d, lateral_accel=LATERAL_ACCEL, brake=2.0)
     )
-    acc = idm_accel(cars.v, v0, gap, v_lead, a_max=1.5, b=2.0, headway=1.5, s0=2.5)
+    acc = idm_accel(cars.v, v0, gap, leader_v, a_max=1.5, b=2.0, headway=1.5, s0=2.5)
     # Stop at the stop line unless the next connector is granted ...
     on_road = ~table.is_connector[cars.lane]
     nxt = cars.plan[:, 0]

@@ -19,6 +19,7 @@ way is up to its driver (the expert does).
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 
 import numpy as np
@@ -110,12 +111,48 @@ class WorldStatic:
     route_lane_start: np.ndarray  # (len(route.lanes),) route arc length at each lane start
     route_raster: route_map_lib.RouteRaster  # the offline route map of the town
     lighting: camera_lib.Lighting
+    # Derived once per world for the per-step work (init=False: computed here):
     # (S,) ground-footprint diagonal of every ``town.static_boxes`` row, m (collision prefilter).
     static_box_diagonal: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    # (S,) x and y of the static boxes' centres, contiguous (collision prefilter).
+    static_box_x: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    static_box_y: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    # (M,) the route's x and y, contiguous (np.interp copies strided columns on every call).
+    route_x: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    route_y: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    # ``route_lane_start`` as floats, for bisect.
+    route_lane_start_list: list = dataclasses.field(init=False, repr=False, compare=False)
+    # For each route lane index, the index of the first connector at or after it (-1: none).
+    next_connector: tuple = dataclasses.field(init=False, repr=False, compare=False)
+    # (D,) distances ahead of the rear axle at which the expert watches for leaders, m, and
+    # the same measured from the front bumper.
+    leader_path_d: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    leader_gap_d: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        def derive(name, value):
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
         boxes = self.town.static_boxes
-        object.__setattr__(self, "static_box_diagonal", np.hypot(boxes[:, 4], boxes[:, 5]))
+        derive("static_box_diagonal", np.hypot(boxes[:, 4], boxes[:, 5]))
+        derive("static_box_x", np.ascontiguousarray(boxes[:, 0]))
+        derive("static_box_y", np.ascontiguousarray(boxes[:, 1]))
+        derive("route_x", np.ascontiguousarray(self.route.points[:, 0]))
+        derive("route_y", np.ascontiguousarray(self.route.points[:, 1]))
+        derive("route_lane_start_list", [float(v) for v in self.route_lane_start])
+        nxt, following = [], -1
+        for i in range(len(self.connector_route_index) - 1, -1, -1):
+            if self.connector_route_index[i]:
+                following = i
+            nxt.append(following)
+        derive("next_connector", tuple(nxt[::-1]))
+        vp = self.config.vehicle
+        front = vp.length - vp.rear_overhang
+        d = np.arange(front, front + traffic_lib.LOOKAHEAD, traffic_lib.LOOKAHEAD_STEP)
+        derive("leader_path_d", d)
+        derive("leader_gap_d", d - front)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,8 +185,9 @@ class WorldState:
     pedestrians: traffic_lib.Pedestrians
     expert: expert_lib.ExpertMemory
     gnss: gnss_lib.GnssState
-    # Values derived from the (immutable) ego pose and route_s, computed once per state:
-    # {"projection": routing.project(...) of the rear axle around route_s}.
+    # Values derived from the (immutable) state, computed once per state:
+    # {"projection": routing.project(...) of the rear axle around route_s,
+    #  "leaders": what the traffic cars (and the expert) see ahead, see ``_leaders``}.
     _derived: dict = dataclasses.field(
         default_factory=dict, init=False, repr=False, compare=False
     )
@@ -275,8 +313,7 @@ def reset(
 
 def _ego_route_lane(state: WorldState) -> int:
     """Index into route.lanes of the lane the ego's projection is on."""
-    starts = state.static.route_lane_start
-    return int(np.searchsorted(starts, state.route_s, side="right") - 1)
+    return bisect.bisect_right(state.static.route_lane_start_list, state.route_s) - 1
 
 
 def _ego_next_connector(state: WorldState) -> tuple[int, float]:
@@ -284,19 +321,86 @@ def _ego_next_connector(state: WorldState) -> tuple[int, float]:
     ego's front bumper to its start in metres); (-1, inf) when none is left."""
     st = state.static
     cur = _ego_route_lane(state)
-    conn = np.nonzero(st.connector_route_index[cur:])[0]
-    if len(conn) == 0:
+    # cur = -1 (route_s before the route's start) keeps its old reading: j = -1 with the
+    # distance to the last lane when that is a connector.
+    j = st.next_connector[cur] if cur >= 0 else (-1 if st.connector_route_index[-1] else -2)
+    if j == -2 or (j < 0 and cur >= 0):
         return -1, np.inf
-    j = cur + int(conn[0])
     front = state.route_s + st.config.vehicle.length - st.config.vehicle.rear_overhang
-    return j, float(st.route_lane_start[j] - front)
+    return j, float(st.route_lane_start_list[j] - front)
 
 
 def _ego_centre(state: WorldState) -> np.ndarray:
+    return np.array(_ego_centre_xy(state))
+
+
+def _ego_centre_xy(state: WorldState) -> tuple[float, float]:
     c = state.static.config.vehicle.centre_offset
-    return np.array(
-        [state.ego.x + c * np.cos(state.ego.yaw), state.ego.y + c * np.sin(state.ego.yaw)]
+    return (
+        float(state.ego.x + c * np.cos(state.ego.yaw)),
+        float(state.ego.y + c * np.sin(state.ego.yaw)),
     )
+
+
+def _leaders(state: WorldState, with_ego: bool) -> tuple:
+    """What the road users see ahead now: (gap (C,), leader speed (C,), path curvature (C, D))
+    of the traffic cars (``traffic.advance_cars``'s inputs; None when there are none), and,
+    with ``with_ego``, the expert's (leader gap m from the front bumper, leader speed m/s);
+    else (None, None). One ``traffic.nearest_leaders`` call serves the cars and the ego (each
+    follower's result depends on its own path only); computed once per state."""
+    cached = state._derived.get("leaders")
+    if cached is not None and (cached[3] is not None or not with_ego):
+        return cached
+    st = state.static
+    table, vp = st.table, st.config.vehicle
+    cars, peds = state.cars, state.pedestrians
+    c = len(cars)
+    if c == 0 and not with_ego:
+        return None, None, None, None, None
+    # Agents: the cars (follower c ignores agent c), the ego, the pedestrians.
+    cx, cy, _ = traffic_lib.car_poses(table, cars)
+    px, py, _ = traffic_lib.pedestrian_poses(st.town, peds)
+    ego_x, ego_y = _ego_centre_xy(state)
+    agents_x = np.concatenate([cx, [ego_x], px])
+    agents_y = np.concatenate([cy, [ego_y], py])
+    agents_v = np.concatenate([cars.v, [float(state.ego.v)], np.zeros(len(px))])
+    agents_half = np.concatenate([cars.length / 2, [vp.length / 2], np.full(len(px), 0.3)])
+    corridor = np.concatenate(
+        [
+            np.full(c + 1, traffic_lib.VEHICLE_CORRIDOR),
+            np.where(peds.crossing, traffic_lib.PEDESTRIAN_CORRIDOR, 0.0),
+        ]
+    )
+    car_k = None
+    if c:
+        path_x, path_y, car_k, _, _ = table.path_ahead(
+            cars.lane, cars.s, cars.plan, traffic_lib.PATH_D
+        )
+        path_d = traffic_lib.PATH_D
+    if with_ego:
+        s = np.minimum(state.route_s + st.leader_path_d, st.route.length)
+        ego_path_x = np.interp(s, st.route.s, st.route_x)
+        ego_path_y = np.interp(s, st.route.s, st.route_y)
+        if c:
+            path_x = np.concatenate([path_x, ego_path_x[None]])
+            path_y = np.concatenate([path_y, ego_path_y[None]])
+            path_d = np.empty(path_x.shape)
+            path_d[:c] = traffic_lib.PATH_D
+            path_d[c] = st.leader_gap_d
+        else:
+            path_x, path_y, path_d = ego_path_x[None], ego_path_y[None], st.leader_gap_d
+    gap, v_lead = traffic_lib.nearest_leaders(
+        path_x, path_y, path_d, agents_x, agents_y, agents_v, agents_half, corridor,
+        exclude_own_index=True,
+    )
+    ego_gap = ego_v = None
+    if with_ego:
+        ego_gap, ego_v = float(gap[c]), float(v_lead[c])
+    leaders = (gap[:c], v_lead[:c], car_k, ego_gap, ego_v) if c else (
+        None, None, None, ego_gap, ego_v
+    )
+    state._derived["leaders"] = leaders
+    return leaders
 
 
 def step(state: WorldState, control: expert_lib.Control, dt: float | None = None) -> WorldState:
@@ -315,36 +419,36 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
     rng_peds = _DeferredRng(st.seed, state.step_index, 2)
     cars, peds = state.cars, state.pedestrians
     vp = st.config.vehicle
+    route_lanes = st.route.lanes
 
     # --- right of way at junctions ---
-    holders = set(cars.granted[cars.granted >= 0].tolist())
-    ego_conn_lane = -1
+    granted = cars.granted
+    holders = set(granted[granted >= 0].tolist())
     if state.ego_granted >= 0:
-        ego_conn_lane = st.route.lanes[state.ego_granted]
-        holders.add(ego_conn_lane)
+        holders.add(route_lanes[state.ego_granted])
     requests = []
-    on_road = ~table.is_connector[cars.lane] if len(cars) else np.zeros(0, bool)
+    exit_blocked = set()
     if len(cars):
+        on_road = ~table.is_connector[cars.lane]
         nxt = cars.plan[:, 0]
         dist = table.length[cars.lane] - cars.s
         asking = np.nonzero(
-            on_road & (nxt >= 0) & (cars.granted != nxt) & (dist < traffic_lib.REQUEST_DISTANCE)
+            on_road & (nxt >= 0) & (granted != nxt) & (dist < traffic_lib.REQUEST_DISTANCE)
         )[0]
-        time_to_line = dist[asking] / np.maximum(cars.v[asking], 1.0)
-        requests = list(
-            zip(time_to_line.tolist(), asking.tolist(), nxt[asking].tolist(), strict=True)
-        )
+        if len(asking):
+            time_to_line = dist[asking] / np.maximum(cars.v[asking], 1.0)
+            requests = list(
+                zip(time_to_line.tolist(), asking.tolist(), nxt[asking].tolist(), strict=True)
+            )
+        exit_blocked = set(cars.lane[(cars.s < cars.length + 3.0) & on_road].tolist())
     j_next, dist_next = _ego_next_connector(state)
     if j_next >= 0 and state.ego_granted != j_next and dist_next < traffic_lib.REQUEST_DISTANCE:
         requests.append(
-            (max(dist_next, 0.0) / max(float(state.ego.v), 1.0), -1, st.route.lanes[j_next])
+            (max(dist_next, 0.0) / max(float(state.ego.v), 1.0), -1, route_lanes[j_next])
         )
-    exit_blocked = set()
-    if len(cars):
-        near_start = cars.s < cars.length + 3.0
-        exit_blocked = set(cars.lane[near_start & on_road].tolist())
-    ego_lane_now = st.route.lanes[_ego_route_lane(state)]
-    ego_lane_s = state.route_s - st.route_lane_start[_ego_route_lane(state)]
+    ego_lane_index = _ego_route_lane(state)
+    ego_lane_now = route_lanes[ego_lane_index]
+    ego_lane_s = state.route_s - st.route_lane_start_list[ego_lane_index]
     if not table.is_connector[ego_lane_now] and ego_lane_s < vp.length + 3.0:
         exit_blocked.add(int(ego_lane_now))
     grants = traffic_lib.grant_right_of_way(table, town, requests, holders, exit_blocked)
@@ -354,24 +458,19 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
         grants = {k: v for k, v in grants.items() if k != -1}
 
     # --- traffic cars (see the ego and crossing pedestrians) ---
-    ego_c = _ego_centre(state)
-    px, py, pyaw = traffic_lib.pedestrian_poses(town, peds)
-    others_xy = np.concatenate([ego_c[None], np.stack([px, py], 1)])
-    others_v = np.concatenate([[float(state.ego.v)], np.zeros(len(peds))])
-    others_half = np.concatenate([[vp.length / 2], np.full(len(peds), 0.3)])
-    others_corr = np.concatenate(
-        [
-            [traffic_lib.VEHICLE_CORRIDOR],
-            np.where(peds.crossing, traffic_lib.PEDESTRIAN_CORRIDOR, 0.0),
-        ]
-    )
-    new_cars = traffic_lib.step_cars(
-        table, cars, others_xy, others_v, others_half, others_corr, grants, dt, rng_cars
+    car_gap, car_v_lead, car_k, _, _ = _leaders(state, with_ego=False)
+    new_cars = traffic_lib.advance_cars(
+        table, cars, car_gap, car_v_lead, car_k, grants, dt, rng_cars
     )
 
     # --- pedestrians (see all vehicles) ---
+    ego_x, ego_y = _ego_centre_xy(state)
     cx, cy, cyaw = traffic_lib.car_poses(table, cars)
-    veh_xy = np.concatenate([np.stack([cx, cy], 1), ego_c[None]])
+    c = len(cars)
+    veh_xy = np.empty((c + 1, 2))
+    veh_xy[:c, 0] = cx
+    veh_xy[:c, 1] = cy
+    veh_xy[c] = ego_x, ego_y
     veh_yaw = np.concatenate([cyaw, [float(state.ego.yaw)]])
     veh_v = np.concatenate([cars.v, [float(state.ego.v)]])
     new_peds = traffic_lib.step_pedestrians(
@@ -389,13 +488,22 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
         np.array([ego.x, ego.y]),
         s_hint=state.route_s,
     )
+    # Release the ego's junction once it is a few metres past the connector.
+    if ego_granted >= 0:
+        end_s = (
+            st.route_lane_start_list[ego_granted + 1]
+            if ego_granted + 1 < len(route_lanes)
+            else st.route.length
+        )
+        if route_s - end_s > traffic_lib.RELEASE_DISTANCE:
+            ego_granted = -1
     new_state = frozen.replace(
         state,
         step_index=state.step_index + 1,
         time=state.time + dt,
         ego=ego,
         ego_accel=accel,
-        ego_steer=float(np.clip(control.steer, -vp.max_steer, vp.max_steer)),
+        ego_steer=min(max(float(control.steer), -vp.max_steer), vp.max_steer),
         route_s=route_s,
         cars=new_cars,
         pedestrians=new_peds,
@@ -404,15 +512,6 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
             state.gnss, dt, _rng(st.seed, state.step_index, 5), st.config.sensors.gnss
         ),
     )
-    # Release the ego's junction once it is a few metres past the connector.
-    if ego_granted >= 0:
-        end_s = (
-            st.route_lane_start[ego_granted + 1]
-            if ego_granted + 1 < len(st.route.lanes)
-            else st.route.length
-        )
-        if route_s - end_s > traffic_lib.RELEASE_DISTANCE:
-            new_state = frozen.replace(new_state, ego_granted=-1)
     new_state._derived["projection"] = next_projection
     return new_state
 
@@ -431,27 +530,12 @@ def ego_perception(state: WorldState) -> tuple[float, float, float]:
     st = state.static
     vp = st.config.vehicle
     front = vp.length - vp.rear_overhang
-    d = np.arange(front, front + traffic_lib.LOOKAHEAD, traffic_lib.LOOKAHEAD_STEP)
-    s = np.minimum(state.route_s + d, st.route.length)
-    path_x = np.interp(s, st.route.s, st.route.points[:, 0])[None]
-    path_y = np.interp(s, st.route.s, st.route.points[:, 1])[None]
-    cx, cy, _ = traffic_lib.car_poses(st.table, state.cars)
-    px, py, _ = traffic_lib.pedestrian_poses(st.town, state.pedestrians)
-    agents = np.concatenate([np.stack([cx, cy], 1), np.stack([px, py], 1)])
-    v = np.concatenate([state.cars.v, np.zeros(len(px))])
-    half = np.concatenate([state.cars.length / 2, np.full(len(px), 0.3)])
-    corr = np.concatenate(
-        [
-            np.full(len(cx), traffic_lib.VEHICLE_CORRIDOR),
-            np.where(state.pedestrians.crossing, traffic_lib.PEDESTRIAN_CORRIDOR, 0.0),
-        ]
-    )
-    gap, v_lead = traffic_lib.leader_gaps(path_x, path_y, d - front, agents, v, half, corr)
+    _, _, _, gap, v_lead = _leaders(state, with_ego=True)
     stop = st.route.length - (state.route_s + front)
     j_next, dist_next = _ego_next_connector(state)
     if j_next >= 0 and state.ego_granted != j_next:
         stop = min(stop, dist_next)
-    return float(gap[0]), float(v_lead[0]), float(stop)
+    return gap, v_lead, float(stop)
 
 
 def expert_control(
