@@ -23,6 +23,7 @@ cars (any leading shape).
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -103,6 +104,8 @@ def update_odometry(
         raise ValueError(f"dt: expected > 0 seconds, got {dt}")
     if not 0 <= gps_gain <= 1:
         raise ValueError(f"gps_gain: expected a fraction in [0, 1], got {gps_gain}")
+    if gps is None and state.imu_yaw.ndim == 0 and np.ndim(speed) == 0 and np.ndim(imu_yaw) == 0:
+        return _update_one(state, float(speed), float(imu_yaw), dt)
     speed = _finite(speed, "speed")
     imu_yaw = _finite(imu_yaw, "imu_yaw")
     if np.any(speed < 0):
@@ -123,3 +126,35 @@ def update_odometry(
     yaw = ctl.wrap_angle(state.pose[..., 2] + dyaw)
     return OdometryState(pose=np.concatenate([xy, yaw[..., None]], axis=-1),
                          imu_yaw=imu_yaw.copy(), speed=speed.copy())
+
+
+_EPS = float(np.finfo(np.float64).eps)
+
+
+def _update_one(state: OdometryState, speed: float, imu_yaw: float, dt: float) -> OdometryState:
+    """:func:`update_odometry` of one car without GPS, on Python floats (the closed-loop runner
+    updates every car every step): the same numbers bit for bit (the arithmetic is IEEE
+    double either way; sin and cos stay NumPy's)."""
+    if not math.isfinite(speed):
+        raise ValueError(f"speed: expected finite values, got {np.asarray(speed)}")
+    if not math.isfinite(imu_yaw):
+        raise ValueError(f"imu_yaw: expected finite values, got {np.asarray(imu_yaw)}")
+    if speed < 0:
+        raise ValueError(f"speed: expected m/s >= 0, got {np.asarray(speed)}")
+    x, y, yaw = state.pose.tolist()
+    dyaw = (imu_yaw - float(state.imu_yaw) + math.pi) % (2 * math.pi) - math.pi
+    distance = 0.5 * (float(state.speed) + speed) * dt
+    # np.sinc(dyaw / (2 pi)) as NumPy computes it: sin(pi x) / (pi x), eps at x = 0.
+    sinc_arg = math.pi * (dyaw / (2 * math.pi))
+    if not sinc_arg:
+        sinc_arg = _EPS
+    chord = distance * (float(np.sin(sinc_arg)) / sinc_arg)
+    mid = yaw + dyaw / 2
+    pose = np.array(
+        [
+            x + chord * float(np.cos(mid)),
+            y + chord * float(np.sin(mid)),
+            (yaw + dyaw + math.pi) % (2 * math.pi) - math.pi,
+        ]
+    )
+    return OdometryState(pose=pose, imu_yaw=np.array(imu_yaw), speed=np.array(speed))

@@ -106,6 +106,19 @@ def _clip_scalar(x: float, lo: float, hi: float) -> float:
     return float(min(max(x, lo), hi))
 
 
+def _idm_scalar(
+    v: float, v0: float, gap: float, v_lead: float, a_max: float, b: float, headway: float,
+    s0: float,
+) -> float:
+    """``traffic.idm_accel`` of one vehicle on Python floats, the same number bit for bit:
+    NumPy's scalar power is libm's ``pow``, as Python's is; the other operations are IEEE
+    arithmetic and square roots (NaN stays NaN through the max as through np.maximum)."""
+    v0 = max(v0, 0.1)
+    s_star = s0 + max(v * headway + v * (v - v_lead) / (2 * math.sqrt(a_max * b)), 0.0)
+    interaction = (s_star / max(gap, 0.1)) ** 2 if math.isfinite(gap) else 0.0
+    return a_max * (1.0 - (v / v0) ** 4 - interaction)
+
+
 def initial_memory(driver: DriverParams) -> ExpertMemory:
     perceived = np.tile(np.array([np.inf, 0.0, np.inf]), (driver.reaction_steps + 1, 1))
     return ExpertMemory(perceived=perceived, accel=0.0, steer=0.0, wander=0.0, emergencies=0)
@@ -144,7 +157,7 @@ def act(
     """
     v = float(ego.v)
     perceived = np.concatenate([memory.perceived[1:], [[leader_gap, leader_v, stop_gap]]])
-    gap_d, v_lead_d, stop_d = perceived[0]
+    gap_d, v_lead_d, stop_d = perceived[0].tolist()
     # Perception delay, except that a driver never misses an obstacle that got closer.
     gap = min(gap_d, leader_gap + 1.0) if math.isfinite(leader_gap) else gap_d
     v_lead = v_lead_d if math.isfinite(gap_d) else leader_v
@@ -161,11 +174,10 @@ def act(
             )[0]
         ),
     )
-    kw = dict(a_max=driver.accel, b=driver.brake, headway=driver.headway, s0=driver.min_gap)
-    a_des = float(traffic_lib.idm_accel(v, v0, gap, v_lead, **kw))
+    a_des = _idm_scalar(v, v0, gap, v_lead, driver.accel, driver.brake, driver.headway,
+                        driver.min_gap)
     if math.isfinite(stop):
-        kw_stop = dict(kw, s0=1.5, headway=1.2)
-        a_des = min(a_des, float(traffic_lib.idm_accel(v, v0, stop, 0.0, **kw_stop)))
+        a_des = min(a_des, _idm_scalar(v, v0, stop, 0.0, driver.accel, driver.brake, 1.2, 1.5))
     # Release the brake towards standstill so the car stops without a jerk.
     a_des = max(a_des, -math.sqrt(2.0 * driver.jerk * max(v, 0.0)) - 0.05)
     a_des = _clip_scalar(a_des, -MAX_DECEL, MAX_ACCEL)
@@ -190,7 +202,7 @@ def act(
     k_ref = float(route_curvature_at(route_s + v * driver.preview))
     k1, k2 = 0.04, 0.36
     kappa = k_ref - k1 * (lateral - wander) - k2 * np.sin(heading_error)
-    target = float(vehicle_lib.steer_for_curvature(kappa, params))
+    target = float(np.arctan(kappa * params.wheelbase))  # vehicle.steer_for_curvature
     rate = 0.8 * dt
     steer = memory.steer + _clip_scalar(target - memory.steer, -rate, rate)
     steer = _clip_scalar(steer, -params.max_steer, params.max_steer)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
+import math
 
 import numpy as np
 
@@ -150,9 +151,29 @@ def _search_range(
     """Segments [lo, hi) searched by :func:`project` (segment i joins points i and i + 1)."""
     if s_hint is None:
         return 0, len(s) - 1
-    lo = max(0, int(np.searchsorted(s, s_hint - window)) - 1)
-    hi = min(len(s) - 1, int(np.searchsorted(s, s_hint + window)) + 1)
+    lo = max(0, int(s.searchsorted(s_hint - window)) - 1)
+    hi = min(len(s) - 1, int(s.searchsorted(s_hint + window)) + 1)
     return lo, hi
+
+
+_SEGMENTS: dict[int, tuple] = {}  # id(points) -> (points, segment vectors, clamped squares)
+_SEGMENTS_SIZE = 16
+
+
+def _segments(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N-1, 2) segment vectors and (N-1,) their squared lengths (at least 1e-12) of a
+    polyline, computed once per points array (a car projects onto its route every step)."""
+    cached = _SEGMENTS.get(id(points))
+    if cached is not None and cached[0] is points:
+        return cached[1], cached[2]
+    ab = points[1:] - points[:-1]
+    denom = np.maximum((ab**2).sum(1), 1e-12)
+    for a in (ab, denom):
+        a.setflags(write=False)
+    _SEGMENTS[id(points)] = (points, ab, denom)
+    while len(_SEGMENTS) > _SEGMENTS_SIZE:
+        _SEGMENTS.pop(next(iter(_SEGMENTS)))
+    return ab, denom
 
 
 def _segment_feet(points: np.ndarray, xy: np.ndarray, lo: int, hi: int):
@@ -160,8 +181,8 @@ def _segment_feet(points: np.ndarray, xy: np.ndarray, lo: int, hi: int):
     feet, squared distances), each row computed on its own (so slices of a wider range give
     the same numbers)."""
     a = points[lo:hi]
-    ab = points[lo + 1 : hi + 1] - a
-    denom = np.maximum((ab**2).sum(1), 1e-12)
+    all_ab, all_denom = _segments(points)
+    ab, denom = all_ab[lo:hi], all_denom[lo:hi]
     # np.clip's result without its Python wrapper (called every step).
     t = np.minimum(np.maximum(((xy - a) * ab).sum(1) / denom, 0.0), 1.0)
     foot = a + t[:, None] * ab
@@ -173,15 +194,18 @@ def _nearest(s: np.ndarray, xy: np.ndarray, base: int, feet, lo: int, hi: int):
     """The projection onto the nearest segment of lo..hi-1, from ``_segment_feet`` of a range
     starting at segment ``base``."""
     denom, ab, t, foot, d2 = feet
-    k = lo - base + int(np.argmin(d2[lo - base : hi - base]))
+    k = lo - base + int(d2[lo - base : hi - base].argmin())
     i = base + k
-    seg_len = np.sqrt(denom[k])
-    s_proj = s[i] + t[k] * seg_len
-    tangent = ab[k] / seg_len
-    rel = xy - foot[k]
-    lateral = float(tangent[0] * rel[1] - tangent[1] * rel[0])
-    hd = float(np.arctan2(tangent[1], tangent[0]))
-    return float(s_proj), lateral, hd, i
+    # On Python floats (IEEE arithmetic and sqrt, as NumPy's); arctan2 stays NumPy's.
+    seg_len = math.sqrt(denom[k])
+    s_proj = float(s[i]) + float(t[k]) * seg_len
+    ab_x, ab_y = ab[k].tolist()
+    tangent_x, tangent_y = ab_x / seg_len, ab_y / seg_len
+    foot_x, foot_y = foot[k].tolist()
+    rel_x, rel_y = float(xy[0]) - foot_x, float(xy[1]) - foot_y
+    lateral = tangent_x * rel_y - tangent_y * rel_x
+    hd = float(np.arctan2(tangent_y, tangent_x))
+    return s_proj, lateral, hd, i
 
 
 def project(
@@ -202,6 +226,7 @@ def project(
     Returns:
       (s, lateral offset (left positive, metres), heading at s (rad), index of the segment).
     """
+    s = np.asarray(s)
     lo, hi = _search_range(s, s_hint, window)
     if hi <= lo:  # the hint lies past the end: the last segment
         lo, hi = len(points) - 2, len(points) - 1
@@ -220,6 +245,7 @@ def project_and_reproject(
     (the same point searched again around where it was found, as the next query of a moving
     car does), from one pass over the segments. Returns (first, second), equal to the two
     calls."""
+    s = np.asarray(s)
     lo, hi = _search_range(s, s_hint, window)
     wide_lo, wide_hi = _search_range(s, s_hint, 2.0 * window)
     if hi <= lo:
