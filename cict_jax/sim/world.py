@@ -32,6 +32,7 @@ from cict_jax.sim import frozen, routing
 from cict_jax.sim import gnss as gnss_lib
 from cict_jax.sim import lidar as lidar_lib
 from cict_jax.sim import scene as scene_lib
+from cict_jax.sim import streams as streams_lib
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import traffic as traffic_lib
 from cict_jax.sim import vehicle as vehicle_lib
@@ -128,6 +129,8 @@ class WorldStatic:
     # the same measured from the front bumper.
     leader_path_d: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
     leader_gap_d: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    # {tag: the per-step random stream ``_rng(seed, step, tag)``}, cheap to open each step.
+    streams: dict = dataclasses.field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         def derive(name, value):
@@ -153,6 +156,7 @@ class WorldStatic:
         d = np.arange(front, front + traffic_lib.LOOKAHEAD, traffic_lib.LOOKAHEAD_STEP)
         derive("leader_path_d", d)
         derive("leader_gap_d", d - front)
+        derive("streams", {tag: streams_lib.StepStreams(self.seed, tag) for tag in _STEP_TAGS})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -212,20 +216,37 @@ def _rng(seed: int, step_index: int, tag: int) -> np.random.Generator:
     return np.random.default_rng(words)
 
 
-class _DeferredRng:
-    """Stands for ``_rng(seed, step_index, tag)`` and creates it on first use: seeding a
-    generator costs tens of microseconds, and most steps draw nothing from some streams (a
-    traffic car's next turn is drawn only when it changes lanes)."""
+# The per-step streams: 1 traffic cars' turns, 2 pedestrians, 3 the expert, 4 observe,
+# 5 the GNSS errors, 6 measure (0 is the reset's).
+_STEP_TAGS = (1, 2, 3, 4, 5, 6)
 
-    def __init__(self, seed: int, step_index: int, tag: int):
+
+def _step_rng(static: WorldStatic, step_index: int, tag: int) -> np.random.Generator:
+    """``_rng(static.seed, step_index, tag)``, opened from the world's stream (the same draws;
+    draw from it before opening the same tag again)."""
+    return static.streams[tag].generator(step_index)
+
+
+class _DeferredRng:
+    """Stands for ``_rng(seed, step_index, tag)`` and opens it on first use (from ``static``'s
+    stream when given): most steps draw nothing from some streams (a traffic car's next turn
+    is drawn only when it changes lanes)."""
+
+    def __init__(self, seed: int, step_index: int, tag: int, static: WorldStatic | None = None):
         self._key = (seed, step_index, tag)
+        self._static = static
         self._generator: np.random.Generator | None = None
 
     def __getattr__(self, name: str):
         if name.startswith("_"):
             raise AttributeError(name)
         if self._generator is None:
-            self._generator = _rng(*self._key)
+            seed, step_index, tag = self._key
+            self._generator = (
+                _rng(seed, step_index, tag)
+                if self._static is None
+                else _step_rng(self._static, step_index, tag)
+            )
         return getattr(self._generator, name)
 
 
@@ -415,8 +436,7 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
     st = state.static
     dt = st.config.dt if dt is None else float(dt)
     table, town = st.table, st.town
-    rng_cars = _DeferredRng(st.seed, state.step_index, 1)
-    rng_peds = _DeferredRng(st.seed, state.step_index, 2)
+    rng_cars = _DeferredRng(st.seed, state.step_index, 1, st)
     cars, peds = state.cars, state.pedestrians
     vp = st.config.vehicle
     route_lanes = st.route.lanes
@@ -474,7 +494,8 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
     veh_yaw = np.concatenate([cyaw, [float(state.ego.yaw)]])
     veh_v = np.concatenate([cars.v, [float(state.ego.v)]])
     new_peds = traffic_lib.step_pedestrians(
-        town, peds, veh_xy, veh_yaw, veh_v, dt, rng_peds, cross_rate=st.config.pedestrian_cross_rate
+        town, peds, veh_xy, veh_yaw, veh_v, dt, _step_rng(st, state.step_index, 2),
+        cross_rate=st.config.pedestrian_cross_rate,
     )
 
     # --- ego ---
@@ -509,7 +530,7 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
         pedestrians=new_peds,
         ego_granted=ego_granted,
         gnss=gnss_lib.step_gnss(
-            state.gnss, dt, _rng(st.seed, state.step_index, 5), st.config.sensors.gnss
+            state.gnss, dt, _step_rng(st, state.step_index, 5), st.config.sensors.gnss
         ),
     )
     new_state._derived["projection"] = next_projection
@@ -569,7 +590,7 @@ def expert_control(
         v_lead,
         stop,
         st.config.dt,
-        _rng(st.seed, state.step_index, 3),
+        _step_rng(st, state.step_index, 3),
     )
     new_state = frozen.replace(state, expert=memory)
     new_state._derived.update(state._derived)  # derived from the unchanged ego and route_s
@@ -660,7 +681,7 @@ def measure(state: WorldState) -> dict:
     rad and ``gps`` (2,) m (the same correlated errors as :func:`observe`, its own white-noise
     draw), ``time`` s. Deterministic given the seed and the step."""
     st = state.static
-    rng = _rng(st.seed, state.step_index, 6)
+    rng = _step_rng(st, state.step_index, 6)
     reading = gnss_lib.read_gnss(state.gnss, state.ego_pose, rng, st.config.sensors.gnss)
     return {
         "speed": float(state.ego.v),
@@ -740,7 +761,7 @@ def observe(state: WorldState) -> dict:
     rig = st.config.sensors
     sc = scene(state)
     pose = state.ego_pose
-    rng = _rng(st.seed, state.step_index, 4)
+    rng = _step_rng(st, state.step_index, 4)
     image = camera_lib.render_camera(sc, pose, rig.camera, lighting=st.lighting)
     points = lidar_lib.cast_lidar(sc, pose, rng, config=rig.lidar)
     reading = gnss_lib.read_gnss(state.gnss, pose, rng, rig.gnss)
