@@ -324,7 +324,12 @@ def car_poses(table: LaneTable, cars: Cars):
     cached = cars._derived.get("poses")
     if cached is not None and cached[0] is table:
         return cached[1]
-    x, y, yaw, _ = table.pose(cars.lane, cars.s)
+    # ``table.pose`` without the curvature.
+    lane = cars.lane
+    g = table.offset[lane] + np.minimum(np.maximum(cars.s, 0.0), table.length[lane])
+    x = np.interp(g, table.s, table.x)
+    y = np.interp(g, table.s, table.y)
+    yaw = np.arctan2(np.interp(g, table.s, table.sin), np.interp(g, table.s, table.cos))
     poses = _read_only(x, y, yaw)
     cars._derived["poses"] = (table, poses)
     return poses
@@ -357,17 +362,41 @@ def pedestrian_poses(town: town_lib.Town, peds: Pedestrians):
     cached = peds._derived.get("poses")
     if cached is not None and cached[0] is town:
         return cached[1]
-    start, unit, _ = _link_frames(town)
-    a = start[peds.link]
-    d = unit[peds.link]
-    n = np.stack([-d[:, 1], d[:, 0]], 1)
-    pos = a + d * peds.u[:, None] + n * peds.lateral[:, None]
-    walk_dir = np.where(
-        peds.crossing[:, None], -n * np.sign(peds.side)[:, None], d * peds.direction[:, None]
-    )
-    poses = _read_only(pos[:, 0], pos[:, 1], np.arctan2(walk_dir[:, 1], walk_dir[:, 0]))
+    ax, ay, dx, dy = _pedestrian_frames(town, peds.link)
+    # a + d u + n lateral with the normal n = (-dy, dx), column by column.
+    x = ax + dx * peds.u + -dy * peds.lateral
+    y = ay + dy * peds.u + dx * peds.lateral
+    # Heading: along d * direction, or across along -n * sign(side) while crossing.
+    walk_x = dx * peds.direction
+    walk_y = dy * peds.direction
+    if peds.crossing.any():
+        sign = np.sign(peds.side)
+        walk_x = np.where(peds.crossing, dy * sign, walk_x)
+        walk_y = np.where(peds.crossing, -dx * sign, walk_y)
+    poses = _read_only(x, y, np.arctan2(walk_y, walk_x))
     peds._derived["poses"] = (town, poses)
     return poses
+
+
+_PEDESTRIAN_FRAMES: dict[tuple[int, int], tuple] = {}  # (id(town), id(link)) -> frames
+_PEDESTRIAN_FRAMES_SIZE = 16
+
+
+def _pedestrian_frames(town: town_lib.Town, link: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(P,) x and y of the first node and of the unit direction of each pedestrian's link,
+    computed once per pedestrian link array (pedestrians never change links)."""
+    key = (id(town), id(link))
+    cached = _PEDESTRIAN_FRAMES.get(key)
+    if cached is not None and cached[0] is town and cached[1] is link:
+        return cached[2]
+    start, unit, _ = _link_frames(town)
+    frames = _read_only(
+        start[link, 0].copy(), start[link, 1].copy(), unit[link, 0].copy(), unit[link, 1].copy()
+    )
+    _PEDESTRIAN_FRAMES[key] = (town, link, frames)
+    while len(_PEDESTRIAN_FRAMES) > _PEDESTRIAN_FRAMES_SIZE:
+        _PEDESTRIAN_FRAMES.pop(next(iter(_PEDESTRIAN_FRAMES)))
+    return frames
 
 
 def leader_gaps(
@@ -641,43 +670,48 @@ def step_pedestrians(
     length = _link_frames(town)[2][peds.link]
     lo = cfg.carriageway_half_width + 1.0
     walk = cfg.carriageway_half_width + cfg.sidewalk_width / 2
-    u = peds.u.copy()
-    lateral = peds.lateral.copy()
-    side = peds.side.copy()
-    direction = peds.direction.copy()
-    crossing = peds.crossing.copy()
+    u, lateral, side, direction = peds.u, peds.lateral, peds.side, peds.direction
+    crossing = peds.crossing
+    # Most steps nobody crosses: the crossing updates below are then the identity.
+    any_crossing = bool(crossing.any())
     walking = ~crossing
-    u = np.where(walking, u + direction * peds.speed * dt, u)
-    turn = walking & ((u < lo) | (u > length - lo))
+    u = u + direction * peds.speed * dt
+    if any_crossing:
+        u = np.where(walking, u, peds.u)
+    far_end = length - lo
+    turn = (u < lo) | (u > far_end)
+    if any_crossing:
+        turn &= walking
     direction = np.where(turn, -direction, direction)
-    u = np.minimum(np.maximum(u, lo), length - lo)  # np.clip, minus its wrapper
-    # Crossing: move across to the other sidewalk.
-    target = -side * walk
-    step = peds.speed * dt
-    lateral = np.where(
-        crossing, lateral + np.minimum(np.maximum(target - lateral, -step), step), lateral
-    )
-    done = crossing & (np.abs(lateral - target) < 1e-6)
-    side = np.where(done, -side, side)
-    crossing = crossing & ~done
+    u = np.minimum(np.maximum(u, lo), far_end)  # np.clip, minus its wrapper
+    if any_crossing:
+        # Crossing: move across to the other sidewalk.
+        target = -side * walk
+        step = peds.speed * dt
+        lateral = np.where(
+            crossing, lateral + np.minimum(np.maximum(target - lateral, -step), step), lateral
+        )
+        done = crossing & (np.abs(lateral - target) < 1e-6)
+        side = np.where(done, -side, side)
+        crossing = crossing & ~done
     # Start crossing?
     margin = cfg.stop_offset + 12.0
-    want = (~crossing) & ~done & (rng.random(p) < cross_rate * dt)
+    want = rng.random(p) < cross_rate * dt
+    if any_crossing:
+        want &= (~crossing) & ~done
     want &= (u > margin) & (u < length - margin)
     if want.any() and len(vehicles_xy):
-        x, y, _ = pedestrian_poses(town, frozen.replace(peds, u=u, lateral=lateral))
         a = town.nodes[links[peds.link, 0]]
         b = town.nodes[links[peds.link, 1]]
         d = (b - a) / length[:, None]
         cross_pt = a + d * u[:, None]
+        heading = np.stack([np.cos(vehicles_yaw), np.sin(vehicles_yaw)], 1)
         for i in np.nonzero(want)[0]:
             rel = cross_pt[i] - vehicles_xy
             dist = np.hypot(rel[:, 0], rel[:, 1])
-            heading = np.stack([np.cos(vehicles_yaw), np.sin(vehicles_yaw)], 1)
             towards = (rel * heading).sum(1) > 0.3 * dist
             if np.any(dist < 12.0) or np.any(towards & (dist < 45.0)):
                 want[i] = False
-        del x, y
     crossing = crossing | want
     return frozen.replace(
         peds, u=u, lateral=lateral, side=side, direction=direction, crossing=crossing

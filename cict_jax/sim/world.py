@@ -129,6 +129,10 @@ class WorldStatic:
     # the same measured from the front bumper.
     leader_path_d: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
     leader_gap_d: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    # Ground-footprint diagonal of the ego body, m, and the collision prefilter's reach of
+    # each static box (half the sum of the diagonals).
+    ego_box_diagonal: float = dataclasses.field(init=False, repr=False, compare=False)
+    static_box_reach: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
     # {tag: the per-step random stream ``_rng(seed, step, tag)``}, cheap to open each step.
     streams: dict = dataclasses.field(init=False, repr=False, compare=False)
 
@@ -156,6 +160,9 @@ class WorldStatic:
         d = np.arange(front, front + traffic_lib.LOOKAHEAD, traffic_lib.LOOKAHEAD_STEP)
         derive("leader_path_d", d)
         derive("leader_gap_d", d - front)
+        ego_diag = np.hypot(vp.length, vp.width)
+        derive("ego_box_diagonal", ego_diag)
+        derive("static_box_reach", 0.5 * (self.static_box_diagonal + ego_diag))
         derive("streams", {tag: streams_lib.StepStreams(self.seed, tag) for tag in _STEP_TAGS})
 
 
@@ -647,29 +654,30 @@ def collision_kinds(state: WorldState) -> np.ndarray:
     st = state.static
     town = st.town
     box = ego_box(state)
-    ego_diag = np.hypot(box[4], box[5])
+    bx, by = box[0], box[1]
+    ego_diag = st.ego_box_diagonal
     # Bounding-circle prefilter per group; only boxes within reach get the exact overlap test
-    # (the static half-diagonals are computed once per world).
-    statics = town.static_boxes
-    near_static = np.hypot(statics[:, 0] - box[0], statics[:, 1] - box[1]) < 0.5 * (
-        st.static_box_diagonal + ego_diag
-    )
+    # (the static reaches are computed once per world).
+    near_static = np.hypot(st.static_box_x - bx, st.static_box_y - by) < st.static_box_reach
     cars = state.cars
     cx, cy, cyaw = traffic_lib.car_poses(st.table, cars)
-    near_car = np.hypot(cx - box[0], cy - box[1]) < 0.5 * (
-        np.hypot(cars.length, cars.width) + ego_diag
-    )
+    near_car = np.hypot(cx - bx, cy - by) < 0.5 * (np.hypot(cars.length, cars.width) + ego_diag)
     px, py, pyaw = traffic_lib.pedestrian_poses(town, state.pedestrians)
-    near_ped = np.hypot(px - box[0], py - box[1]) < 0.5 * (_PEDESTRIAN_DIAGONAL + ego_diag)
+    near_ped = np.hypot(px - bx, py - by) < 0.5 * (_PEDESTRIAN_DIAGONAL + ego_diag)
     if not (near_static.any() or near_car.any() or near_ped.any()):
         return np.zeros(0, np.int32)
-    car_b = traffic_lib.car_boxes(st.table, cars)[near_car]
-    ped_b, _ = traffic_lib.pedestrian_boxes(town, state.pedestrians)
-    near_boxes = np.concatenate([statics[near_static], car_b, ped_b[near_ped]])
+    car_i = np.nonzero(near_car)[0]
+    ped_i = np.nonzero(near_ped)[0]
+    car_b = np.stack(
+        [cx[car_i], cy[car_i], np.zeros(len(car_i)), cyaw[car_i], cars.length[car_i],
+         cars.width[car_i], cars.height[car_i]], 1
+    )  # traffic.car_boxes of the near cars
+    ped_b = traffic_lib.pedestrian_boxes(town, state.pedestrians)[0][ped_i]
+    near_boxes = np.concatenate([town.static_boxes[near_static], car_b, ped_b])
     near_kinds = np.concatenate(
         [
             town.static_kinds[near_static].astype(np.int32),
-            traffic_lib.kinds(int(near_car.sum()), int(near_ped.sum())),
+            traffic_lib.kinds(len(car_i), len(ped_i)),
         ]
     )
     hit = boxes_overlap(box, near_boxes)
