@@ -508,11 +508,32 @@ def idm_accel(v, v0, gap, v_lead, *, a_max, b, headway, s0):
     return a_max * (1.0 - (v / v0) ** 4 - interaction)
 
 
+def _idm_accel_and_stop(v, v0, gap, v_lead, stop_gap, *, a_max, b, headway, s0, stop_s0):
+    """(``idm_accel(v, v0, gap, v_lead, s0=s0)``, ``idm_accel(v, v0, stop_gap, 0.0,
+    s0=stop_s0)``) with the other parameters shared, computing their common terms once (the
+    same numbers)."""
+    v0 = np.maximum(v0, 0.1)
+    free = 1.0 - (v / v0) ** 4
+    v_headway = v * headway
+    root = 2 * np.sqrt(a_max * b)
+    s_star = s0 + np.maximum(0.0, v_headway + v * (v - v_lead) / root)
+    s_stop = stop_s0 + np.maximum(0.0, v_headway + v * (v - 0.0) / root)
+    interaction = np.where(np.isfinite(gap), (s_star / np.maximum(gap, 0.1)) ** 2, 0.0)
+    stop_interaction = np.where(
+        np.isfinite(stop_gap), (s_stop / np.maximum(stop_gap, 0.1)) ** 2, 0.0
+    )
+    return a_max * (free - interaction), a_max * (free - stop_interaction)
+
+
 def curvature_speed(path_k: np.ndarray, path_d: np.ndarray, *, lateral_accel: float, brake: float):
     """Highest speed now from which every point ahead can be reached, at comfortable braking
     ``brake``, no faster than sqrt(lateral_accel / |curvature|). (C, D) -> (C,)."""
     v_lim = np.sqrt(lateral_accel / np.maximum(np.abs(path_k), 1e-4))
-    return np.min(np.sqrt(v_lim**2 + 2 * brake * np.maximum(path_d - 1.0, 0.0)[None, :]), axis=1)
+    # The smallest root is the root of the smallest value (sqrt is monotone and correctly
+    # rounded): one root per row instead of one per point.
+    return np.sqrt(
+        np.minimum.reduce(v_lim**2 + 2 * brake * np.maximum(path_d - 1.0, 0.0)[None, :], axis=1)
+    )
 
 
 def grant_right_of_way(
@@ -598,34 +619,38 @@ def advance_cars(
     c = len(cars)
     if c == 0:
         return cars
-    granted = cars.granted.copy()
-    for i, conn in grants.items():
-        granted[i] = conn
+    granted = cars.granted
+    if grants:
+        granted = granted.copy()
+        granted[list(grants)] = list(grants.values())
     d = PATH_D
-    gap = leader_gap - cars.length / 2
+    half_length = cars.length / 2
+    gap = leader_gap - half_length
     v0 = np.minimum(
         cars.desired_speed, curvature_speed(path_k, d, lateral_accel=LATERAL_ACCEL, brake=2.0)
     )
-    acc = idm_accel(cars.v, v0, gap, leader_v, a_max=1.5, b=2.0, headway=1.5, s0=2.5)
     # Stop at the stop line unless the next connector is granted ...
     on_road = ~table.is_connector[cars.lane]
     nxt = cars.plan[:, 0]
     # ... and at the end of a lane with nothing planned after it.
     must_stop = (on_road & (nxt >= 0) & (granted != nxt)) | (nxt < 0)
-    stop_gap = table.length[cars.lane] - cars.s - cars.length / 2
-    acc_stop = idm_accel(cars.v, v0, stop_gap, 0.0, a_max=1.5, b=2.0, headway=1.5, s0=1.0)
+    stop_gap = table.length[cars.lane] - cars.s - half_length
+    acc, acc_stop = _idm_accel_and_stop(
+        cars.v, v0, gap, leader_v, stop_gap, a_max=1.5, b=2.0, headway=1.5, s0=2.5, stop_s0=1.0
+    )
     acc = np.where(must_stop, np.minimum(acc, acc_stop), acc)
     acc = np.minimum(np.maximum(acc, -8.0), 1.5)  # np.clip, minus its wrapper
     v_new = np.maximum(cars.v + acc * dt, 0.0)
     ds = np.maximum(0.5 * (cars.v + v_new) * dt, 0.0)
     s = cars.s + ds
-    lane = cars.lane.copy()
-    plan = cars.plan.copy()
+    lane, plan = cars.lane, cars.plan
     # Lane changes at lane ends (at most two per step is plenty at 30 km/h).
-    for _ in range(2):
+    for change in range(2):
         over = (s > table.length[lane]) & (plan[:, 0] >= 0)
         if not over.any():
             break
+        if change == 0:
+            lane, plan = lane.copy(), plan.copy()
         idx = np.nonzero(over)[0]
         s[idx] -= table.length[lane[idx]]
         lane[idx] = plan[idx, 0]
@@ -633,10 +658,9 @@ def advance_cars(
         plan[idx, -1] = _plan_next(table, plan[idx, -2], rng)
     s = np.minimum(s, table.length[lane])
     # Release junctions once a car is a few metres into its exit lane.
-    release = (
-        (granted >= 0) & (lane != granted) & ~table.is_connector[lane] & (s > RELEASE_DISTANCE)
-    )
-    release |= (granted >= 0) & table.is_connector[lane] & (lane != granted)
+    # (left for another lane) and (on a connector, or a few metres into a road lane).
+    release = (granted >= 0) & (lane != granted)
+    release &= table.is_connector[lane] | (s > RELEASE_DISTANCE)
     granted = np.where(release, -1, granted)
     return frozen.replace(cars, lane=lane, s=s, v=v_new, a=acc, plan=plan, granted=granted)
 
