@@ -44,7 +44,11 @@ from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 
 TRACKERS = ("async", "sync")
-TOWN_CACHE_SIZE = 8  # generated towns kept by a run
+TOWN_CACHE_SIZE = 8  # generated towns kept (about 14 MB each, mostly the ground texture)
+# (town seed, town config) -> town, most recently used last; shared by runs in one process
+# (generating a town takes a good part of a second, and runs often revisit the same towns:
+# the runner re-drives episodes for their videos).
+_TOWNS: dict = {}
 DRIVE_PREVIEW_S = 0.3  # the async tracker's preview in the benchmark (module docstring)
 
 
@@ -161,10 +165,11 @@ class _Slot:
 
 
 def _new_slot(spec, town_config, clock, towns: dict) -> _Slot:
-    town = towns.pop(spec.town_seed, None)
+    key = (spec.town_seed, town_config)
+    town = towns.pop(key, None)
     if town is None:
         town = town_lib.generate_town(spec.town_seed, town_config)
-    towns[spec.town_seed] = town  # most recently used last
+    towns[key] = town  # most recently used last
     while len(towns) > TOWN_CACHE_SIZE:  # towns hold large ground textures
         towns.pop(next(iter(towns)))
     state = suites_lib.make_world(spec, town_config, dt=clock.dt, town=town)
@@ -339,7 +344,7 @@ def run_episodes(
         raise ValueError(f"policy plans {policy.batch_size} cars at once, runner {batch_size}")
     queue = list(specs)
     slots: list[_Slot | None] = [None] * batch_size
-    towns: dict = {}
+    towns = _TOWNS
     records: dict[str, dict] = {}
     plan_index: dict[int, int] = {}
 
