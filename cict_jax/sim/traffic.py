@@ -14,6 +14,7 @@ import dataclasses
 
 import numpy as np
 
+from cict_jax.sim import frozen
 from cict_jax.sim import scene as scene_lib
 from cict_jax.sim import town as town_lib
 
@@ -60,6 +61,7 @@ class LaneTable:
         )
         self.successors = [np.array(lane.successors, np.int64) for lane in town.lanes]
         self.num_lanes = n
+        self._knot_lookup = _KnotLookup(self.s, self.offset, self.length, (self.x, self.y, self.k))
 
     def pose(self, lane: np.ndarray, s: np.ndarray):
         """Poses at arc length ``s`` of ``lane`` (broadcasting arrays).
@@ -88,22 +90,79 @@ class LaneTable:
           (x, y, curvature, lane_at, s_at), each (C, D).
         """
         rem = s[:, None] + distances[None, :]
-        cur = np.broadcast_to(lane[:, None], rem.shape).copy()
+        cur = np.empty(rem.shape, np.int64)
+        cur[:] = lane[:, None]
+        cur_length = self.length[cur]
         for j in range(plan.shape[1]):
-            cur_length = self.length[cur]
             over = rem > cur_length
             if not over.any():
                 break  # nothing moves now, so nothing moves at the later lanes either
             nxt = plan[:, j : j + 1]
             move = over & (nxt >= 0)
             np.subtract(rem, cur_length, out=rem, where=move)
-            np.copyto(cur, np.broadcast_to(nxt, rem.shape), where=move)
+            np.copyto(cur, nxt, where=move)
+            cur_length = self.length[cur]
         # As ``pose`` without the heading, which the path does not need.
-        g = self.offset[cur] + np.minimum(np.maximum(rem, 0.0), self.length[cur])
-        x = np.interp(g, self.s, self.x)
-        y = np.interp(g, self.s, self.y)
-        k = np.interp(g, self.s, self.k)
+        local = np.minimum(np.maximum(rem, 0.0), cur_length)
+        g = self.offset[cur] + local
+        if rem.max() < np.inf:  # finite (NaN fails too)
+            x, y, k = self._knot_lookup.interp(g, cur, local)
+        else:
+            x, y, k = (np.interp(g, self.s, f) for f in (self.x, self.y, self.k))
         return x, y, k, cur, rem
+
+
+class _KnotLookup:
+    """``np.interp(g, s, f)`` for several ``f`` at points ``g = offset[lane] + local`` of a
+    :class:`LaneTable` (0 <= local <= length[lane]), the same numbers bit for bit, without a
+    binary search over all knots per point (the cost of ``np.interp`` on long tables).
+
+    Each lane's arc length is cut into buckets of ``BUCKET`` metres (narrower than the
+    knot spacing of generated towns, about 0.3-0.5 m); a bucket stores the last knot at or
+    before its start, and a point steps forward from there over the (at most ``steps``)
+    knots its bucket can hold. The value is then NumPy's own formula,
+    ``slope[j] * (g - s[j]) + f[j]`` with ``slope[j] = (f[j+1] - f[j]) / (s[j+1] - s[j])``
+    (``f[-1]`` past the last knot), which equals ``f[j]`` on a knot unless ``f[j]`` is -0.0:
+    tables holding a -0.0 are left to ``np.interp``.
+    """
+
+    BUCKET = 0.125  # metres
+    _MARGIN = 1e-6  # metres; far above the rounding of offset + local, far below a bucket
+
+    def __init__(self, s: np.ndarray, offset: np.ndarray, length: np.ndarray, values):
+        self.s = s
+        self.s_ext = np.concatenate([s, [np.inf]])  # s[j + 1] for the last knot: never passed
+        self.bucket = self.BUCKET
+        self.inv_bucket = 1.0 / self.bucket
+        counts = (length // self.bucket).astype(np.intp) + 2
+        self.lane_bucket = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+        lane_of = np.repeat(np.arange(len(length)), counts)
+        b = np.arange(int(counts.sum())) - self.lane_bucket[lane_of]
+        lo = offset[lane_of] + (b * self.bucket - self._MARGIN)
+        hi = offset[lane_of] + ((b + 1) * self.bucket + self._MARGIN)
+        self.bucket_first = np.maximum(np.searchsorted(s, lo, side="right") - 1, 0)
+        last = np.searchsorted(s, hi, side="right") - 1
+        self.steps = int((last - self.bucket_first).max())
+        self.values = tuple(values)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self.slopes = tuple(
+                np.concatenate([(f[1:] - f[:-1]) / (s[1:] - s[:-1]), [0.0]]) for f in values
+            )
+        negative_zero = any(bool((np.signbit(f) & (f == 0)).any()) for f in values)
+        # No point lies before the first knot (np.interp's ``left``).
+        self.exact = len(s) > 1 and s[0] <= offset.min() and not negative_zero
+
+    def interp(self, g: np.ndarray, lane: np.ndarray, local: np.ndarray) -> tuple:
+        """``np.interp(g, s, f)`` for every ``f`` of the table; g, lane, local: same shapes."""
+        if not self.exact:
+            return tuple(np.interp(g, self.s, f) for f in self.values)
+        j = self.bucket_first[self.lane_bucket[lane] + (local * self.inv_bucket).astype(np.intp)]
+        for _ in range(self.steps):
+            j += self.s_ext[j + 1] <= g
+        dg = g - self.s[j]
+        return tuple(
+            slope[j] * dg + f[j] for f, slope in zip(self.values, self.slopes, strict=True)
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -265,7 +324,12 @@ def car_poses(table: LaneTable, cars: Cars):
     cached = cars._derived.get("poses")
     if cached is not None and cached[0] is table:
         return cached[1]
-    x, y, yaw, _ = table.pose(cars.lane, cars.s)
+    # ``table.pose`` without the curvature.
+    lane = cars.lane
+    g = table.offset[lane] + np.minimum(np.maximum(cars.s, 0.0), table.length[lane])
+    x = np.interp(g, table.s, table.x)
+    y = np.interp(g, table.s, table.y)
+    yaw = np.arctan2(np.interp(g, table.s, table.sin), np.interp(g, table.s, table.cos))
     poses = _read_only(x, y, yaw)
     cars._derived["poses"] = (table, poses)
     return poses
@@ -298,17 +362,41 @@ def pedestrian_poses(town: town_lib.Town, peds: Pedestrians):
     cached = peds._derived.get("poses")
     if cached is not None and cached[0] is town:
         return cached[1]
-    start, unit, _ = _link_frames(town)
-    a = start[peds.link]
-    d = unit[peds.link]
-    n = np.stack([-d[:, 1], d[:, 0]], 1)
-    pos = a + d * peds.u[:, None] + n * peds.lateral[:, None]
-    walk_dir = np.where(
-        peds.crossing[:, None], -n * np.sign(peds.side)[:, None], d * peds.direction[:, None]
-    )
-    poses = _read_only(pos[:, 0], pos[:, 1], np.arctan2(walk_dir[:, 1], walk_dir[:, 0]))
+    ax, ay, dx, dy = _pedestrian_frames(town, peds.link)
+    # a + d u + n lateral with the normal n = (-dy, dx), column by column.
+    x = ax + dx * peds.u + -dy * peds.lateral
+    y = ay + dy * peds.u + dx * peds.lateral
+    # Heading: along d * direction, or across along -n * sign(side) while crossing.
+    walk_x = dx * peds.direction
+    walk_y = dy * peds.direction
+    if peds.crossing.any():
+        sign = np.sign(peds.side)
+        walk_x = np.where(peds.crossing, dy * sign, walk_x)
+        walk_y = np.where(peds.crossing, -dx * sign, walk_y)
+    poses = _read_only(x, y, np.arctan2(walk_y, walk_x))
     peds._derived["poses"] = (town, poses)
     return poses
+
+
+_PEDESTRIAN_FRAMES: dict[tuple[int, int], tuple] = {}  # (id(town), id(link)) -> frames
+_PEDESTRIAN_FRAMES_SIZE = 16
+
+
+def _pedestrian_frames(town: town_lib.Town, link: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(P,) x and y of the first node and of the unit direction of each pedestrian's link,
+    computed once per pedestrian link array (pedestrians never change links)."""
+    key = (id(town), id(link))
+    cached = _PEDESTRIAN_FRAMES.get(key)
+    if cached is not None and cached[0] is town and cached[1] is link:
+        return cached[2]
+    start, unit, _ = _link_frames(town)
+    frames = _read_only(
+        start[link, 0].copy(), start[link, 1].copy(), unit[link, 0].copy(), unit[link, 1].copy()
+    )
+    _PEDESTRIAN_FRAMES[key] = (town, link, frames)
+    while len(_PEDESTRIAN_FRAMES) > _PEDESTRIAN_FRAMES_SIZE:
+        _PEDESTRIAN_FRAMES.pop(next(iter(_PEDESTRIAN_FRAMES)))
+    return frames
 
 
 def leader_gaps(
@@ -334,7 +422,32 @@ def leader_gaps(
       (distance (C,) along the path to the nearest agent's rear (the agent's place on the
       path is the path point nearest to it), inf if none; its speed (C,)).
     """
-    c, m = path_x.shape[0], agents_xy.shape[0]
+    agents_xy = np.asarray(agents_xy, np.float64).reshape(-1, 2)
+    return nearest_leaders(
+        path_x, path_y, path_d, agents_xy[:, 0].copy(), agents_xy[:, 1].copy(), agents_v,
+        agents_half_length, corridor, exclude=exclude,
+    )
+
+
+def nearest_leaders(
+    path_x: np.ndarray,
+    path_y: np.ndarray,
+    path_d: np.ndarray,
+    agents_x: np.ndarray,
+    agents_y: np.ndarray,
+    agents_v: np.ndarray,
+    agents_half_length: np.ndarray,
+    corridor: np.ndarray,
+    *,
+    exclude: np.ndarray | None = None,
+    exclude_own_index: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`leader_gaps` with the agents' x and y as (M,) arrays, ``path_d`` either (D,) or
+    (C, D) (one row of distances per follower), and, with ``exclude_own_index``, follower c
+    ignoring agent c (the followers are the first agents, as traffic cars are). Each
+    follower's result depends only on its own row, so followers of different kinds (traffic
+    cars and the ego) can share one call."""
+    c, m = path_x.shape[0], agents_x.shape[0]
     best = np.full(c, np.inf)
     speed = np.zeros(c)
     if c == 0 or m == 0:
@@ -342,33 +455,42 @@ def leader_gaps(
     # Only (follower, agent) pairs whose agent lies within the reach of the path's bounding
     # circle can hit it; testing those alone keeps dense traffic cheap.
     # The means as np.mean computes them (sum, then divide by the count), minus its wrapper.
-    centre_x = path_x.sum(1) / path_x.shape[1]
-    centre_y = path_y.sum(1) / path_y.shape[1]
+    centre_x = np.add.reduce(path_x, axis=1) / path_x.shape[1]
+    centre_y = np.add.reduce(path_y, axis=1) / path_y.shape[1]
     radius = np.sqrt(
-        ((path_x - centre_x[:, None]) ** 2 + (path_y - centre_y[:, None]) ** 2).max(1)
+        np.maximum.reduce(
+            (path_x - centre_x[:, None]) ** 2 + (path_y - centre_y[:, None]) ** 2, axis=1
+        )
     )
     reach = radius[:, None] + corridor[None, :]
-    near = (centre_x[:, None] - agents_xy[None, :, 0]) ** 2 + (
-        centre_y[:, None] - agents_xy[None, :, 1]
+    near = (centre_x[:, None] - agents_x[None, :]) ** 2 + (
+        centre_y[:, None] - agents_y[None, :]
     ) ** 2 < reach**2
     if exclude is not None:
         near &= ~exclude
+    if exclude_own_index:
+        own = np.arange(min(c, m))
+        near[own, own] = False
     ci, mi = np.nonzero(near)
     if len(ci) == 0:
         return best, speed
-    dx = path_x[ci] - agents_xy[mi, 0][:, None]
-    dy = path_y[ci] - agents_xy[mi, 1][:, None]
+    dx = path_x[ci] - agents_x[mi][:, None]
+    dy = path_y[ci] - agents_y[mi][:, None]
     d2 = dx**2 + dy**2
-    hit = (d2 < (corridor[mi] ** 2)[:, None]).any(1)
+    hit = np.logical_or.reduce(d2 < (corridor[mi] ** 2)[:, None], axis=1)
     ci, mi = ci[hit], mi[hit]
     if len(ci) == 0:
         return best, speed
     # The agent's place along the path: the path point nearest to it.
-    dist = path_d[np.argmin(d2[hit], axis=1)] - agents_half_length[mi]
+    nearest = np.argmin(d2[hit], axis=1)
+    along = path_d[nearest] if path_d.ndim == 1 else path_d[ci, nearest]
+    dist = along - agents_half_length[mi]
     # Nearest agent per follower: sort pairs by (follower, distance), keep the first of each.
     order = np.lexsort((dist, ci))
     ci, mi, dist = ci[order], mi[order], dist[order]
-    first = np.concatenate([[True], ci[1:] != ci[:-1]])
+    first = np.empty(len(ci), bool)
+    first[0] = True
+    np.not_equal(ci[1:], ci[:-1], out=first[1:])
     best[ci[first]] = dist[first]
     speed[ci[first]] = agents_v[mi[first]]
     return best, speed
@@ -386,11 +508,32 @@ def idm_accel(v, v0, gap, v_lead, *, a_max, b, headway, s0):
     return a_max * (1.0 - (v / v0) ** 4 - interaction)
 
 
+def _idm_accel_and_stop(v, v0, gap, v_lead, stop_gap, *, a_max, b, headway, s0, stop_s0):
+    """(``idm_accel(v, v0, gap, v_lead, s0=s0)``, ``idm_accel(v, v0, stop_gap, 0.0,
+    s0=stop_s0)``) with the other parameters shared, computing their common terms once (the
+    same numbers)."""
+    v0 = np.maximum(v0, 0.1)
+    free = 1.0 - (v / v0) ** 4
+    v_headway = v * headway
+    root = 2 * np.sqrt(a_max * b)
+    s_star = s0 + np.maximum(0.0, v_headway + v * (v - v_lead) / root)
+    s_stop = stop_s0 + np.maximum(0.0, v_headway + v * (v - 0.0) / root)
+    interaction = np.where(np.isfinite(gap), (s_star / np.maximum(gap, 0.1)) ** 2, 0.0)
+    stop_interaction = np.where(
+        np.isfinite(stop_gap), (s_stop / np.maximum(stop_gap, 0.1)) ** 2, 0.0
+    )
+    return a_max * (free - interaction), a_max * (free - stop_interaction)
+
+
 def curvature_speed(path_k: np.ndarray, path_d: np.ndarray, *, lateral_accel: float, brake: float):
     """Highest speed now from which every point ahead can be reached, at comfortable braking
     ``brake``, no faster than sqrt(lateral_accel / |curvature|). (C, D) -> (C,)."""
     v_lim = np.sqrt(lateral_accel / np.maximum(np.abs(path_k), 1e-4))
-    return np.min(np.sqrt(v_lim**2 + 2 * brake * np.maximum(path_d - 1.0, 0.0)[None, :]), axis=1)
+    # The smallest root is the root of the smallest value (sqrt is monotone and correctly
+    # rounded): one root per row instead of one per point.
+    return np.sqrt(
+        np.minimum.reduce(v_lim**2 + 2 * brake * np.maximum(path_d - 1.0, 0.0)[None, :], axis=1)
+    )
 
 
 def grant_right_of_way(
@@ -422,6 +565,10 @@ def grant_right_of_way(
     return granted
 
 
+PATH_D = np.arange(1.0, LOOKAHEAD + LOOKAHEAD_STEP, LOOKAHEAD_STEP)
+PATH_D.setflags(write=False)  # metres ahead of a car's centre at which it reads its path
+
+
 def step_cars(
     table: LaneTable,
     cars: Cars,
@@ -439,46 +586,71 @@ def step_cars(
       others_xy etc.: (M, ...) non-car agents (the ego, pedestrians) that cars must not hit.
       grants: {car index: connector} granted this step.
     """
+    if len(cars) == 0:
+        return cars
+    others_xy = np.asarray(others_xy, np.float64).reshape(-1, 2)
+    x, y, _ = car_poses(table, cars)
+    px, py, pk, _, _ = table.path_ahead(cars.lane, cars.s, cars.plan, PATH_D)
+    gap, v_lead = nearest_leaders(
+        px, py, PATH_D,
+        np.concatenate([x, others_xy[:, 0]]),
+        np.concatenate([y, others_xy[:, 1]]),
+        np.concatenate([cars.v, others_v]),
+        np.concatenate([cars.length / 2, others_half_length]),
+        np.concatenate([np.full(len(cars), VEHICLE_CORRIDOR), others_corridor]),
+        exclude_own_index=True,
+    )
+    return advance_cars(table, cars, gap, v_lead, pk, grants, dt, rng)
+
+
+def advance_cars(
+    table: LaneTable,
+    cars: Cars,
+    leader_gap: np.ndarray,
+    leader_v: np.ndarray,
+    path_k: np.ndarray,
+    grants: dict[int, int],
+    dt: float,
+    rng: np.random.Generator,
+) -> Cars:
+    """The IDM step of :func:`step_cars` from what the cars see: ``leader_gap``, ``leader_v``
+    (C,) from :func:`nearest_leaders` (distance of the leader's rear from the car's centre, m;
+    its speed, m/s) and ``path_k`` (C, D) the curvature of their paths at ``PATH_D``."""
     c = len(cars)
     if c == 0:
         return cars
-    granted = cars.granted.copy()
-    for i, conn in grants.items():
-        granted[i] = conn
-    d = np.arange(1.0, LOOKAHEAD + LOOKAHEAD_STEP, LOOKAHEAD_STEP)
-    px, py, pk, plane, _ = table.path_ahead(cars.lane, cars.s, cars.plan, d)
-    x, y, _ = car_poses(table, cars)
-    agents_xy = np.concatenate([np.stack([x, y], 1), others_xy.reshape(-1, 2)])
-    agents_v = np.concatenate([cars.v, others_v])
-    agents_half = np.concatenate([cars.length / 2, others_half_length])
-    corridor = np.concatenate([np.full(c, VEHICLE_CORRIDOR), others_corridor])
-    exclude = np.zeros((c, len(agents_xy)), bool)
-    exclude[np.arange(c), np.arange(c)] = True
-    gap, v_lead = leader_gaps(px, py, d, agents_xy, agents_v, agents_half, corridor, exclude)
-    gap = gap - cars.length / 2
+    granted = cars.granted
+    if grants:
+        granted = granted.copy()
+        granted[list(grants)] = list(grants.values())
+    d = PATH_D
+    half_length = cars.length / 2
+    gap = leader_gap - half_length
     v0 = np.minimum(
-        cars.desired_speed, curvature_speed(pk, d, lateral_accel=LATERAL_ACCEL, brake=2.0)
+        cars.desired_speed, curvature_speed(path_k, d, lateral_accel=LATERAL_ACCEL, brake=2.0)
     )
-    acc = idm_accel(cars.v, v0, gap, v_lead, a_max=1.5, b=2.0, headway=1.5, s0=2.5)
     # Stop at the stop line unless the next connector is granted ...
     on_road = ~table.is_connector[cars.lane]
     nxt = cars.plan[:, 0]
     # ... and at the end of a lane with nothing planned after it.
     must_stop = (on_road & (nxt >= 0) & (granted != nxt)) | (nxt < 0)
-    stop_gap = table.length[cars.lane] - cars.s - cars.length / 2
-    acc_stop = idm_accel(cars.v, v0, stop_gap, 0.0, a_max=1.5, b=2.0, headway=1.5, s0=1.0)
+    stop_gap = table.length[cars.lane] - cars.s - half_length
+    acc, acc_stop = _idm_accel_and_stop(
+        cars.v, v0, gap, leader_v, stop_gap, a_max=1.5, b=2.0, headway=1.5, s0=2.5, stop_s0=1.0
+    )
     acc = np.where(must_stop, np.minimum(acc, acc_stop), acc)
     acc = np.minimum(np.maximum(acc, -8.0), 1.5)  # np.clip, minus its wrapper
     v_new = np.maximum(cars.v + acc * dt, 0.0)
     ds = np.maximum(0.5 * (cars.v + v_new) * dt, 0.0)
     s = cars.s + ds
-    lane = cars.lane.copy()
-    plan = cars.plan.copy()
+    lane, plan = cars.lane, cars.plan
     # Lane changes at lane ends (at most two per step is plenty at 30 km/h).
-    for _ in range(2):
+    for change in range(2):
         over = (s > table.length[lane]) & (plan[:, 0] >= 0)
         if not over.any():
             break
+        if change == 0:
+            lane, plan = lane.copy(), plan.copy()
         idx = np.nonzero(over)[0]
         s[idx] -= table.length[lane[idx]]
         lane[idx] = plan[idx, 0]
@@ -486,12 +658,11 @@ def step_cars(
         plan[idx, -1] = _plan_next(table, plan[idx, -2], rng)
     s = np.minimum(s, table.length[lane])
     # Release junctions once a car is a few metres into its exit lane.
-    release = (
-        (granted >= 0) & (lane != granted) & ~table.is_connector[lane] & (s > RELEASE_DISTANCE)
-    )
-    release |= (granted >= 0) & table.is_connector[lane] & (lane != granted)
+    # (left for another lane) and (on a connector, or a few metres into a road lane).
+    release = (granted >= 0) & (lane != granted)
+    release &= table.is_connector[lane] | (s > RELEASE_DISTANCE)
     granted = np.where(release, -1, granted)
-    return dataclasses.replace(cars, lane=lane, s=s, v=v_new, a=acc, plan=plan, granted=granted)
+    return frozen.replace(cars, lane=lane, s=s, v=v_new, a=acc, plan=plan, granted=granted)
 
 
 def step_pedestrians(
@@ -523,45 +694,50 @@ def step_pedestrians(
     length = _link_frames(town)[2][peds.link]
     lo = cfg.carriageway_half_width + 1.0
     walk = cfg.carriageway_half_width + cfg.sidewalk_width / 2
-    u = peds.u.copy()
-    lateral = peds.lateral.copy()
-    side = peds.side.copy()
-    direction = peds.direction.copy()
-    crossing = peds.crossing.copy()
+    u, lateral, side, direction = peds.u, peds.lateral, peds.side, peds.direction
+    crossing = peds.crossing
+    # Most steps nobody crosses: the crossing updates below are then the identity.
+    any_crossing = bool(crossing.any())
     walking = ~crossing
-    u = np.where(walking, u + direction * peds.speed * dt, u)
-    turn = walking & ((u < lo) | (u > length - lo))
+    u = u + direction * peds.speed * dt
+    if any_crossing:
+        u = np.where(walking, u, peds.u)
+    far_end = length - lo
+    turn = (u < lo) | (u > far_end)
+    if any_crossing:
+        turn &= walking
     direction = np.where(turn, -direction, direction)
-    u = np.minimum(np.maximum(u, lo), length - lo)  # np.clip, minus its wrapper
-    # Crossing: move across to the other sidewalk.
-    target = -side * walk
-    step = peds.speed * dt
-    lateral = np.where(
-        crossing, lateral + np.minimum(np.maximum(target - lateral, -step), step), lateral
-    )
-    done = crossing & (np.abs(lateral - target) < 1e-6)
-    side = np.where(done, -side, side)
-    crossing = crossing & ~done
+    u = np.minimum(np.maximum(u, lo), far_end)  # np.clip, minus its wrapper
+    if any_crossing:
+        # Crossing: move across to the other sidewalk.
+        target = -side * walk
+        step = peds.speed * dt
+        lateral = np.where(
+            crossing, lateral + np.minimum(np.maximum(target - lateral, -step), step), lateral
+        )
+        done = crossing & (np.abs(lateral - target) < 1e-6)
+        side = np.where(done, -side, side)
+        crossing = crossing & ~done
     # Start crossing?
     margin = cfg.stop_offset + 12.0
-    want = (~crossing) & ~done & (rng.random(p) < cross_rate * dt)
+    want = rng.random(p) < cross_rate * dt
+    if any_crossing:
+        want &= (~crossing) & ~done
     want &= (u > margin) & (u < length - margin)
     if want.any() and len(vehicles_xy):
-        x, y, _ = pedestrian_poses(town, dataclasses.replace(peds, u=u, lateral=lateral))
         a = town.nodes[links[peds.link, 0]]
         b = town.nodes[links[peds.link, 1]]
         d = (b - a) / length[:, None]
         cross_pt = a + d * u[:, None]
+        heading = np.stack([np.cos(vehicles_yaw), np.sin(vehicles_yaw)], 1)
         for i in np.nonzero(want)[0]:
             rel = cross_pt[i] - vehicles_xy
             dist = np.hypot(rel[:, 0], rel[:, 1])
-            heading = np.stack([np.cos(vehicles_yaw), np.sin(vehicles_yaw)], 1)
             towards = (rel * heading).sum(1) > 0.3 * dist
             if np.any(dist < 12.0) or np.any(towards & (dist < 45.0)):
                 want[i] = False
-        del x, y
     crossing = crossing | want
-    return dataclasses.replace(
+    return frozen.replace(
         peds, u=u, lateral=lateral, side=side, direction=direction, crossing=crossing
     )
 

@@ -19,6 +19,7 @@ way is up to its driver (the expert does).
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 
 import numpy as np
@@ -27,10 +28,11 @@ from cict_jax import geometry, intention
 from cict_jax import route_map as route_map_lib
 from cict_jax.sim import camera as camera_lib
 from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import frozen, routing
 from cict_jax.sim import gnss as gnss_lib
 from cict_jax.sim import lidar as lidar_lib
-from cict_jax.sim import routing
 from cict_jax.sim import scene as scene_lib
+from cict_jax.sim import streams as streams_lib
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import traffic as traffic_lib
 from cict_jax.sim import vehicle as vehicle_lib
@@ -110,12 +112,58 @@ class WorldStatic:
     route_lane_start: np.ndarray  # (len(route.lanes),) route arc length at each lane start
     route_raster: route_map_lib.RouteRaster  # the offline route map of the town
     lighting: camera_lib.Lighting
+    # Derived once per world for the per-step work (init=False: computed here):
     # (S,) ground-footprint diagonal of every ``town.static_boxes`` row, m (collision prefilter).
     static_box_diagonal: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    # (S,) x and y of the static boxes' centres, contiguous (collision prefilter).
+    static_box_x: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    static_box_y: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    # (M,) the route's x and y, contiguous (np.interp copies strided columns on every call).
+    route_x: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    route_y: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    # ``route_lane_start`` as floats, for bisect.
+    route_lane_start_list: list = dataclasses.field(init=False, repr=False, compare=False)
+    # For each route lane index, the index of the first connector at or after it (-1: none).
+    next_connector: tuple = dataclasses.field(init=False, repr=False, compare=False)
+    # (D,) distances ahead of the rear axle at which the expert watches for leaders, m, and
+    # the same measured from the front bumper.
+    leader_path_d: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    leader_gap_d: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    # Ground-footprint diagonal of the ego body, m, and the collision prefilter's reach of
+    # each static box (half the sum of the diagonals).
+    ego_box_diagonal: float = dataclasses.field(init=False, repr=False, compare=False)
+    static_box_reach: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    # {tag: the per-step random stream ``_rng(seed, step, tag)``}, cheap to open each step.
+    streams: dict = dataclasses.field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        def derive(name, value):
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
         boxes = self.town.static_boxes
-        object.__setattr__(self, "static_box_diagonal", np.hypot(boxes[:, 4], boxes[:, 5]))
+        derive("static_box_diagonal", np.hypot(boxes[:, 4], boxes[:, 5]))
+        derive("static_box_x", np.ascontiguousarray(boxes[:, 0]))
+        derive("static_box_y", np.ascontiguousarray(boxes[:, 1]))
+        derive("route_x", np.ascontiguousarray(self.route.points[:, 0]))
+        derive("route_y", np.ascontiguousarray(self.route.points[:, 1]))
+        derive("route_lane_start_list", [float(v) for v in self.route_lane_start])
+        nxt, following = [], -1
+        for i in range(len(self.connector_route_index) - 1, -1, -1):
+            if self.connector_route_index[i]:
+                following = i
+            nxt.append(following)
+        derive("next_connector", tuple(nxt[::-1]))
+        vp = self.config.vehicle
+        front = vp.length - vp.rear_overhang
+        d = np.arange(front, front + traffic_lib.LOOKAHEAD, traffic_lib.LOOKAHEAD_STEP)
+        derive("leader_path_d", d)
+        derive("leader_gap_d", d - front)
+        ego_diag = np.hypot(vp.length, vp.width)
+        derive("ego_box_diagonal", ego_diag)
+        derive("static_box_reach", 0.5 * (self.static_box_diagonal + ego_diag))
+        derive("streams", {tag: streams_lib.StepStreams(self.seed, tag) for tag in _STEP_TAGS})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,8 +196,9 @@ class WorldState:
     pedestrians: traffic_lib.Pedestrians
     expert: expert_lib.ExpertMemory
     gnss: gnss_lib.GnssState
-    # Values derived from the (immutable) ego pose and route_s, computed once per state:
-    # {"projection": routing.project(...) of the rear axle around route_s}.
+    # Values derived from the (immutable) state, computed once per state:
+    # {"projection": routing.project(...) of the rear axle around route_s,
+    #  "leaders": what the traffic cars (and the expert) see ahead, see ``_leaders``}.
     _derived: dict = dataclasses.field(
         default_factory=dict, init=False, repr=False, compare=False
     )
@@ -174,20 +223,37 @@ def _rng(seed: int, step_index: int, tag: int) -> np.random.Generator:
     return np.random.default_rng(words)
 
 
-class _DeferredRng:
-    """Stands for ``_rng(seed, step_index, tag)`` and creates it on first use: seeding a
-    generator costs tens of microseconds, and most steps draw nothing from some streams (a
-    traffic car's next turn is drawn only when it changes lanes)."""
+# The per-step streams: 1 traffic cars' turns, 2 pedestrians, 3 the expert, 4 observe,
+# 5 the GNSS errors, 6 measure (0 is the reset's).
+_STEP_TAGS = (1, 2, 3, 4, 5, 6)
 
-    def __init__(self, seed: int, step_index: int, tag: int):
+
+def _step_rng(static: WorldStatic, step_index: int, tag: int) -> np.random.Generator:
+    """``_rng(static.seed, step_index, tag)``, opened from the world's stream (the same draws;
+    draw from it before opening the same tag again)."""
+    return static.streams[tag].generator(step_index)
+
+
+class _DeferredRng:
+    """Stands for ``_rng(seed, step_index, tag)`` and opens it on first use (from ``static``'s
+    stream when given): most steps draw nothing from some streams (a traffic car's next turn
+    is drawn only when it changes lanes)."""
+
+    def __init__(self, seed: int, step_index: int, tag: int, static: WorldStatic | None = None):
         self._key = (seed, step_index, tag)
+        self._static = static
         self._generator: np.random.Generator | None = None
 
     def __getattr__(self, name: str):
         if name.startswith("_"):
             raise AttributeError(name)
         if self._generator is None:
-            self._generator = _rng(*self._key)
+            seed, step_index, tag = self._key
+            self._generator = (
+                _rng(seed, step_index, tag)
+                if self._static is None
+                else _step_rng(self._static, step_index, tag)
+            )
         return getattr(self._generator, name)
 
 
@@ -275,8 +341,7 @@ def reset(
 
 def _ego_route_lane(state: WorldState) -> int:
     """Index into route.lanes of the lane the ego's projection is on."""
-    starts = state.static.route_lane_start
-    return int(np.searchsorted(starts, state.route_s, side="right") - 1)
+    return bisect.bisect_right(state.static.route_lane_start_list, state.route_s) - 1
 
 
 def _ego_next_connector(state: WorldState) -> tuple[int, float]:
@@ -284,19 +349,86 @@ def _ego_next_connector(state: WorldState) -> tuple[int, float]:
     ego's front bumper to its start in metres); (-1, inf) when none is left."""
     st = state.static
     cur = _ego_route_lane(state)
-    conn = np.nonzero(st.connector_route_index[cur:])[0]
-    if len(conn) == 0:
+    # cur = -1 (route_s before the route's start) keeps its old reading: j = -1 with the
+    # distance to the last lane when that is a connector.
+    j = st.next_connector[cur] if cur >= 0 else (-1 if st.connector_route_index[-1] else -2)
+    if j == -2 or (j < 0 and cur >= 0):
         return -1, np.inf
-    j = cur + int(conn[0])
     front = state.route_s + st.config.vehicle.length - st.config.vehicle.rear_overhang
-    return j, float(st.route_lane_start[j] - front)
+    return j, float(st.route_lane_start_list[j] - front)
 
 
 def _ego_centre(state: WorldState) -> np.ndarray:
+    return np.array(_ego_centre_xy(state))
+
+
+def _ego_centre_xy(state: WorldState) -> tuple[float, float]:
     c = state.static.config.vehicle.centre_offset
-    return np.array(
-        [state.ego.x + c * np.cos(state.ego.yaw), state.ego.y + c * np.sin(state.ego.yaw)]
+    return (
+        float(state.ego.x + c * np.cos(state.ego.yaw)),
+        float(state.ego.y + c * np.sin(state.ego.yaw)),
     )
+
+
+def _leaders(state: WorldState, with_ego: bool) -> tuple:
+    """What the road users see ahead now: (gap (C,), leader speed (C,), path curvature (C, D))
+    of the traffic cars (``traffic.advance_cars``'s inputs; None when there are none), and,
+    with ``with_ego``, the expert's (leader gap m from the front bumper, leader speed m/s);
+    else (None, None). One ``traffic.nearest_leaders`` call serves the cars and the ego (each
+    follower's result depends on its own path only); computed once per state."""
+    cached = state._derived.get("leaders")
+    if cached is not None and (cached[3] is not None or not with_ego):
+        return cached
+    st = state.static
+    table, vp = st.table, st.config.vehicle
+    cars, peds = state.cars, state.pedestrians
+    c = len(cars)
+    if c == 0 and not with_ego:
+        return None, None, None, None, None
+    # Agents: the cars (follower c ignores agent c), the ego, the pedestrians.
+    cx, cy, _ = traffic_lib.car_poses(table, cars)
+    px, py, _ = traffic_lib.pedestrian_poses(st.town, peds)
+    ego_x, ego_y = _ego_centre_xy(state)
+    agents_x = np.concatenate([cx, [ego_x], px])
+    agents_y = np.concatenate([cy, [ego_y], py])
+    agents_v = np.concatenate([cars.v, [float(state.ego.v)], np.zeros(len(px))])
+    agents_half = np.concatenate([cars.length / 2, [vp.length / 2], np.full(len(px), 0.3)])
+    corridor = np.concatenate(
+        [
+            np.full(c + 1, traffic_lib.VEHICLE_CORRIDOR),
+            np.where(peds.crossing, traffic_lib.PEDESTRIAN_CORRIDOR, 0.0),
+        ]
+    )
+    car_k = None
+    if c:
+        path_x, path_y, car_k, _, _ = table.path_ahead(
+            cars.lane, cars.s, cars.plan, traffic_lib.PATH_D
+        )
+        path_d = traffic_lib.PATH_D
+    if with_ego:
+        s = np.minimum(state.route_s + st.leader_path_d, st.route.length)
+        ego_path_x = np.interp(s, st.route.s, st.route_x)
+        ego_path_y = np.interp(s, st.route.s, st.route_y)
+        if c:
+            path_x = np.concatenate([path_x, ego_path_x[None]])
+            path_y = np.concatenate([path_y, ego_path_y[None]])
+            path_d = np.empty(path_x.shape)
+            path_d[:c] = traffic_lib.PATH_D
+            path_d[c] = st.leader_gap_d
+        else:
+            path_x, path_y, path_d = ego_path_x[None], ego_path_y[None], st.leader_gap_d
+    gap, v_lead = traffic_lib.nearest_leaders(
+        path_x, path_y, path_d, agents_x, agents_y, agents_v, agents_half, corridor,
+        exclude_own_index=True,
+    )
+    ego_gap = ego_v = None
+    if with_ego:
+        ego_gap, ego_v = float(gap[c]), float(v_lead[c])
+    leaders = (gap[:c], v_lead[:c], car_k, ego_gap, ego_v) if c else (
+        None, None, None, ego_gap, ego_v
+    )
+    state._derived["leaders"] = leaders
+    return leaders
 
 
 def step(state: WorldState, control: expert_lib.Control, dt: float | None = None) -> WorldState:
@@ -311,40 +443,39 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
     st = state.static
     dt = st.config.dt if dt is None else float(dt)
     table, town = st.table, st.town
-    rng_cars = _DeferredRng(st.seed, state.step_index, 1)
-    rng_peds = _DeferredRng(st.seed, state.step_index, 2)
+    rng_cars = _DeferredRng(st.seed, state.step_index, 1, st)
     cars, peds = state.cars, state.pedestrians
     vp = st.config.vehicle
+    route_lanes = st.route.lanes
 
     # --- right of way at junctions ---
-    holders = set(cars.granted[cars.granted >= 0].tolist())
-    ego_conn_lane = -1
+    granted = cars.granted
+    holders = set(granted[granted >= 0].tolist())
     if state.ego_granted >= 0:
-        ego_conn_lane = st.route.lanes[state.ego_granted]
-        holders.add(ego_conn_lane)
+        holders.add(route_lanes[state.ego_granted])
     requests = []
-    on_road = ~table.is_connector[cars.lane] if len(cars) else np.zeros(0, bool)
+    exit_blocked = set()
     if len(cars):
+        on_road = ~table.is_connector[cars.lane]
         nxt = cars.plan[:, 0]
         dist = table.length[cars.lane] - cars.s
         asking = np.nonzero(
-            on_road & (nxt >= 0) & (cars.granted != nxt) & (dist < traffic_lib.REQUEST_DISTANCE)
+            on_road & (nxt >= 0) & (granted != nxt) & (dist < traffic_lib.REQUEST_DISTANCE)
         )[0]
-        time_to_line = dist[asking] / np.maximum(cars.v[asking], 1.0)
-        requests = list(
-            zip(time_to_line.tolist(), asking.tolist(), nxt[asking].tolist(), strict=True)
-        )
+        if len(asking):
+            time_to_line = dist[asking] / np.maximum(cars.v[asking], 1.0)
+            requests = list(
+                zip(time_to_line.tolist(), asking.tolist(), nxt[asking].tolist(), strict=True)
+            )
+        exit_blocked = set(cars.lane[(cars.s < cars.length + 3.0) & on_road].tolist())
     j_next, dist_next = _ego_next_connector(state)
     if j_next >= 0 and state.ego_granted != j_next and dist_next < traffic_lib.REQUEST_DISTANCE:
         requests.append(
-            (max(dist_next, 0.0) / max(float(state.ego.v), 1.0), -1, st.route.lanes[j_next])
+            (max(dist_next, 0.0) / max(float(state.ego.v), 1.0), -1, route_lanes[j_next])
         )
-    exit_blocked = set()
-    if len(cars):
-        near_start = cars.s < cars.length + 3.0
-        exit_blocked = set(cars.lane[near_start & on_road].tolist())
-    ego_lane_now = st.route.lanes[_ego_route_lane(state)]
-    ego_lane_s = state.route_s - st.route_lane_start[_ego_route_lane(state)]
+    ego_lane_index = _ego_route_lane(state)
+    ego_lane_now = route_lanes[ego_lane_index]
+    ego_lane_s = state.route_s - st.route_lane_start_list[ego_lane_index]
     if not table.is_connector[ego_lane_now] and ego_lane_s < vp.length + 3.0:
         exit_blocked.add(int(ego_lane_now))
     grants = traffic_lib.grant_right_of_way(table, town, requests, holders, exit_blocked)
@@ -354,32 +485,28 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
         grants = {k: v for k, v in grants.items() if k != -1}
 
     # --- traffic cars (see the ego and crossing pedestrians) ---
-    ego_c = _ego_centre(state)
-    px, py, pyaw = traffic_lib.pedestrian_poses(town, peds)
-    others_xy = np.concatenate([ego_c[None], np.stack([px, py], 1)])
-    others_v = np.concatenate([[float(state.ego.v)], np.zeros(len(peds))])
-    others_half = np.concatenate([[vp.length / 2], np.full(len(peds), 0.3)])
-    others_corr = np.concatenate(
-        [
-            [traffic_lib.VEHICLE_CORRIDOR],
-            np.where(peds.crossing, traffic_lib.PEDESTRIAN_CORRIDOR, 0.0),
-        ]
-    )
-    new_cars = traffic_lib.step_cars(
-        table, cars, others_xy, others_v, others_half, others_corr, grants, dt, rng_cars
+    car_gap, car_v_lead, car_k, _, _ = _leaders(state, with_ego=False)
+    new_cars = traffic_lib.advance_cars(
+        table, cars, car_gap, car_v_lead, car_k, grants, dt, rng_cars
     )
 
     # --- pedestrians (see all vehicles) ---
+    ego_x, ego_y = _ego_centre_xy(state)
     cx, cy, cyaw = traffic_lib.car_poses(table, cars)
-    veh_xy = np.concatenate([np.stack([cx, cy], 1), ego_c[None]])
+    c = len(cars)
+    veh_xy = np.empty((c + 1, 2))
+    veh_xy[:c, 0] = cx
+    veh_xy[:c, 1] = cy
+    veh_xy[c] = ego_x, ego_y
     veh_yaw = np.concatenate([cyaw, [float(state.ego.yaw)]])
     veh_v = np.concatenate([cars.v, [float(state.ego.v)]])
     new_peds = traffic_lib.step_pedestrians(
-        town, peds, veh_xy, veh_yaw, veh_v, dt, rng_peds, cross_rate=st.config.pedestrian_cross_rate
+        town, peds, veh_xy, veh_yaw, veh_v, dt, _step_rng(st, state.step_index, 2),
+        cross_rate=st.config.pedestrian_cross_rate,
     )
 
     # --- ego ---
-    ego = vehicle_lib.step(state.ego, control.steer, control.accel, dt, vp)
+    ego = vehicle_lib.step_one(state.ego, control.steer, control.accel, dt, vp)
     accel = (float(ego.v) - float(state.ego.v)) / dt
     # The new route_s, and the projection the next state will be asked for (around route_s).
     (route_s, _, _, _), next_projection = routing.project_and_reproject(
@@ -389,30 +516,30 @@ def step(state: WorldState, control: expert_lib.Control, dt: float | None = None
         np.array([ego.x, ego.y]),
         s_hint=state.route_s,
     )
-    new_state = dataclasses.replace(
+    # Release the ego's junction once it is a few metres past the connector.
+    if ego_granted >= 0:
+        end_s = (
+            st.route_lane_start_list[ego_granted + 1]
+            if ego_granted + 1 < len(route_lanes)
+            else st.route.length
+        )
+        if route_s - end_s > traffic_lib.RELEASE_DISTANCE:
+            ego_granted = -1
+    new_state = frozen.replace(
         state,
         step_index=state.step_index + 1,
         time=state.time + dt,
         ego=ego,
         ego_accel=accel,
-        ego_steer=float(np.clip(control.steer, -vp.max_steer, vp.max_steer)),
+        ego_steer=min(max(float(control.steer), -vp.max_steer), vp.max_steer),
         route_s=route_s,
         cars=new_cars,
         pedestrians=new_peds,
         ego_granted=ego_granted,
         gnss=gnss_lib.step_gnss(
-            state.gnss, dt, _rng(st.seed, state.step_index, 5), st.config.sensors.gnss
+            state.gnss, dt, _step_rng(st, state.step_index, 5), st.config.sensors.gnss
         ),
     )
-    # Release the ego's junction once it is a few metres past the connector.
-    if ego_granted >= 0:
-        end_s = (
-            st.route_lane_start[ego_granted + 1]
-            if ego_granted + 1 < len(st.route.lanes)
-            else st.route.length
-        )
-        if route_s - end_s > traffic_lib.RELEASE_DISTANCE:
-            new_state = dataclasses.replace(new_state, ego_granted=-1)
     new_state._derived["projection"] = next_projection
     return new_state
 
@@ -431,27 +558,12 @@ def ego_perception(state: WorldState) -> tuple[float, float, float]:
     st = state.static
     vp = st.config.vehicle
     front = vp.length - vp.rear_overhang
-    d = np.arange(front, front + traffic_lib.LOOKAHEAD, traffic_lib.LOOKAHEAD_STEP)
-    s = np.minimum(state.route_s + d, st.route.length)
-    path_x = np.interp(s, st.route.s, st.route.points[:, 0])[None]
-    path_y = np.interp(s, st.route.s, st.route.points[:, 1])[None]
-    cx, cy, _ = traffic_lib.car_poses(st.table, state.cars)
-    px, py, _ = traffic_lib.pedestrian_poses(st.town, state.pedestrians)
-    agents = np.concatenate([np.stack([cx, cy], 1), np.stack([px, py], 1)])
-    v = np.concatenate([state.cars.v, np.zeros(len(px))])
-    half = np.concatenate([state.cars.length / 2, np.full(len(px), 0.3)])
-    corr = np.concatenate(
-        [
-            np.full(len(cx), traffic_lib.VEHICLE_CORRIDOR),
-            np.where(state.pedestrians.crossing, traffic_lib.PEDESTRIAN_CORRIDOR, 0.0),
-        ]
-    )
-    gap, v_lead = traffic_lib.leader_gaps(path_x, path_y, d - front, agents, v, half, corr)
+    _, _, _, gap, v_lead = _leaders(state, with_ego=True)
     stop = st.route.length - (state.route_s + front)
     j_next, dist_next = _ego_next_connector(state)
     if j_next >= 0 and state.ego_granted != j_next:
         stop = min(stop, dist_next)
-    return float(gap[0]), float(v_lead[0]), float(stop)
+    return gap, v_lead, float(stop)
 
 
 def expert_control(
@@ -485,9 +597,9 @@ def expert_control(
         v_lead,
         stop,
         st.config.dt,
-        _rng(st.seed, state.step_index, 3),
+        _step_rng(st, state.step_index, 3),
     )
-    new_state = dataclasses.replace(state, expert=memory)
+    new_state = frozen.replace(state, expert=memory)
     new_state._derived.update(state._derived)  # derived from the unchanged ego and route_s
     return control, new_state
 
@@ -542,29 +654,30 @@ def collision_kinds(state: WorldState) -> np.ndarray:
     st = state.static
     town = st.town
     box = ego_box(state)
-    ego_diag = np.hypot(box[4], box[5])
+    bx, by = box[0], box[1]
+    ego_diag = st.ego_box_diagonal
     # Bounding-circle prefilter per group; only boxes within reach get the exact overlap test
-    # (the static half-diagonals are computed once per world).
-    statics = town.static_boxes
-    near_static = np.hypot(statics[:, 0] - box[0], statics[:, 1] - box[1]) < 0.5 * (
-        st.static_box_diagonal + ego_diag
-    )
+    # (the static reaches are computed once per world).
+    near_static = np.hypot(st.static_box_x - bx, st.static_box_y - by) < st.static_box_reach
     cars = state.cars
     cx, cy, cyaw = traffic_lib.car_poses(st.table, cars)
-    near_car = np.hypot(cx - box[0], cy - box[1]) < 0.5 * (
-        np.hypot(cars.length, cars.width) + ego_diag
-    )
+    near_car = np.hypot(cx - bx, cy - by) < 0.5 * (np.hypot(cars.length, cars.width) + ego_diag)
     px, py, pyaw = traffic_lib.pedestrian_poses(town, state.pedestrians)
-    near_ped = np.hypot(px - box[0], py - box[1]) < 0.5 * (_PEDESTRIAN_DIAGONAL + ego_diag)
+    near_ped = np.hypot(px - bx, py - by) < 0.5 * (_PEDESTRIAN_DIAGONAL + ego_diag)
     if not (near_static.any() or near_car.any() or near_ped.any()):
         return np.zeros(0, np.int32)
-    car_b = traffic_lib.car_boxes(st.table, cars)[near_car]
-    ped_b, _ = traffic_lib.pedestrian_boxes(town, state.pedestrians)
-    near_boxes = np.concatenate([statics[near_static], car_b, ped_b[near_ped]])
+    car_i = np.nonzero(near_car)[0]
+    ped_i = np.nonzero(near_ped)[0]
+    car_b = np.stack(
+        [cx[car_i], cy[car_i], np.zeros(len(car_i)), cyaw[car_i], cars.length[car_i],
+         cars.width[car_i], cars.height[car_i]], 1
+    )  # traffic.car_boxes of the near cars
+    ped_b = traffic_lib.pedestrian_boxes(town, state.pedestrians)[0][ped_i]
+    near_boxes = np.concatenate([town.static_boxes[near_static], car_b, ped_b])
     near_kinds = np.concatenate(
         [
             town.static_kinds[near_static].astype(np.int32),
-            traffic_lib.kinds(int(near_car.sum()), int(near_ped.sum())),
+            traffic_lib.kinds(len(car_i), len(ped_i)),
         ]
     )
     hit = boxes_overlap(box, near_boxes)
@@ -576,7 +689,7 @@ def measure(state: WorldState) -> dict:
     rad and ``gps`` (2,) m (the same correlated errors as :func:`observe`, its own white-noise
     draw), ``time`` s. Deterministic given the seed and the step."""
     st = state.static
-    rng = _rng(st.seed, state.step_index, 6)
+    rng = _step_rng(st, state.step_index, 6)
     reading = gnss_lib.read_gnss(state.gnss, state.ego_pose, rng, st.config.sensors.gnss)
     return {
         "speed": float(state.ego.v),
@@ -656,7 +769,7 @@ def observe(state: WorldState) -> dict:
     rig = st.config.sensors
     sc = scene(state)
     pose = state.ego_pose
-    rng = _rng(st.seed, state.step_index, 4)
+    rng = _step_rng(st, state.step_index, 4)
     image = camera_lib.render_camera(sc, pose, rig.camera, lighting=st.lighting)
     points = lidar_lib.cast_lidar(sc, pose, rng, config=rig.lidar)
     reading = gnss_lib.read_gnss(state.gnss, pose, rng, rig.gnss)
