@@ -48,14 +48,21 @@ def test_streams_pickle_and_keep_one_generator_per_thread():
     stream = streams.StepStreams(5, 2)
     copy = pickle.loads(pickle.dumps(stream))
     assert copy.generator(9).random() == np.random.default_rng([5, 10, 2]).random()
-    seen = {}
+    seen = []
+    # Both threads hold their generator at once: a finished thread's ident (and its
+    # generator's id) may be reused by the next one.
+    together = threading.Barrier(2)
 
     def draw():
-        seen[threading.get_ident()] = stream.generator(3)
+        first = stream.generator(3)
+        together.wait(timeout=10)
+        seen.append((first, stream.generator(4)))
 
     workers = [threading.Thread(target=draw) for _ in range(2)]
     for w in workers:
         w.start()
     for w in workers:
         w.join()
-    assert len({id(g) for g in seen.values()}) == 2
+    assert len(seen) == 2
+    assert all(first is again for first, again in seen)  # reused within a thread
+    assert seen[0][0] is not seen[1][0]  # not shared between threads
