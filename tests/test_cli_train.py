@@ -199,9 +199,11 @@ def test_eval_of_a_trajectory_only_checkpoint_keeps_its_table(toy_data_dir, tmp_
 
 
 def test_drive_runs_the_trained_model_and_the_latency_study(trained, tmp_path, capsys):
+    # The shortest routes allowed (31 m: 35 m straight routes for seed 0, a 22 s time limit):
+    # the barely trained model mostly stands still, so every episode lasts its time limit.
     out = tmp_path / "drive"
     rc = cli.main(["drive", "--workdir", str(trained), "--suite", "carla", "--tasks",
-                   "straight", "--episodes", "2", "--route-length", "40", "--batch-size", "2",
+                   "straight", "--episodes", "2", "--route-length", "31", "--batch-size", "2",
                    "--videos", "1", "--failed-videos", "0", "--no-progress", "--out", str(out)])
     assert rc == 0
     records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
@@ -226,7 +228,7 @@ def test_drive_runs_the_trained_model_and_the_latency_study(trained, tmp_path, c
 
     study = latency_study.run_study(trained, tmp_path / "latency", latencies=(0.0, 200.0),
                                     episodes=1, suite="carla", task="straight", batch_size=1,
-                                    route_length=40.0, progress=False)
+                                    route_length=31.0, progress=False)
     assert [p["latency_ms"] for p in study["curves"]["async"]] == [0.0, 200.0]
     assert set(study["curves"]) == {"async", "sync"}
     assert (tmp_path / "latency" / "latency.png").stat().st_size > 1000

@@ -83,6 +83,27 @@ def _identity(x: Any) -> Any:
     return x
 
 
+def _on_default_device(state: Any) -> Any:
+    """``state`` committed to the default device with strong dtypes, whether it was just
+    created (uncommitted arrays, a weakly typed step) or restored from a checkpoint (committed
+    arrays): the train step then sees the same argument types and placements at every step of
+    every run, so it compiles once per run and a resumed run finds the program of the first in
+    the persistent compilation cache (a step given a Python int, a weakly typed or an
+    uncommitted array is another program)."""
+    device = jax.devices()[0]
+
+    def put(leaf: Any) -> Any:
+        if isinstance(leaf, jax.Array) and jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
+            data = put(jax.random.key_data(leaf))
+            return jax.random.wrap_key_data(data, impl=jax.random.key_impl(leaf))
+        if not isinstance(leaf, jax.Array | np.ndarray | np.generic | int | float):
+            return leaf
+        value = np.asarray(leaf)  # a fresh state's step is the Python int 0
+        return jax.device_put(value.astype(jax.dtypes.canonicalize_dtype(value.dtype)), device)
+
+    return jax.tree.map(put, state)
+
+
 def trajectory_task(
     config: TrajectoryTrainConfig, train_source: Sequence, validation_source: Sequence
 ) -> TrainTask:
@@ -108,7 +129,7 @@ def trajectory_task(
         abstract_state=lambda: jax.eval_shape(create),
         model_sections=lambda saved: {"model": config_lib.architecture(saved.get("model"))},
         train_step=jax.jit(make_trajectory_train_step(config), donate_argnums=0),
-        place_state=_identity,
+        place_state=_on_default_device,
         place_batch=_identity,
         batches=lambda start: input_pipeline.train_iterator(
             train_source, config.batch_size, seed=config.seed, start_step=start),

@@ -3,13 +3,13 @@ import numpy as np
 import pytest
 
 from cict_jax import config as config_lib
-from cict_jax.config import TrajectoryTrainConfig
 from cict_jax.io import checkpoints, writers
 from cict_jax.pipeline import load_trajectory_checkpoint
 from cict_jax.train import loop
 
+# The tiny preset's networks (what resuming and checkpointing do does not depend on the width).
 CONFIG = config_lib.replace(
-    TrajectoryTrainConfig(),
+    config_lib.trajectory_preset("tiny"),
     {
         "dataset": "toy_trajectories/tiny",
         "batch_size": 4,
@@ -89,13 +89,17 @@ def test_resume_after_the_process_is_killed(toy_data_dir, tmp_path):
 
     killed = tmp_path / "killed"
     cmd = [
-        sys.executable, "-m", "cict_jax.cli", "train-trajectory",
+        sys.executable, "-m", "cict_jax.cli", "train-trajectory", "--preset", "tiny",
         "--dataset", "toy_trajectories/tiny", "--data-dir", str(toy_data_dir),
         "--workdir", str(killed), "--steps", "400", "--batch-size", "4",
         "--set", "checkpoint_every=2", "--set", "eval_every=0", "--set", "log_every=1",
         "--no-progress",
     ]
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    # The child shares the suite's compilation cache: the resumed and the straight runs below
+    # then load its train step instead of compiling it.
+    env = dict(os.environ, JAX_PLATFORMS="cpu",
+               JAX_COMPILATION_CACHE_DIR=str(jax.config.jax_compilation_cache_dir),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
     try:
@@ -157,10 +161,7 @@ def _saved_dtypes(workdir, step):
 def test_a_checkpoint_trained_in_bfloat16_resumes_and_runs_in_float32(toy_data_dir, tmp_path):
     from cict_jax.models import trajectory_api as traj
 
-    small = config_lib.replace(CONFIG, {
-        "model.conv_features": [8, 16, 32, 32], "model.gru_layers": 1, "model.gru_hidden": 32,
-        "model.head_hidden": [32, 32, 32], "model.basis_width": 16,
-    })
+    small = CONFIG  # its float32 train step is the one the other tests compile
     fast = config_lib.replace(small, {"model.compute_dtype": "bfloat16"})
     loop.train_and_evaluate(fast, tmp_path, data_dir=toy_data_dir, progress=False, stop_after=2)
     assert "float32" in _saved_dtypes(tmp_path, 2)
