@@ -54,3 +54,26 @@ def synthetic_tiny_dir(tmp_path_factory):
     data_dir = tmp_path_factory.mktemp("synthetic")
     build.build("synthetic_driving/tiny", data_dir)
     return data_dir
+
+
+# The barely trained tiny CICT checkpoint of `cict train` (below).
+TINY_CICT_STEPS = 4
+TINY_CICT_SETTINGS = {"num_steps": TINY_CICT_STEPS, "checkpoint_every": 2, "sample_every": 2,
+                      "intention.loss.unpaired_route": False}
+
+
+@pytest.fixture(scope="session")
+def tiny_cict_workdir(tmp_path_factory, synthetic_tiny_dir):
+    """A workdir of ``cict train --preset tiny`` with TINY_CICT_SETTINGS given as ``--set``
+    (4 steps on synthetic_driving/tiny, checkpoints and sample panels at steps 2 and 4),
+    trained once per session (~10 s) for the tests of the CLI, the notebooks and driving.
+    Tests that write into a workdir copy it (``shutil.copytree``)."""
+    from cict_jax import cli
+
+    workdir = tmp_path_factory.mktemp("cict_train")
+    settings = [arg for key, value in TINY_CICT_SETTINGS.items()
+                for arg in ("--set", f"{key}={value}")]
+    rc = cli.main(["train", "--preset", "tiny", "--workdir", str(workdir), "--data-dir",
+                   str(synthetic_tiny_dir), "--no-progress", *settings])
+    assert rc == 0
+    return workdir

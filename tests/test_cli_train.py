@@ -30,15 +30,10 @@ def data_dir(synthetic_tiny_dir):
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory, data_dir):
-    workdir = tmp_path_factory.mktemp("cict_train")
-    rc = cli.main([
-        "train", "--preset", "tiny", "--workdir", str(workdir), "--data-dir", str(data_dir),
-        "--no-progress", "--set", f"num_steps={STEPS}", "--set", "checkpoint_every=2",
-        "--set", "sample_every=2", "--set", "intention.loss.unpaired_route=False",
-    ])
-    assert rc == 0
-    return workdir
+def trained(tiny_cict_workdir):
+    """`cict train --preset tiny --set num_steps=4 --set checkpoint_every=2 --set
+    sample_every=2 --set intention.loss.unpaired_route=False` (tests/conftest.py)."""
+    return tiny_cict_workdir
 
 
 def _config():

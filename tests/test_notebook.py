@@ -6,6 +6,7 @@ in the notebooks (tests/test_docs.py checks that they are stored)."""
 
 import ast
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -14,9 +15,7 @@ import pytest
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
-from cict_jax import config as config_lib  # noqa: E402
-from cict_jax.config import preset  # noqa: E402
-from cict_jax.train import loop  # noqa: E402
+from cict_jax.io import checkpoints  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK = ROOT / "experiments" / "notebooks" / "quickstart.ipynb"
@@ -38,15 +37,16 @@ def execute(notebook, tmp_path, monkeypatch):
     return outputs, text
 
 
-def test_quickstart_notebook_runs(synthetic_tiny_dir, tmp_path, monkeypatch):
-    data_dir = synthetic_tiny_dir
+def test_quickstart_notebook_runs(tiny_cict_workdir, synthetic_tiny_dir, tmp_path, monkeypatch):
+    # The session's tiny checkpoint (tests/conftest.py), copied: the notebook gets a workdir
+    # of its own.
     workdir = tmp_path / "model"
-    config = config_lib.replace(preset("tiny"), {"num_steps": 2, "sample_every": 0})
-    loop.train_and_evaluate(config, workdir, data_dir=data_dir, progress=False)
+    shutil.copytree(tiny_cict_workdir, workdir)
     monkeypatch.setenv("CICT_WORKDIR", str(workdir))
-    monkeypatch.setenv("CICT_DATA_DIR", str(data_dir))
+    monkeypatch.setenv("CICT_DATA_DIR", str(synthetic_tiny_dir))
     outputs, text = execute(NOTEBOOK, tmp_path, monkeypatch)
-    assert "step 2" in text and "positions (3, 6, 2)" in text
+    step = checkpoints.latest_step(workdir)
+    assert step is not None and f"step {step}," in text and "positions (3, 6, 2)" in text
     assert any("image/png" in o.get("data", {}) for o in outputs)
 
 
