@@ -1,0 +1,101 @@
+"""Writes default_trajectory_fixture.npz: parameters (SHA-256 per leaf) and outputs of the
+trajectory model at fixed seeds, for the test that the model's default configuration stays
+bit-identical as options are added (tests/models/test_trajectory_variants.py).
+
+Run from the repository root: ``python tests/models/data/make_default_trajectory_fixture.py``.
+The committed file was written by the code of commit 146b556, before the input, encoder and
+branch options existed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.getcwd())
+
+from cict_jax.config import TrajectoryConfig  # noqa: E402
+from cict_jax.models import trajectory_api as traj  # noqa: E402
+
+SIZES = dict(num_frames=3, map_height=200, map_width=200, conv_features=(8, 16, 32, 32),
+             gru_layers=2, gru_hidden=32, head_hidden=(32, 32, 32), basis_width=16,
+             discrete_steps=6, poly_degree=4)
+CASES = {
+    "neural": {},
+    "neural_anchored": {"anchor": "origin_velocity", "time_init_scale": 5.0},
+    "discrete": {"head": "discrete"},
+    "polynomial": {"head": "polynomial"},
+}
+
+
+def leaf_hashes(params) -> dict[str, str]:
+    flat = jax.tree_util.tree_flatten_with_path(params)[0]
+    return {jax.tree_util.keystr(path): hashlib.sha256(np.asarray(x).tobytes()).hexdigest()
+            for path, x in flat}
+
+
+def case_outputs(name: str, overrides: dict) -> dict[str, np.ndarray]:
+    config = TrajectoryConfig(**SIZES, **overrides)
+    params = traj.init(jax.random.key(7), config)
+    rng = np.random.default_rng(3)
+    maps = jnp.asarray(rng.uniform(-1, 1, (2, 3, 200, 200)), jnp.float32)
+    v0 = jnp.asarray([1.5, 7.0], jnp.float32)
+    cond = traj.encode(params, maps, v0, config)
+    t = jnp.broadcast_to(jnp.linspace(0.0, 3.0, 7), (2, 7))
+    kin = traj.batch_kinematics(params, cond, t, config, order=3)
+    hashes = leaf_hashes(params)
+    out = {f"{name}/condition": np.asarray(cond)}
+    for field in ("position", "velocity", "acceleration", "jerk"):
+        out[f"{name}/{field}"] = np.asarray(getattr(kin, field))
+    out[f"{name}/param_paths"] = np.asarray(sorted(hashes))
+    out[f"{name}/param_sha256"] = np.asarray([hashes[k] for k in sorted(hashes)])
+    return out
+
+
+def train_step_outputs() -> dict[str, np.ndarray]:
+    """Loss and gradient of the HOS loss (the training step's) on a fixed batch."""
+    from cict_jax.config import HOSLossConfig
+    from cict_jax.pipeline.predict import batch_from_host
+    from cict_jax.train.steps import make_trajectory_loss
+
+    config = TrajectoryConfig(**SIZES)
+    params = traj.init(jax.random.key(7), config)
+    rng = np.random.default_rng(5)
+    times = np.broadcast_to(np.linspace(0.1, 3.0, 8, dtype=np.float32), (2, 8))
+    host = {
+        "maps": rng.integers(0, 256, (2, 3, 200, 200), dtype=np.uint8),
+        "v0": np.asarray([2.0, 5.0], np.float32),
+        "times": np.ascontiguousarray(times),
+        "positions": rng.normal(size=(2, 8, 2)).astype(np.float32),
+        "velocities": rng.normal(size=(2, 8, 2)).astype(np.float32),
+        "accelerations": rng.normal(size=(2, 8, 2)).astype(np.float32),
+        "valid": np.ones((2, 8), bool),
+    }
+    loss_fn = make_trajectory_loss(config, HOSLossConfig(), 4)
+    (loss, _), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+        params, batch_from_host(host), jax.random.key(11), True)
+    hashes = leaf_hashes(grads)
+    return {"train/loss": np.asarray(loss),
+            "train/grad_paths": np.asarray(sorted(hashes)),
+            "train/grad_sha256": np.asarray([hashes[k] for k in sorted(hashes)])}
+
+
+def main() -> None:
+    out = train_step_outputs()
+    for name, overrides in CASES.items():
+        out.update(case_outputs(name, overrides))
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                        "default_trajectory_fixture.npz")
+    tmp = path + ".tmp.npz"
+    np.savez_compressed(tmp, **out)
+    os.replace(tmp, path)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
