@@ -285,6 +285,19 @@ ComputeDtype = Literal["float32", "bfloat16"]
 COMPUTE_DTYPES = typing.get_args(ComputeDtype)
 TrajectoryHeadKind = Literal["neural", "polynomial", "discrete"]
 TRAJECTORY_HEADS = typing.get_args(TrajectoryHeadKind)
+TrajectoryInputs = Literal["potential_maps", "camera"]
+TRAJECTORY_INPUTS = typing.get_args(TrajectoryInputs)
+TrajectoryEncoderKind = Literal["recurrent", "stacked"]
+TRAJECTORY_ENCODERS = typing.get_args(TrajectoryEncoderKind)
+TrajectoryBranches = Literal["none", "command"]
+TRAJECTORY_BRANCHES = typing.get_args(TrajectoryBranches)
+# The route commands in the order of their integer label (the datasets' ``command``
+# ClassLabel, data_pipelines.features.COMMANDS): branch i of a command-branched head is
+# command i's.
+ROUTE_COMMANDS = ("left", "straight", "right", "follow")
+# What a saved TrajectoryConfig from before a field existed had: its value then.
+_TRAJECTORY_FIELD_HISTORY = {"head": "neural", "inputs": "potential_maps",
+                             "encoder": "recurrent", "branches": "none"}
 # The TrajectoryConfig fields that only one head reads: the other heads' parameters do not
 # depend on them.
 _HEAD_ONLY_FIELDS = {"poly_degree": "polynomial", "discrete_steps": "discrete"}
@@ -298,16 +311,22 @@ def architecture(config_dict: Any) -> Any:
     saved parameters are float32 either way), and checkpoints from before the field existed
     still match. Of a trajectory model's head fields, ``head`` and the size of the head it
     names (``poly_degree`` of the polynomial head, ``discrete_steps`` of the discrete one) are
-    kept, the other head's size is left out; a saved trajectory config without ``head`` (from
-    before the field existed) is the neural head's."""
+    kept, the other head's size is left out; a saved trajectory config without ``head``,
+    ``inputs``, ``encoder`` or ``branches`` (from before the field existed) has the value
+    those fields had then (``"neural"``, ``"potential_maps"``, ``"recurrent"``, ``"none"``);
+    ``image_height`` and ``image_width`` are kept for camera inputs only."""
     if not isinstance(config_dict, Mapping):
         return config_dict
     out = {k: architecture(v) for k, v in config_dict.items() if k != "compute_dtype"}
     if "gru_hidden" in out:  # a TrajectoryConfig
-        out.setdefault("head", "neural")
+        for name, value in _TRAJECTORY_FIELD_HISTORY.items():
+            out.setdefault(name, value)
         for name, head in _HEAD_ONLY_FIELDS.items():
             if out["head"] != head:
                 out.pop(name, None)
+        if out["inputs"] != "camera":  # the camera frame size matters to camera inputs only
+            out.pop("image_height", None)
+            out.pop("image_width", None)
     return out
 
 
@@ -367,6 +386,22 @@ class TrajectoryConfig:
         >= 1, 5 in the paper.
       discrete_steps: N, the discrete head's output times t_i = i max_t / N, i = 1..N; >= 4
         (a third finite difference needs four positions).
+      inputs: what the encoder reads. ``"potential_maps"`` (the paper's CI: K past potential
+        maps, (B, K, map_height, map_width) in [-1, 1], one channel) or ``"camera"`` (the "no
+        intention" and discrete-intention baselines NI / DI: the K past camera frames, (B, K,
+        image_height, image_width, 3) RGB scaled to [0, 1] as uint8 / 255, not standardised;
+        the first convolution then takes 3 channels).
+      encoder: ``"recurrent"`` (the paper's: the CNN on every frame, then the GRU over the K
+        features; r is the last GRU output) or ``"stacked"`` (the "w/o RNN" baselines: the K
+        frames concatenated along channels, oldest first, into one CNN whose first
+        convolution takes K x channels; no GRU, r is the CNN's output, so
+        ``conv_features[-1]`` must equal ``gru_hidden``, the width of r).
+      branches: ``"none"`` (one head) or ``"command"`` (conditional imitation learning, the
+        DI baselines: one head per route command of ``ROUTE_COMMANDS``, left, straight,
+        right, follow; the example's command selects the branch whose trajectory is output
+        and trained). Any ``head`` can be branched.
+      image_height, image_width: the camera frame size in pixels, with ``inputs="camera"``
+        (128 x 256 in synthetic_driving).
     """
 
     num_frames: int = 10
@@ -389,9 +424,15 @@ class TrajectoryConfig:
     head: TrajectoryHeadKind = "neural"
     poly_degree: int = 5
     discrete_steps: int = 30
+    inputs: TrajectoryInputs = "potential_maps"
+    encoder: TrajectoryEncoderKind = "recurrent"
+    branches: TrajectoryBranches = "none"
+    image_height: int = 128
+    image_width: int = 256
 
     def __post_init__(self) -> None:
         check_field_types(self)
+        check_trajectory_variant(self)
         if self.poly_degree < 1:
             raise ConfigError(
                 "TrajectoryConfig.poly_degree: expected an integer >= 1 (the polynomial head's "
@@ -424,6 +465,54 @@ class TrajectoryConfig:
     def condition_dim(self) -> int:
         """D: the size of the condition vector [r, v0 / max_speed] (r alone without v0)."""
         return self.gru_hidden + int(self.use_v0)
+
+    @property
+    def frame_shape(self) -> tuple[int, ...]:
+        """The shape of one input frame: (map_height, map_width) for potential maps,
+        (image_height, image_width, 3) for camera frames."""
+        if self.inputs == "camera":
+            return (self.image_height, self.image_width, 3)
+        return (self.map_height, self.map_width)
+
+    @property
+    def num_branches(self) -> int:
+        """How many heads the model has: 1, or one per route command."""
+        return len(ROUTE_COMMANDS) if self.branches == "command" else 1
+
+
+def cnn_output_size(height: int, width: int) -> tuple[int, int]:
+    """The spatial size that the trajectory model's CNN leaves of a (height, width) frame
+    before its global pooling (four strided convolutions, three 2 x 2 max-pools); a zero
+    means the frame is too small."""
+    for kernel, stride, padding, pool in ((5, 3, 2, True), (5, 4, 2, True), (3, 2, 1, True),
+                                          (3, 2, 1, False)):
+        height = max((height + 2 * padding - kernel) // stride + 1, 0)
+        width = max((width + 2 * padding - kernel) // stride + 1, 0)
+        if pool:
+            height, width = height // 2, width // 2
+    return height, width
+
+
+def check_trajectory_variant(config: TrajectoryConfig) -> None:
+    """Raises ConfigError for an ``inputs`` / ``encoder`` combination that cannot be built:
+    a camera frame too small for the CNN, or a stacked encoder whose CNN width differs from
+    the condition's."""
+    if config.inputs == "camera":
+        for name in ("image_height", "image_width"):
+            if getattr(config, name) <= 0:
+                raise ConfigError(f"TrajectoryConfig.{name}: expected a positive integer")
+        if 0 in cnn_output_size(config.image_height, config.image_width):
+            raise ConfigError(
+                f"TrajectoryConfig.image_height, image_width: {config.image_height} x "
+                f"{config.image_width} camera frames are too small for the CNN (four strided "
+                "convolutions and three 2 x 2 pools leave nothing); use at least 128 x 128"
+            )
+    if config.encoder == "stacked" and config.conv_features[-1:] != (config.gru_hidden,):
+        raise ConfigError(
+            "TrajectoryConfig.encoder: 'stacked' makes r the CNN's output, so "
+            f"conv_features[-1] must equal gru_hidden (the width of r); got conv_features="
+            f"{config.conv_features!r}, gru_hidden={config.gru_hidden}"
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -725,6 +814,15 @@ class CICTTrainConfig:
                 raise ConfigError(f"CICTTrainConfig.{name}: expected a positive integer")
         if self.trajectory_loss_weight < 0:
             raise ConfigError("CICTTrainConfig.trajectory_loss_weight: expected >= 0")
+        variant = [f"{name}={getattr(self.trajectory, name)!r}"
+                   for name, value in _TRAJECTORY_FIELD_HISTORY.items()
+                   if name != "head" and getattr(self.trajectory, name) != value]
+        if variant:
+            raise ConfigError(
+                f"CICTTrainConfig.trajectory: {', '.join(variant)} is a baseline of `cict "
+                "train-trajectory`; the hierarchical model's trajectory model reads G's "
+                "potential maps (inputs='potential_maps') with the recurrent encoder and one head"
+            )
 
 
 _TINY = {

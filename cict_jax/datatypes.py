@@ -50,8 +50,14 @@ class TrajectoryBatch:
       maps: (B, K, H, W) float32 in [-1, 1], past potential maps, oldest first, the last is t0.
       v0: (B,) float32, m/s, speed at t0.
       labels: :class:`TrajectoryLabels` with leading shape (B,).
+      images: (B, K, H, W, 3) float32 in [0, 1], the past camera frames (RGB / 255), oldest
+        first, for models that read the camera (``TrajectoryConfig.inputs``); else None.
+      command: (B,) int32 route command indices (``config.ROUTE_COMMANDS``) for models with
+        command branches; else None.
     """
 
     maps: jax.Array
     v0: jax.Array
     labels: TrajectoryLabels
+    images: jax.Array | None = None
+    command: jax.Array | None = None

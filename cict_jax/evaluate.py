@@ -29,6 +29,7 @@ from cict_jax.baselines import dwa, kinematic
 from cict_jax.config import CICTTrainConfig, TrajectoryTrainConfig
 from cict_jax.io import input_pipeline
 from cict_jax.models import trajectory_api as traj
+from cict_jax.models.inputs import batch_command, encoder_inputs
 from cict_jax.pipeline.models import CICTParams
 from cict_jax.pipeline.predict import batch_from_host, intention_iou, make_cict_predict
 
@@ -47,14 +48,16 @@ def make_trajectory_eval_step(config: TrajectoryTrainConfig) -> Callable:
     """eval_step(params, host_batch) -> per-sample metric arrays (B,) + their valid mask:
     ADE, FDE, E_x, E_y, E_v, S (the head's jerk: exact for the neural trajectory, analytic
     for the polynomial head, finite differences for the discrete head), for aggregation on
-    host. Pure; jit it."""
+    host. The model reads what its variant needs (camera frames, route command) from the
+    batch. Pure; jit it."""
     model_cfg = config.model
 
     def eval_step(params, host_batch: dict) -> Metrics:
         batch = batch_from_host(host_batch)
-        conditions = traj.encode(params, batch.maps, batch.v0, model_cfg)
+        conditions = traj.encode(params, encoder_inputs(batch, model_cfg), batch.v0, model_cfg)
         labels = batch.labels
-        predicted = traj.batch_kinematics(params, conditions, labels.times, model_cfg, order=3)
+        predicted = traj.batch_kinematics(params, conditions, labels.times, model_cfg, order=3,
+                                          command=batch_command(batch, model_cfg))
         return metrics_lib.trajectory_metrics(predicted, labels)
 
     return eval_step
@@ -106,7 +109,8 @@ def evaluate(
     step = eval_step or jax.jit(make_trajectory_eval_step(config))
     model_rows, baseline_rows = [], []
     with sample_progress(source, limit, "eval", progress) as bar:
-        for batch in input_pipeline.eval_batches(source, batch_size, limit=limit):
+        for batch in input_pipeline.eval_batches(source, batch_size, limit=limit,
+                                                 model=config.model):
             device_batch = jax.tree.map(jnp.asarray, batch)
             model_rows.append(jax.tree.map(np.asarray, step(params, device_batch)))
             baseline_rows.append(kinematic.kinematic_metrics(batch))

@@ -14,10 +14,11 @@ import numpy as np
 from cict_jax import potential_map as pm
 from cict_jax.config import CICTTrainConfig, TrajectoryConfig
 from cict_jax.io import files, input_pipeline
-from cict_jax.io.input_pipeline import decode_trajectory_example
+from cict_jax.io.input_pipeline import decode_model_example
 from cict_jax.models import trajectory_api as traj
+from cict_jax.models.inputs import batch_command, encoder_inputs
 from cict_jax.pipeline.models import CICTParams
-from cict_jax.pipeline.predict import make_cict_predict
+from cict_jax.pipeline.predict import batch_from_host, make_cict_predict
 
 
 def _draw_samples(samples: list[tuple[np.ndarray, dict, Any]], t: np.ndarray,
@@ -67,10 +68,13 @@ def trajectory_figure(
     t = jnp.linspace(0.0, config.max_t, 61)
     samples = []
     for i in range(min(num, len(source))):
-        ex = decode_trajectory_example(source[i])
-        maps = jnp.asarray(pm.to_network_input(ex["maps"]))[None]
-        cond = traj.encode(params, maps, jnp.asarray([ex["v0"]]), config)[0]
-        samples.append((ex["maps"][-1], ex, traj.kinematics(params, cond, t, config, order=1)))
+        ex = decode_model_example(source[i], config)
+        batch = batch_from_host({k: np.asarray(v)[None] for k, v in ex.items()})
+        cond = traj.encode(params, encoder_inputs(batch, config), batch.v0, config)[0]
+        command = batch_command(batch, config)
+        kin = traj.kinematics(params, cond, t, config, order=1,
+                              command=None if command is None else command[0])
+        samples.append((ex["maps"][-1], ex, kin))
     _draw_samples(samples, np.asarray(t), path)
 
 

@@ -95,11 +95,15 @@ def run(args: argparse.Namespace) -> int:
         return run_hierarchical(args)
     from cict_jax import metrics, plots
     from cict_jax.evaluate import evaluate
-    from cict_jax.io import files
+    from cict_jax.io import files, input_pipeline
     from data_pipelines import build
 
     config, params, step = pipeline.load_trajectory_checkpoint(args.workdir)
     dataset = args.dataset or config.dataset
+    if input_pipeline.model_features(config.model):  # camera frames, route command
+        input_pipeline.check_dataset_features(
+            dataset, build.get_builder(dataset, args.data_dir).info.features.keys(),
+            config.model)
     source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
     rows = evaluate(params, config, source, batch_size=args.batch_size, limit=args.limit,
                     progress=not args.no_progress)

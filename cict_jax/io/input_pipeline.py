@@ -4,15 +4,21 @@ Batch ``i`` of the training stream is a pure function of (seed, i): a seeded shu
 redrawn every epoch, then fixed-size batches, random access by index. Resuming at step ``s``
 therefore only needs ``s`` (saved with the checkpoint) and gives the same data order as a run
 that never stopped.
+
+Given the trajectory model's config (``model=``), batches also hold what its variant reads
+(:func:`model_features`): the past camera frames ``past_images`` (B, K, H, W, 3) uint8 RGB for
+``inputs="camera"`` and the route command ``command`` (B,) int32 for ``branches="command"``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from typing import Any
 
 import grain
 import numpy as np
+
+from cict_jax.config import ROUTE_COMMANDS, TrajectoryConfig
 
 HOST_KEYS = ("maps", "v0", "times", "positions", "velocities", "accelerations", "valid")
 # The hierarchical model's batches: the images of the intention module, then HOST_KEYS.
@@ -55,6 +61,82 @@ def decode_trajectory_example(example: dict[str, Any]) -> dict[str, np.ndarray]:
             f"example is missing the trajectory feature {err}; expected the features of "
             "data_pipelines.features.trajectory_features"
         ) from err
+
+
+def model_features(model: TrajectoryConfig | None) -> tuple[str, ...]:
+    """The dataset features that the trajectory model ``model`` reads besides ``past_maps``,
+    ``v0`` and ``trajectory`` (every trajectory dataset's): ``past_images`` for camera inputs,
+    ``command`` for command branches. They are also the host batch keys they decode to."""
+    if model is None:
+        return ()
+    return (("past_images",) if model.inputs == "camera" else ()) + (
+        ("command",) if model.branches == "command" else ())
+
+
+def check_dataset_features(
+    dataset: str, declared: Iterable[str], model: TrajectoryConfig
+) -> None:
+    """Raises ValueError naming ``dataset`` and the features of :func:`model_features` that
+    its builder does not declare (``declared``: the builder's feature names), e.g. camera
+    inputs on kitti_odometry, which records no camera frames."""
+    names = set(declared)
+    missing = [f for f in model_features(model) if f not in names]
+    if missing:
+        why = {"past_images": "the past camera frames that inputs='camera' reads",
+               "command": "the route command that selects the branch of branches='command'"}
+        raise ValueError(
+            f"dataset {dataset!r} has no {', '.join(repr(f) for f in missing)} feature ("
+            + "; ".join(why[f] for f in missing)
+            + f"); train this variant on a dataset that records it (synthetic_driving), or "
+            f"use TrajectoryConfig.inputs='potential_maps' / branches='none' (the dataset has "
+            f"{sorted(names)})"
+        )
+
+
+def decode_past_images(example: dict[str, Any], shape: tuple[int, int, int]) -> np.ndarray:
+    """The K past camera frames of a tfds example, oldest first: (K, H, W, 3) uint8 RGB (tfds
+    decodes the stored JPEGs), each checked against ``shape`` (H, W, 3)."""
+    if "past_images" not in example:
+        raise ExampleError(
+            "example has no 'past_images' feature; a trajectory model with camera inputs "
+            "(TrajectoryConfig.inputs='camera') reads the K past camera frames "
+            "(synthetic_driving records them)"
+        )
+    frames = example["past_images"]
+    try:
+        return np.stack([check_image(f, shape, f"example['past_images'][{i}]")
+                         for i, f in enumerate(frames)])
+    except ValueError as err:
+        raise ExampleError(f"{err} (TrajectoryConfig.image_height, image_width)") from None
+
+
+def decode_command(example: dict[str, Any]) -> np.int32:
+    """The route command of a tfds example as its index in ``ROUTE_COMMANDS`` (the dataset's
+    ClassLabel integer)."""
+    if "command" not in example:
+        raise ExampleError(
+            "example has no 'command' feature; a trajectory model with command branches "
+            "(TrajectoryConfig.branches='command') reads the route command"
+        )
+    command = int(example["command"])
+    if not 0 <= command < len(ROUTE_COMMANDS):
+        raise ExampleError(f"example['command']: expected an index 0..{len(ROUTE_COMMANDS) - 1}"
+                           f" of {ROUTE_COMMANDS}, got {command}")
+    return np.int32(command)
+
+
+def decode_model_example(
+    example: dict[str, Any], model: TrajectoryConfig | None
+) -> dict[str, np.ndarray]:
+    """:func:`decode_trajectory_example` plus the features of :func:`model_features`:
+    ``past_images`` (K, H, W, 3) uint8 and ``command`` () int32."""
+    out = decode_trajectory_example(example)
+    extras = model_features(model)
+    if "past_images" in extras:
+        out["past_images"] = decode_past_images(example, model.frame_shape)
+    if "command" in extras:
+        out["command"] = decode_command(example)
+    return out
 
 
 def check_image(image: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -100,16 +182,22 @@ def decode_cict_example(
 
 
 class _Decode(grain.transforms.Map):
-    """One example -> host dict: the trajectory fields, or with ``image_size`` (H, W) also the
-    hierarchical model's images (:func:`decode_cict_example`). A ``Map`` transform so that
-    worker processes can pickle it."""
+    """One example -> host dict: the trajectory fields (with ``model``, also what that
+    trajectory model's variant reads: :func:`decode_model_example`), or with ``image_size``
+    (H, W) also the hierarchical model's images (:func:`decode_cict_example`). A ``Map``
+    transform so that worker processes can pickle it."""
 
-    def __init__(self, image_size: tuple[int, int] | None = None):
+    def __init__(self, image_size: tuple[int, int] | None = None,
+                 model: TrajectoryConfig | None = None):
+        if image_size is not None and model_features(model):
+            raise ValueError("the hierarchical model's batches (image_size) have no "
+                             "trajectory-model variant features")
         self.image_size = image_size
+        self.model = model
 
     def map(self, example):
         if self.image_size is None:
-            return decode_trajectory_example(example)
+            return decode_model_example(example, self.model)
         return decode_cict_example(example, self.image_size)
 
 
@@ -119,16 +207,18 @@ def train_dataset(
     *,
     seed: int,
     image_size: tuple[int, int] | None = None,
+    model: TrajectoryConfig | None = None,
 ) -> grain.MapDataset:
     """Infinite, reshuffled-per-epoch batches; ``ds[i]`` is batch ``i``. Batches hold
-    ``HOST_KEYS``, or with ``image_size`` (H, W) ``CICT_HOST_KEYS``."""
+    ``HOST_KEYS`` (plus :func:`model_features` of the trajectory model ``model``), or with
+    ``image_size`` (H, W) ``CICT_HOST_KEYS``."""
     if len(source) < batch_size:
         raise ValueError(f"dataset has {len(source)} examples, fewer than batch_size={batch_size}")
     return (
         grain.MapDataset.source(source)
         .shuffle(seed=seed)
         .repeat(None)
-        .map(_Decode(image_size))
+        .map(_Decode(image_size, model))
         .batch(batch_size, drop_remainder=True)
     )
 
@@ -140,6 +230,7 @@ def train_iterator(
     seed: int,
     start_step: int = 0,
     image_size: tuple[int, int] | None = None,
+    model: TrajectoryConfig | None = None,
     worker_count: int = 0,
     prefetch: int = 2,
 ) -> Iterator[dict[str, np.ndarray]]:
@@ -148,7 +239,8 @@ def train_iterator(
     ``worker_count > 0`` decodes in that many processes (guard the entry point with
     ``if __name__ == "__main__":``); otherwise a thread pool prefetches ``prefetch`` batches.
     """
-    ds = train_dataset(source, batch_size, seed=seed, image_size=image_size)[start_step:]
+    ds = train_dataset(source, batch_size, seed=seed, image_size=image_size,
+                       model=model)[start_step:]
     it = ds.to_iter_dataset(grain.ReadOptions(num_threads=2, prefetch_buffer_size=prefetch))
     if worker_count > 0:
         it = it.mp_prefetch(grain.MultiprocessingOptions(num_workers=worker_count))
@@ -161,12 +253,14 @@ def eval_batches(
     *,
     limit: int | None = None,
     image_size: tuple[int, int] | None = None,
+    model: TrajectoryConfig | None = None,
 ) -> Iterator[dict[str, np.ndarray]]:
     """Every example once, in order; the last batch is padded by repeating its last example
     with ``valid`` all False, so padded rows drop out of every metric. Batches hold
-    ``HOST_KEYS``, or with ``image_size`` (H, W) ``CICT_HOST_KEYS``."""
-    decode = _Decode(image_size).map
-    keys = HOST_KEYS if image_size is None else CICT_HOST_KEYS
+    ``HOST_KEYS`` (plus :func:`model_features` of the trajectory model ``model``), or with
+    ``image_size`` (H, W) ``CICT_HOST_KEYS``."""
+    decode = _Decode(image_size, model).map
+    keys = (HOST_KEYS + model_features(model)) if image_size is None else CICT_HOST_KEYS
     n = len(source) if limit is None else min(limit, len(source))
     for start in range(0, n, batch_size):
         rows = [decode(source[i]) for i in range(start, min(start + batch_size, n))]

@@ -116,7 +116,9 @@ class PatchConv(nn.Module):
 
 
 class FrameCNN(nn.Module):
-    """Per-frame CNN: (N, H, W) maps in [-1, 1] -> (N, conv_features[-1]) features."""
+    """Per-frame CNN: (N, H, W) maps in [-1, 1], or (N, H, W, C) frames with C channels (camera
+    RGB, or frames stacked along channels: ``cict_jax.models.encoders``) -> (N,
+    conv_features[-1]) features. The first convolution's kernel has C input channels."""
 
     config: TrajectoryConfig
 
@@ -124,7 +126,8 @@ class FrameCNN(nn.Module):
     def __call__(self, frames: jax.Array) -> jax.Array:
         f1, f2, f3, f4 = self.config.conv_features
         dtype = encoder_compute_dtype(self.config)
-        x = PatchConv(f1, 5, 3, 2, dtype, name="conv1")(frames[..., None])
+        x = frames[..., None] if frames.ndim == 3 else frames
+        x = PatchConv(f1, 5, 3, 2, dtype, name="conv1")(x)
         x = leaky_relu(max_pool_2x2(x))
         x = PatchConv(f2, 5, 4, 2, dtype, name="conv2")(x)
         x = leaky_relu(max_pool_2x2(x))
@@ -175,7 +178,8 @@ class TorchGRULayer(nn.Module):
 
 
 class MapEncoder(nn.Module):
-    """CNN + GRU over K past potential maps: (B, K, H, W) -> r (B, gru_hidden).
+    """CNN + GRU over K past potential maps: (B, K, H, W) -> r (B, gru_hidden); camera frames
+    (B, K, H, W, 3) likewise (``TrajectoryConfig.inputs``).
 
     ``frame_features`` and ``recurrent`` are exposed separately so a streaming planner can cache
     per-frame CNN features and only run the CNN on the newest frame.
@@ -194,7 +198,7 @@ class MapEncoder(nn.Module):
         self.dropout = nn.Dropout(self.config.gru_dropout)
 
     def frame_features(self, frames: jax.Array) -> jax.Array:
-        """(N, H, W) -> (N, F) per-frame CNN features."""
+        """(N, H, W) or (N, H, W, C) -> (N, F) per-frame CNN features."""
         return self.cnn(frames)
 
     def recurrent(self, features: jax.Array, *, train: bool = False) -> jax.Array:
@@ -207,8 +211,8 @@ class MapEncoder(nn.Module):
         return leaky_relu(x[:, -1])
 
     def __call__(self, maps: jax.Array, *, train: bool = False) -> jax.Array:
-        b, k, h, w = maps.shape
-        features = self.frame_features(maps.reshape(b * k, h, w))
+        b, k = maps.shape[:2]
+        features = self.frame_features(maps.reshape((b * k,) + maps.shape[2:]))
         return self.recurrent(features.reshape(b, k, -1), train=train)
 
 
@@ -630,14 +634,20 @@ def head_kinematics(
 
 
 class TrajectoryModel(nn.Module):
-    """Encoder + head (``config.head``: :data:`HEADS`); used for ``init`` and as the ``apply``
-    target of every method. The head's parameters are under ``head`` whichever it is."""
+    """Encoder (``config.encoder``: :data:`cict_jax.models.encoders.ENCODERS`) + head
+    (``config.head``: :data:`HEADS`, one per route command with ``config.branches ==
+    "command"``: :mod:`cict_jax.models.branches`); used for ``init`` and as the ``apply``
+    target of every method. The head's parameters are under ``head`` whichever it is (with a
+    leading branch axis when branched)."""
 
     config: TrajectoryConfig
 
     def setup(self) -> None:
-        self.encoder = MapEncoder(self.config)
-        self.head = HEADS[self.config.head](self.config)
+        # Imported here: both modules build on this one's layers and heads.
+        from cict_jax.models import branches, encoders
+
+        self.encoder = encoders.ENCODERS[self.config.encoder](self.config)
+        self.head = branches.make_head(self.config)
 
     def condition(self, r: jax.Array, v0: jax.Array) -> jax.Array:
         """Concatenates r (B, hidden) and v0 / max_speed (B,) into the condition (B, D)."""
@@ -656,17 +666,34 @@ class TrajectoryModel(nn.Module):
     ) -> jax.Array:
         return self.condition(self.encoder.recurrent(features, train=train), v0)
 
-    def position(self, condition: jax.Array, t: jax.Array) -> jax.Array:
+    def position(
+        self, condition: jax.Array, t: jax.Array, command: jax.Array | None = None
+    ) -> jax.Array:
         """Position (*S, 2) metres of one condition (D,) at physical times t (*S) seconds; the
-        normalisation (t / max_t in, x max_dist out) happens here."""
+        normalisation (t / max_t in, x max_dist out) happens here. A branched head computes
+        every branch and returns branch ``command`` (() int)."""
+        branched = self.config.branches == "command"
+        if branched != (command is not None):
+            raise ValueError(
+                f"command: a model with branches={self.config.branches!r} needs "
+                f"{'a' if branched else 'no'} route command"
+            )
         tau = t / self.config.max_t
-        y_hat = self.head(condition, tau)
+        y_hat = self.head(condition, tau)  # (num_branches, *S, 2) when branched
         if self.config.head == "neural" and self.config.anchor != "none":
             params = self.head.variables["params"]
-            y_hat = anchored([y_hat], params, condition, tau, self.config)[0]
+            anchor = lambda p, y: anchored([y], p, condition, tau, self.config)[0]
+            y_hat = jax.vmap(anchor)(params, y_hat) if branched else anchor(params, y_hat)
+        if branched:
+            y_hat = y_hat[command]
         return self.config.max_dist * y_hat
 
-    def __call__(self, maps: jax.Array, v0: jax.Array, t: jax.Array) -> jax.Array:
-        """maps (B, K, H, W), v0 (B,), t (B, N) -> positions (B, N, 2); used by ``init``."""
+    def __call__(
+        self, maps: jax.Array, v0: jax.Array, t: jax.Array, command: jax.Array | None = None
+    ) -> jax.Array:
+        """maps (B, K, *frame), v0 (B,), t (B, N), command (B,) int with branches -> positions
+        (B, N, 2); used by ``init``."""
         condition = self.encode(maps, v0)
-        return jax.vmap(self.position)(condition, t)
+        if command is None:
+            return jax.vmap(self.position)(condition, t)
+        return jax.vmap(self.position)(condition, t, command)

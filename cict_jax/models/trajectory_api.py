@@ -16,6 +16,16 @@ one frame per plan instead of K.
 
 The discrete head's grid outputs themselves: ``times, positions, velocities =
 discrete_outputs(params, condition[0], config)``.
+
+Variants (``TrajectoryConfig.inputs``, ``encoder``, ``branches``): with ``inputs="camera"``
+``encode`` reads camera frames (B, K, H, W, 3) RGB in [0, 1] in place of maps; the stacked
+encoder has no per-frame features to stream; with ``branches="command"`` every call that
+evaluates the head takes the route command that selects its branch (``command``: () int for
+one condition, (B,) for a batch), while ``encode`` needs none (the encoder is shared by the
+branches, so one condition serves every command):
+
+    kin = kinematics(params, condition[0], t, config, command=command[0])
+    kins = batch_kinematics(params, condition, t_batch, config, command=command)
 """
 
 from __future__ import annotations
@@ -29,6 +39,7 @@ import numpy as np
 from cict_jax import kinematics as kin_lib
 from cict_jax.config import TrajectoryConfig
 from cict_jax.datatypes import Kinematics
+from cict_jax.models import branches
 from cict_jax.models.trajectory import TrajectoryModel, discrete_grid, head_kinematics
 
 Params = Any
@@ -39,12 +50,13 @@ def model(config: TrajectoryConfig) -> TrajectoryModel:
 
 
 def init(rng: jax.Array, config: TrajectoryConfig = TrajectoryConfig()) -> Params:
-    """Initial parameters (a pytree of float32 arrays; 3,065,858 values at the paper config)."""
-    maps = jnp.zeros((1, config.num_frames, config.map_height, config.map_width), jnp.float32)
-    variables = model(config).init(
-        rng, maps, jnp.zeros((1,), jnp.float32), jnp.zeros((1, 1), jnp.float32)
-    )
-    return variables["params"]
+    """Initial parameters (a pytree of float32 arrays; 3,065,858 values at the paper config).
+    With command branches every leaf under ``head`` has a leading axis of ``num_branches``."""
+    inputs = jnp.zeros((1, config.num_frames, *config.frame_shape), jnp.float32)
+    args = [inputs, jnp.zeros((1,), jnp.float32), jnp.zeros((1, 1), jnp.float32)]
+    if config.branches == "command":
+        args.append(jnp.zeros((1,), jnp.int32))
+    return model(config).init(rng, *args)["params"]
 
 
 def num_params(params: Params) -> int:
@@ -82,6 +94,37 @@ def check_maps(maps: Any, config: TrajectoryConfig, name: str = "maps") -> None:
             )
 
 
+def check_camera_frames(frames: Any, config: TrajectoryConfig, name: str = "frames") -> None:
+    """Raises ValueError unless ``frames`` is (B, K, H, W, 3) floating with values in [0, 1]
+    (camera RGB / 255, ``cict_jax.models.inputs.camera_to_network_input``)."""
+    shape = tuple(np.shape(frames))
+    h, w, c = config.frame_shape
+    if len(shape) != 5 or shape[2:] != (h, w, c):
+        raise ValueError(
+            f"{name}: expected shape (B, K, {h}, {w}, 3) float32 in [0, 1] (K={config.num_frames}"
+            f" past camera frames, RGB / 255), got {shape}"
+        )
+    dtype = jnp.result_type(frames)
+    if not jnp.issubdtype(dtype, jnp.floating):
+        raise ValueError(
+            f"{name}: expected a floating dtype with values in [0, 1], got {dtype}; convert "
+            "uint8 camera frames with cict_jax.models.inputs.camera_to_network_input"
+        )
+    if _is_concrete(frames):
+        arr = np.asarray(frames)
+        if arr.size and not (np.isfinite(arr).all() and arr.min() >= 0.0 and arr.max() <= 1.0):
+            raise ValueError(f"{name}: expected finite values in [0, 1], got min "
+                             f"{np.nanmin(arr):.3g}, max {np.nanmax(arr):.3g}")
+
+
+def check_inputs(inputs: Any, config: TrajectoryConfig, name: str = "maps") -> None:
+    """:func:`check_maps` or, with ``config.inputs == "camera"``, :func:`check_camera_frames`."""
+    if config.inputs == "camera":
+        check_camera_frames(inputs, config, "frames" if name == "maps" else name)
+    else:
+        check_maps(inputs, config, name)
+
+
 def check_v0(v0: Any, batch: int, name: str = "v0") -> None:
     if tuple(np.shape(v0)) != (batch,):
         raise ValueError(f"{name}: expected shape ({batch},) m/s, got {tuple(np.shape(v0))}")
@@ -115,13 +158,16 @@ def encode(
 
     Args:
       params: from :func:`init`.
-      maps: (B, K, H, W) float32 in [-1, 1], past potential maps, oldest first.
+      maps: (B, K, H, W) float32 in [-1, 1], past potential maps, oldest first; with
+        ``config.inputs == "camera"`` the past camera frames (B, K, H, W, 3) float32 RGB in
+        [0, 1], oldest first.
       v0: (B,) float32 speed at t0, m/s.
       train: enables GRU dropout (needs ``rng``).
     Returns:
-      (B, D) float32 conditions, D = ``config.condition_dim``.
+      (B, D) float32 conditions, D = ``config.condition_dim`` (shared by every branch of a
+      branched head: the route command is given where the head is evaluated).
     """
-    check_maps(maps, config)
+    check_inputs(maps, config)
     check_v0(v0, np.shape(maps)[0])
     rngs = {"dropout": rng} if train else None
     return model(config).apply(
@@ -132,8 +178,10 @@ def encode(
 def frame_features(
     params: Params, frames: jax.Array, config: TrajectoryConfig = TrajectoryConfig()
 ) -> jax.Array:
-    """Per-frame CNN features: frames (N, H, W) in [-1, 1] -> (N, F) (streaming cache)."""
-    check_maps(frames[:, None], config, name="frames")
+    """Per-frame CNN features: frames (N, H, W) in [-1, 1] (camera inputs: (N, H, W, 3) in
+    [0, 1]) -> (N, F) (streaming cache; the recurrent encoder only)."""
+    _check_recurrent(config, "frame_features")
+    check_inputs(frames[:, None], config, name="frames")
     return model(config).apply({"params": params}, frames, method=TrajectoryModel.frame_features)
 
 
@@ -143,11 +191,32 @@ def encode_features(
     v0: jax.Array,
     config: TrajectoryConfig = TrajectoryConfig(),
 ) -> jax.Array:
-    """Conditions (B, D) from cached per-frame features (B, K, F), oldest first, and v0 (B,)."""
+    """Conditions (B, D) from cached per-frame features (B, K, F), oldest first, and v0 (B,)
+    (the recurrent encoder only)."""
+    _check_recurrent(config, "encode_features")
     check_v0(v0, np.shape(features)[0])
     return model(config).apply(
         {"params": params}, features, v0, method=TrajectoryModel.encode_features
     )
+
+
+def _check_recurrent(config: TrajectoryConfig, what: str) -> None:
+    if config.encoder != "recurrent":
+        raise ValueError(
+            f"{what}: per-frame features exist for the recurrent encoder only; the "
+            f"{config.encoder!r} encoder reads the K frames at once (use encode)"
+        )
+
+
+def branch_params(params: Params, config: TrajectoryConfig, command: Any) -> tuple[Params, Any]:
+    """(params, config) of the one head that ``command`` selects: unchanged without branches,
+    else branch ``command`` (() int, checked) of a branched model's head as an unbranched
+    model's parameters and config (:mod:`cict_jax.models.branches`)."""
+    branches.check_command(command, config, ())
+    if config.branches == "none":
+        return params, config
+    head = branches.select_branch(params["head"], jnp.asarray(command))
+    return {**params, "head": head}, branches.branch_config(config)
 
 
 def position(
@@ -155,8 +224,12 @@ def position(
     condition: jax.Array,
     t: jax.Array,
     config: TrajectoryConfig = TrajectoryConfig(),
+    *,
+    command: Any = None,
 ) -> jax.Array:
-    """Positions (*S, 2) metres of one condition (D,) at times t (*S) seconds."""
+    """Positions (*S, 2) metres of one condition (D,) at times t (*S) seconds (of branch
+    ``command``, () int, with command branches)."""
+    params, config = branch_params(params, config, command)
     return model(config).apply({"params": params}, condition, t, method=TrajectoryModel.position)
 
 
@@ -168,6 +241,7 @@ def kinematics(
     order: int = 3,
     *,
     method: str = "taylor",
+    command: Any = None,
 ) -> Kinematics:
     """Position and its exact time derivatives for one condition (the discrete head's: its
     outputs and their finite differences).
@@ -186,6 +260,8 @@ def kinematics(
         head, :func:`cict_jax.models.trajectory.position_taylor`; the polynomial head's
         analytic derivatives), ``"jvp"`` (nested ``jax.jvp`` of the position function) or
         ``"jet"`` (``jax.experimental.jet``; not with relu).
+      command: with ``config.branches == "command"``, the route command (() int, an index of
+        ``config.ROUTE_COMMANDS``) whose branch is evaluated; None without branches.
     Returns:
       :class:`Kinematics` with arrays (*S, 2) in m, m/s, m/s^2, m/s^3 (None above ``order``).
     """
@@ -204,6 +280,7 @@ def kinematics(
         raise ValueError(
             f"method: expected 'taylor' or one of {kin_lib.METHODS}, got {method!r}"
         )
+    params, config = branch_params(params, config, command)
     if method == "taylor" or config.head == "discrete":
         derivs = head_kinematics(params["head"], condition, t / config.max_t, config, order)
         values = [config.max_dist / config.max_t**k * d for k, d in enumerate(derivs)]
@@ -222,28 +299,36 @@ def batch_kinematics(
     order: int = 3,
     *,
     method: str = "taylor",
+    command: Any = None,
 ) -> Kinematics:
     """:func:`kinematics` vmapped over conditions (B, D) with per-condition times t (B, *S)
-    (``jnp.broadcast_to`` shared times first). Returns Kinematics with arrays (B, *S, 2)."""
-    if np.ndim(t) < 1 or np.shape(t)[0] != np.shape(conditions)[0]:
+    (``jnp.broadcast_to`` shared times first) and, with command branches, per-condition route
+    commands ``command`` (B,) int. Returns Kinematics with arrays (B, *S, 2)."""
+    batch = np.shape(conditions)[0]
+    if np.ndim(t) < 1 or np.shape(t)[0] != batch:
         raise ValueError(
-            f"t: expected shape (B, ...) with B = {np.shape(conditions)[0]} conditions, got "
+            f"t: expected shape (B, ...) with B = {batch} conditions, got "
             f"{tuple(np.shape(t))}"
         )
     check_times(t)
-    return jax.vmap(lambda c, s: kinematics(params, c, s, config, order, method=method))(
-        conditions, t
-    )
+    branches.check_command(command, config, (batch,))
+    if command is None:
+        return jax.vmap(lambda c, s: kinematics(params, c, s, config, order, method=method))(
+            conditions, t
+        )
+    return jax.vmap(lambda c, s, k: kinematics(params, c, s, config, order, method=method,
+                                               command=k))(conditions, t, jnp.asarray(command))
 
 
 def discrete_outputs(
-    params: Params, condition: jax.Array, config: TrajectoryConfig
+    params: Params, condition: jax.Array, config: TrajectoryConfig, *, command: Any = None
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The discrete head's grid for one condition: what its MLP outputs, in physical units.
 
     Args:
       params: from :func:`init` with ``config.head == "discrete"``.
       condition: (D,) one row of :func:`encode`'s output (``jax.vmap`` for a batch).
+      command: the branch's route command (() int) with command branches, else None.
     Returns:
       times (N + 1,) seconds t_i = i max_t / N, positions (N + 1, 2) metres (the origin at
       t_0) and velocities (N + 1, 2) m/s, N = ``config.discrete_steps``.
@@ -258,6 +343,7 @@ def discrete_outputs(
             f"condition: expected shape ({config.condition_dim},) for one sample (use jax.vmap "
             f"over a batch), got {tuple(np.shape(condition))}"
         )
+    params, config = branch_params(params, config, command)
     positions, velocities = discrete_grid(params["head"], condition, config)
     n = config.discrete_steps
     times = jnp.arange(n + 1, dtype=positions.dtype) * (config.max_t / n)

@@ -363,14 +363,17 @@ def discriminator_params_from_torch(
 
 def check_original_trajectory_config(config: TrajectoryConfig) -> None:
     """Raises ValueError unless ``config`` can compute the original's trajectory: the neural
-    head, no anchor, the cos basis and the v0 input (its sizes come from the state dict's
-    shapes). The polynomial and discrete heads' parameters have no counterpart at all."""
+    head, no anchor, the cos basis and the v0 input, on potential maps with the recurrent
+    encoder and one head (its sizes come from the state dict's shapes). The polynomial and
+    discrete heads' parameters have no counterpart at all."""
     if config.head != "neural":
         raise ValueError(
             "trajectory config: the original's model has the neural head only; got "
             f"head={config.head!r} (its parameters have no PyTorch counterpart)"
         )
-    wrong = []
+    wrong = [f"{name}={getattr(config, name)!r} (the original has {value!r} only)"
+             for name, value in (("inputs", "potential_maps"), ("encoder", "recurrent"),
+                                 ("branches", "none")) if getattr(config, name) != value]
     if config.anchor != "none":
         wrong.append(f"anchor={config.anchor!r} (the original's head is not anchored: 'none')")
     if config.activation != "cos":

@@ -28,7 +28,7 @@ from tqdm.auto import tqdm
 
 from cict_jax import config as config_lib
 from cict_jax.config import CICTTrainConfig, TrajectoryTrainConfig
-from cict_jax.io import checkpoints, files, locks, writers
+from cict_jax.io import checkpoints, files, input_pipeline, locks, writers
 from cict_jax.pipeline.checkpoint import check_model_kind
 from cict_jax.train.tasks import TrainConfig, TrainTask, cict_task, trajectory_task
 
@@ -186,7 +186,9 @@ def _run_locked(task: TrainTask, workdir: Path, *, progress: bool, stop_after: i
 def make_task(config: TrainConfig, data_dir: str | Path | None = None) -> TrainTask:
     """The task of ``config``'s type on its dataset's train and validation splits (the train
     split is built when missing). A hierarchical model takes the camera the dataset records
-    (``data_pipelines.build.dataset_camera``) in place of ``config.camera``."""
+    (``data_pipelines.build.dataset_camera``) in place of ``config.camera``. A dataset without
+    the features that the model or its variant reads (camera frames, route command) is
+    refused, naming them."""
     from data_pipelines import build
 
     if not isinstance(config, TrajectoryTrainConfig | CICTTrainConfig):
@@ -203,6 +205,11 @@ def make_task(config: TrainConfig, data_dir: str | Path | None = None) -> TrainT
                 f"hierarchical model trains on {', '.join(CICT_FEATURES)} (it has "
                 f"{sorted(declared)})"
             )
+    if isinstance(config, TrajectoryTrainConfig) and input_pipeline.model_features(config.model):
+        # Checked on the builder's declared features, before a missing dataset is built.
+        input_pipeline.check_dataset_features(
+            config.dataset, build.get_builder(config.dataset, data_dir).info.features.keys(),
+            config.model)
     train_src = build.data_source(config.dataset, "train", data_dir, build_missing=True)
     val_src = build.data_source(config.dataset, "validation", data_dir)
     if isinstance(config, CICTTrainConfig):

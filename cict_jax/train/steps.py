@@ -17,6 +17,7 @@ from cict_jax import losses
 from cict_jax.config import HOSLossConfig, TrajectoryConfig, TrajectoryTrainConfig
 from cict_jax.datatypes import TrajectoryBatch
 from cict_jax.models import trajectory_api as traj
+from cict_jax.models.inputs import batch_command, encoder_inputs
 from cict_jax.pipeline.predict import batch_from_host
 from cict_jax.train.state import TrajectoryTrainState
 
@@ -38,18 +39,22 @@ def make_trajectory_loss(
 ) -> Callable:
     """loss_fn(params, batch, rng, train) -> (loss, (terms, predicted Kinematics, labels)):
     the HOS loss ``loss_cfg`` at ``queries_per_sample`` random label times per example
-    (all of them when not training)."""
+    (all of them when not training). The encoder reads the batch's maps or camera frames
+    (``model_cfg.inputs``); a command-branched head is evaluated (and trained) on each
+    example's command branch only."""
 
     def loss_fn(params, batch: TrajectoryBatch, rng, train: bool):
         dropout_rng, query_rng = jax.random.split(rng)
         conditions = traj.encode(
-            params, batch.maps, batch.v0, model_cfg, train=train, rng=dropout_rng
+            params, encoder_inputs(batch, model_cfg), batch.v0, model_cfg, train=train,
+            rng=dropout_rng,
         )
         labels = _select_queries(query_rng, batch.labels, queries_per_sample if train else 0)
         # Nested jvp differentiates faster than the Taylor stack inside the training gradient
         # (measured by `cict bench`); both are exact.
         predicted = traj.batch_kinematics(
-            params, conditions, labels.times, model_cfg, order=2, method="jvp"
+            params, conditions, labels.times, model_cfg, order=2, method="jvp",
+            command=batch_command(batch, model_cfg),
         )
         loss, terms = losses.hos_loss(
             predicted,

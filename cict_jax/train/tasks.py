@@ -28,6 +28,7 @@ from cict_jax.evaluate import (
 )
 from cict_jax.io import input_pipeline
 from cict_jax.models import trajectory_api as traj
+from cict_jax.models.inputs import batch_command, encoder_inputs
 from cict_jax.pipeline import predict as predict_lib
 from cict_jax.pipeline.checkpoint import CICT_MODEL_KIND, TRAJECTORY_MODEL_KIND
 from cict_jax.pipeline.models import CICTParams
@@ -90,7 +91,8 @@ def trajectory_task(
     create = lambda: create_trajectory_state(
         jax.random.key(config.seed), config.model, config.optimizer)
     eval_step = jax.jit(make_trajectory_eval_step(config))
-    sample_host = next(input_pipeline.eval_batches(validation_source, 1, limit=1))
+    sample_host = next(input_pipeline.eval_batches(validation_source, 1, limit=1,
+                                                   model=config.model))
 
     def sample_panel(state) -> np.ndarray:
         positions = jax.device_get(_predict_positions(state.params, sample_host, config.model))
@@ -111,7 +113,8 @@ def trajectory_task(
         place_state=_identity,
         place_batch=_identity,
         batches=lambda start: input_pipeline.train_iterator(
-            train_source, config.batch_size, seed=config.seed, start_step=start),
+            train_source, config.batch_size, seed=config.seed, start_step=start,
+            model=config.model),
         evaluate=run_eval,
         sample_panel=sample_panel,
         sample_every=0,  # TrajectoryTrainConfig has no sample_every: evaluations and the end
@@ -123,9 +126,10 @@ def trajectory_task(
 @functools.partial(jax.jit, static_argnums=2)  # module level: one compilation per model config
 def _predict_positions(params, host: dict, model_config) -> jax.Array:
     batch = predict_lib.batch_from_host(host)
-    conditions = traj.encode(params, batch.maps, batch.v0, model_config)
+    conditions = traj.encode(params, encoder_inputs(batch, model_config), batch.v0,
+                             model_config)
     return traj.batch_kinematics(params, conditions, batch.labels.times, model_config,
-                                 order=0).position
+                                 order=0, command=batch_command(batch, model_config)).position
 
 
 def trajectory_sample_panel(host: dict, positions: np.ndarray, index: int = 0) -> np.ndarray:

@@ -1,0 +1,53 @@
+"""What the trajectory model's encoder reads from a batch (``TrajectoryConfig.inputs``) and the
+route command its branches read (``TrajectoryConfig.branches``).
+
+    frames = camera_to_network_input(host["past_images"])    # uint8 (B, K, H, W, 3) -> [0, 1]
+    conditions = traj.encode(params, encoder_inputs(batch, config), batch.v0, config)
+    kins = traj.batch_kinematics(params, conditions, t, config, command=batch_command(batch,
+                                 config))
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from cict_jax.config import TrajectoryConfig
+from cict_jax.datatypes import TrajectoryBatch
+
+
+def camera_to_network_input(frames: jax.Array) -> jax.Array:
+    """uint8 camera RGB (any shape) -> float32 in [0, 1]: value / 255, no per-channel
+    standardisation (the CNN's first convolution has a bias and learns any offset)."""
+    if jnp.result_type(frames) != jnp.uint8:
+        raise ValueError(
+            f"camera frames: expected uint8 RGB (0..255), got {jnp.result_type(frames)}"
+        )
+    return jnp.asarray(frames).astype(jnp.float32) / 255.0
+
+
+def encoder_inputs(batch: TrajectoryBatch, config: TrajectoryConfig) -> jax.Array:
+    """The encoder's input of ``batch``: its potential maps (B, K, H, W) in [-1, 1], or with
+    ``config.inputs == "camera"`` its camera frames (B, K, H, W, 3) in [0, 1]."""
+    if config.inputs == "camera":
+        if batch.images is None:
+            raise ValueError(
+                "batch: the model reads camera frames (TrajectoryConfig.inputs='camera') but "
+                "the batch has none; decode the dataset's 'past_images' (the input pipeline "
+                "does, given the model config)"
+            )
+        return batch.images
+    return batch.maps
+
+
+def batch_command(batch: TrajectoryBatch, config: TrajectoryConfig) -> jax.Array | None:
+    """The route commands (B,) int32 of ``batch`` for a command-branched model, else None."""
+    if config.branches == "none":
+        return None
+    if batch.command is None:
+        raise ValueError(
+            "batch: the model's head has command branches (TrajectoryConfig.branches="
+            "'command') but the batch has no route command; decode the dataset's 'command' "
+            "(the input pipeline does, given the model config)"
+        )
+    return batch.command
