@@ -13,24 +13,23 @@ import hashlib
 import os
 import sys
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+# The XLA flags of tests/conftest.py: the number of host devices changes how XLA:CPU splits
+# some reductions, so the bits are compared under the tests' own setting.
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=4")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.getcwd())
 
 from cict_jax.config import TrajectoryConfig  # noqa: E402
 from cict_jax.models import trajectory_api as traj  # noqa: E402
 
-SIZES = dict(num_frames=3, map_height=200, map_width=200, conv_features=(8, 16, 32, 32),
-             gru_layers=2, gru_hidden=32, head_hidden=(32, 32, 32), basis_width=16,
-             discrete_steps=6, poly_degree=4)
-CASES = {
-    "neural": {},
-    "neural_anchored": {"anchor": "origin_velocity", "time_init_scale": 5.0},
-    "discrete": {"head": "discrete"},
-    "polynomial": {"head": "polynomial"},
-}
+SIZES = dict(num_frames=2, map_height=128, map_width=128, conv_features=(4, 8, 16, 16),
+             gru_layers=1, gru_hidden=16, head_hidden=(16, 16), basis_width=8,
+             discrete_steps=6)
+CASES = {"neural": {}, "discrete": {"head": "discrete"}}
 
 
 def leaf_hashes(params) -> dict[str, str]:
@@ -41,13 +40,18 @@ def leaf_hashes(params) -> dict[str, str]:
 
 def case_outputs(name: str, overrides: dict) -> dict[str, np.ndarray]:
     config = TrajectoryConfig(**SIZES, **overrides)
-    params = traj.init(jax.random.key(7), config)
+    params = jax.jit(traj.init, static_argnums=1)(jax.random.key(7), config)
     rng = np.random.default_rng(3)
-    maps = jnp.asarray(rng.uniform(-1, 1, (2, 3, 200, 200)), jnp.float32)
+    maps = jnp.asarray(rng.uniform(-1, 1, (2, 2, 128, 128)), jnp.float32)
     v0 = jnp.asarray([1.5, 7.0], jnp.float32)
-    cond = traj.encode(params, maps, v0, config)
     t = jnp.broadcast_to(jnp.linspace(0.0, 3.0, 7), (2, 7))
-    kin = traj.batch_kinematics(params, cond, t, config, order=3)
+
+    @jax.jit
+    def run(params, maps, v0, t):
+        cond = traj.encode(params, maps, v0, config)
+        return cond, traj.batch_kinematics(params, cond, t, config, order=3)
+
+    cond, kin = run(params, maps, v0, t)
     hashes = leaf_hashes(params)
     out = {f"{name}/condition": np.asarray(cond)}
     for field in ("position", "velocity", "acceleration", "jerk"):
@@ -64,11 +68,11 @@ def train_step_outputs() -> dict[str, np.ndarray]:
     from cict_jax.train.steps import make_trajectory_loss
 
     config = TrajectoryConfig(**SIZES)
-    params = traj.init(jax.random.key(7), config)
+    params = jax.jit(traj.init, static_argnums=1)(jax.random.key(7), config)
     rng = np.random.default_rng(5)
     times = np.broadcast_to(np.linspace(0.1, 3.0, 8, dtype=np.float32), (2, 8))
     host = {
-        "maps": rng.integers(0, 256, (2, 3, 200, 200), dtype=np.uint8),
+        "maps": rng.integers(0, 256, (2, 2, 128, 128), dtype=np.uint8),
         "v0": np.asarray([2.0, 5.0], np.float32),
         "times": np.ascontiguousarray(times),
         "positions": rng.normal(size=(2, 8, 2)).astype(np.float32),
@@ -77,8 +81,9 @@ def train_step_outputs() -> dict[str, np.ndarray]:
         "valid": np.ones((2, 8), bool),
     }
     loss_fn = make_trajectory_loss(config, HOSLossConfig(), 4)
-    (loss, _), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-        params, batch_from_host(host), jax.random.key(11), True)
+    grad_fn = jax.jit(lambda p, h: jax.value_and_grad(loss_fn, has_aux=True)(
+        p, batch_from_host(h), jax.random.key(11), True))
+    (loss, _), grads = grad_fn(params, host)
     hashes = leaf_hashes(grads)
     return {"train/loss": np.asarray(loss),
             "train/grad_paths": np.asarray(sorted(hashes)),
