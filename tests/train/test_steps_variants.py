@@ -38,16 +38,17 @@ def test_a_few_steps_lower_the_loss_of_the_camera_baselines(variant, synthetic_t
     source = build.data_source(config.dataset, "train", synthetic_tiny_dir)
     everything = batch_from_host(next(input_pipeline.eval_batches(source, len(source),
                                                                   model=config.model)))
-    loss_fn = jax.jit(lambda p: make_trajectory_loss(config.model, config.loss, 0)(
-        p, everything, jax.random.key(0), False)[0])
+    # The batch is an argument, not a closed-over constant (XLA would constant-fold it).
+    loss_fn = jax.jit(lambda p, b: make_trajectory_loss(config.model, config.loss, 0)(
+        p, b, jax.random.key(0), False)[0])
     state = create_trajectory_state(jax.random.key(0), config.model, config.optimizer)
     step = jax.jit(make_trajectory_train_step(config))
-    before = float(loss_fn(state.params))
+    before = float(loss_fn(state.params, everything))
     batches = input_pipeline.train_iterator(source, config.batch_size, seed=0,
                                             model=config.model)
     for _ in range(12):
         state, metrics = step(state, next(batches))
-    after = float(loss_fn(state.params))
+    after = float(loss_fn(state.params, everything))
     assert np.isfinite(after) and after < 0.7 * before, (before, after)
 
 
