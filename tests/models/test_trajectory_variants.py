@@ -375,3 +375,13 @@ def test_bad_commands_are_refused_with_the_expected_form():
     with pytest.raises(ValueError, match="branches='command'"):
         traj.discrete_outputs(params, conditions[0], _config(head="discrete",
                                                              branches="command"))
+
+
+def test_torch_export_refuses_the_variants():
+    from cict_jax.pipeline.torch_weights import check_original_trajectory_config
+
+    check_original_trajectory_config(TrajectoryConfig())
+    for field, value in (("inputs", "camera"), ("encoder", "stacked"), ("branches", "command")):
+        with pytest.raises(ValueError, match=rf"no counterpart of {field}='{value}' \(the "
+                                             r"original has"):
+            check_original_trajectory_config(TrajectoryConfig(**{field: value}))

@@ -68,10 +68,13 @@ def test_cli_trains_and_evaluates_a_command_branched_camera_model(synthetic_tiny
     assert (saved["inputs"], saved["branches"], saved["head"], saved["encoder"]) == (
         "camera", "command", "discrete", "stacked")
     capsys.readouterr()
+    figure = tmp_path / "figure.png"
     assert cli.main(["eval", "--workdir", str(workdir), "--data-dir", str(synthetic_tiny_dir),
-                     "--split", "validation", "--batch-size", "4", "--no-progress"]) == 0
+                     "--split", "validation", "--batch-size", "4", "--no-progress",
+                     "--figure", str(figure)]) == 0
     out = capsys.readouterr().out
     assert "| CICT (CT) |" in out
+    assert figure.read_bytes().startswith(b"\x89PNG")
     rows = json.loads((workdir / "eval_validation.json").read_text())["metrics"]
     assert set(rows["CICT (CT)"]) >= {"ADE", "FDE", "S", "num_samples"}
     assert rows["CICT (CT)"]["num_samples"] == len(
