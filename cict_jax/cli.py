@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "import_torch",
     "export_torch",
     "eval",
+    "experiment",
     "plan",
     "drive",
     "collect_takeovers",

@@ -297,7 +297,8 @@ TRAJECTORY_BRANCHES = typing.get_args(TrajectoryBranches)
 ROUTE_COMMANDS = ("left", "straight", "right", "follow")
 # What a saved TrajectoryConfig from before a field existed had: its value then.
 _TRAJECTORY_FIELD_HISTORY = {"head": "neural", "inputs": "potential_maps",
-                             "encoder": "recurrent", "branches": "none"}
+                             "encoder": "recurrent", "branches": "none",
+                             "intention_layer": True}
 # The TrajectoryConfig fields that only one head reads: the other heads' parameters do not
 # depend on them.
 _HEAD_ONLY_FIELDS = {"poly_degree": "polynomial", "discrete_steps": "discrete"}
@@ -312,8 +313,9 @@ def architecture(config_dict: Any) -> Any:
     still match. Of a trajectory model's head fields, ``head`` and the size of the head it
     names (``poly_degree`` of the polynomial head, ``discrete_steps`` of the discrete one) are
     kept, the other head's size is left out; a saved trajectory config without ``head``,
-    ``inputs``, ``encoder`` or ``branches`` (from before the field existed) has the value
-    those fields had then (``"neural"``, ``"potential_maps"``, ``"recurrent"``, ``"none"``);
+    ``inputs``, ``encoder``, ``branches`` or ``intention_layer`` (from before the field
+    existed) has the value those fields had then (``"neural"``, ``"potential_maps"``,
+    ``"recurrent"``, ``"none"``, True);
     ``image_height`` and ``image_width`` are kept for camera inputs only."""
     if not isinstance(config_dict, Mapping):
         return config_dict
@@ -402,6 +404,10 @@ class TrajectoryConfig:
         and trained). Any ``head`` can be branched.
       image_height, image_width: the camera frame size in pixels, with ``inputs="camera"``
         (128 x 256 in synthetic_driving).
+      intention_layer: False is the ablation "w/o intention" of the paper's Table III: the
+        encoder reads the potential maps with their intention layer removed (every value
+        above free space, 127, becomes 127), so only free space and obstacles remain. Applied
+        inside the model, to potential-map inputs only.
     """
 
     num_frames: int = 10
@@ -429,6 +435,7 @@ class TrajectoryConfig:
     branches: TrajectoryBranches = "none"
     image_height: int = 128
     image_width: int = 256
+    intention_layer: bool = True
 
     def __post_init__(self) -> None:
         check_field_types(self)
@@ -507,6 +514,11 @@ def check_trajectory_variant(config: TrajectoryConfig) -> None:
                 f"{config.image_width} camera frames are too small for the CNN (four strided "
                 "convolutions and three 2 x 2 pools leave nothing); use at least 128 x 128"
             )
+    if not config.intention_layer and config.inputs != "potential_maps":
+        raise ConfigError(
+            "TrajectoryConfig.intention_layer: False removes the potential maps' intention "
+            f"layer; it needs inputs='potential_maps', got inputs={config.inputs!r}"
+        )
     if config.encoder == "stacked" and config.conv_features[-1:] != (config.gru_hidden,):
         raise ConfigError(
             "TrajectoryConfig.encoder: 'stacked' makes r the CNN's output, so "
@@ -821,7 +833,8 @@ class CICTTrainConfig:
             raise ConfigError(
                 f"CICTTrainConfig.trajectory: {', '.join(variant)} is a baseline of `cict "
                 "train-trajectory`; the hierarchical model's trajectory model reads G's "
-                "potential maps (inputs='potential_maps') with the recurrent encoder and one head"
+                "potential maps (inputs='potential_maps', with their intention layer) with the "
+                "recurrent encoder and one head"
             )
 
 

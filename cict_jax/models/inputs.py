@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from cict_jax import potential_map as pm
 from cict_jax.config import TrajectoryConfig
 from cict_jax.datatypes import TrajectoryBatch
 
@@ -38,6 +40,15 @@ def encoder_inputs(batch: TrajectoryBatch, config: TrajectoryConfig) -> jax.Arra
             )
         return batch.images
     return batch.maps
+
+
+def without_intention_layer(maps: jax.Array) -> jax.Array:
+    """Potential maps in the network scale [-1, 1] with the intention layer removed: values
+    above free space (127 on the uint8 scale) become free space, obstacles stay (the "w/o
+    intention" ablation, ``TrajectoryConfig.intention_layer=False``: the model applies it to
+    whatever maps it is given, in ``TrajectoryModel.encode`` and ``frame_features``)."""
+    free = pm.to_network_input(np.uint8(pm.FREE))
+    return jnp.minimum(maps, jnp.asarray(free, maps.dtype))
 
 
 def batch_command(batch: TrajectoryBatch, config: TrajectoryConfig) -> jax.Array | None:

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from cict_jax.config import TrajectoryConfig
+from cict_jax.models.inputs import without_intention_layer
 from cict_jax.models.layers import matmul
 
 LEAKY_SLOPE = 0.01  # torch.nn.functional.leaky_relu default
@@ -655,11 +656,18 @@ class TrajectoryModel(nn.Module):
             return r
         return jnp.concatenate([r, (v0 / self.config.max_speed)[:, None]], axis=-1)
 
+    def model_input(self, maps: jax.Array) -> jax.Array:
+        """The maps the encoder sees: without their intention layer in the "w/o intention"
+        ablation (``config.intention_layer`` False), else as given."""
+        if self.config.intention_layer:
+            return maps
+        return without_intention_layer(maps)
+
     def encode(self, maps: jax.Array, v0: jax.Array, *, train: bool = False) -> jax.Array:
-        return self.condition(self.encoder(maps, train=train), v0)
+        return self.condition(self.encoder(self.model_input(maps), train=train), v0)
 
     def frame_features(self, frames: jax.Array) -> jax.Array:
-        return self.encoder.frame_features(frames)
+        return self.encoder.frame_features(self.model_input(frames))
 
     def encode_features(
         self, features: jax.Array, v0: jax.Array, *, train: bool = False

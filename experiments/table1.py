@@ -1,0 +1,34 @@
+"""Table I of the paper, the comparative study: every trajectory model on the same data and
+budget (``cict experiment table1``; runner: :mod:`experiments.comparative`).
+
+    cict experiment table1 --budget quick --out runs/table1 [--dataset NAME/CONFIG]
+        [--models CI+CT,CI+Poly,...] [--seeds N]
+
+Rows (the switches of ``cict train-trajectory --set``; the defaults are CI+CT):
+
+* CI+CT (ours): potential maps, CNN + GRU, the neural trajectory.
+* CI+Poly: the same encoder, a degree-5 polynomial per axis (analytic derivatives).
+* CI+DT / CI+DT+RNN: a discrete trajectory (30 positions and velocities) from the K maps
+  stacked along channels into one CNN / through the CNN + GRU.
+* NI+DT / NI+DT+RNN: no intention, the K raw camera frames instead of the maps.
+* DI+DT / DI+CT: discrete intention, the camera frames and one output branch per route
+  command (conditional imitation learning).
+* CI+DWA: the dynamic window approach on the potential map of t0 (no learning).
+* constant velocity, constant acceleration, CTRV: kinematic extrapolations of the state at t0.
+
+On a dataset without camera frames or route commands (kitti_odometry) the NI and DI rows are
+left out and the table says so.
+"""
+
+from __future__ import annotations
+
+MODELS = {
+    "CI+CT": {},
+    "CI+Poly": {"model.head": "polynomial"},
+    "CI+DT": {"model.head": "discrete", "model.encoder": "stacked"},
+    "CI+DT+RNN": {"model.head": "discrete"},
+    "NI+DT": {"model.inputs": "camera", "model.head": "discrete", "model.encoder": "stacked"},
+    "NI+DT+RNN": {"model.inputs": "camera", "model.head": "discrete"},
+    "DI+DT": {"model.inputs": "camera", "model.branches": "command", "model.head": "discrete"},
+    "DI+CT": {"model.inputs": "camera", "model.branches": "command"},
+}
