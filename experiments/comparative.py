@@ -87,18 +87,6 @@ BUDGETS = {
 }
 
 
-def git_commit() -> str | None:
-    """The commit of the checkout the experiment runs from (None outside a git checkout)."""
-    import subprocess
-
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                             cwd=Path(__file__).resolve().parent, check=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None
-
-
 def slug(model: str) -> str:
     """A file-name form of a model name: ``"CI+DT+RNN"`` -> ``"ci_dt_rnn"``."""
     return re.sub(r"[^a-z0-9]+", "_", model.lower()).strip("_")
@@ -273,6 +261,7 @@ def run_table(table: str, models: Mapping[str, Mapping[str, Any]], out: str | Pa
     from cict_jax.evaluate import evaluate_dwa
     from cict_jax.io import files
     from data_pipelines import build
+    from experiments.provenance import git_commit
 
     if budget not in BUDGETS:
         raise ValueError(f"--budget: unknown budget {budget!r}; expected one of "

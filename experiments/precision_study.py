@@ -17,23 +17,15 @@ cores one ``small`` run is about 7 minutes of training and 1.5 minutes of evalua
 from __future__ import annotations
 
 import argparse
-import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 
+from experiments.provenance import git_commit
+
 COLUMNS = ("ADE", "FDE", "E_x", "E_y", "E_v", "S", "IoU")
 PRECISIONS = ("float32", "bfloat16")
-
-
-def git_commit() -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                             cwd=Path(__file__).resolve().parent, check=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None
 
 
 def run_one(out: Path, precision: str, seed: int, *, preset_name: str = "small",

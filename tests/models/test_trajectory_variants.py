@@ -73,7 +73,8 @@ def test_defaults_are_the_paper_model_and_old_saved_configs_keep_their_architect
     assert config.num_branches == 1
     assert config.frame_shape == (200, 400)
     saved = config_lib.to_dict(config)
-    for name in ("inputs", "encoder", "branches", "image_height", "image_width"):
+    for name in ("inputs", "encoder", "branches", "image_height", "image_width",
+                 "intention_layer"):
         del saved[name]  # a config saved before the fields existed
     assert config_lib.architecture(saved) == config_lib.architecture(config_lib.to_dict(config))
     camera = config_lib.to_dict(_config(inputs="camera"))
@@ -122,10 +123,40 @@ def test_camera_frames_too_small_for_the_cnn_are_refused():
 
 def test_hierarchical_config_refuses_the_trajectory_baselines():
     base = config_lib.preset("tiny")
-    for field, value in (("inputs", "camera"), ("encoder", "stacked"), ("branches", "command")):
+    for field, value in (("inputs", "camera"), ("encoder", "stacked"), ("branches", "command"),
+                         ("intention_layer", False)):
         with pytest.raises(ConfigError, match=rf"CICTTrainConfig\.trajectory: {field}="):
             dataclasses.replace(base, trajectory=dataclasses.replace(base.trajectory,
                                                                      **{field: value}))
+
+
+def test_without_intention_layer_the_model_sees_obstacles_and_free_space_only():
+    from cict_jax import potential_map as pm
+
+    config = _config()
+    ablated = _config(intention_layer=False)
+    params = traj.init(jax.random.key(0), config)
+    rng = np.random.default_rng(0)
+    maps = rng.choice(np.array([0, 127, 128, 200, 255], np.uint8), (2, 3, 128, 128))
+    v0 = jnp.array([2.0, 5.0])
+    # The same parameters on the maps clipped to free space by hand (NumPy, uint8 scale).
+    clipped = np.minimum(maps, pm.FREE)
+    got = traj.encode(params, pm.to_network_input(maps), v0, ablated)
+    want = traj.encode(params, pm.to_network_input(clipped), v0, config)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    assert not np.allclose(got, traj.encode(params, pm.to_network_input(maps), v0, config))
+    frames = pm.to_network_input(maps[0])
+    np.testing.assert_array_equal(
+        np.asarray(traj.frame_features(params, frames, ablated)),
+        np.asarray(traj.frame_features(params, pm.to_network_input(clipped[0]), config)))
+    assert config_lib.architecture(config_lib.to_dict(ablated)) != config_lib.architecture(
+        config_lib.to_dict(config))
+
+
+def test_without_intention_layer_needs_potential_map_inputs():
+    with pytest.raises(ConfigError, match="intention_layer: False .* needs "
+                                          "inputs='potential_maps', got inputs='camera'"):
+        _config(inputs="camera", intention_layer=False)
 
 
 # ------------------------------------------------------------------------------------------
@@ -385,3 +416,6 @@ def test_torch_export_refuses_the_variants():
         with pytest.raises(ValueError, match=rf"no counterpart of {field}='{value}' \(the "
                                              r"original has"):
             check_original_trajectory_config(TrajectoryConfig(**{field: value}))
+    with pytest.raises(ValueError, match=r"no counterpart of intention_layer=False \(the "
+                                         r"original has True only\)"):
+        check_original_trajectory_config(TrajectoryConfig(intention_layer=False))
