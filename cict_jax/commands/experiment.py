@@ -1,5 +1,5 @@
-"""`cict experiment table1|table3 --budget tiny|quick|full --out DIR [--dataset NAME/CONFIG]
-[--data-dir D] [--models a,b,...] [--seeds N] [--set key=value ...]`."""
+"""`cict experiment table1|table3|runtime --budget tiny|quick|full --out DIR [--dataset
+NAME/CONFIG] [--data-dir D] [--models a,b,...] [--seeds N] [--set key=value ...]`."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from cict_jax.commands import arguments
 EXPERIMENTS = {
     "table1": "experiments.table1",
     "table3": "experiments.table3",
+    "runtime": "experiments.table1",  # times Table I's rows (experiments.runtime)
 }
 BUDGET_NAMES = ("tiny", "quick", "full")
 
@@ -28,7 +29,9 @@ def register(subparsers) -> None:
             "approach, and write OUT/results.json, OUT/table.md and OUT/predictions.png. "
             "Resumable: finished runs are not trained again. Budgets: tiny (a smoke test on "
             "synthetic_driving/tiny), quick (half-width networks, 300 steps at batch 16), full "
-            "(the paper's networks, 1,000 steps at batch 32, 3 seeds)."
+            "(the paper's networks, 1,000 steps at batch 32, 3 seeds). runtime times one plan "
+            "of every Table I model at the budget's network size (the paper's appendix "
+            "runtime table; no training: --dataset, --seeds and --set do not apply)."
         ),
     )
     p.add_argument("name", choices=sorted(EXPERIMENTS), help="the table")
@@ -60,6 +63,18 @@ def run(args: argparse.Namespace) -> int:
     table = importlib.import_module(EXPERIMENTS[args.name])
     names = None if args.models is None else [m.strip() for m in args.models.split(",")
                                                if m.strip()]
+    if args.name == "runtime":
+        from experiments import runtime
+
+        given = [flag for flag, value in (("--dataset", args.dataset), ("--seeds", args.seeds),
+                                          ("--set", args.set)) if value]
+        if given:
+            raise ValueError(f"{', '.join(given)}: runtime trains nothing and reads no data; "
+                             "it times fresh networks of the --budget's size")
+        runtime.run(table.MODELS, args.out, budget=args.budget, names=names,
+                    progress=not args.no_progress)
+        print((Path(args.out) / "table.md").read_text(), end="")
+        return 0
     comparative.run_table(
         args.name, table.MODELS, args.out, budget=args.budget, dataset=args.dataset,
         data_dir=args.data_dir, names=names, seeds=args.seeds,
