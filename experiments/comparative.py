@@ -7,9 +7,10 @@ kinematic baselines and the dynamic window approach.
     result = comparative.run_table("table1", table1.MODELS, "runs/table1", budget="quick")
 
 Each (model, seed) trains in ``OUT/runs/<model>_seed<N>`` (a killed experiment resumes: a
-run whose ``result.json`` matches its config is not trained or evaluated again, an unfinished
-one resumes from its last checkpoint). Writes ``OUT/results.json`` (one entry per model and
-seed: the metrics, the config, the dataset and its version, the git commit, the machine),
+run whose ``result_<split>.json`` matches its config is not trained or evaluated again, an
+unfinished one resumes from its last checkpoint). Writes ``OUT/results.json`` (one entry per
+model and seed: the metrics, the config, the dataset and its version, the git commit, the
+machine),
 ``OUT/table.md`` (mean +- standard deviation over seeds) and ``OUT/predictions.png`` (the
 trajectories of every model on the same test samples).
 
@@ -149,9 +150,9 @@ def run_config(model_overrides: Mapping[str, Any], budget: Budget, dataset: str,
 
 
 def train_and_test(model: str, config, workdir: Path, *, data_dir=None, test_limit=None,
-                   progress: bool = False) -> tuple[dict, dict]:
-    """Trains (or resumes) one run and evaluates its last checkpoint on the test split.
-    Returns (the run's record, the kinematic rows of the same test examples)."""
+                   split: str = "test", progress: bool = False) -> tuple[dict, dict]:
+    """Trains (or resumes) one run and evaluates its last checkpoint on ``split``.
+    Returns (the run's record, the kinematic rows of the same examples)."""
     from cict_jax import config as config_lib
     from cict_jax.evaluate import evaluate
     from cict_jax.models import trajectory_api as traj
@@ -163,7 +164,7 @@ def train_and_test(model: str, config, workdir: Path, *, data_dir=None, test_lim
     loop.train_and_evaluate(config, workdir, data_dir=data_dir, progress=progress)
     train_s = time.perf_counter() - start
     saved, params, step = load_trajectory_checkpoint(workdir)
-    test = build.data_source(config.dataset, "test", data_dir)
+    test = build.data_source(config.dataset, split, data_dir)
     start = time.perf_counter()
     rows = evaluate(params, saved, test, batch_size=saved.batch_size, limit=test_limit,
                     progress=progress)
@@ -245,8 +246,8 @@ def _read_record(path: Path, config) -> dict | None:
 def run_table(table: str, models: Mapping[str, Mapping[str, Any]], out: str | Path, *,
               budget: str = "quick", dataset: str | None = None, data_dir=None,
               names: Sequence[str] | None = None, seeds: int | None = None,
-              extra: Mapping[str, Any] | None = None, figure_samples: int = 3,
-              progress: bool = True) -> dict:
+              extra: Mapping[str, Any] | None = None, split: str = "test",
+              figure_samples: int = 3, progress: bool = True) -> dict:
     """Trains and tests every (model, seed) of ``models`` (name -> ``--set`` overrides) under
     ``budget``, evaluates the untrained rows, and writes ``results.json``, ``table.md`` and
     ``predictions.png`` into ``out``. Returns what ``results.json`` holds.
@@ -256,6 +257,8 @@ def run_table(table: str, models: Mapping[str, Mapping[str, Any]], out: str | Pa
       names: the rows to run (default: every row the dataset can feed).
       seeds: seeds per learned model (default: the budget's).
       extra: ``--set`` overrides applied to every learned model after its own.
+      split: the split the models are tested on (``validation`` to tune, ``test`` for the
+        final table); the runs' result files are kept per split.
     """
     from cict_jax.benchmarks.common import machine
     from cict_jax.evaluate import evaluate_dwa
@@ -266,6 +269,8 @@ def run_table(table: str, models: Mapping[str, Mapping[str, Any]], out: str | Pa
     if budget not in BUDGETS:
         raise ValueError(f"--budget: unknown budget {budget!r}; expected one of "
                          f"{', '.join(BUDGETS)}")
+    if split not in ("validation", "test"):
+        raise ValueError(f"--split: expected validation or test, got {split!r}")
     spec = BUDGETS[budget]
     dataset = dataset or spec.dataset
     seeds = spec.seeds if seeds is None else seeds
@@ -275,7 +280,7 @@ def run_table(table: str, models: Mapping[str, Mapping[str, Any]], out: str | Pa
     features = set(builder.info.features.keys())
     chosen, skipped = select_models(table, models, names, dataset, features)
     out = files.check_output_dir(out, "--out (the experiment writes its results there)")
-    test = build.data_source(dataset, "test", data_dir, build_missing=True)
+    test = build.data_source(dataset, split, data_dir, build_missing=True)
     num_test = len(test) if spec.test_limit is None else min(spec.test_limit, len(test))
 
     runs: list[dict] = []
@@ -286,11 +291,12 @@ def run_table(table: str, models: Mapping[str, Mapping[str, Any]], out: str | Pa
             config = run_config(models[model], spec, dataset, seed, extra)
             configs.setdefault(model, config)
             workdir = out / "runs" / f"{slug(model)}_seed{seed}"
-            record_path = workdir / "result.json"
+            record_path = workdir / f"result_{split}.json"
             saved = _read_record(record_path, config)
             if saved is None:
                 run, rows = train_and_test(model, config, workdir, data_dir=data_dir,
-                                           test_limit=spec.test_limit, progress=progress)
+                                           test_limit=spec.test_limit, split=split,
+                                           progress=progress)
                 saved = {"run": run, "kinematic": rows}
                 files.write_json(record_path, saved)
             runs.append(saved["run"])
@@ -309,7 +315,7 @@ def run_table(table: str, models: Mapping[str, Mapping[str, Any]], out: str | Pa
         "budget": budget,
         "dataset": dataset,
         "dataset_version": str(builder.version),
-        "split": "test",
+        "split": split,
         "num_test_samples": num_test,
         "num_steps": first.num_steps,
         "batch_size": first.batch_size,

@@ -52,6 +52,9 @@ def register(subparsers) -> None:
         help="`cict train-trajectory` config override applied to every learned model after "
         "its own switches (e.g. --set optimizer.learning_rate=1e-3)",
     )
+    p.add_argument("--split", default="test", choices=("validation", "test"),
+                   help="the split the models are tested on: validation to tune a setting, "
+                   "test (the default) for the final table")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -67,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
         from experiments import runtime
 
         given = [flag for flag, value in (("--dataset", args.dataset), ("--seeds", args.seeds),
-                                          ("--set", args.set)) if value]
+                                          ("--set", args.set),
+                                          ("--split", args.split != "test")) if value]
         if given:
             raise ValueError(f"{', '.join(given)}: runtime trains nothing and reads no data; "
                              "it times fresh networks of the --budget's size")
@@ -78,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
     comparative.run_table(
         args.name, table.MODELS, args.out, budget=args.budget, dataset=args.dataset,
         data_dir=args.data_dir, names=names, seeds=args.seeds,
-        extra=config_lib.parse_overrides(args.set), progress=not args.no_progress)
+        extra=config_lib.parse_overrides(args.set), split=args.split,
+        progress=not args.no_progress)
     print((Path(args.out) / "table.md").read_text(), end="")
     return 0

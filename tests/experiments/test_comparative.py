@@ -86,6 +86,9 @@ def test_unknown_budget_and_no_seeds_are_refused(tmp_path):
         comparative.run_table("table1", table1.MODELS, tmp_path, budget="huge")
     with pytest.raises(ValueError, match="--seeds: expected an integer >= 1"):
         comparative.run_table("table1", table1.MODELS, tmp_path, budget="tiny", seeds=0)
+    with pytest.raises(ValueError, match="--split: expected validation or test, got 'train'"):
+        comparative.run_table("table1", table1.MODELS, tmp_path, budget="tiny", split="train",
+                              data_dir=tmp_path / "no_data")
 
 
 def test_cli_names_the_unknown_model(tmp_path, synthetic_tiny_dir, capsys):
