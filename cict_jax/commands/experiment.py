@@ -1,4 +1,4 @@
-"""`cict experiment table1|table3|runtime --budget tiny|quick|full --out DIR [--dataset
+"""`cict experiment table1|table3|runtime|variance --budget tiny|quick|full --out DIR [--dataset
 NAME/CONFIG] [--data-dir D] [--models a,b,...] [--seeds N] [--set key=value ...]`."""
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ EXPERIMENTS = {
     "table1": "experiments.table1",
     "table3": "experiments.table3",
     "runtime": "experiments.table1",  # times Table I's rows (experiments.runtime)
+    "variance": "experiments.variance",
 }
 BUDGET_NAMES = ("tiny", "quick", "full")
 
@@ -31,7 +32,10 @@ def register(subparsers) -> None:
             "synthetic_driving/tiny), quick (half-width networks, 300 steps at batch 16), full "
             "(the paper's networks, 1,000 steps at batch 32, 3 seeds). runtime times one plan "
             "of every Table I model at the budget's network size (the paper's appendix "
-            "runtime table; no training: --dataset, --seeds and --set do not apply)."
+            "runtime table; no training: --dataset, --seeds and --set do not apply). variance "
+            "trains CI+CT and DI+CT and compares the spread of their trajectories with the "
+            "data's on the test examples of the left-turn command (OUT/variance.md, .json, "
+            ".png; --models does not apply)."
         ),
     )
     p.add_argument("name", choices=sorted(EXPERIMENTS), help="the table")
@@ -55,6 +59,10 @@ def register(subparsers) -> None:
     p.add_argument("--split", default="test", choices=("validation", "test"),
                    help="the split the models are tested on: validation to tune a setting, "
                    "test (the default) for the final table")
+    p.add_argument("--command", dest="route_command", default=None,
+                   choices=("left", "straight", "right", "follow"),
+                   help="variance only: the route command whose examples are compared "
+                   "(default left)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -66,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
     table = importlib.import_module(EXPERIMENTS[args.name])
     names = None if args.models is None else [m.strip() for m in args.models.split(",")
                                                if m.strip()]
+    if args.route_command is not None and args.name != "variance":
+        raise ValueError("--command: only variance compares the examples of one command")
     if args.name == "runtime":
         from experiments import runtime
 
@@ -78,6 +88,17 @@ def run(args: argparse.Namespace) -> int:
         runtime.run(table.MODELS, args.out, budget=args.budget, names=names,
                     progress=not args.no_progress)
         print((Path(args.out) / "table.md").read_text(), end="")
+        return 0
+    if args.name == "variance":
+        from experiments import variance
+
+        if names is not None:
+            raise ValueError("--models: variance always trains CI+CT and DI+CT")
+        variance.run(args.out, budget=args.budget, dataset=args.dataset, data_dir=args.data_dir,
+                     seeds=args.seeds, extra=config_lib.parse_overrides(args.set),
+                     split=args.split, command=args.route_command or variance.COMMAND,
+                     progress=not args.no_progress)
+        print((Path(args.out) / "variance.md").read_text(), end="")
         return 0
     comparative.run_table(
         args.name, table.MODELS, args.out, budget=args.budget, dataset=args.dataset,
