@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from experiments.seed_stats import summarize_over_seeds
+
 COLUMNS = ("ADE", "E_x", "E_y", "FDE", "E_v", "S")
 # The rows that are computed, not trained (same for every seed: evaluated once).
 KINEMATIC_ROWS = ("constant velocity", "constant acceleration", "CTRV")
@@ -186,20 +188,7 @@ def train_and_test(model: str, config, workdir: Path, *, data_dir=None, test_lim
 def summarize(runs: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
     """``{model: {metric: {mean, std, min, max, n}}}`` over the seeds (std with ddof 1; 0 for
     one seed)."""
-    out: dict[str, dict[str, dict[str, float]]] = {}
-    for model in dict.fromkeys(r["model"] for r in runs):
-        chosen = [r["metrics"] for r in runs if r["model"] == model]
-        out[model] = {}
-        for name in COLUMNS:
-            values = np.array([m[name] for m in chosen], np.float64)
-            out[model][name] = {
-                "mean": float(values.mean()),
-                "std": float(values.std(ddof=1)) if len(values) > 1 else 0.0,
-                "min": float(values.min()),
-                "max": float(values.max()),
-                "n": len(values),
-            }
-    return out
+    return summarize_over_seeds(runs, "model", COLUMNS)
 
 
 def markdown(result: dict) -> str:

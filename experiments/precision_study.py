@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.provenance import git_commit
+from experiments.seed_stats import summarize_over_seeds
 
 COLUMNS = ("ADE", "FDE", "E_x", "E_y", "E_v", "S", "IoU")
 PRECISIONS = ("float32", "bfloat16")
@@ -67,21 +68,9 @@ def run_one(out: Path, precision: str, seed: int, *, preset_name: str = "small",
 
 
 def summarize(runs: list[dict]) -> dict[str, dict[str, dict[str, float]]]:
-    """``{precision: {metric: {mean, std, min, max, n}}}`` over the seeds (std with ddof 1)."""
-    out: dict[str, dict[str, dict[str, float]]] = {}
-    for precision in dict.fromkeys(r["precision"] for r in runs):
-        chosen = [r["metrics"] for r in runs if r["precision"] == precision]
-        out[precision] = {}
-        for name in COLUMNS:
-            values = np.array([m[name] for m in chosen], np.float64)
-            out[precision][name] = {
-                "mean": float(values.mean()),
-                "std": float(values.std(ddof=1)) if len(values) > 1 else 0.0,
-                "min": float(values.min()),
-                "max": float(values.max()),
-                "n": len(values),
-            }
-    return out
+    """``{precision: {metric: {mean, std, min, max, n}}}`` over the seeds (std with ddof 1; 0 for
+    one seed)."""
+    return summarize_over_seeds(runs, "precision", COLUMNS)
 
 
 def within_reference(summary: dict, reference: str = "float32") -> dict[str, dict[str, bool]]:
