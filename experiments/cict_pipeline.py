@@ -95,8 +95,9 @@ def drive_demo(workdir: Path, config, params, step: int, *, episodes: int,
     its training towns, shortened routes), with their report and one video in
     ``workdir/drive``; prints the table."""
     from cict_jax.closed_loop import episodes as episodes_lib
-    from cict_jax.closed_loop import policies, report, runner, suites
+    from cict_jax.closed_loop import policies, report, runner
     from cict_jax.commands.drive import dataset_towns
+    from cict_jax.sim import suites
 
     train_towns, every_town, town_config = dataset_towns(config.dataset)
     tasks = ("empty", "regular")

@@ -146,9 +146,9 @@ def run_config(model_overrides: Mapping[str, Any], budget: Budget, dataset: str,
     switches, then ``extra`` (``--set`` of the command, applied to every model)."""
     from cict_jax import config as config_lib
 
-    overrides = {**budget.overrides, "dataset": dataset, "seed": seed, **model_overrides,
-                 **(extra or {})}
-    return config_lib.replace(config_lib.TrajectoryTrainConfig(), overrides)
+    overrides = {**budget.overrides, "dataset": dataset, "seed": seed, **model_overrides}
+    config = config_lib.replace(config_lib.TrajectoryTrainConfig(), overrides)
+    return config_lib.replace(config, dict(extra), "--set") if extra else config
 
 
 def train_and_test(model: str, config, workdir: Path, *, data_dir=None, test_limit=None,
@@ -268,6 +268,9 @@ def run_table(table: str, models: Mapping[str, Mapping[str, Any]], out: str | Pa
     builder = build.get_builder(dataset, data_dir)
     features = set(builder.info.features.keys())
     chosen, skipped = select_models(table, models, names, dataset, features)
+    # Every run's config is checked (the --set values among them) before anything is built.
+    for model in (m for m in chosen if m in models):
+        run_config(models[model], spec, dataset, 0, extra)
     out = files.check_output_dir(out, "--out (the experiment writes its results there)")
     test = build.data_source(dataset, split, data_dir, build_missing=True)
     num_test = len(test) if spec.test_limit is None else min(spec.test_limit, len(test))

@@ -37,10 +37,11 @@ def run_study(
     """Runs every (tracker, latency) point; returns ``{tracker: [{latency_ms, success_rate,
     driving_score, route_completion}, ...]}`` and writes the JSON and the figure."""
     from cict_jax.closed_loop import episodes as episodes_lib
-    from cict_jax.closed_loop import policies, runner, suites
+    from cict_jax.closed_loop import policies, runner
     from cict_jax.commands.drive import dataset_towns
     from cict_jax.io import files
     from cict_jax.pipeline.checkpoint import load_cict_checkpoint
+    from cict_jax.sim import suites
 
     out = Path(out)
     config, params, step = load_cict_checkpoint(workdir)

@@ -18,6 +18,7 @@ NUMERIC_TYPES = (arguments.positive_int, arguments.non_negative_int, arguments.f
 # directory, "{missing}" a path that does not exist.
 INVALID = {
     "batch_size": "0",
+    "budget": "huge",
     "camera": "{missing}",
     "config": "no_such_config",
     "data_dir": "{file}",
@@ -39,6 +40,7 @@ INVALID = {
     "manual_dir": "{missing}",
     "max_offset": "0",
     "mode": "sideways",
+    "models": "CI+XX",
     "only": "no_such_benchmark",
     "out": "{file}",
     "policy": "autopilot",
@@ -47,9 +49,11 @@ INVALID = {
     "preset": "huge",
     "random_gap": "6,2",
     "route": "{missing}",
+    "route_command": "north",
     "route_length": "10",
     "sample": "test:first",
     "seed": "-1",
+    "seeds": "0",
     "set": "seed=abc",
     "split": "tain",
     "steps": "0",
@@ -75,7 +79,8 @@ INVALID_FOR = {
 }
 # Positional arguments: the message names the value instead of the flag.
 INVALID_POSITIONAL = {("build-dataset", "dataset"): "no_such_dataset",
-                      ("config", "show", "name"): "huge"}
+                      ("config", "show", "name"): "huge",
+                      ("experiment", "name"): "table9"}
 # What each command needs besides the flag under test, all valid.
 REQUIRED = {
     ("build-dataset",): ["toy_trajectories", "--data-dir", "{tmp}/data"],
@@ -86,6 +91,8 @@ REQUIRED = {
     ("plan",): ["--workdir", "{dir}", "--data-dir", "{tmp}/data"],
     ("drive",): ["--policy", "expert", "--out", "{tmp}/out"],
     ("collect-takeovers",): ["--workdir", "{dir}", "--out", "{tmp}/out"],
+    ("experiment",): ["table1", "--out", "{tmp}/out", "--budget", "tiny", "--data-dir",
+                      "{tmp}/data"],
     ("show-sample",): ["--dataset", "toy_trajectories/tiny", "--out", "{tmp}/x.png",
                        "--data-dir", "{tmp}/data"],
     ("config", "show"): ["tiny"],

@@ -70,9 +70,11 @@ def _scalar_texts(value, kind):
 
 
 def candidates(value, hint):
-    """Texts for another value of the field, then (for tuples whose items are constrained
-    together, e.g. a rotation) its own value written in both tuple syntaxes."""
+    """Texts for another value of the field, then (for bools, and for tuples whose items are
+    constrained together, e.g. a rotation) its own value written out."""
     kind = _kind(hint)
+    if kind == "bool":  # a flag that one trainer fixes (its other value is refused) keeps its own
+        return [(t, True) for t in _scalar_texts(value, kind)] + [(str(value).lower(), False)]
     if kind != "tuple":
         return [(t, True) for t in _scalar_texts(value, kind)]
     (item,) = typing.get_args(hint)[:1]

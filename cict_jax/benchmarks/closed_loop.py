@@ -21,7 +21,8 @@ import time
 
 import jax
 
-from cict_jax.closed_loop import episodes, policies, suites
+from cict_jax.closed_loop import episodes, policies
+from cict_jax.sim import suites
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 

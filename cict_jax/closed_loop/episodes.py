@@ -35,11 +35,11 @@ from collections.abc import Callable
 import numpy as np
 
 from cict_jax.closed_loop import scores
-from cict_jax.closed_loop import suites as suites_lib
 from cict_jax.control import controller as controller_lib
 from cict_jax.control import odometry as odometry_lib
 from cict_jax.control import tracking
 from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import suites as suites_lib
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 

@@ -23,30 +23,29 @@ frames whose 3 s label window the expert drove, so every label is the expert's, 
 frames' past potential maps are the learner's drive. With ``hold_s`` = 5 s a takeover gives
 up to 2 s (20 frames) of examples, starting at the state the learner left the car in.
 
-Logs are saved one file per episode (:func:`save_log`, NumPy ``.npz`` holding the episode spec
-and the recorded arrays) and read back with :func:`load_log`, which regenerates the town,
-route and driver from the spec.
+Logs are saved one file per episode (:func:`cict_jax.sim.takeover_log.save_log`, NumPy
+``.npz`` holding the episode spec and the recorded arrays) and read back with
+:func:`cict_jax.sim.takeover_log.load_log`, which regenerates the town, route and driver from
+the spec (the dataset builder reads them there, below the closed-loop layer).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
-from cict_jax.closed_loop import suites as suites_lib
 from cict_jax.sim import drive as drive_lib
 from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import suites as suites_lib
+from cict_jax.sim import takeover_log
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 
 FRAME_DT = 0.1  # s, the recording rate of the dataset (10 Hz)
 TAKEOVER_SEED_TAG = 43
-LOG_FORMAT_VERSION = 1
 _FRAME_FIELDS = ("t", "pose", "v", "s", "boxes", "a", "steer")
 
 
@@ -227,86 +226,6 @@ class TakeoverRecorder:
 # --- files ---------------------------------------------------------------------------------
 
 
-def log_file_name(episode_id: str) -> str:
-    return episode_id.replace("/", "_") + ".npz"
-
-
-def save_log(path: str | Path, spec: suites_lib.EpisodeSpec, log: drive_lib.DriveLog) -> None:
-    """Writes one episode's log (its spec and recorded arrays) to ``path`` atomically."""
-    path = Path(path)
-    arrays = {
-        name: np.asarray(getattr(log, name))
-        for name in ("times", "poses", "speeds", "accel", "steer", "route_s",
-                     "dynamic_boxes", "perturbed", "steer_offset", "accel_offset")
-    }
-    meta = {
-        "format": LOG_FORMAT_VERSION,
-        "spec": dataclasses.asdict(spec),
-        "collisions": log.collisions,
-        "lane_departures": log.lane_departures,
-        "emergencies": log.emergencies,
-    }
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez_compressed(f, meta=np.array(json.dumps(meta)), **arrays)
-    os.replace(tmp, path)
-
-
-def _read(path: Path) -> tuple[dict, dict]:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            arrays = {k: data[k] for k in data.files if k != "meta"}
-    except (OSError, ValueError, KeyError) as err:
-        raise ValueError(f"{path}: not a takeover log written by save_log ({err})") from None
-    if meta.get("format") != LOG_FORMAT_VERSION:
-        raise ValueError(
-            f"{path}: log format {meta.get('format')!r}; expected {LOG_FORMAT_VERSION}"
-        )
-    return meta, arrays
-
-
-def read_spec(path: str | Path) -> suites_lib.EpisodeSpec:
-    """The episode spec of a log written by :func:`save_log` (without rebuilding its town)."""
-    meta, _ = _read(Path(path))
-    return suites_lib.EpisodeSpec(**meta["spec"])
-
-
-def load_log(
-    path: str | Path, town_config: town_lib.TownConfig, town: town_lib.Town | None = None
-) -> tuple[suites_lib.EpisodeSpec, drive_lib.DriveLog]:
-    """Reads a log written by :func:`save_log`: (its episode spec, the DriveLog), with the
-    town (generated from the spec's seed with ``town_config`` unless given), route and driver
-    of the episode regenerated."""
-    path = Path(path)
-    meta, arrays = _read(path)
-    spec = suites_lib.EpisodeSpec(**meta["spec"])
-    if town is not None and town.seed != spec.town_seed:
-        raise ValueError(f"{path}: recorded in town {spec.town_seed}, given town {town.seed}")
-    state = suites_lib.make_world(spec, town_config, town=town)
-    n = len(arrays["times"])
-    for name, value in arrays.items():
-        if len(value) != n:
-            raise ValueError(f"{path}: field {name!r} has {len(value)} rows; expected {n}")
-    frames = {
-        "t": arrays["times"], "pose": arrays["poses"], "v": arrays["speeds"],
-        "s": arrays["route_s"], "boxes": arrays["dynamic_boxes"], "a": arrays["accel"],
-        "steer": arrays["steer"],
-    }
-    noise = np.stack(
-        [arrays["perturbed"].astype(np.float64), arrays["steer_offset"], arrays["accel_offset"]],
-        axis=1,
-    )
-    state = dataclasses.replace(
-        state, expert=dataclasses.replace(state.expert, emergencies=int(meta["emergencies"]))
-    )
-    log = drive_lib.drive_log_from_frames(
-        state, frames, collisions=meta["collisions"], lane_departures=meta["lane_departures"],
-        noise=noise,
-    )
-    return spec, log
-
-
 # --- a collection run on disk --------------------------------------------------------------
 
 
@@ -325,7 +244,7 @@ def collect_takeovers(
     """Drives ``specs`` with ``policy`` under expert takeovers and writes
 
         out/run.json          the run's settings (a resumed run must match them)
-        out/logs/*.npz        one takeover log per episode (:func:`save_log`)
+        out/logs/*.npz        one takeover log per episode (``sim.takeover_log.save_log``)
         out/takeovers.jsonl   per episode: frames, learner share, takeovers by cause, outcome
 
     Episodes whose log exists are not driven again (resumable). Returns the info of every
@@ -344,13 +263,14 @@ def collect_takeovers(
         logs.mkdir(exist_ok=True)
         jsonl = out / "takeovers.jsonl"
         infos = {r["episode_id"]: r for r in runner_lib.read_episodes(jsonl)}
-        todo = [s for s in specs if not (logs / log_file_name(s.episode_id)).exists()
+        todo = [s for s in specs if not (logs / takeover_log.log_file_name(s.episode_id)).exists()
                 or s.episode_id not in infos]
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc="episodes",
                    unit="ep", disable=not progress)
 
         def on_log(spec, log, info) -> None:
-            save_log(logs / log_file_name(spec.episode_id), spec, log)
+            takeover_log.save_log(logs / takeover_log.log_file_name(spec.episode_id), spec,
+                                      log)
             runner_lib.append_line(jsonl, info)
             infos[spec.episode_id] = info
             bar.update(1)

@@ -72,7 +72,8 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cict_jax.closed_loop import episodes, suites, takeover
+    from cict_jax.closed_loop import episodes, takeover
+    from cict_jax.sim import suites
 
     tasks = tuple(args.tasks.split(",")) if args.tasks else None
     known = {task.name for task in suites.check_suite("nocrash")}

@@ -10,7 +10,7 @@ from cict_jax.commands import arguments
 
 
 def _suite(text: str) -> str:
-    from cict_jax.closed_loop import suites
+    from cict_jax.sim import suites
 
     try:
         suites.check_suite(text)
@@ -20,7 +20,7 @@ def _suite(text: str) -> str:
 
 
 def _towns(text: str) -> str:
-    from cict_jax.closed_loop import suites
+    from cict_jax.sim import suites
 
     try:
         return suites.check_condition(text)
@@ -28,7 +28,7 @@ def _towns(text: str) -> str:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
-# Routes must be longer than this (metres) for an episode to be a drive (closed_loop.suites).
+# Routes must be longer than this (metres) for an episode to be a drive (sim.suites).
 MIN_ROUTE_LENGTH = 30.0
 
 
@@ -157,8 +157,9 @@ def make_policy(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from cict_jax.closed_loop import episodes, runner, suites
+    from cict_jax.closed_loop import episodes, runner
     from cict_jax.control import controller as controller_lib
+    from cict_jax.sim import suites
 
     suites.check_condition(args.towns)
     tasks = tuple(args.tasks.split(",")) if args.tasks else None

@@ -562,10 +562,10 @@ def drive_examples(
 def _takeover_examples(
     task: TakeoverTask, rig: drive_lib.SensorRig, stats: DriveStats | None
 ) -> Iterator[tuple[str, dict]]:
-    from cict_jax.closed_loop import suites, takeover
+    from cict_jax.sim import suites, takeover_log
 
     cfg = task.config
-    spec = takeover.read_spec(task.path)
+    spec = takeover_log.read_spec(task.path)
     train_towns = split_town_seeds("train", dict(cfg.towns)["train"])
     if task.split != "train" or spec.town_seed not in train_towns:
         raise ValueError(
@@ -573,7 +573,7 @@ def _takeover_examples(
             f"a training town of synthetic_driving/{cfg.name} ({train_towns[0]}.."
             f"{train_towns[-1]}); takeover logs only join the train split"
         )
-    spec, log = takeover.load_log(task.path, cfg.town, town=_town(spec.town_seed, cfg.town))
+    spec, log = takeover_log.load_log(task.path, cfg.town, town=_town(spec.town_seed, cfg.town))
     rng = np.random.default_rng([spec.seed, spec.town_seed, 17])
     # The lighting the policy drove in, so that the rendered frames are the ones it saw.
     lighting = suites.episode_lighting(spec)

@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cict_jax.closed_loop import episodes, policies, suites
+from cict_jax.closed_loop import episodes, policies
 from cict_jax.control import controller
-from cict_jax.sim import scene
+from cict_jax.sim import scene, suites
 from cict_jax.sim import town as town_lib
 
 TOWN = town_lib.TownConfig(num_blocks_x=2, num_blocks_y=2, link_removal=0.0)

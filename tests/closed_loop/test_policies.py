@@ -6,10 +6,11 @@ import jax
 import numpy as np
 import pytest
 
-from cict_jax.closed_loop import episodes, policies, suites
+from cict_jax.closed_loop import episodes, policies
 from cict_jax.config import preset
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline import models
+from cict_jax.sim import suites
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 

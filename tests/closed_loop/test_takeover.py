@@ -9,7 +9,8 @@ import json
 import numpy as np
 import pytest
 
-from cict_jax.closed_loop import episodes, policies, runner, suites, takeover
+from cict_jax.closed_loop import episodes, policies, runner, takeover
+from cict_jax.sim import suites, takeover_log
 from cict_jax.sim import town as town_lib
 from data_pipelines.synthetic_driving import synthetic_driving_dataset_builder as sd
 
@@ -145,10 +146,10 @@ def test_only_expert_label_windows_become_examples(driven):
 
 def test_a_log_round_trips_through_its_file(driven, tmp_path):
     spec, log, _, _, _ = driven[0]
-    path = tmp_path / takeover.log_file_name(spec.episode_id)
-    takeover.save_log(path, spec, log)
+    path = tmp_path / takeover_log.log_file_name(spec.episode_id)
+    takeover_log.save_log(path, spec, log)
     assert not list(tmp_path.glob("*.tmp"))
-    spec2, log2 = takeover.load_log(path, TOWN)
+    spec2, log2 = takeover_log.load_log(path, TOWN)
     assert spec2 == spec
     for f in dataclasses.fields(log):
         a, b = getattr(log, f.name), getattr(log2, f.name)
@@ -163,11 +164,11 @@ def test_a_bad_log_file_is_named(tmp_path):
     bad = tmp_path / "x.npz"
     bad.write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="x.npz: not a takeover log"):
-        takeover.load_log(bad, TOWN)
+        takeover_log.load_log(bad, TOWN)
     other = tmp_path / "y.npz"
     np.savez(other, meta=np.array(json.dumps({"format": 99})))
     with pytest.raises(ValueError, match="y.npz: log format 99"):
-        takeover.load_log(other, TOWN)
+        takeover_log.load_log(other, TOWN)
 
 
 def _takeover_config():
@@ -181,7 +182,7 @@ def _takeover_config():
 def test_the_builder_makes_examples_of_the_expert_frames_only(driven, tmp_path):
     spec, log, _, _, _ = driven[0]
     path = tmp_path / "a.npz"
-    takeover.save_log(path, spec, log)
+    takeover_log.save_log(path, spec, log)
     cfg = _takeover_config()
     # The first three examples (rendering all of them would only repeat the check).
     examples = list(itertools.islice(sd.drive_examples(sd.TakeoverTask("train", str(path), cfg)),
@@ -207,7 +208,7 @@ def test_the_builder_makes_examples_of_the_expert_frames_only(driven, tmp_path):
 def test_a_log_from_another_town_is_refused(driven, tmp_path):
     spec, log, _, _, _ = driven[0]
     path = tmp_path / "b.npz"
-    takeover.save_log(path, dataclasses.replace(spec, town_seed=TOWN_SEED + 5), log)
+    takeover_log.save_log(path, dataclasses.replace(spec, town_seed=TOWN_SEED + 5), log)
     with pytest.raises(ValueError, match="not a training town"):
         list(sd.drive_examples(sd.TakeoverTask("train", str(path), _takeover_config())))
 
@@ -224,12 +225,13 @@ def test_the_collection_run_resumes_and_checks_its_settings(tmp_path):
                   config=takeover.TakeoverConfig(), progress=False)
     infos = takeover.collect_takeovers(out, specs[:1], BlindConstantVelocity(1),
                                        {"a": 1}, **kwargs)
-    first = (out / "logs" / takeover.log_file_name(specs[0].episode_id)).stat().st_mtime_ns
+    first = (out / "logs" / takeover_log.log_file_name(specs[0].episode_id)).stat().st_mtime_ns
     infos2 = takeover.collect_takeovers(out, specs, BlindConstantVelocity(1),
                                         {"a": 1}, **kwargs)
     assert infos2[0] == infos[0]
     assert sum(i["takeovers"]["random"] for i in infos2) >= 1
-    assert (out / "logs" / takeover.log_file_name(specs[0].episode_id)).stat().st_mtime_ns == first
+    log_path = out / "logs" / takeover_log.log_file_name(specs[0].episode_id)
+    assert log_path.stat().st_mtime_ns == first
     assert len(runner.read_episodes(out / "takeovers.jsonl")) == 2
     with pytest.raises(runner.RunMismatchError):
         takeover.collect_takeovers(out, specs, BlindConstantVelocity(1), {"a": 2},

@@ -142,7 +142,8 @@ def test_drive_config_and_default_name():
     # The default is "small", declared where tfds reads it: a bare name builds "small".
     assert sd.Builder.DEFAULT_BUILDER_CONFIG_NAME == "small"
     names = [c.name for c in sd.Builder.BUILDER_CONFIGS]
-    assert names == ["tiny", "small", "full", "drive", "drive_recovery", "drive_clean"]
+    assert names == ["tiny", "small", "full", "drive", "drive_recovery", "drive_takeover",
+                     "drive_clean"]
     assert build.get_builder("synthetic_driving").builder_config.name == "small"
     configs = {c.name: c for c in sd.Builder.BUILDER_CONFIGS}
     drive, small = configs["drive"], configs["small"]

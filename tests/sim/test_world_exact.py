@@ -8,10 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cict_jax.closed_loop import suites
 from cict_jax.control import odometry
 from cict_jax.sim import expert as expert_lib
-from cict_jax.sim import frozen, routing, traffic, vehicle
+from cict_jax.sim import frozen, routing, suites, traffic, vehicle
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 

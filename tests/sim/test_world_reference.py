@@ -9,7 +9,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cict_jax.closed_loop import episodes, policies, suites
+from cict_jax.closed_loop import episodes, policies
+from cict_jax.sim import suites
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 

@@ -4,8 +4,8 @@ episode specs are deterministic, bad names are named."""
 import numpy as np
 import pytest
 
-from cict_jax.closed_loop import suites
 from cict_jax.sim import camera as camera_lib
+from cict_jax.sim import suites
 from cict_jax.sim import town as town_lib
 
 TOWN = town_lib.TownConfig(num_blocks_x=2, num_blocks_y=2, link_removal=0.0)
