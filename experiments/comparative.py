@@ -351,13 +351,49 @@ def figure_indices(test: Sequence, num: int, scan: int = 64) -> list[int]:
     return [0, *order][:num]
 
 
+def predict_examples(workdir: str | Path, source: Sequence, indices: Sequence[int], *,
+                     num_times: int | None = None) -> dict[str, np.ndarray]:
+    """Positions and velocities (N, S, 2) of the checkpoint in ``workdir`` on the given
+    examples, at each example's label times, or with ``num_times`` at that many times evenly
+    over [0, max_t]; jitted, 16 examples a call."""
+    import jax
+    import jax.numpy as jnp
+
+    from cict_jax.io.input_pipeline import decode_model_example
+    from cict_jax.models import trajectory_api as traj
+    from cict_jax.models.inputs import batch_command, encoder_inputs
+    from cict_jax.pipeline import load_trajectory_checkpoint
+    from cict_jax.pipeline.predict import batch_from_host
+
+    config, params, _ = load_trajectory_checkpoint(workdir)
+    cfg = config.model
+
+    @jax.jit
+    def predict(params, host):
+        batch = batch_from_host(host)
+        cond = traj.encode(params, encoder_inputs(batch, cfg), batch.v0, cfg)
+        times = batch.labels.times
+        if num_times is not None:
+            grid = jnp.linspace(0.0, cfg.max_t, num_times)
+            times = jnp.broadcast_to(grid, (cond.shape[0], num_times))
+        return traj.batch_kinematics(params, cond, times, cfg, order=1,
+                                     command=batch_command(batch, cfg))
+
+    positions, velocities = [], []
+    for start in range(0, len(indices), 16):
+        chunk = [decode_model_example(source[i], cfg) for i in indices[start:start + 16]]
+        host = {k: np.stack([np.asarray(ex[k]) for ex in chunk]) for k in chunk[0]}
+        kin = jax.device_get(predict(params, host))
+        positions.append(np.asarray(kin.position))
+        velocities.append(np.asarray(kin.velocity))
+    return {"positions": np.concatenate(positions), "velocities": np.concatenate(velocities)}
+
+
 def prediction_figure(runs: list[dict], test: Sequence, path: str | Path, *,
                       num: int = 3) -> None:
     """The trajectories of each learned model's first seed on the same test examples, over
     the current potential map, with the ground truth (the paper's figure of example
     predictions)."""
-    import jax
-    import jax.numpy as jnp
     import matplotlib
 
     matplotlib.use("Agg")
@@ -365,35 +401,22 @@ def prediction_figure(runs: list[dict], test: Sequence, path: str | Path, *,
 
     from cict_jax import potential_map as pm
     from cict_jax.io import files
-    from cict_jax.io.input_pipeline import decode_model_example
-    from cict_jax.models import trajectory_api as traj
-    from cict_jax.models.inputs import batch_command, encoder_inputs
-    from cict_jax.pipeline import load_trajectory_checkpoint
-    from cict_jax.pipeline.predict import batch_from_host
+    from cict_jax.io.input_pipeline import decode_trajectory_example
 
     indices = figure_indices(test, num)
     firsts = {}
     for run in runs:
         firsts.setdefault(run["model"], run)
+    predicted = {model: predict_examples(run["workdir"], test, indices, num_times=61)
+                 for model, run in firsts.items()}
     fig, axes = plt.subplots(1, len(indices), figsize=(4.2 * len(indices), 3.2), squeeze=False)
     colors = plt.get_cmap("tab10")
     for col, index in enumerate(indices):
         ax = axes[0, col]
-        truth = None
-        for k, (model, run) in enumerate(firsts.items()):
-            config, params, _ = load_trajectory_checkpoint(run["workdir"])
-            cfg = config.model
-            ex = decode_model_example(test[index], cfg)
-            if truth is None:
-                truth = ex
-                ax.imshow(ex["maps"][-1], cmap="gray", vmin=0, vmax=255)
-            batch = batch_from_host({key: np.asarray(v)[None] for key, v in ex.items()})
-            t = jnp.linspace(0.0, cfg.max_t, 61)
-            cond = traj.encode(params, encoder_inputs(batch, cfg), batch.v0, cfg)[0]
-            command = batch_command(batch, cfg)
-            kin = traj.kinematics(params, cond, t, cfg, order=0,
-                                  command=None if command is None else command[0])
-            rc = pm.ego_to_pixel(np.asarray(jax.device_get(kin.position)))
+        truth = decode_trajectory_example(test[index])
+        ax.imshow(truth["maps"][-1], cmap="gray", vmin=0, vmax=255)
+        for k, (model, out) in enumerate(predicted.items()):
+            rc = pm.ego_to_pixel(out["positions"][col])
             ax.plot(rc[:, 1], rc[:, 0], "-", color=colors(k % 10), lw=1.4, label=model)
         valid = np.asarray(truth["valid"], bool)
         rc = pm.ego_to_pixel(np.asarray(truth["positions"])[valid])

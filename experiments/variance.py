@@ -60,37 +60,6 @@ def spread_stats(ends: np.ndarray, headings: np.ndarray,
     return out
 
 
-def predictions(run: dict, source, indices: list[int]) -> dict[str, np.ndarray]:
-    """One model's (first seed of ``run``) positions and velocities at the label times of the
-    given examples."""
-    import jax
-
-    from cict_jax.io.input_pipeline import decode_model_example
-    from cict_jax.models import trajectory_api as traj
-    from cict_jax.models.inputs import batch_command, encoder_inputs
-    from cict_jax.pipeline import load_trajectory_checkpoint
-    from cict_jax.pipeline.predict import batch_from_host
-
-    config, params, _ = load_trajectory_checkpoint(run["workdir"])
-    cfg = config.model
-
-    @jax.jit
-    def predict(params, host):
-        batch = batch_from_host(host)
-        cond = traj.encode(params, encoder_inputs(batch, cfg), batch.v0, cfg)
-        return traj.batch_kinematics(params, cond, batch.labels.times, cfg, order=1,
-                                     command=batch_command(batch, cfg))
-
-    positions, velocities = [], []
-    for start in range(0, len(indices), 16):
-        chunk = [decode_model_example(source[i], cfg) for i in indices[start:start + 16]]
-        host = {k: np.stack([np.asarray(ex[k]) for ex in chunk]) for k in chunk[0]}
-        kin = jax.device_get(predict(params, host))
-        positions.append(np.asarray(kin.position))
-        velocities.append(np.asarray(kin.velocity))
-    return {"positions": np.concatenate(positions), "velocities": np.concatenate(velocities)}
-
-
 def command_examples(source, command: str, limit: int | None) -> tuple[list[int], dict]:
     """Indices (among the first ``limit``) of the examples with route ``command``, and their
     ground truth: positions, velocities, valid."""
@@ -184,7 +153,7 @@ def run(out: str | Path, *, budget: str = "quick", dataset: str | None = None,
     for entry in table["runs"]:
         firsts.setdefault(entry["model"], entry)
     for name in ("DI+CT", "CI+CT"):
-        predicted = predictions(firsts[name], source, indices)
+        predicted = comparative.predict_examples(firsts[name]["workdir"], source, indices)
         ends, heading = end_points(predicted["positions"], predicted["velocities"], valid)
         rows[name] = spread_stats(ends, heading, true_ends)
         curves[name] = predicted
