@@ -107,37 +107,26 @@ def select_models(table: str, models: Mapping[str, Mapping[str, Any]],
     from cict_jax import config as config_lib
     from cict_jax.io import input_pipeline
 
+    def features_read(name: str) -> tuple[str, ...]:  # () for the untrained rows
+        if name not in models:
+            return ()
+        model = config_lib.replace(config_lib.TrajectoryTrainConfig(), models[name]).model
+        return input_pipeline.model_features(model)
+
     known = [*models, *UNTRAINED_ROWS]
-    skipped: dict[str, str] = {}
     if names is None:
-        chosen = []
-        for name in known:
-            missing = _missing_features(name, models, dataset_features)
-            if missing:
-                skipped[name] = f"the dataset has no {', '.join(missing)}"
-            else:
-                chosen.append(name)
-        return chosen, skipped
+        missing = {n: [f for f in features_read(n) if f not in dataset_features] for n in known}
+        skipped = {n: f"the dataset has no {', '.join(m)}" for n, m in missing.items() if m}
+        return [n for n in known if n not in skipped], skipped
     unknown = [n for n in names if n not in known]
     if unknown:
         raise ValueError(f"--models: unknown model {', '.join(map(repr, unknown))} for "
                          f"{table}; expected a comma-separated subset of {', '.join(known)}")
     for name in names:
-        if name in models:
+        if name in models:  # raises naming the dataset and the feature the model lacks
             model = config_lib.replace(config_lib.TrajectoryTrainConfig(), models[name]).model
             input_pipeline.check_dataset_features(dataset, dataset_features, model)
-    return [n for n in known if n in names], skipped
-
-
-def _missing_features(name: str, models: Mapping[str, Mapping[str, Any]],
-                      dataset_features: set[str]) -> list[str]:
-    from cict_jax import config as config_lib
-    from cict_jax.io import input_pipeline
-
-    if name not in models:
-        return []
-    model = config_lib.replace(config_lib.TrajectoryTrainConfig(), models[name]).model
-    return [f for f in input_pipeline.model_features(model) if f not in dataset_features]
+    return [n for n in known if n in names], {}
 
 
 def run_config(model_overrides: Mapping[str, Any], budget: Budget, dataset: str, seed: int,
