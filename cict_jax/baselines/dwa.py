@@ -11,11 +11,14 @@ The planner searches the velocity space (v, omega) of constant-curvature arcs. T
 window is the set the car can reach within ``window_s`` from its current speed v0 and yaw rate
 omega0:
 
-    v     in [v0 - max_decel window_s, v0 + max_accel window_s] cut to [0, max_speed]
+    v     in [v0 - max_decel window_s, v0 + max_accel window_s] cut to [0, max(max_speed, v0)]
     omega in [omega0 - max_yaw_accel window_s, omega0 + max_yaw_accel window_s]
           cut to [-max_yaw_rate, max_yaw_rate]
 
-sampled on a regular ``num_speeds`` x ``num_yaw_rates`` grid. Each candidate is the arc of
+sampled on a regular ``num_speeds`` x ``num_yaw_rates`` grid. ``max_speed`` is the speed the
+planner may accelerate to; a car already faster (real drives on open roads: KITTI's faster
+sequences run at 12-25 m/s) may hold or lower its speed, but is not braked to the cap within
+one window. Each candidate is the arc of
 :func:`cict_jax.baselines.kinematic.constant_turn_rate` from the ego origin along x, sampled at
 ``num_arc_points`` times in [0, horizon_s] and looked up in the potential map (bilinear for the
 map value and the obstacle distance, nearest pixel for the collision test), all arcs and points
@@ -88,12 +91,14 @@ class DWAConfig:
       num_speeds: speeds sampled across the window (>= 1).
       num_yaw_rates: yaw rates sampled across the window (odd, so that the current yaw rate,
         the window's centre, is a candidate).
-      num_arc_points: points per arc in [0, horizon_s]; at most 1 m apart at max_speed.
+      num_arc_points: points per arc in [0, horizon_s]; at most 1 m apart at max_speed (above
+        it, the spacing grows with v0: 61 points stay within 1 m up to 20 m/s).
       window_s: seconds of the dynamic window (how far v and omega may change).
       max_accel: m/s^2, the fastest speed-up within the window.
       max_decel: m/s^2 (positive), the hardest braking: the window's lower speed and the
         admissible-velocity rule.
-      max_speed: m/s, the highest speed sampled.
+      max_speed: m/s, the highest speed the window accelerates to; from a faster v0 the window
+        is cut at v0 instead (hold or brake).
       max_yaw_rate: rad/s, the largest |omega| sampled.
       max_yaw_accel: rad/s^2, the fastest change of omega within the window.
       clearance_cap_m: metres; clearances above it score the same.
@@ -252,11 +257,12 @@ def dynamic_window(v0: jax.Array, yaw_rate0: jax.Array,
                    config: DWAConfig) -> tuple[jax.Array, jax.Array]:
     """The candidate speeds (num_speeds,) m/s and yaw rates (num_yaw_rates,) rad/s reachable
     from ``v0`` and ``yaw_rate0`` within ``config.window_s`` (module docstring), cut to
-    [0, max_speed] and [-max_yaw_rate, max_yaw_rate] (a window wholly beyond a bound is the
-    bound alone)."""
+    [0, max(max_speed, v0)] and [-max_yaw_rate, max_yaw_rate] (a window wholly beyond a bound
+    is the bound alone)."""
     dt = config.window_s
-    v_lo = jnp.clip(v0 - config.max_decel * dt, 0.0, config.max_speed)
-    v_hi = jnp.clip(v0 + config.max_accel * dt, 0.0, config.max_speed)
+    v_cap = jnp.maximum(config.max_speed, v0)
+    v_lo = jnp.clip(v0 - config.max_decel * dt, 0.0, v_cap)
+    v_hi = jnp.clip(v0 + config.max_accel * dt, 0.0, v_cap)
     w_lo = jnp.clip(yaw_rate0 - config.max_yaw_accel * dt, -config.max_yaw_rate,
                     config.max_yaw_rate)
     w_hi = jnp.clip(yaw_rate0 + config.max_yaw_accel * dt, -config.max_yaw_rate,

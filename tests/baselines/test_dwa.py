@@ -96,11 +96,25 @@ def test_the_choice_stays_in_the_dynamic_window(v0, yaw_rate0):
     cmap = straight_lane_map(np.array([[12.0, 3.0, 0.3, 4.0, 2.0]]))
     speed, yaw_rate = (float(x) for x in dwa.plan(cmap, v0, CONFIG, yaw_rate0))
     dt = CONFIG.window_s
-    low = min(max(v0 - CONFIG.max_decel * dt, 0.0), CONFIG.max_speed)
-    high = min(v0 + CONFIG.max_accel * dt, CONFIG.max_speed)
+    cap = max(CONFIG.max_speed, v0)
+    low = min(max(v0 - CONFIG.max_decel * dt, 0.0), cap)
+    high = min(v0 + CONFIG.max_accel * dt, cap)
     assert low - 1e-5 <= speed <= high + 1e-5
     assert abs(yaw_rate - yaw_rate0) <= CONFIG.max_yaw_accel * dt + 1e-5
     assert abs(yaw_rate) <= CONFIG.max_yaw_rate + 1e-6
+
+
+@pytest.mark.parametrize("v0", [10.0, 14.0, 22.0])
+def test_max_speed_caps_acceleration_only(v0):
+    # From v0 >= max_speed (10 m/s) the window is [v0 - 2, v0] (0.5 s at 4 m/s^2): a car on an
+    # open road may hold its speed and is not braked to the cap within one window.
+    speeds, _ = dwa.dynamic_window(np.float32(v0), np.float32(0.0), CONFIG)
+    np.testing.assert_allclose([speeds[0], speeds[-1]],
+                               [v0 - CONFIG.max_decel * CONFIG.window_s, v0], atol=1e-5)
+    speed, _ = dwa.plan(straight_lane_map(), v0, CONFIG)
+    assert v0 - CONFIG.max_decel * CONFIG.window_s - 1e-5 <= float(speed) <= v0 + 1e-5
+    below, _ = dwa.dynamic_window(np.float32(5.0), np.float32(0.0), CONFIG)
+    np.testing.assert_allclose([below[0], below[-1]], [3.0, 6.0], atol=1e-5)
 
 
 def test_float_maps_in_the_network_scale_plan_as_their_uint8_maps():
