@@ -287,10 +287,15 @@ TrajectoryHeadKind = Literal["neural", "polynomial", "discrete"]
 TRAJECTORY_HEADS = typing.get_args(TrajectoryHeadKind)
 TrajectoryInputs = Literal["potential_maps", "camera"]
 TRAJECTORY_INPUTS = typing.get_args(TrajectoryInputs)
-TrajectoryEncoderKind = Literal["recurrent", "stacked"]
+TrajectoryEncoderKind = Literal["recurrent", "stacked", "lstm"]
 TRAJECTORY_ENCODERS = typing.get_args(TrajectoryEncoderKind)
 TrajectoryBranches = Literal["none", "command"]
 TRAJECTORY_BRANCHES = typing.get_args(TrajectoryBranches)
+TrajectoryMotionInput = Literal["v0", "history"]
+TRAJECTORY_MOTION_INPUTS = typing.get_args(TrajectoryMotionInput)
+# The ego-motion values per past frame that ``motion_input="history"`` feeds the recurrent
+# encoder: x, y (ego frame of t0), speed, yaw rate (``data_pipelines.features.motion_history``).
+MOTION_HISTORY_CHANNELS = 4
 # The route commands in the order of their integer label (the datasets' ``command``
 # ClassLabel, data_pipelines.features.COMMANDS): branch i of a command-branched head is
 # command i's.
@@ -298,7 +303,7 @@ ROUTE_COMMANDS = ("left", "straight", "right", "follow")
 # What a saved TrajectoryConfig from before a field existed had: its value then.
 _TRAJECTORY_FIELD_HISTORY = {"head": "neural", "inputs": "potential_maps",
                              "encoder": "recurrent", "branches": "none",
-                             "intention_layer": True}
+                             "intention_layer": True, "motion_input": "v0"}
 # The TrajectoryConfig fields that only one head reads: the other heads' parameters do not
 # depend on them.
 _HEAD_ONLY_FIELDS = {"poly_degree": "polynomial", "discrete_steps": "discrete"}
@@ -313,9 +318,9 @@ def architecture(config_dict: Any) -> Any:
     still match. Of a trajectory model's head fields, ``head`` and the size of the head it
     names (``poly_degree`` of the polynomial head, ``discrete_steps`` of the discrete one) are
     kept, the other head's size is left out; a saved trajectory config without ``head``,
-    ``inputs``, ``encoder``, ``branches`` or ``intention_layer`` (from before the field
-    existed) has the value those fields had then (``"neural"``, ``"potential_maps"``,
-    ``"recurrent"``, ``"none"``, True);
+    ``inputs``, ``encoder``, ``branches``, ``intention_layer`` or ``motion_input`` (from
+    before the field existed) has the value those fields had then (``"neural"``,
+    ``"potential_maps"``, ``"recurrent"``, ``"none"``, True, ``"v0"``);
     ``image_height`` and ``image_width`` are kept for camera inputs only."""
     if not isinstance(config_dict, Mapping):
         return config_dict
@@ -352,7 +357,8 @@ class TrajectoryConfig:
       num_frames: K, past potential maps per sample.
       map_height, map_width: potential map size in pixels (rows x columns).
       conv_features: output channels of the four per-frame convolutions.
-      gru_layers, gru_hidden, gru_dropout: the recurrent encoder.
+      gru_layers, gru_hidden, gru_dropout: the recurrent encoder (layers, width and dropout
+        between layers of the GRU, or of the LSTM with ``encoder="lstm"``).
       head_hidden: widths of the tanh layers of the trajectory head.
       basis_width: width of the last hidden layer (the basis functions).
       activation: ``"cos"`` (paper) or ``"relu"`` (ablation "w/o cos") for the basis layer.
@@ -397,7 +403,10 @@ class TrajectoryConfig:
         features; r is the last GRU output) or ``"stacked"`` (the "w/o RNN" baselines: the K
         frames concatenated along channels, oldest first, into one CNN whose first
         convolution takes K x channels; no GRU, r is the CNN's output, so
-        ``conv_features[-1]`` must equal ``gru_hidden``, the width of r).
+        ``conv_features[-1]`` must equal ``gru_hidden``, the width of r) or ``"lstm"`` (as
+        ``"recurrent"`` with LSTM layers, PyTorch's parameterisation, in place of the GRU:
+        the VTGNet-style baseline; ``gru_layers``, ``gru_hidden`` and ``gru_dropout`` size
+        it).
       branches: ``"none"`` (one head) or ``"command"`` (conditional imitation learning, the
         DI baselines: one head per route command of ``ROUTE_COMMANDS``, left, straight,
         right, follow; the example's command selects the branch whose trajectory is output
@@ -408,6 +417,13 @@ class TrajectoryConfig:
         encoder reads the potential maps with their intention layer removed (every value
         above free space, 127, becomes 127), so only free space and obstacles remain. Applied
         inside the model, to potential-map inputs only.
+      motion_input: the ego motion the model reads. ``"v0"`` (the paper's: the speed at t0,
+        in the head's condition when ``use_v0``) or ``"history"`` (the VTGNet-style baseline:
+        also the ego's motion at each of the K past frames, the dataset's ``motion_history``
+        feature: x, y in the ego frame of t0 / max_dist, speed / max_speed and yaw rate in
+        rad/s, concatenated to that frame's CNN features before the recurrent layers; needs
+        ``encoder="recurrent"`` or ``"lstm"`` and a dataset that records the feature:
+        synthetic_driving and kitti_odometry from version 1.1.0).
     """
 
     num_frames: int = 10
@@ -436,6 +452,7 @@ class TrajectoryConfig:
     image_height: int = 128
     image_width: int = 256
     intention_layer: bool = True
+    motion_input: TrajectoryMotionInput = "v0"
 
     def __post_init__(self) -> None:
         check_field_types(self)
@@ -518,6 +535,12 @@ def check_trajectory_variant(config: TrajectoryConfig) -> None:
         raise ConfigError(
             "TrajectoryConfig.intention_layer: False removes the potential maps' intention "
             f"layer; it needs inputs='potential_maps', got inputs={config.inputs!r}"
+        )
+    if config.motion_input == "history" and config.encoder == "stacked":
+        raise ConfigError(
+            "TrajectoryConfig.motion_input: 'history' feeds the motion of each past frame to "
+            "the recurrent layers beside that frame's CNN features; it needs encoder="
+            "'recurrent' or 'lstm', got encoder='stacked'"
         )
     if config.encoder == "stacked" and config.conv_features[-1:] != (config.gru_hidden,):
         raise ConfigError(

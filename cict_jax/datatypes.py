@@ -54,6 +54,10 @@ class TrajectoryBatch:
         first, for models that read the camera (``TrajectoryConfig.inputs``); else None.
       command: (B,) int32 route command indices (``config.ROUTE_COMMANDS``) for models with
         command branches; else None.
+      motion: (B, K, 4) float32, the ego's motion at the K past frames, oldest first: x, y
+        metres in the ego frame of t0, speed m/s, yaw rate rad/s (the dataset's
+        ``motion_history``), for models with ``TrajectoryConfig.motion_input="history"``;
+        else None.
     """
 
     maps: jax.Array
@@ -61,3 +65,4 @@ class TrajectoryBatch:
     labels: TrajectoryLabels
     images: jax.Array | None = None
     command: jax.Array | None = None
+    motion: jax.Array | None = None

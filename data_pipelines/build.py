@@ -44,30 +44,52 @@ def builder_class(name: str) -> type:
     return importlib.import_module(BUILDERS[name]).Builder
 
 
-def get_builder(dataset: str, data_dir: str | Path | None = None) -> tfds.core.DatasetBuilder:
-    """A builder for ``NAME/CONFIG`` writing array_record files under ``data_dir``."""
+def get_builder(dataset: str, data_dir: str | Path | None = None, *,
+                version: str | None = None) -> tfds.core.DatasetBuilder:
+    """A builder for ``NAME/CONFIG`` writing array_record files under ``data_dir``.
+
+    ``version`` None: the builder's current ``VERSION`` if that is built under ``data_dir``,
+    else the newest older version of its ``SUPPORTED_VERSIONS`` that is (a dataset built by
+    an earlier release stays readable, with the features it was built with; a model that
+    needs a newer feature is told to rebuild), else the current version. A version string
+    gives exactly that version."""
     name, config = split_name(dataset)
     cls = builder_class(name)
     configs = [c.name for c in getattr(cls, "BUILDER_CONFIGS", [])]
     if config is not None and configs and config not in configs:
         raise ValueError(f"dataset {name!r}: unknown config {config!r}; expected one of {configs}")
-    return cls(
-        config=config,
-        data_dir=str(data_dir or default_data_dir()),
-        file_format="array_record",
-    )
+    make = lambda v: cls(config=config, data_dir=str(data_dir or default_data_dir()),
+                         file_format="array_record", version=v)
+    builder = make(version)
+    if version is not None or _complete(builder):
+        return builder
+    for older in sorted(builder.supported_versions, reverse=True):
+        candidate = make(str(older))
+        if _complete(candidate):
+            return candidate
+    return builder
+
+
+def _complete(builder: tfds.core.DatasetBuilder) -> bool:
+    return Path(builder.data_dir, "dataset_info.json").exists()
+
+
+def current_version(dataset: str) -> str:
+    """The version that a build of ``dataset`` writes now (its builder's ``VERSION``)."""
+    return str(builder_class(split_name(dataset)[0]).VERSION)
 
 
 def is_built(dataset: str, data_dir: str | Path | None = None) -> bool:
-    """True when the dataset's files are complete (tfds writes dataset_info.json last)."""
-    builder = get_builder(dataset, data_dir)
-    return Path(builder.data_dir, "dataset_info.json").exists()
+    """True when the dataset's files are complete (tfds writes dataset_info.json last), at the
+    current version or an older supported one (:func:`get_builder`)."""
+    return _complete(get_builder(dataset, data_dir))
 
 
 def build(
     dataset: str, data_dir: str | Path | None = None, manual_dir: str | Path | None = None
 ) -> tfds.core.DatasetBuilder:
-    """Builds ``dataset`` if it is not built yet and returns its builder.
+    """Builds ``dataset`` at its current version if that is not built yet and returns its
+    builder (a build of an older version beside it is left as it is).
 
     tfds writes into a temporary directory and renames it when complete, so an interrupted
     build never leaves a directory that looks complete; a killed one leaves that temporary
@@ -79,8 +101,8 @@ def build(
     """
     from cict_jax.io import files, locks
 
-    builder = get_builder(dataset, data_dir)
-    if is_built(dataset, data_dir):
+    builder = get_builder(dataset, data_dir, version=current_version(dataset))
+    if _complete(builder):
         return builder
     instructions = getattr(builder, "MANUAL_DOWNLOAD_INSTRUCTIONS", None)
     files.check_output_dir(Path(builder.data_dir).parent, f"dataset build directory of {dataset}")

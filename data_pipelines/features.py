@@ -9,6 +9,9 @@ Per example:
   ``relabelled``: True where the label was replaced by a causal stop (docs/conventions.md,
   "Relabelling").
   ``command``: discrete route command at t0 (for the discrete-intention baselines).
+  ``motion_history`` (builders that record it: :func:`motion_history_feature`): the ego's
+  motion at the K past frames (positions in the ego frame of t0, speeds, yaw rates), for the
+  VTGNet-style baseline.
   ``drive``, ``frame``, ``timestamp``: where the example comes from (build-time shuffling
   changes record order, so keep these to recover it).
 """
@@ -72,6 +75,60 @@ def trajectory_features(
         "drive": tfds.features.Text(),
         "frame": tfds.features.Scalar(dtype=np.int64),
         "timestamp": tfds.features.Scalar(dtype=np.float64),
+    }
+
+
+MOTION_HISTORY = "motion_history"
+
+
+def motion_history_feature(num_frames: int = DEFAULT_NUM_FRAMES) -> tfds.features.FeaturesDict:
+    """The optional per-example ``motion_history`` feature: the ego's motion at each of the K
+    past frames (the frames of ``past_maps``, oldest first, the last is t0), from the
+    recorded poses (:func:`motion_history`): ``positions`` (K, 2) metres in the ego frame of
+    t0 (the last is (0, 0)), ``speeds`` (K,) m/s (the last is ``v0``), ``yaw_rates`` (K,)
+    rad/s, counter-clockwise positive."""
+    vec = lambda *shape: tfds.features.Tensor(shape=shape, dtype=np.float32)
+    return tfds.features.FeaturesDict(
+        {"positions": vec(num_frames, 2), "speeds": vec(num_frames),
+         "yaw_rates": vec(num_frames)},
+        doc="ego motion at the K past frames: positions (ego frame of t0), speeds, yaw rates",
+    )
+
+
+def motion_history(times: np.ndarray, xy: np.ndarray, yaw: np.ndarray, speeds: np.ndarray,
+                   frames: Sequence[int] | np.ndarray) -> dict[str, np.ndarray]:
+    """The :func:`motion_history_feature` value of the past frames ``frames`` (K pose
+    indices, oldest first; the last is t0) of one drive.
+
+    Args:
+      times: (T,) seconds, strictly increasing; xy: (T, 2) world metres; yaw: (T,) radians;
+        speeds: (T,) m/s, the speed of each pose (the builder's ``v0`` definition).
+      frames: (K,) indices into the T poses.
+    Returns:
+      ``positions`` (K, 2) float32, metres, each past pose in the ego frame of ``frames[-1]``;
+      ``speeds`` (K,) float32, m/s; ``yaw_rates`` (K,) float32, rad/s: the mean yaw rate over
+      the pose interval that ends at each frame, wrap(yaw[i] - yaw[i - 1]) / (times[i] -
+      times[i - 1]) (what a gyro integrated since the previous pose reads, causal), and at
+      the first pose of the drive (i = 0, no interval before it) that of the interval after it.
+    """
+    times = np.asarray(times, np.float64)
+    xy = np.asarray(xy, np.float64)
+    yaw = np.asarray(yaw, np.float64)
+    idx = np.asarray(frames, np.int64)
+    if idx.ndim != 1 or not idx.size or idx.min() < 0 or idx.max() >= len(times):
+        raise ValueError(f"frames: expected (K,) pose indices in 0..{len(times) - 1}, got {idx}")
+    if len(times) < 2:
+        raise ValueError("motion_history: a yaw rate needs at least 2 poses")
+    origin = idx[-1]
+    c, s = np.cos(yaw[origin]), np.sin(yaw[origin])
+    d = xy[idx] - xy[origin]
+    positions = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=-1)
+    end = np.maximum(idx, 1)  # the interval (end - 1, end]; the first pose takes (0, 1]
+    dyaw = (yaw[end] - yaw[end - 1] + np.pi) % (2 * np.pi) - np.pi
+    return {
+        "positions": positions.astype(np.float32),
+        "speeds": np.asarray(speeds, np.float64)[idx].astype(np.float32),
+        "yaw_rates": (dyaw / (times[end] - times[end - 1])).astype(np.float32),
     }
 
 

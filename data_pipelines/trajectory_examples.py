@@ -58,6 +58,7 @@ def drive_examples(
     obstacle_map: Callable[[np.ndarray], np.ndarray] | None = None,
     extras: Callable[[int], dict[str, Any] | None] | None = None,
     time_origin: float = 0.0,
+    motion_history: bool = False,
 ) -> Iterator[tuple[str, dict]]:
     """Yields ``(key, example)`` for every usable frame of one continuous drive.
 
@@ -82,6 +83,10 @@ def drive_examples(
         stores float64 features as float32 (protobuf float lists), which cannot hold
         Unix times; so ``timestamp`` is seconds since the drive's first record and
         ``source_time_us`` (int64, exact) is the dataset's own time in microseconds.
+      motion_history: also give each example the ``motion_history`` feature
+        (``data_pipelines.features.motion_history``) at the poses of its K past frames, with
+        the example's speeds (``v0``'s definition); the builder declares it with
+        ``features.motion_history_feature``.
     """
     times = np.asarray(times, dtype=np.float64)
     if velocities is None or accelerations is None:
@@ -97,7 +102,7 @@ def drive_examples(
         if cmap is None:
             recent.clear()
             continue
-        recent.append((ft.png_bytes(cmap), cmap))
+        recent.append((ft.png_bytes(cmap), cmap, int(i)))
         if len(recent) < history:
             summary.drop(f"fewer than {k} past frames (drive start)")
             continue
@@ -126,12 +131,16 @@ def drive_examples(
         command = lb.command_from_heading_change(
             lb.heading_change(xy, yaw, int(i), settings.path_length)
         )
+        past = list(recent)[::step]
         example = ft.encode_label_example(
-            [png for png, _ in list(recent)[::step]], speed[i], label, relabelled=relabelled,
+            [png for png, _, _ in past], speed[i], label, relabelled=relabelled,
             command=command, drive=drive, frame=int(frame_ids[f]),
             timestamp=float(times[i] - time_origin),
         )
         example["source_time_us"] = int(round(times[i] * 1e6))
+        if motion_history:
+            example[ft.MOTION_HISTORY] = ft.motion_history(
+                times, xy, yaw, speed, [pose for _, _, pose in past])
         example.update(extra)
         summary.examples += 1
         summary.relabelled += int(relabelled)

@@ -116,7 +116,9 @@ def select_models(table: str, models: Mapping[str, Mapping[str, Any]],
     known = [*models, *UNTRAINED_ROWS]
     if names is None:
         missing = {n: [f for f in features_read(n) if f not in dataset_features] for n in known}
-        skipped = {n: f"the dataset has no {', '.join(m)}" for n, m in missing.items() if m}
+        skipped = {n: f"the dataset has no {', '.join(m)}"
+                   + (f"; {hint}" if (hint := input_pipeline.rebuild_hint(dataset, m)) else "")
+                   for n, m in missing.items() if m}
         return [n for n in known if n not in skipped], skipped
     unknown = [n for n in names if n not in known]
     if unknown:
@@ -350,7 +352,7 @@ def predict_examples(workdir: str | Path, source: Sequence, indices: Sequence[in
 
     from cict_jax.io.input_pipeline import decode_model_example
     from cict_jax.models import trajectory_api as traj
-    from cict_jax.models.inputs import batch_command, encoder_inputs
+    from cict_jax.models.inputs import batch_command, batch_motion_history, encoder_inputs
     from cict_jax.pipeline import load_trajectory_checkpoint
     from cict_jax.pipeline.predict import batch_from_host
 
@@ -360,7 +362,8 @@ def predict_examples(workdir: str | Path, source: Sequence, indices: Sequence[in
     @jax.jit
     def predict(params, host):
         batch = batch_from_host(host)
-        cond = traj.encode(params, encoder_inputs(batch, cfg), batch.v0, cfg)
+        cond = traj.encode(params, encoder_inputs(batch, cfg), batch.v0, cfg,
+                           history=batch_motion_history(batch, cfg))
         times = batch.labels.times
         if num_times is not None:
             grid = jnp.linspace(0.0, cfg.max_t, num_times)

@@ -4,7 +4,8 @@ parameter count of every trajectory model of Table I on this machine.
     cict experiment runtime --budget full --out runs/runtime [--models CI+CT,...]
 
 A plan is what the closed loop asks of a model at every planning tick, at batch 1: encode
-the K = 10 past frames (potential maps, or camera frames for NI / DI) and v0, then query the
+the K = 10 past frames (potential maps, or camera frames for NI / DI / VTGNet; VTGNet also
+the motion history) and v0, then query the
 trajectory at 33 times in [0, 3] s with velocity, acceleration and jerk (the discrete and
 polynomial heads answer the same queries from their outputs). Jitted; the median of
 ``repeats`` calls after two warm-up calls (which include compilation), timed with the
@@ -26,20 +27,24 @@ PLAN_QUERIES = 33
 
 
 def plan_inputs(model, seed: int = 1) -> dict[str, Any]:
-    """Random inputs of one plan for ``model`` (a TrajectoryConfig): frames, v0, command."""
+    """Random inputs of one plan for ``model`` (a TrajectoryConfig): frames, v0, command and
+    (``motion_input="history"``) the motion history."""
     import jax.numpy as jnp
 
     rng = np.random.default_rng(seed)
     low = 0.0 if model.inputs == "camera" else -1.0
     frames = rng.uniform(low, 1.0, (1, model.num_frames, *model.frame_shape))
     command = None if model.branches == "none" else jnp.asarray([1], jnp.int32)
+    history = None
+    if model.motion_input == "history":
+        history = jnp.asarray(rng.uniform(-1.0, 1.0, (1, model.num_frames, 4)), jnp.float32)
     return {"frames": jnp.asarray(frames, jnp.float32), "v0": jnp.asarray([5.0], jnp.float32),
-            "command": command}
+            "command": command, "history": history}
 
 
 def make_plan(model):
-    """plan(params, frames, v0, command) -> Kinematics at PLAN_QUERIES times, orders 0-3;
-    jitted."""
+    """plan(params, frames, v0, command, history) -> Kinematics at PLAN_QUERIES times, orders
+    0-3; jitted."""
     import jax
     import jax.numpy as jnp
 
@@ -48,8 +53,8 @@ def make_plan(model):
     t = jnp.linspace(0.0, model.max_t, PLAN_QUERIES)[None]
 
     @jax.jit
-    def plan(params, frames, v0, command):
-        cond = traj.encode(params, frames, v0, model)
+    def plan(params, frames, v0, command, history=None):
+        cond = traj.encode(params, frames, v0, model, history=history)
         return traj.batch_kinematics(params, cond, t, model, order=3, command=command)
 
     return plan
@@ -67,7 +72,8 @@ def time_model(model, *, repeats: int) -> dict[str, float]:
     inputs = plan_inputs(model)
     plan = make_plan(model)
     seconds = median_seconds(
-        lambda: block(plan(params, inputs["frames"], inputs["v0"], inputs["command"])),
+        lambda: block(plan(params, inputs["frames"], inputs["v0"], inputs["command"],
+                           inputs["history"])),
         repeats=repeats, warmup=2)
     return {"num_params": int(traj.num_params(params)), "plan_ms": 1e3 * seconds}
 

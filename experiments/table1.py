@@ -13,11 +13,16 @@ Rows (the switches of ``cict train-trajectory --set``; the defaults are CI+CT):
 * NI+DT / NI+DT+RNN: no intention, the K raw camera frames instead of the maps.
 * DI+DT / DI+CT: discrete intention, the camera frames and one output branch per route
   command (conditional imitation learning).
+* VTGNet (Cai et al. 2020, VTGNet-style): the camera frames and the ego's motion at each past
+  frame (positions in the ego frame of t0, speed, yaw rate: the dataset's ``motion_history``)
+  through the CNN and an LSTM, one discrete-trajectory branch per route command. Differences
+  from the publication: README, "Reproducing the paper".
 * CI+DWA: the dynamic window approach on the potential map of t0 (no learning).
 * constant velocity, constant acceleration, CTRV: kinematic extrapolations of the state at t0.
 
-On a dataset without camera frames or route commands (kitti_odometry) the NI and DI rows are
-left out and the table says so.
+On a dataset without camera frames or route commands (kitti_odometry) the NI, DI and VTGNet
+rows are left out and the table says so; so is VTGNet on a build without ``motion_history``
+(synthetic_driving before version 1.1.0: the reason says to rebuild).
 """
 
 from __future__ import annotations
@@ -31,4 +36,6 @@ MODELS = {
     "NI+DT+RNN": {"model.inputs": "camera", "model.head": "discrete"},
     "DI+DT": {"model.inputs": "camera", "model.branches": "command", "model.head": "discrete"},
     "DI+CT": {"model.inputs": "camera", "model.branches": "command"},
+    "VTGNet": {"model.inputs": "camera", "model.motion_input": "history",
+               "model.encoder": "lstm", "model.branches": "command", "model.head": "discrete"},
 }

@@ -7,7 +7,9 @@ that never stopped.
 
 Given the trajectory model's config (``model=``), batches also hold what its variant reads
 (:func:`model_features`): the past camera frames ``past_images`` (B, K, H, W, 3) uint8 RGB for
-``inputs="camera"`` and the route command ``command`` (B,) int32 for ``branches="command"``.
+``inputs="camera"``, the route command ``command`` (B,) int32 for ``branches="command"`` and
+the ego's motion at the past frames ``motion_history`` (B, K, 4) float32 (x, y m, speed m/s,
+yaw rate rad/s) for ``motion_input="history"``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 import grain
 import numpy as np
 
-from cict_jax.config import ROUTE_COMMANDS, TrajectoryConfig
+from cict_jax.config import MOTION_HISTORY_CHANNELS, ROUTE_COMMANDS, TrajectoryConfig
 
 HOST_KEYS = ("maps", "v0", "times", "positions", "velocities", "accelerations", "valid")
 # The hierarchical model's batches: the images of the intention module, then HOST_KEYS.
@@ -66,11 +68,18 @@ def decode_trajectory_example(example: dict[str, Any]) -> dict[str, np.ndarray]:
 def model_features(model: TrajectoryConfig | None) -> tuple[str, ...]:
     """The dataset features that the trajectory model ``model`` reads besides ``past_maps``,
     ``v0`` and ``trajectory`` (every trajectory dataset's): ``past_images`` for camera inputs,
-    ``command`` for command branches. They are also the host batch keys they decode to."""
+    ``command`` for command branches, ``motion_history`` for ``motion_input="history"``.
+    They are also the host batch keys they decode to."""
     if model is None:
         return ()
-    return (("past_images",) if model.inputs == "camera" else ()) + (
-        ("command",) if model.branches == "command" else ())
+    return ((("past_images",) if model.inputs == "camera" else ())
+            + (("command",) if model.branches == "command" else ())
+            + (("motion_history",) if model.motion_input == "history" else ()))
+
+
+# The features that a newer version of a builder records and an older build may lack: a
+# dataset built before them is rebuilt to get them (``data_pipelines.build``).
+_REBUILD_FEATURES = {"motion_history": ("synthetic_driving", "kitti_odometry")}
 
 
 def check_dataset_features(
@@ -81,16 +90,41 @@ def check_dataset_features(
     inputs on kitti_odometry, which records no camera frames."""
     names = set(declared)
     missing = [f for f in model_features(model) if f not in names]
+    hint = rebuild_hint(dataset, missing)
+    if missing and hint and all(f in _REBUILD_FEATURES for f in missing):
+        raise ValueError(
+            f"dataset {dataset!r} was built without the {', '.join(map(repr, missing))} "
+            f"feature (the ego's motion at the past frames, which motion_input='history' "
+            f"reads); {hint}"
+        )
     if missing:
         why = {"past_images": "the past camera frames that inputs='camera' reads",
-               "command": "the route command that selects the branch of branches='command'"}
+               "command": "the route command that selects the branch of branches='command'",
+               "motion_history": "the ego's motion at the past frames that "
+                                 "motion_input='history' reads"}
         raise ValueError(
             f"dataset {dataset!r} has no {', '.join(repr(f) for f in missing)} feature ("
             + "; ".join(why[f] for f in missing)
             + f"); train this variant on a dataset that records it (synthetic_driving), or "
-            f"use TrajectoryConfig.inputs='potential_maps' / branches='none' (the dataset has "
-            f"{sorted(names)})"
+            f"use TrajectoryConfig.inputs='potential_maps' / branches='none' / motion_input="
+            f"'v0' (the dataset has "
+            f"{sorted(names)})" + (f"; {hint}" if hint else "")
         )
+
+
+def rebuild_hint(dataset: str, missing: Iterable[str]) -> str:
+    """How to get those of the ``missing`` features that a newer build of ``dataset``'s
+    builder records (``"rebuild it with `cict build-dataset ...`..."``), or ``""``."""
+    name, _, config = dataset.partition("/")
+    newer = [f for f in missing if name in _REBUILD_FEATURES.get(f, ())]
+    if not newer:
+        return ""
+    from data_pipelines import build
+
+    command = f"cict build-dataset {name}" + (f" --config {config}" if config else "")
+    return (f"builds from version {build.current_version(dataset)} on record "
+            f"{', '.join(map(repr, newer))}: rebuild it with `{command} --data-dir DATA_DIR` "
+            "(the older build stays readable for the models that do not need it)")
 
 
 def decode_past_images(example: dict[str, Any], shape: tuple[int, int, int]) -> np.ndarray:
@@ -125,17 +159,40 @@ def decode_command(example: dict[str, Any]) -> np.int32:
     return np.int32(command)
 
 
+def decode_motion_history(example: dict[str, Any], num_frames: int) -> np.ndarray:
+    """The ego's motion at the K past frames of a tfds example (``motion_history``), oldest
+    first: (K, 4) float32, columns x, y metres (ego frame of t0), speed m/s, yaw rate rad/s."""
+    if "motion_history" not in example:
+        raise ExampleError(
+            "example has no 'motion_history' feature; a trajectory model with "
+            "motion_input='history' reads the ego's motion at the past frames "
+            "(synthetic_driving and kitti_odometry record it from version 1.1.0: rebuild an "
+            "older build)"
+        )
+    m = example["motion_history"]
+    out = np.concatenate([np.asarray(m["positions"], np.float32).reshape(-1, 2),
+                          np.asarray(m["speeds"], np.float32).reshape(-1, 1),
+                          np.asarray(m["yaw_rates"], np.float32).reshape(-1, 1)], axis=-1)
+    if out.shape != (num_frames, MOTION_HISTORY_CHANNELS):
+        raise ExampleError(f"example['motion_history']: expected {num_frames} past frames "
+                           f"(TrajectoryConfig.num_frames), got {out.shape[0]}")
+    return out
+
+
 def decode_model_example(
     example: dict[str, Any], model: TrajectoryConfig | None
 ) -> dict[str, np.ndarray]:
     """:func:`decode_trajectory_example` plus the features of :func:`model_features`:
-    ``past_images`` (K, H, W, 3) uint8 and ``command`` () int32."""
+    ``past_images`` (K, H, W, 3) uint8, ``command`` () int32 and ``motion_history`` (K, 4)
+    float32."""
     out = decode_trajectory_example(example)
     extras = model_features(model)
     if "past_images" in extras:
         out["past_images"] = decode_past_images(example, model.frame_shape)
     if "command" in extras:
         out["command"] = decode_command(example)
+    if "motion_history" in extras:
+        out["motion_history"] = decode_motion_history(example, model.num_frames)
     return out
 
 

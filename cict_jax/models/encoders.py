@@ -1,10 +1,12 @@
 """The trajectory model's encoders (``TrajectoryConfig.encoder``): the paper's recurrent one
 (:class:`cict_jax.models.trajectory.MapEncoder`: the CNN on every frame, a GRU over the K
-features) and the stacked one of the "w/o RNN" baselines (:class:`StackedEncoder`: the K
-frames concatenated along channels into one CNN, no recurrence; CI+DT vs CI+DT+RNN and NI+DT
-vs NI+DT+RNN in the paper's comparative study).
+features; ``"lstm"``: the same with LSTM layers, the VTGNet-style baseline's, which may also
+read the ego's motion history beside the frames: ``TrajectoryConfig.motion_input``) and the
+stacked one of the "w/o RNN" baselines (:class:`StackedEncoder`: the K frames concatenated
+along channels into one CNN, no recurrence; CI+DT vs CI+DT+RNN and NI+DT vs NI+DT+RNN in the
+paper's comparative study).
 
-Both read potential maps (B, K, H, W) or camera frames (B, K, H, W, 3)
+All read potential maps (B, K, H, W) or camera frames (B, K, H, W, 3)
 (``TrajectoryConfig.inputs``) and return r (B, gru_hidden).
 """
 
@@ -42,9 +44,14 @@ class StackedEncoder(nn.Module):
     def setup(self) -> None:
         self.cnn = FrameCNN(self.config)
 
-    def __call__(self, frames: jax.Array, *, train: bool = False) -> jax.Array:
+    def __call__(self, frames: jax.Array, history: jax.Array | None = None, *,
+                 train: bool = False) -> jax.Array:
         del train
+        if history is not None:
+            raise ValueError("history: the stacked encoder reads no motion history "
+                             "(TrajectoryConfig.motion_input='history' needs a recurrent one)")
         return self.cnn(stack_frames(frames))
 
 
-ENCODERS: dict[str, type[nn.Module]] = {"recurrent": MapEncoder, "stacked": StackedEncoder}
+ENCODERS: dict[str, type[nn.Module]] = {"recurrent": MapEncoder, "stacked": StackedEncoder,
+                                        "lstm": MapEncoder}

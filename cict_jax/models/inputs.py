@@ -1,10 +1,13 @@
-"""What the trajectory model's encoder reads from a batch (``TrajectoryConfig.inputs``) and the
-route command its branches read (``TrajectoryConfig.branches``).
+"""What the trajectory model's encoder reads from a batch (``TrajectoryConfig.inputs``,
+``motion_input``) and the route command its branches read (``TrajectoryConfig.branches``).
 
     frames = camera_to_network_input(host["past_images"])    # uint8 (B, K, H, W, 3) -> [0, 1]
     conditions = traj.encode(params, encoder_inputs(batch, config), batch.v0, config)
     kins = traj.batch_kinematics(params, conditions, t, config, command=batch_command(batch,
                                  config))
+
+With ``motion_input="history"`` the encoder also reads the motion history:
+``traj.encode(..., history=batch_motion_history(batch, config))``.
 """
 
 from __future__ import annotations
@@ -40,6 +43,29 @@ def encoder_inputs(batch: TrajectoryBatch, config: TrajectoryConfig) -> jax.Arra
             )
         return batch.images
     return batch.maps
+
+
+def motion_to_network_input(history: jax.Array, config: TrajectoryConfig) -> jax.Array:
+    """The motion history (..., K, 4) in physical units -- x, y metres in the ego frame of t0,
+    speed m/s, yaw rate rad/s -- scaled as the network reads it: x / max_dist, y / max_dist,
+    speed / max_speed, yaw rate unchanged (rad/s are already of order 1)."""
+    scale = jnp.asarray([1.0 / config.max_dist, 1.0 / config.max_dist,
+                         1.0 / config.max_speed, 1.0], jnp.float32)
+    return jnp.asarray(history, jnp.float32) * scale
+
+
+def batch_motion_history(batch: TrajectoryBatch, config: TrajectoryConfig) -> jax.Array | None:
+    """The motion histories (B, K, 4) of ``batch`` for a model with
+    ``motion_input="history"``, else None."""
+    if config.motion_input == "v0":
+        return None
+    if batch.motion is None:
+        raise ValueError(
+            "batch: the model reads the ego's motion history (TrajectoryConfig.motion_input="
+            "'history') but the batch has none; decode the dataset's 'motion_history' (the "
+            "input pipeline does, given the model config)"
+        )
+    return batch.motion
 
 
 def without_intention_layer(maps: jax.Array) -> jax.Array:

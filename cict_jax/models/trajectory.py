@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from cict_jax.config import TrajectoryConfig
-from cict_jax.models.inputs import without_intention_layer
+from cict_jax.models.inputs import motion_to_network_input, without_intention_layer
 from cict_jax.models.layers import matmul
 
 LEAKY_SLOPE = 0.01  # torch.nn.functional.leaky_relu default
@@ -178,9 +178,55 @@ class TorchGRULayer(nn.Module):
         return jnp.stack(outputs, axis=1)
 
 
+class TorchLSTMLayer(nn.Module):
+    """One LSTM layer with PyTorch's parameterisation (gates i, f, g, o in that order; separate
+    input and hidden biases; every parameter uniform in +-1 / sqrt(hidden)):
+    [i, f, g, o] = W_ih x + b_ih + W_hh h + b_hh, c' = s(f) * c + s(i) * tanh(g),
+    h' = s(o) * tanh(c'). ``compute_dtype`` as :class:`TorchGRULayer`'s; the gates, the states
+    and the parameters stay float32."""
+
+    hidden: int
+    compute_dtype: Any = None
+
+    @nn.compact
+    def __call__(self, inputs: jax.Array) -> jax.Array:
+        # inputs: (B, K, F) -> outputs (B, K, hidden); initial states zeros.
+        b, k, f = inputs.shape
+        hdim = self.hidden
+        init = nn.initializers.uniform(scale=2.0 / hdim**0.5)
+        shifted = lambda key, shape, dtype=jnp.float32: init(key, shape, dtype) - 1.0 / hdim**0.5
+        w_ih = self.param("w_ih", shifted, (f, 4 * hdim))
+        w_hh = self.param("w_hh", shifted, (hdim, 4 * hdim))
+        b_ih = self.param("b_ih", shifted, (4 * hdim,))
+        b_hh = self.param("b_hh", shifted, (4 * hdim,))
+        dtype = self.compute_dtype
+        gates_x = matmul(inputs.reshape(b * k, f), w_ih, dtype, rhs_layout="kn") + b_ih[None]
+        gates_x = gates_x.reshape(b, k, 4 * hdim)
+        h = jnp.zeros((b, hdim), inputs.dtype)
+        c = jnp.zeros((b, hdim), inputs.dtype)
+        outputs = []
+        for step in range(k):  # unrolled, as the GRU
+            gates = gates_x[:, step] + matmul(h, w_hh, dtype, rhs_layout="kn") + b_hh[None]
+            i, f_gate, g, o = jnp.split(gates, 4, axis=-1)
+            c = jax.nn.sigmoid(f_gate) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+            h = jax.nn.sigmoid(o) * jnp.tanh(c)
+            outputs.append(h)
+        return jnp.stack(outputs, axis=1)
+
+
+RECURRENT_LAYERS: dict[str, tuple[str, type[nn.Module]]] = {
+    "recurrent": ("gru", TorchGRULayer),
+    "lstm": ("lstm", TorchLSTMLayer),
+}
+
+
 class MapEncoder(nn.Module):
     """CNN + GRU over K past potential maps: (B, K, H, W) -> r (B, gru_hidden); camera frames
-    (B, K, H, W, 3) likewise (``TrajectoryConfig.inputs``).
+    (B, K, H, W, 3) likewise (``TrajectoryConfig.inputs``); LSTM layers (``lstm_i``) in
+    place of the GRU's (``gru_i``) with ``encoder="lstm"``. With ``motion_input="history"``
+    each frame's CNN features are concatenated with its motion (``history``, (B, K, 4) in the
+    network scale: :func:`cict_jax.models.inputs.motion_to_network_input`) before the
+    recurrent layers.
 
     ``frame_features`` and ``recurrent`` are exposed separately so a streaming planner can cache
     per-frame CNN features and only run the CNN on the newest frame.
@@ -190,10 +236,9 @@ class MapEncoder(nn.Module):
 
     def setup(self) -> None:
         self.cnn = FrameCNN(self.config)
+        prefix, layer = RECURRENT_LAYERS[self.config.encoder]
         self.gru = [
-            TorchGRULayer(
-                self.config.gru_hidden, encoder_compute_dtype(self.config), name=f"gru_{i}"
-            )
+            layer(self.config.gru_hidden, encoder_compute_dtype(self.config), name=f"{prefix}_{i}")
             for i in range(self.config.gru_layers)
         ]
         self.dropout = nn.Dropout(self.config.gru_dropout)
@@ -211,10 +256,18 @@ class MapEncoder(nn.Module):
             x = layer(x)
         return leaky_relu(x[:, -1])
 
-    def __call__(self, maps: jax.Array, *, train: bool = False) -> jax.Array:
+    def __call__(self, maps: jax.Array, history: jax.Array | None = None, *,
+                 train: bool = False) -> jax.Array:
         b, k = maps.shape[:2]
-        features = self.frame_features(maps.reshape((b * k,) + maps.shape[2:]))
-        return self.recurrent(features.reshape(b, k, -1), train=train)
+        features = self.frame_features(maps.reshape((b * k,) + maps.shape[2:])).reshape(b, k, -1)
+        if (history is None) != (self.config.motion_input == "v0"):
+            raise ValueError(
+                f"history: a model with motion_input={self.config.motion_input!r} needs "
+                f"{'a' if history is None else 'no'} motion history"
+            )
+        if history is not None:
+            features = jnp.concatenate([features, history.astype(features.dtype)], axis=-1)
+        return self.recurrent(features, train=train)
 
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
@@ -663,8 +716,14 @@ class TrajectoryModel(nn.Module):
             return maps
         return without_intention_layer(maps)
 
-    def encode(self, maps: jax.Array, v0: jax.Array, *, train: bool = False) -> jax.Array:
-        return self.condition(self.encoder(self.model_input(maps), train=train), v0)
+    def encode(self, maps: jax.Array, v0: jax.Array, history: jax.Array | None = None, *,
+               train: bool = False) -> jax.Array:
+        """Conditions (B, D) of the frames (B, K, *frame), v0 (B,) m/s and, with
+        ``motion_input="history"``, the motion history (B, K, 4): x, y metres (ego frame of
+        t0), speed m/s, yaw rate rad/s (scaled to the network's inputs here)."""
+        if history is not None:
+            history = motion_to_network_input(history, self.config)
+        return self.condition(self.encoder(self.model_input(maps), history, train=train), v0)
 
     def frame_features(self, frames: jax.Array) -> jax.Array:
         return self.encoder.frame_features(self.model_input(frames))
@@ -697,11 +756,12 @@ class TrajectoryModel(nn.Module):
         return self.config.max_dist * y_hat
 
     def __call__(
-        self, maps: jax.Array, v0: jax.Array, t: jax.Array, command: jax.Array | None = None
+        self, maps: jax.Array, v0: jax.Array, t: jax.Array, command: jax.Array | None = None,
+        history: jax.Array | None = None,
     ) -> jax.Array:
-        """maps (B, K, *frame), v0 (B,), t (B, N), command (B,) int with branches -> positions
-        (B, N, 2); used by ``init``."""
-        condition = self.encode(maps, v0)
+        """maps (B, K, *frame), v0 (B,), t (B, N), command (B,) int with branches, history
+        (B, K, 4) with ``motion_input="history"`` -> positions (B, N, 2); used by ``init``."""
+        condition = self.encode(maps, v0, history)
         if command is None:
             return jax.vmap(self.position)(condition, t)
         return jax.vmap(self.position)(condition, t, command)

@@ -17,12 +17,15 @@ one frame per plan instead of K.
 The discrete head's grid outputs themselves: ``times, positions, velocities =
 discrete_outputs(params, condition[0], config)``.
 
-Variants (``TrajectoryConfig.inputs``, ``encoder``, ``branches``): with ``inputs="camera"``
-``encode`` reads camera frames (B, K, H, W, 3) RGB in [0, 1] in place of maps; the stacked
-encoder has no per-frame features to stream; with ``branches="command"`` every call that
-evaluates the head takes the route command that selects its branch (``command``: () int for
-one condition, (B,) for a batch), while ``encode`` needs none (the encoder is shared by the
-branches, so one condition serves every command):
+Variants (``TrajectoryConfig.inputs``, ``encoder``, ``branches``, ``motion_input``): with
+``inputs="camera"`` ``encode`` reads camera frames (B, K, H, W, 3) RGB in [0, 1] in place of
+maps; the stacked encoder has no per-frame features to stream; with
+``motion_input="history"`` ``encode`` also takes ``history=`` (B, K, 4), the ego's motion at
+the past frames (x, y m, speed m/s, yaw rate rad/s), and nothing streams; with
+``branches="command"`` every call that evaluates the head takes the route command that
+selects its branch (``command``: () int for one condition, (B,) for a batch), while
+``encode`` needs none (the encoder is shared by the branches, so one condition serves every
+command):
 
     kin = kinematics(params, condition[0], t, config, command=command[0])
     kins = batch_kinematics(params, condition, t_batch, config, command=command)
@@ -37,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cict_jax import kinematics as kin_lib
-from cict_jax.config import TrajectoryConfig
+from cict_jax.config import MOTION_HISTORY_CHANNELS, TrajectoryConfig
 from cict_jax.datatypes import Kinematics
 from cict_jax.models import branches
 from cict_jax.models.trajectory import TrajectoryModel, discrete_grid, head_kinematics
@@ -54,9 +57,12 @@ def init(rng: jax.Array, config: TrajectoryConfig = TrajectoryConfig()) -> Param
     With command branches every leaf under ``head`` has a leading axis of ``num_branches``."""
     inputs = jnp.zeros((1, config.num_frames, *config.frame_shape), jnp.float32)
     args = [inputs, jnp.zeros((1,), jnp.float32), jnp.zeros((1, 1), jnp.float32)]
+    kwargs = {}
     if config.branches == "command":
         args.append(jnp.zeros((1,), jnp.int32))
-    return model(config).init(rng, *args)["params"]
+    if config.motion_input == "history":
+        kwargs["history"] = jnp.zeros((1, config.num_frames, MOTION_HISTORY_CHANNELS))
+    return model(config).init(rng, *args, **kwargs)["params"]
 
 
 def num_params(params: Params) -> int:
@@ -132,6 +138,34 @@ def check_v0(v0: Any, batch: int, name: str = "v0") -> None:
         raise ValueError(f"{name}: expected finite speeds in m/s")
 
 
+def check_history(history: Any, config: TrajectoryConfig, batch: int,
+                  name: str = "history") -> None:
+    """Raises ValueError unless ``history`` fits ``config``: None with ``motion_input="v0"``;
+    with ``"history"`` a floating (B, K, 4) array of finite values (when known): x, y metres
+    in the ego frame of t0, speed m/s, yaw rate rad/s at the K past frames, oldest first."""
+    if config.motion_input == "v0":
+        if history is not None:
+            raise ValueError(f"{name}: the model reads no motion history (TrajectoryConfig."
+                             "motion_input='v0'); pass none")
+        return
+    expected = (batch, config.num_frames, MOTION_HISTORY_CHANNELS)
+    if history is None:
+        raise ValueError(
+            f"{name}: the model reads the ego's motion history (motion_input='history'); "
+            f"expected (B, K, 4) = {expected} float32 (x, y m, speed m/s, yaw rate rad/s), "
+            "got None"
+        )
+    if tuple(np.shape(history)) != expected or not jnp.issubdtype(
+            jnp.result_type(history), jnp.floating):
+        raise ValueError(
+            f"{name}: expected {expected} float32 (x, y m in the ego frame of t0, speed m/s, "
+            f"yaw rate rad/s per past frame), got {jnp.result_type(history)} "
+            f"{tuple(np.shape(history))}"
+        )
+    if _is_concrete(history) and not np.all(np.isfinite(np.asarray(history))):
+        raise ValueError(f"{name}: expected finite values")
+
+
 def check_times(t: Any, name: str = "t") -> None:
     """Raises ValueError for negative or non-finite query times (when the values are known)."""
     if _is_concrete(t):
@@ -151,6 +185,7 @@ def encode(
     v0: jax.Array,
     config: TrajectoryConfig = TrajectoryConfig(),
     *,
+    history: jax.Array | None = None,
     train: bool = False,
     rng: jax.Array | None = None,
 ) -> jax.Array:
@@ -162,6 +197,9 @@ def encode(
         ``config.inputs == "camera"`` the past camera frames (B, K, H, W, 3) float32 RGB in
         [0, 1], oldest first.
       v0: (B,) float32 speed at t0, m/s.
+      history: with ``config.motion_input == "history"``, the ego's motion at the K past
+        frames (B, K, 4) float32, oldest first: x, y metres in the ego frame of t0, speed
+        m/s, yaw rate rad/s (the dataset's ``motion_history``); else None.
       train: enables GRU dropout (needs ``rng``).
     Returns:
       (B, D) float32 conditions, D = ``config.condition_dim`` (shared by every branch of a
@@ -169,9 +207,11 @@ def encode(
     """
     check_inputs(maps, config)
     check_v0(v0, np.shape(maps)[0])
+    check_history(history, config, np.shape(maps)[0])
     rngs = {"dropout": rng} if train else None
     return model(config).apply(
-        {"params": params}, maps, v0, train=train, method=TrajectoryModel.encode, rngs=rngs
+        {"params": params}, maps, v0, history, train=train, method=TrajectoryModel.encode,
+        rngs=rngs,
     )
 
 
@@ -194,6 +234,11 @@ def encode_features(
     """Conditions (B, D) from cached per-frame features (B, K, F), oldest first, and v0 (B,)
     (the recurrent encoder only)."""
     _check_recurrent(config, "encode_features")
+    if config.motion_input != "v0":
+        raise ValueError(
+            "encode_features: streaming from cached per-frame features is for models without "
+            "a motion history (motion_input='v0'); use encode(..., history=...)"
+        )
     check_v0(v0, np.shape(features)[0])
     return model(config).apply(
         {"params": params}, features, v0, method=TrajectoryModel.encode_features
@@ -201,9 +246,9 @@ def encode_features(
 
 
 def _check_recurrent(config: TrajectoryConfig, what: str) -> None:
-    if config.encoder != "recurrent":
+    if config.encoder == "stacked":
         raise ValueError(
-            f"{what}: per-frame features exist for the recurrent encoder only; the "
+            f"{what}: per-frame features exist for the recurrent encoders only; the "
             f"{config.encoder!r} encoder reads the K frames at once (use encode)"
         )
 

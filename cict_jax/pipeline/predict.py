@@ -50,13 +50,16 @@ def images_from_host(host: Mapping[str, jax.Array]) -> tuple[jax.Array, jax.Arra
 def batch_from_host(host: Mapping[str, jax.Array]) -> TrajectoryBatch:
     """Device batch from the input pipeline's dict: uint8 maps (B, K, H, W) are converted to
     [-1, 1] here, inside the jitted step, so the host ships 4x fewer bytes; so are the uint8
-    camera frames ``past_images`` (B, K, H, W, 3) to [0, 1] and ``command`` (B,) to int32,
-    where the host batch has them (models that read them: ``io.input_pipeline``)."""
+    camera frames ``past_images`` (B, K, H, W, 3) to [0, 1], ``command`` (B,) to int32 and
+    ``motion_history`` (B, K, 4) to float32, where the host batch has them (models that read
+    them: ``io.input_pipeline``)."""
     images = host.get("past_images")
     command = host.get("command")
+    motion = host.get("motion_history")
     return TrajectoryBatch(
         images=None if images is None else camera_to_network_input(jnp.asarray(images)),
         command=None if command is None else jnp.asarray(command, jnp.int32),
+        motion=None if motion is None else jnp.asarray(motion, jnp.float32),
         maps=pm.to_network_input(jnp.asarray(host["maps"])),
         v0=host["v0"],
         labels=TrajectoryLabels(

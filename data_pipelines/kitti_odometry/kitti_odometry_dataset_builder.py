@@ -18,7 +18,9 @@ Build and load::
     from data_pipelines import build
     train = build.data_source("kitti_odometry/default", "train", data_dir)
 
-What an example holds (``data_pipelines.features.trajectory_features`` plus ``world_pose``):
+What an example holds (``data_pipelines.features.trajectory_features`` plus ``world_pose``
+and, from version 1.1.0, ``motion_history``: the positions, speeds and yaw rates of the K
+past frames from the poses, ``data_pipelines.features.motion_history``):
 the potential maps hold the driving intention only -- the 30 m future path of each of the
 K = 10 past frames (every frame at 10 Hz), in that frame's own ego frame, drawn with
 ``potential_map.render_potential_map`` (as the paper prepares KITTI before LiDAR fusion) --
@@ -132,8 +134,15 @@ def read_sequence(root: Path, sequence: str) -> tuple[np.ndarray, np.ndarray, np
 class Builder(tfds.core.GeneratorBasedBuilder):
     """KITTI odometry trajectories with intention-only potential maps."""
 
-    VERSION = tfds.core.Version("1.0.0")
-    RELEASE_NOTES = {"1.0.0": "Initial release."}
+    VERSION = tfds.core.Version("1.1.0")
+    # Builds of 1.0.0 stay readable (``data_pipelines.build.get_builder``), without
+    # motion_history.
+    SUPPORTED_VERSIONS = [tfds.core.Version("1.0.0")]
+    RELEASE_NOTES = {
+        "1.0.0": "Initial release.",
+        "1.1.0": "motion_history: the ego's positions (ego frame of t0), speeds and yaw rates "
+                 "at the K past frames, from the poses.",
+    }
     MANUAL_DOWNLOAD_INSTRUCTIONS = MANUAL_DOWNLOAD_INSTRUCTIONS
     BUILDER_CONFIGS = [
         KittiOdometryConfig(
@@ -172,6 +181,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         features["source_time_us"] = tfds.features.Scalar(
             dtype=np.int64, doc="times.txt time of t0, microseconds"
         )
+        if _has_motion_history(self.version):
+            features[ft.MOTION_HISTORY] = ft.motion_history_feature(settings.num_frames)
         return self.dataset_info_from_configs(
             features=tfds.features.FeaturesDict(features),
             homepage="https://www.cvlibs.net/datasets/kitti/eval_odometry.php",
@@ -209,11 +220,16 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                 if len(clean.pieces) > 1:
                     name += f"#{p}"
                 yield from _piece_examples(name, times[idx], xy[idx], yaw[idx], idx, settings,
-                                           summary)
+                                           summary, _has_motion_history(self.version))
         summary.finish()
 
 
-def _piece_examples(name, times, xy, yaw, frame_ids, settings, summary):
+def _has_motion_history(version: tfds.core.Version | str) -> bool:
+    """Whether builds of ``version`` hold the ``motion_history`` feature (1.1.0 on)."""
+    return tfds.core.Version(str(version)) >= tfds.core.Version("1.1.0")
+
+
+def _piece_examples(name, times, xy, yaw, frame_ids, settings, summary, motion_history):
     def intention_map(i: int) -> np.ndarray:
         return pm.render_potential_map(lb.future_path(xy, yaw, i, settings.path_length))
 
@@ -221,5 +237,6 @@ def _piece_examples(name, times, xy, yaw, frame_ids, settings, summary):
         return {"world_pose": np.array([xy[i, 0], xy[i, 1], yaw[i]], np.float64)}
 
     yield from drive_examples(
-        name, times, xy, yaw, frame_ids, intention_map, settings, summary, extras=extras
+        name, times, xy, yaw, frame_ids, intention_map, settings, summary, extras=extras,
+        motion_history=motion_history,
     )

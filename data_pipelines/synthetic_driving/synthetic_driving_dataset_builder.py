@@ -49,6 +49,10 @@ maps of frames t0-9 .. t0, each in its own ego frame; ``v0``; ``trajectory``; ``
     ``LIDAR_AZIMUTH_STEPS`` rays per beam, range 50 m;
   * ``gps``: (2,) float64 noisy world position, m; ``imu_yaw``: noisy yaw, rad;
   * ``pose``: (3,) float64 true rear-axle (x, y, yaw) in the town frame;
+  * ``motion_history`` (version 1.1.0 on): the ego's motion at frames t0-9 .. t0
+    (``data_pipelines.features.motion_history``): positions in the ego frame of t0, speeds
+    and yaw rates (the yaw change since the previous recorded frame over 0.1 s), from the
+    true poses and speeds of the log, for the VTGNet-style baseline;
   * ``accel``, ``steer``: the expert's longitudinal acceleration (m/s^2) and steering angle
     (rad) over the next 0.1 s; ``town``: the town seed; ``density``: traffic density;
   * configs with ``noise`` only: ``perturbed_drive``, True when the example's drive was
@@ -199,8 +203,15 @@ class Builder(tfds.core.GeneratorBasedBuilder):
     """Synthetic driving: camera, LiDAR, GPS/IMU, route maps, intention and potential maps,
     and 3 s trajectory labels of an expert driver in generated towns."""
 
-    VERSION = tfds.core.Version("1.0.0")
-    RELEASE_NOTES = {"1.0.0": "Initial release."}
+    VERSION = tfds.core.Version("1.1.0")
+    # Builds of older versions stay readable (``data_pipelines.build.get_builder`` opens the
+    # newest version built in a data directory), with the features that version had.
+    SUPPORTED_VERSIONS = [tfds.core.Version("1.0.0")]
+    RELEASE_NOTES = {
+        "1.0.0": "Initial release.",
+        "1.1.0": "motion_history: the ego's positions (ego frame of t0), speeds and yaw rates "
+                 "at the K past frames, for the VTGNet-style baseline.",
+    }
     BUILDER_CONFIGS = [
         SyntheticDrivingConfig(
             name="tiny",
@@ -314,6 +325,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             town=tfds.features.Scalar(dtype=np.int64, doc="town seed"),
             density=tfds.features.Text(doc="traffic density"),
         )
+        if has_motion_history(self.version):
+            features[ft.MOTION_HISTORY] = ft.motion_history_feature(k)
         if self.builder_config.noise is not None:
             features.update(
                 perturbed_drive=tfds.features.Scalar(
@@ -365,11 +378,20 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         saved = tfds_shuffle.MAX_MEM_BUFFER_SIZE
         tfds_shuffle.MAX_MEM_BUFFER_SIZE = min(saved, SHUFFLE_BUFFER_BYTES)
         stats = DriveStats()
+        motion = has_motion_history(self.version)
         try:
-            yield from run_tasks(tasks, resolve_workers(cfg.workers), stats)
+            for key, example in run_tasks(tasks, resolve_workers(cfg.workers), stats):
+                if not motion:  # an older version's features (tests of reading old builds)
+                    example.pop(ft.MOTION_HISTORY)
+                yield key, example
         finally:
             tfds_shuffle.MAX_MEM_BUFFER_SIZE = saved
         print(f"synthetic_driving {split}: {stats.report()}", flush=True)
+
+
+def has_motion_history(version: tfds.core.Version | str) -> bool:
+    """Whether builds of ``version`` hold the ``motion_history`` feature (1.1.0 on)."""
+    return tfds.core.Version(str(version)) >= tfds.core.Version("1.1.0")
 
 
 TAKEOVER_INSTRUCTIONS = """
@@ -638,6 +660,9 @@ def log_examples(
             "steer": np.float32(log.steer[i]),
             "town": int(log.town.seed),
             "density": density,
+            ft.MOTION_HISTORY: ft.motion_history(
+                log.times, log.poses[:, :2], log.poses[:, 2], log.speeds,
+                np.arange(i - k + 1, i + 1)),
         })
         if cfg.noise is not None:
             example["perturbed_drive"] = perturbed
