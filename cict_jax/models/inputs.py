@@ -49,9 +49,10 @@ def motion_to_network_input(history: jax.Array, config: TrajectoryConfig) -> jax
     """The motion history (..., K, 4) in physical units -- x, y metres in the ego frame of t0,
     speed m/s, yaw rate rad/s -- scaled as the network reads it: x / max_dist, y / max_dist,
     speed / max_speed, yaw rate unchanged (rad/s are already of order 1)."""
+    history = jnp.asarray(history, jnp.float32)
     scale = jnp.asarray([1.0 / config.max_dist, 1.0 / config.max_dist,
                          1.0 / config.max_speed, 1.0], jnp.float32)
-    return jnp.asarray(history, jnp.float32) * scale
+    return history * scale.reshape((1,) * (history.ndim - 1) + (4,))
 
 
 def batch_motion_history(batch: TrajectoryBatch, config: TrajectoryConfig) -> jax.Array | None:

@@ -373,7 +373,8 @@ def check_original_trajectory_config(config: TrajectoryConfig) -> None:
         )
     wrong = [f"{name}={getattr(config, name)!r} (the original has {value!r} only)"
              for name, value in (("inputs", "potential_maps"), ("encoder", "recurrent"),
-                                 ("branches", "none"), ("intention_layer", True))
+                                 ("branches", "none"), ("intention_layer", True),
+                                 ("motion_input", "v0"))
              if getattr(config, name) != value]
     if config.anchor != "none":
         wrong.append(f"anchor={config.anchor!r} (the original's head is not anchored: 'none')")

@@ -55,8 +55,17 @@ def test_camera_rows_are_left_out_of_a_dataset_without_camera_frames():
     features = {"past_maps", "v0", "trajectory"}  # kitti_odometry's kind
     chosen, skipped = comparative.select_models("table1", table1.MODELS, None, "kitti", features)
     assert chosen == ["CI+CT", "CI+Poly", "CI+DT", "CI+DT+RNN", *comparative.UNTRAINED_ROWS]
-    assert set(skipped) == {"NI+DT", "NI+DT+RNN", "DI+DT", "DI+CT"}
+    assert set(skipped) == {"NI+DT", "NI+DT+RNN", "DI+DT", "DI+CT", "VTGNet"}
     assert "past_images" in skipped["NI+DT"] and "command" in skipped["DI+DT"]
+    assert skipped["VTGNet"] == "the dataset has no past_images, command, motion_history"
+    # On a build with camera frames and commands but no motion history (before 1.1.0) only
+    # VTGNet is left out, and the reason says how to get the feature.
+    old = features | {"past_images", "command"}
+    chosen, skipped = comparative.select_models("table1", table1.MODELS, None,
+                                                "synthetic_driving/tiny", old)
+    assert set(skipped) == {"VTGNet"} and "DI+CT" in chosen
+    assert "no motion_history; builds from version 1.1.0 on record 'motion_history': rebuild " \
+        "it with `cict build-dataset synthetic_driving --config tiny" in skipped["VTGNet"]
 
 
 def test_asking_for_a_row_the_dataset_cannot_feed_or_an_unknown_row_is_an_error():
@@ -154,7 +163,22 @@ def test_table1_runs_end_to_end_on_tiny_and_resumes(tmp_path, synthetic_tiny_dir
     assert again["runs"][0]["metrics"] == entry["metrics"]
 
 
-@pytest.mark.slow  # eight trainings of the variants plus six ablations: ~4 minutes on 2 cores
+def test_the_vtgnet_row_trains_and_tests_on_tiny(tmp_path, synthetic_tiny_dir):
+    out = tmp_path / "vtgnet"
+    assert cli.main(["experiment", "table1", "--budget", "tiny", "--out", str(out),
+                     "--data-dir", str(synthetic_tiny_dir), "--models", "VTGNet",
+                     "--no-progress"]) == 0
+    saved = json.loads((out / "results.json").read_text())
+    (entry,) = saved["runs"]
+    assert (entry["model"], entry["step"]) == ("VTGNet", 6)
+    model = entry["config"]["model"]
+    assert (model["encoder"], model["motion_input"], model["branches"]) == (
+        "lstm", "history", "command")
+    assert all(np.isfinite(entry["metrics"][c]) for c in comparative.COLUMNS)
+    assert "| VTGNet | 1 |" in (out / "table.md").read_text()
+
+
+@pytest.mark.slow  # nine trainings of the variants plus six ablations: ~5 minutes on 2 cores
 @pytest.mark.parametrize("name", ["table1", "table3"])
 def test_every_row_of_the_tables_trains_and_tests_on_tiny(name, tmp_path, synthetic_tiny_dir):
     out = tmp_path / name
