@@ -248,7 +248,8 @@ def encode_features(
 def _check_recurrent(config: TrajectoryConfig, what: str) -> None:
     if config.encoder == "stacked":
         raise ValueError(
-            f"{what}: per-frame features exist for the recurrent encoders only; the "
+            f"{what}: per-frame features exist for the recurrent encoder only ('recurrent' "
+            "or 'lstm'); the "
             f"{config.encoder!r} encoder reads the K frames at once (use encode)"
         )
 
