@@ -141,6 +141,23 @@ class FrameCNN(nn.Module):
         return x.reshape(x.shape[0], f4)
 
 
+def _torch_rnn_input_gates(layer: nn.Module, inputs: jax.Array, num_gates: int):
+    """The parameters of a PyTorch-style recurrent ``layer`` (``w_ih``, ``w_hh``, ``b_ih``,
+    ``b_hh``, each uniform in +-1 / sqrt(hidden), created in that order) and the input half of
+    its gates at every step, one matmul over all K steps. Returns (gates_x (B, K, num_gates
+    hidden), w_hh, b_hh)."""
+    b, k, f = inputs.shape
+    hdim = layer.hidden
+    init = nn.initializers.uniform(scale=2.0 / hdim**0.5)
+    shifted = lambda key, shape, dtype=jnp.float32: init(key, shape, dtype) - 1.0 / hdim**0.5
+    w_ih = layer.param("w_ih", shifted, (f, num_gates * hdim))
+    w_hh = layer.param("w_hh", shifted, (hdim, num_gates * hdim))
+    b_ih = layer.param("b_ih", shifted, (num_gates * hdim,))
+    b_hh = layer.param("b_hh", shifted, (num_gates * hdim,))
+    gates_x = matmul(inputs.reshape(b * k, f), w_ih, layer.compute_dtype, rhs_layout="kn")
+    return (gates_x + b_ih[None]).reshape(b, k, num_gates * hdim), w_hh, b_hh
+
+
 class TorchGRULayer(nn.Module):
     """One GRU layer with PyTorch's parameterisation (gates r, z, n; separate input and hidden
     biases): r = s(W_ir x + b_ir + W_hr h + b_hr), z = s(W_iz x + b_iz + W_hz h + b_hz),
@@ -154,17 +171,10 @@ class TorchGRULayer(nn.Module):
     @nn.compact
     def __call__(self, inputs: jax.Array) -> jax.Array:
         # inputs: (B, K, F) -> outputs (B, K, hidden); initial state zeros.
-        b, k, f = inputs.shape
+        b, k, _ = inputs.shape
         hdim = self.hidden
-        init = nn.initializers.uniform(scale=2.0 / hdim**0.5)
-        shifted = lambda key, shape, dtype=jnp.float32: init(key, shape, dtype) - 1.0 / hdim**0.5
-        w_ih = self.param("w_ih", shifted, (f, 3 * hdim))
-        w_hh = self.param("w_hh", shifted, (hdim, 3 * hdim))
-        b_ih = self.param("b_ih", shifted, (3 * hdim,))
-        b_hh = self.param("b_hh", shifted, (3 * hdim,))
         dtype = self.compute_dtype
-        gates_x = matmul(inputs.reshape(b * k, f), w_ih, dtype, rhs_layout="kn") + b_ih[None]
-        gates_x = gates_x.reshape(b, k, 3 * hdim)
+        gates_x, w_hh, b_hh = _torch_rnn_input_gates(self, inputs, 3)
         h = jnp.zeros((b, hdim), inputs.dtype)
         outputs = []
         for step in range(k):  # K is small (10): unrolling compiles and runs faster than scan
@@ -191,17 +201,10 @@ class TorchLSTMLayer(nn.Module):
     @nn.compact
     def __call__(self, inputs: jax.Array) -> jax.Array:
         # inputs: (B, K, F) -> outputs (B, K, hidden); initial states zeros.
-        b, k, f = inputs.shape
+        b, k, _ = inputs.shape
         hdim = self.hidden
-        init = nn.initializers.uniform(scale=2.0 / hdim**0.5)
-        shifted = lambda key, shape, dtype=jnp.float32: init(key, shape, dtype) - 1.0 / hdim**0.5
-        w_ih = self.param("w_ih", shifted, (f, 4 * hdim))
-        w_hh = self.param("w_hh", shifted, (hdim, 4 * hdim))
-        b_ih = self.param("b_ih", shifted, (4 * hdim,))
-        b_hh = self.param("b_hh", shifted, (4 * hdim,))
         dtype = self.compute_dtype
-        gates_x = matmul(inputs.reshape(b * k, f), w_ih, dtype, rhs_layout="kn") + b_ih[None]
-        gates_x = gates_x.reshape(b, k, 4 * hdim)
+        gates_x, w_hh, b_hh = _torch_rnn_input_gates(self, inputs, 4)
         h = jnp.zeros((b, hdim), inputs.dtype)
         c = jnp.zeros((b, hdim), inputs.dtype)
         outputs = []
