@@ -77,9 +77,9 @@ def model_features(model: TrajectoryConfig | None) -> tuple[str, ...]:
             + (("motion_history",) if model.motion_input == "history" else ()))
 
 
-# The features that a newer version of a builder records and an older build may lack: a
-# dataset built before them is rebuilt to get them (``data_pipelines.build``).
-_REBUILD_FEATURES = {"motion_history": ("synthetic_driving", "kitti_odometry")}
+# The features that a newer version of a builder records and an older build may lack, with
+# the first builder version that records them: a dataset built before is rebuilt to get them.
+REBUILD_FEATURES = {"motion_history": {"synthetic_driving": "1.1.0", "kitti_odometry": "1.1.0"}}
 
 
 def check_dataset_features(
@@ -91,7 +91,7 @@ def check_dataset_features(
     names = set(declared)
     missing = [f for f in model_features(model) if f not in names]
     hint = rebuild_hint(dataset, missing)
-    if missing and hint and all(f in _REBUILD_FEATURES for f in missing):
+    if missing and hint and all(f in REBUILD_FEATURES for f in missing):
         raise ValueError(
             f"dataset {dataset!r} was built without the {', '.join(map(repr, missing))} "
             f"feature (the ego's motion at the past frames, which motion_input='history' "
@@ -116,13 +116,12 @@ def rebuild_hint(dataset: str, missing: Iterable[str]) -> str:
     """How to get those of the ``missing`` features that a newer build of ``dataset``'s
     builder records (``"rebuild it with `cict build-dataset ...`..."``), or ``""``."""
     name, _, config = dataset.partition("/")
-    newer = [f for f in missing if name in _REBUILD_FEATURES.get(f, ())]
+    newer = [f for f in missing if name in REBUILD_FEATURES.get(f, {})]
     if not newer:
         return ""
-    from data_pipelines import build
-
+    since = max(REBUILD_FEATURES[f][name] for f in newer)
     command = f"cict build-dataset {name}" + (f" --config {config}" if config else "")
-    return (f"builds from version {build.current_version(dataset)} on record "
+    return (f"builds from version {since} on record "
             f"{', '.join(map(repr, newer))}: rebuild it with `{command} --data-dir DATA_DIR` "
             "(the older build stays readable for the models that do not need it)")
 

@@ -176,3 +176,11 @@ def test_build_targets_the_current_version_even_when_an_old_one_is_built(tmp_pat
     assert str(builder.version) == "1.1.0"
     assert str(build.get_builder(NAME, tmp_path, version="1.0.0").version) == "1.0.0"
     assert config_lib.TrajectoryConfig().motion_input == "v0"
+
+
+
+def test_the_rebuild_table_names_versions_the_builders_have_reached():
+    for feature, builders in input_pipeline.REBUILD_FEATURES.items():
+        for name, since in builders.items():
+            current = tuple(int(x) for x in build.current_version(name).split("."))
+            assert current >= tuple(int(x) for x in since.split(".")), (feature, name)
