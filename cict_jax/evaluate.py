@@ -29,7 +29,7 @@ from cict_jax.baselines import dwa, kinematic
 from cict_jax.config import CICTTrainConfig, TrajectoryTrainConfig
 from cict_jax.io import input_pipeline
 from cict_jax.models import trajectory_api as traj
-from cict_jax.models.inputs import batch_command, batch_motion_history, encoder_inputs
+from cict_jax.models.inputs import batch_command
 from cict_jax.pipeline.models import CICTParams
 from cict_jax.pipeline.predict import batch_from_host, intention_iou, make_cict_predict
 
@@ -54,8 +54,7 @@ def make_trajectory_eval_step(config: TrajectoryTrainConfig) -> Callable:
 
     def eval_step(params, host_batch: dict) -> Metrics:
         batch = batch_from_host(host_batch)
-        conditions = traj.encode(params, encoder_inputs(batch, model_cfg), batch.v0, model_cfg,
-                                 history=batch_motion_history(batch, model_cfg))
+        conditions = traj.encode_batch(params, batch, model_cfg)
         labels = batch.labels
         predicted = traj.batch_kinematics(params, conditions, labels.times, model_cfg, order=3,
                                           command=batch_command(batch, model_cfg))

@@ -16,7 +16,7 @@ from cict_jax.config import CICTTrainConfig, TrajectoryConfig
 from cict_jax.io import files, input_pipeline
 from cict_jax.io.input_pipeline import decode_model_example
 from cict_jax.models import trajectory_api as traj
-from cict_jax.models.inputs import batch_command, batch_motion_history, encoder_inputs
+from cict_jax.models.inputs import batch_command
 from cict_jax.pipeline.models import CICTParams
 from cict_jax.pipeline.predict import batch_from_host, make_cict_predict
 
@@ -70,8 +70,7 @@ def trajectory_figure(
     for i in range(min(num, len(source))):
         ex = decode_model_example(source[i], config)
         batch = batch_from_host({k: np.asarray(v)[None] for k, v in ex.items()})
-        cond = traj.encode(params, encoder_inputs(batch, config), batch.v0, config,
-                           history=batch_motion_history(batch, config))[0]
+        cond = traj.encode_batch(params, batch, config)[0]
         command = batch_command(batch, config)
         kin = traj.kinematics(params, cond, t, config, order=1,
                               command=None if command is None else command[0])

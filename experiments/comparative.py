@@ -352,7 +352,7 @@ def predict_examples(workdir: str | Path, source: Sequence, indices: Sequence[in
 
     from cict_jax.io.input_pipeline import decode_model_example
     from cict_jax.models import trajectory_api as traj
-    from cict_jax.models.inputs import batch_command, batch_motion_history, encoder_inputs
+    from cict_jax.models.inputs import batch_command
     from cict_jax.pipeline import load_trajectory_checkpoint
     from cict_jax.pipeline.predict import batch_from_host
 
@@ -362,8 +362,7 @@ def predict_examples(workdir: str | Path, source: Sequence, indices: Sequence[in
     @jax.jit
     def predict(params, host):
         batch = batch_from_host(host)
-        cond = traj.encode(params, encoder_inputs(batch, cfg), batch.v0, cfg,
-                           history=batch_motion_history(batch, cfg))
+        cond = traj.encode_batch(params, batch, cfg)
         times = batch.labels.times
         if num_times is not None:
             grid = jnp.linspace(0.0, cfg.max_t, num_times)

@@ -164,9 +164,10 @@ def decode_motion_history(example: dict[str, Any], num_frames: int) -> np.ndarra
     if "motion_history" not in example:
         raise ExampleError(
             "example has no 'motion_history' feature; a trajectory model with "
-            "motion_input='history' reads the ego's motion at the past frames "
-            "(synthetic_driving and kitti_odometry record it from version 1.1.0: rebuild an "
-            "older build)"
+            "motion_input='history' reads the ego's motion at the past frames (recorded by "
+            + ", ".join(f"{name} from version {since}"
+                        for name, since in REBUILD_FEATURES["motion_history"].items())
+            + ": rebuild an older build)"
         )
     m = example["motion_history"]
     out = np.concatenate([np.asarray(m["positions"], np.float32).reshape(-1, 2),

@@ -7,7 +7,8 @@
                                  config))
 
 With ``motion_input="history"`` the encoder also reads the motion history:
-``traj.encode(..., history=batch_motion_history(batch, config))``.
+``traj.encode(..., history=batch_motion_history(batch, config))``; ``traj.encode_batch(params,
+batch, config)`` passes whatever the variant reads.
 """
 
 from __future__ import annotations

@@ -41,8 +41,9 @@ import numpy as np
 
 from cict_jax import kinematics as kin_lib
 from cict_jax.config import MOTION_HISTORY_CHANNELS, TrajectoryConfig
-from cict_jax.datatypes import Kinematics
+from cict_jax.datatypes import Kinematics, TrajectoryBatch
 from cict_jax.models import branches
+from cict_jax.models.inputs import batch_motion_history, encoder_inputs
 from cict_jax.models.trajectory import TrajectoryModel, discrete_grid, head_kinematics
 
 Params = Any
@@ -223,6 +224,21 @@ def frame_features(
     _check_recurrent(config, "frame_features")
     check_inputs(frames[:, None], config, name="frames")
     return model(config).apply({"params": params}, frames, method=TrajectoryModel.frame_features)
+
+
+def encode_batch(
+    params: Params,
+    batch: TrajectoryBatch,
+    config: TrajectoryConfig = TrajectoryConfig(),
+    *,
+    train: bool = False,
+    rng: jax.Array | None = None,
+) -> jax.Array:
+    """:func:`encode` of a :class:`~cict_jax.datatypes.TrajectoryBatch` with what the model's
+    variant reads from it: maps or camera frames (``inputs.encoder_inputs``), v0 and, with
+    ``motion_input="history"``, the motion history (``inputs.batch_motion_history``)."""
+    return encode(params, encoder_inputs(batch, config), batch.v0, config,
+                  history=batch_motion_history(batch, config), train=train, rng=rng)
 
 
 def encode_features(

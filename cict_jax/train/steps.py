@@ -17,7 +17,7 @@ from cict_jax import losses
 from cict_jax.config import HOSLossConfig, TrajectoryConfig, TrajectoryTrainConfig
 from cict_jax.datatypes import TrajectoryBatch
 from cict_jax.models import trajectory_api as traj
-from cict_jax.models.inputs import batch_command, batch_motion_history, encoder_inputs
+from cict_jax.models.inputs import batch_command
 from cict_jax.pipeline.predict import batch_from_host
 from cict_jax.train.state import TrajectoryTrainState
 
@@ -45,10 +45,7 @@ def make_trajectory_loss(
 
     def loss_fn(params, batch: TrajectoryBatch, rng, train: bool):
         dropout_rng, query_rng = jax.random.split(rng)
-        conditions = traj.encode(
-            params, encoder_inputs(batch, model_cfg), batch.v0, model_cfg,
-            history=batch_motion_history(batch, model_cfg), train=train, rng=dropout_rng,
-        )
+        conditions = traj.encode_batch(params, batch, model_cfg, train=train, rng=dropout_rng)
         labels = _select_queries(query_rng, batch.labels, queries_per_sample if train else 0)
         # Nested jvp differentiates faster than the Taylor stack inside the training gradient
         # (measured by `cict bench`); both are exact.

@@ -28,7 +28,7 @@ from cict_jax.evaluate import (
 )
 from cict_jax.io import input_pipeline
 from cict_jax.models import trajectory_api as traj
-from cict_jax.models.inputs import batch_command, batch_motion_history, encoder_inputs
+from cict_jax.models.inputs import batch_command
 from cict_jax.pipeline import predict as predict_lib
 from cict_jax.pipeline.checkpoint import CICT_MODEL_KIND, TRAJECTORY_MODEL_KIND
 from cict_jax.pipeline.models import CICTParams
@@ -147,8 +147,7 @@ def trajectory_task(
 @functools.partial(jax.jit, static_argnums=2)  # module level: one compilation per model config
 def _predict_positions(params, host: dict, model_config) -> jax.Array:
     batch = predict_lib.batch_from_host(host)
-    conditions = traj.encode(params, encoder_inputs(batch, model_config), batch.v0,
-                             model_config, history=batch_motion_history(batch, model_config))
+    conditions = traj.encode_batch(params, batch, model_config)
     return traj.batch_kinematics(params, conditions, batch.labels.times, model_config,
                                  order=0, command=batch_command(batch, model_config)).position
 
