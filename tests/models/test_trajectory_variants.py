@@ -329,21 +329,14 @@ def test_the_command_selects_its_branchs_output(head, anchor):
 
 
 @pytest.mark.parametrize("head", ["neural", "discrete"])
-def test_the_gradient_of_the_loss_reaches_only_the_selected_branches(head):
+def test_the_gradient_of_the_loss_reaches_only_the_selected_branches(head, random_labels):
     from cict_jax.config import HOSLossConfig
-    from cict_jax.datatypes import TrajectoryBatch, TrajectoryLabels
+    from cict_jax.datatypes import TrajectoryBatch
     from cict_jax.train.steps import make_trajectory_loss
 
     config = _config(head=head, branches="command")
     params, singles = _branched_params(config)
-    rng = np.random.default_rng(8)
-    labels = TrajectoryLabels(
-        times=jnp.broadcast_to(jnp.linspace(0.1, 3.0, 5), (2, 5)),
-        positions=jnp.asarray(rng.normal(size=(2, 5, 2)), jnp.float32),
-        velocities=jnp.asarray(rng.normal(size=(2, 5, 2)), jnp.float32),
-        accelerations=jnp.asarray(rng.normal(size=(2, 5, 2)), jnp.float32),
-        valid=jnp.ones((2, 5), bool),
-    )
+    labels = random_labels(8)
     x, v0 = _inputs(config), jnp.asarray([2.0, 6.0])
     loss_fn = make_trajectory_loss(config, HOSLossConfig(), 0)
     single_loss = make_trajectory_loss(branches.branch_config(config), HOSLossConfig(), 0)

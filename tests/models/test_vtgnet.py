@@ -97,21 +97,14 @@ def test_the_lstm_encoder_without_history_reads_maps_too():
     assert params["encoder"]["lstm_0"]["w_ih"].shape == (32, 128)
 
 
-def test_the_gradient_reaches_the_commands_branch_and_the_history_weights():
+def test_the_gradient_reaches_the_commands_branch_and_the_history_weights(random_labels):
     from cict_jax.config import HOSLossConfig
-    from cict_jax.datatypes import TrajectoryBatch, TrajectoryLabels
+    from cict_jax.datatypes import TrajectoryBatch
     from cict_jax.train.steps import make_trajectory_loss
 
     config = _config()
     params = traj.init(jax.random.key(0), config)
-    rng = np.random.default_rng(8)
-    labels = TrajectoryLabels(
-        times=jnp.broadcast_to(jnp.linspace(0.1, 3.0, 5), (2, 5)),
-        positions=jnp.asarray(rng.normal(size=(2, 5, 2)), jnp.float32),
-        velocities=jnp.asarray(rng.normal(size=(2, 5, 2)), jnp.float32),
-        accelerations=jnp.asarray(rng.normal(size=(2, 5, 2)), jnp.float32),
-        valid=jnp.ones((2, 5), bool),
-    )
+    labels = random_labels(8)
     frames, history = _inputs(config)
     loss_fn = make_trajectory_loss(config, HOSLossConfig(), 0)
     grad_fn = jax.jit(jax.grad(lambda p, b: loss_fn(p, b, jax.random.key(0), False)[0]))
