@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "config",
     "import_torch",
     "export_torch",
+    "average_checkpoints",
     "eval",
     "experiment",
     "plan",

@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
+import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +68,37 @@ def check_output_dir(path: str | Path, what: str = "output directory") -> Path:
         where = "" if existing == path else f" (its parent {existing} is not writable)"
         raise PermissionError(f"{name}: not writable, {reason}{where}")
     return path
+
+
+def check_new_dir(path: str | Path, flag: str, verb: str) -> None:
+    """Raises ValueError unless ``path`` is missing or an empty directory (the message names
+    ``flag`` and what to ``verb`` into instead)."""
+    path = Path(path)
+    if path.exists() and (not path.is_dir() or any(path.iterdir())):
+        raise ValueError(f"{flag} {path}: exists and is not empty; {verb} into a new (or empty) "
+                         "directory")
+
+
+def write_dir_atomically(
+    path: str | Path, write: Callable[[Path], None], flag: str, verb: str
+) -> None:
+    """Runs ``write(directory)`` on a temporary directory beside ``path``, then renames it to
+    ``path`` (an empty existing ``path`` is replaced; anything else is refused as in
+    :func:`check_new_dir`); on error nothing is left."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # os.mkdir (not mkdtemp, which makes it private) gives the directory the umask's mode.
+    tmp = path.parent / f".{path.name}.{verb}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        write(tmp)
+        check_new_dir(path, flag, verb)
+        if path.exists():
+            path.rmdir()
+        os.rename(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def write_bytes(path: str | Path, data: bytes) -> Path:

@@ -22,10 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import os
-import shutil
-import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -86,30 +83,6 @@ def _read_state_dict(path: str | Path) -> dict:
     return torch_weights.unwrap_state_dict(torch_files.read_torch_file(path), str(path))
 
 
-def _check_new_workdir(workdir: Path) -> None:
-    if workdir.exists() and (not workdir.is_dir() or any(workdir.iterdir())):
-        raise ValueError(f"--workdir {workdir}: exists and is not empty; import into a new "
-                         "(or empty) directory")
-
-
-def _write_atomically(workdir: Path, write: Callable[[Path], None]) -> None:
-    """Runs ``write(directory)`` on a temporary directory beside ``workdir``, then renames it to
-    ``workdir`` (an empty existing ``workdir`` is replaced); on error nothing is left."""
-    workdir.parent.mkdir(parents=True, exist_ok=True)
-    # os.mkdir (not mkdtemp, which makes it private) gives the directory the umask's mode.
-    tmp = workdir.parent / f".{workdir.name}.import-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-    try:
-        write(tmp)
-        _check_new_workdir(workdir)
-        if workdir.exists():
-            workdir.rmdir()
-        os.rename(tmp, workdir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
 def _save(directory: Path, state: Any, config: Any, meta: dict) -> None:
     with checkpoints.create_manager(directory, max_to_keep=max(1, config.max_to_keep)) as manager:
         checkpoints.save(manager, IMPORTED_STEP, jax.device_get(state),
@@ -149,7 +122,7 @@ def import_torch(
     if discriminator is not None and generator is None:
         raise ValueError("a discriminator (d_*.pth) is imported with its generator (g_*.pth)")
     workdir = Path(workdir).absolute()
-    _check_new_workdir(workdir)
+    files.check_new_dir(workdir, "--workdir", "import")
     kind = CICT_MODEL_KIND if generator is not None else TRAJECTORY_MODEL_KIND
     config = original_config(kind, preset, overrides, where)
     model: TrajectoryConfig = config.trajectory if kind == CICT_MODEL_KIND else config.model
@@ -199,7 +172,8 @@ def import_torch(
     initialised = [part for part in parts if part not in params]
     meta = {"model": kind, "dataset": config.dataset, "seed": config.seed,
             "data_position": IMPORTED_STEP, "imported": imported, "initialised": initialised}
-    _write_atomically(workdir, lambda directory: _save(directory, state, config, meta))
+    files.write_dir_atomically(workdir, lambda directory: _save(directory, state, config, meta),
+                               "--workdir", "import")
     counts = {part: traj.num_params(value) for part, value in params.items()}
     return {"workdir": str(workdir), "model": kind, "step": IMPORTED_STEP,
             "imported": imported, "initialised": initialised, "dropped": dropped,

@@ -61,6 +61,7 @@ API_MODULES = (
     "cict_jax.baselines.dwa",
     "cict_jax.viz",
     "cict_jax.train.loop",
+    "cict_jax.train.averaging",
     "cict_jax.io.writers",
     "data_pipelines.build",
     "data_pipelines.features",
