@@ -21,11 +21,8 @@ def _steps(text: str) -> list[int]:
     return steps
 
 
-def _at_least_two(text: str) -> int:
-    value = arguments.integer(text)
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 2, got {text!r}")
-    return value
+_at_least_two = arguments.bounded(arguments.integer, lambda v: v >= 2, "expected an integer >= 2",
+                                  "An integer >= 2 (checkpoints to average).")
 
 
 def register(subparsers) -> None:
