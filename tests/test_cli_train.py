@@ -122,6 +122,27 @@ def test_eval_table_has_model_oracle_baseline_and_iou(trained, data_dir, capsys,
     assert (trained / "eval_test.md").read_text().count("|") > 10
 
 
+def test_eval_of_an_older_step_writes_its_own_table(trained, data_dir, capsys):
+    from cict_jax.evaluate import evaluate_cict
+
+    rc = cli.main(["eval", "--workdir", str(trained), "--data-dir", str(data_dir), "--step", "2",
+                   "--limit", "4", "--batch-size", "4", "--no-progress"])
+    assert rc == 0
+    assert "step 2," in capsys.readouterr().out
+    result = json.loads((trained / "eval_test_step2.json").read_text())
+    assert result["step"] == 2
+    config, params, step = load_cict_checkpoint(trained, 2)
+    assert step == 2
+    expected = evaluate_cict(params, config, build.data_source(NAME, "test", data_dir),
+                             batch_size=4, limit=4, progress=False)
+    assert result["metrics"]["CICT (CI+CT)"]["ADE"] == pytest.approx(
+        expected["CICT (CI+CT)"]["ADE"], rel=1e-6)
+    rc = cli.main(["eval", "--workdir", str(trained), "--data-dir", str(data_dir), "--step", "3",
+                   "--limit", "4", "--no-progress"])
+    assert rc == 2
+    assert "checkpoint step 3 not found" in capsys.readouterr().err
+
+
 def _check_plan(path):
     plan = json.loads((path / "plan.json").read_text())
     t = np.asarray(plan["times"])

@@ -32,6 +32,9 @@ def register(subparsers) -> None:
     p.add_argument("--batch-size", type=arguments.positive_int, default=32)
     p.add_argument("--limit", type=arguments.positive_int, default=None,
                    help="evaluate the first N examples only")
+    p.add_argument("--step", type=arguments.non_negative_int, default=None,
+                   help="evaluate this checkpoint step (default: the newest); the table goes "
+                   "to workdir/eval_<split>_step<N>.json")
     p.add_argument("--figure", default=None, type=arguments.output_file,
                    help="PNG path for a figure of a few samples")
     p.add_argument("--no-progress", action="store_true",
@@ -45,6 +48,13 @@ def jerk_kind(model: TrajectoryConfig) -> str:
             "discrete": "third finite differences (discrete head)"}[model.head]
 
 
+def table_path(args: argparse.Namespace) -> Path:
+    """Where the table is written: workdir/eval_SPLIT.json, or eval_SPLIT_stepN.json for an
+    explicit ``--step`` (so that the newest checkpoint's table is not overwritten)."""
+    suffix = "" if args.step is None else f"_step{args.step}"
+    return Path(args.workdir) / f"eval_{args.split}{suffix}.json"
+
+
 def run_hierarchical(args: argparse.Namespace) -> int:
     """The hierarchical model (``cict train``): CI+CT, CT on I_gt maps, the kinematic rows,
     plus the intention-mask IoU of G; markdown printed, JSON (and a .md copy) written."""
@@ -54,7 +64,7 @@ def run_hierarchical(args: argparse.Namespace) -> int:
     from cict_jax.pipeline import load_cict_checkpoint
     from data_pipelines import build
 
-    config, params, step = load_cict_checkpoint(args.workdir)
+    config, params, step = load_cict_checkpoint(args.workdir, args.step)
     dataset = args.dataset or config.dataset
     source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
     rows = evaluate_cict(params, config, source, batch_size=args.batch_size, limit=args.limit,
@@ -74,7 +84,7 @@ def run_hierarchical(args: argparse.Namespace) -> int:
         "mode": config.mode,
         "metrics": rows,
     }
-    out = Path(args.workdir) / f"eval_{args.split}.json"
+    out = table_path(args)
     files.write_json(out, result)
     files.write_text(out.with_suffix(".md"), header + "\n\n" + table + "\n")
     if args.figure:
@@ -98,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     from cict_jax.io import files, input_pipeline
     from data_pipelines import build
 
-    config, params, step = pipeline.load_trajectory_checkpoint(args.workdir)
+    config, params, step = pipeline.load_trajectory_checkpoint(args.workdir, args.step)
     dataset = args.dataset or config.dataset
     if input_pipeline.model_features(config.model):  # camera frames, route command
         input_pipeline.check_dataset_features(
@@ -112,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
           "for CICT, analytic for the kinematic rows)\n")
     print(table)
     result = {"dataset": dataset, "split": args.split, "step": step, "metrics": rows}
-    files.write_json(Path(args.workdir) / f"eval_{args.split}.json", result)
+    files.write_json(table_path(args), result)
     if args.figure:
         plots.trajectory_figure(params, config.model, source, args.figure)
         print(f"figure: {args.figure}")
