@@ -7,12 +7,13 @@ import argparse
 import pytest
 
 from cict_jax import cli
-from cict_jax.commands import arguments, collect_takeovers, drive
+from cict_jax.commands import arguments, average_checkpoints, collect_takeovers, drive
 
 NUMERIC_TYPES = (arguments.positive_int, arguments.non_negative_int, arguments.finite_float,
                  arguments.positive_float, arguments.non_negative_float, drive._latency,
                  drive._episodes, drive._route_length, drive._preview,
-                 collect_takeovers._positive, collect_takeovers._hold, collect_takeovers._seed)
+                 collect_takeovers._positive, collect_takeovers._hold, collect_takeovers._seed,
+                 average_checkpoints._at_least_two)
 
 # dest of a flag -> an invalid value. "{file}" is an existing file, "{dir}" an existing
 # directory, "{missing}" a path that does not exist.
@@ -34,6 +35,7 @@ INVALID = {
     "index": "-1",
     "intention": "telepathy",
     "latency_jitter_ms": "nan",
+    "last": "1",
     "latency_ms": "-5",
     "lidar": "{dir}",
     "limit": "0",
@@ -101,6 +103,7 @@ REQUIRED = {
     ("bench",): [],
     ("import-torch",): ["--trajectory", "{file}", "--workdir", "{tmp}/w"],
     ("export-torch",): ["--workdir", "{dir}", "--out", "{tmp}/out"],
+    ("average-checkpoints",): ["--workdir", "{dir}", "--last", "2", "--out", "{tmp}/out"],
 }
 
 
