@@ -231,8 +231,11 @@ def test_anchored_trajectory_starts_at_the_origin_with_the_head_s_higher_derivat
             b = np.asarray(getattr(got, field))
             np.testing.assert_allclose(getattr(other, field), b, rtol=1e-4,
                                        atol=1e-4 * np.abs(b).max() + 1e-6)
+    # One query against the batch: the same sums in another order. Anchoring subtracts the
+    # head's value at t = 0, so near t = 0 the result is a difference of two larger numbers
+    # and carries their float32 rounding (seen: 1.3e-5 m on AVX2).
     np.testing.assert_allclose(traj.position(p, cond[1], t[1], config), got.position[1],
-                               rtol=1e-5, atol=1e-5)
+                               rtol=1e-5, atol=3e-5)
 
 
 def test_anchor_and_time_init_scale_are_validated_and_scale_only_the_time_row():

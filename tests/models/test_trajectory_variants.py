@@ -48,22 +48,56 @@ def _fixture_module():
     return module
 
 
+def _saved_fixture(module) -> tuple[dict, bool]:
+    """The fixture of this CPU family and True; or, on a family without one, the AVX-512
+    fixture and False (its float bits cannot be expected here, only its values)."""
+    path = module.fixture_path(module.machine_tag())
+    exact = os.path.exists(path)
+    if not exact:
+        path = module.fixture_path("x86_64-avx512f")
+    return dict(np.load(path)), exact
+
+
+def _assert_matches_fixture(now: dict, saved: dict, exact: bool) -> None:
+    for key, value in now.items():
+        expected = saved[key]
+        if exact:
+            np.testing.assert_array_equal(value, expected, err_msg=key)
+        elif key.endswith("grad_sha256"):
+            continue  # hashes of float32 gradients: bits of another CPU family
+        elif np.issubdtype(expected.dtype, np.floating):
+            scale = max(1.0, float(np.abs(expected).max()))
+            np.testing.assert_allclose(value, expected, rtol=1e-4, atol=1e-5 * scale,
+                                       err_msg=key)
+        else:  # parameter paths and hashes: threefry's bits are the same on every CPU
+            np.testing.assert_array_equal(value, expected, err_msg=key)
+
+
 @pytest.mark.parametrize("case", ["neural", "discrete"])
 def test_default_variant_outputs_and_parameters_are_bit_identical_to_the_fixture(case):
     """The fixture holds parameters (SHA-256 per leaf) and outputs computed by the code before
-    the switches existed; the same seeds must give the same bits."""
-    saved = np.load(os.path.join(HERE, "data", "default_trajectory_fixture.npz"))
+    the switches existed; the same seeds must give the same bits on the same CPU family."""
     module = _fixture_module()
-    now = module.case_outputs(case, module.CASES[case])
-    for key, value in now.items():
-        np.testing.assert_array_equal(value, saved[key], err_msg=key)
+    saved, exact = _saved_fixture(module)
+    _assert_matches_fixture(module.case_outputs(case, module.CASES[case]), saved, exact)
 
 
 def test_default_hos_loss_and_gradient_are_bit_identical_to_the_fixture():
-    saved = np.load(os.path.join(HERE, "data", "default_trajectory_fixture.npz"))
-    now = _fixture_module().train_step_outputs()
-    for key, value in now.items():
-        np.testing.assert_array_equal(value, saved[key], err_msg=key)
+    module = _fixture_module()
+    saved, exact = _saved_fixture(module)
+    _assert_matches_fixture(module.train_step_outputs(), saved, exact)
+
+
+def test_the_fixtures_of_the_cpu_families_agree_in_value():
+    """The families' files differ only in rounding: the same parameters, and outputs within
+    float32 reassociation error of each other."""
+    module = _fixture_module()
+    avx512 = dict(np.load(module.fixture_path("x86_64-avx512f")))
+    avx2 = dict(np.load(module.fixture_path("x86_64-avx2")))
+    assert (str(avx512.pop("machine")), str(avx2.pop("machine"))) == (
+        "x86_64-avx512f", "x86_64-avx2")
+    assert avx512.keys() == avx2.keys()
+    _assert_matches_fixture(avx2, avx512, exact=False)
 
 
 def test_defaults_are_the_paper_model_and_old_saved_configs_keep_their_architecture():

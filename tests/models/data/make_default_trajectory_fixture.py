@@ -1,10 +1,16 @@
-"""Writes default_trajectory_fixture.npz: parameters (SHA-256 per leaf) and outputs of the
-trajectory model at fixed seeds, for the test that the model's default configuration stays
-bit-identical as options are added (tests/models/test_trajectory_variants.py).
+"""Writes default_trajectory_fixture_<machine>.npz: parameters (SHA-256 per leaf) and outputs
+of the trajectory model at fixed seeds, for the test that the model's default configuration
+stays bit-identical as options are added (tests/models/test_trajectory_variants.py).
 
-Run from the repository root: ``python tests/models/data/make_default_trajectory_fixture.py``.
-The committed file was written by the code of commit 146b556, before the input, encoder and
-branch options existed.
+XLA:CPU compiles for the host's vector instructions, so float32 results differ in their last
+bits between CPU families (AVX-512 and AVX2 round reductions differently); one file per
+family, named by :func:`machine_tag`, holds that family's bits.
+
+Run from the root of a checkout of the code to record:
+``python /path/to/make_default_trajectory_fixture.py [OUT_DIR]``. The committed files were
+written by the code of commit 146b556, before the input, encoder and branch options existed
+(``x86_64-avx512f`` on an Intel Xeon, Sapphire Rapids; ``x86_64-avx2`` on an AMD EPYC
+without AVX-512).
 """
 
 from __future__ import annotations
@@ -30,6 +36,31 @@ SIZES = dict(num_frames=2, map_height=128, map_width=128, conv_features=(4, 8, 1
              gru_layers=1, gru_hidden=16, head_hidden=(16, 16), basis_width=8,
              discrete_steps=6)
 CASES = {"neural": {}, "discrete": {"head": "discrete"}}
+
+
+def machine_tag() -> str:
+    """The CPU family whose float32 bits a fixture holds: the architecture, plus ``avx512f``
+    or ``avx2`` on x86_64 (from /proc/cpuinfo)."""
+    import platform
+
+    arch = platform.machine()
+    if arch != "x86_64":
+        return arch
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line.split(":", 1)[1].split() for line in f
+                          if line.startswith("flags")), [])
+    except OSError:
+        return arch
+    for isa in ("avx512f", "avx2"):
+        if isa in flags:
+            return f"{arch}-{isa}"
+    return arch
+
+
+def fixture_path(tag: str, directory: str | None = None) -> str:
+    directory = directory or os.path.dirname(os.path.abspath(__file__))
+    return os.path.join(directory, f"default_trajectory_fixture_{tag}.npz")
 
 
 def leaf_hashes(params) -> dict[str, str]:
@@ -94,8 +125,8 @@ def main() -> None:
     out = train_step_outputs()
     for name, overrides in CASES.items():
         out.update(case_outputs(name, overrides))
-    path = os.path.join(os.path.dirname(os.path.abspath(__file__)),
-                        "default_trajectory_fixture.npz")
+    out["machine"] = np.asarray(machine_tag())
+    path = fixture_path(machine_tag(), sys.argv[1] if len(sys.argv) > 1 else None)
     tmp = path + ".tmp.npz"
     np.savez_compressed(tmp, **out)
     os.replace(tmp, path)
