@@ -21,6 +21,8 @@ from typing import Any
 import jax
 import orbax.checkpoint as ocp
 
+from cict_jax.io import files
+
 
 class CheckpointError(ValueError):
     """A checkpoint is missing, corrupt, or of another model / config."""
@@ -127,6 +129,22 @@ def save(
                 "previous checkpoints are intact)",
             ) from None
         raise
+
+
+def save_workdir(
+    workdir: str | Path,
+    step: int,
+    state: Any,
+    config: dict[str, Any],
+    meta: dict[str, Any],
+    max_to_keep: int,
+) -> None:
+    """Writes a workdir holding one checkpoint, ``state`` at ``step``, and the run's
+    ``config.json`` beside it: a workdir made by a command rather than by training (an
+    imported or an averaged one), which every command then loads like a trained one."""
+    with create_manager(workdir, max_to_keep=max(1, max_to_keep)) as manager:
+        save(manager, step, jax.device_get(state), config, meta)
+    files.write_json(Path(workdir) / "config.json", config)
 
 
 def latest_step(workdir: str | Path) -> int | None:

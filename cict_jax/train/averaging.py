@@ -74,6 +74,13 @@ def _state_template(kind: str, saved: dict, workdir: Path):
         lambda: state.create_trajectory_state(jax.random.key(0), config.model, config.optimizer))
 
 
+def _architecture(saved: dict) -> tuple:
+    """What must agree between averaged checkpoints: the saved config's network shapes (G's,
+    and the trajectory model's under ``trajectory`` or, for a trajectory run, ``model``)."""
+    return (config_lib.architecture(saved.get("intention")),
+            config_lib.architecture(saved.get("trajectory", saved.get("model"))))
+
+
 def _with_averaged_params(kind: str, states: list[Any]) -> Any:
     """The newest state (last of ``states``) with every network's params replaced by the mean
     over ``states``."""
@@ -136,32 +143,25 @@ def average_checkpoints(
     workdir, out = Path(workdir), Path(out).absolute()
     files.check_new_dir(out, "--out", "average")
     chosen = choose_steps(checkpoints.all_steps(workdir), steps, last, workdir)
-    _, saved, meta = checkpoints.read_json_items(workdir, chosen[-1])
+    items = {step: checkpoints.read_json_items(workdir, step)[1:] for step in chosen}
+    saved, meta = items[chosen[-1]]
     kind = meta.get("model")
     if kind not in (CICT_MODEL_KIND, TRAJECTORY_MODEL_KIND):
         check_model_kind(workdir, meta, CICT_MODEL_KIND)
-    config, template = _state_template(kind, saved, workdir)
-    wanted = config_lib.architecture(saved.get("intention")), config_lib.architecture(
-        saved.get("trajectory", saved.get("model")))
-    states = []
-    for step in chosen:
-        _, other, other_meta = checkpoints.read_json_items(workdir, step)
-        found = config_lib.architecture(other.get("intention")), config_lib.architecture(
-            other.get("trajectory", other.get("model")))
-        if other_meta.get("model") != kind or found != wanted:
+    for step, (other, other_meta) in items.items():
+        if other_meta.get("model") != kind or _architecture(other) != _architecture(saved):
             raise checkpoints.CheckpointError(
                 f"{workdir}: checkpoint {step} is of another model than checkpoint "
                 f"{chosen[-1]}; only checkpoints of one architecture can be averaged")
-        states.append(checkpoints.restore(workdir, template, step)[1])
+    config, template = _state_template(kind, saved, workdir)
+    states = [checkpoints.restore(workdir, template, step)[1] for step in chosen]
     averaged = _with_averaged_params(kind, states)
     out_meta = {**meta, "averaged_steps": chosen, "averaged_from": str(workdir.absolute())}
-
-    def write(directory: Path) -> None:
-        with checkpoints.create_manager(directory, max_to_keep=max(1, config.max_to_keep)) as m:
-            checkpoints.save(m, chosen[-1], jax.device_get(averaged),
-                             config_lib.to_dict(config), out_meta)
-        files.write_json(directory / "config.json", config_lib.to_dict(config))
-
-    files.write_dir_atomically(out, write, "--out", "average")
+    files.write_dir_atomically(
+        out,
+        lambda directory: checkpoints.save_workdir(directory, chosen[-1], averaged,
+                                                   config_lib.to_dict(config), out_meta,
+                                                   config.max_to_keep),
+        "--out", "average")
     return {"workdir": str(workdir), "out": str(out), "model": kind, "step": chosen[-1],
             "averaged_steps": chosen}

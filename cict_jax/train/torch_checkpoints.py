@@ -83,13 +83,6 @@ def _read_state_dict(path: str | Path) -> dict:
     return torch_weights.unwrap_state_dict(torch_files.read_torch_file(path), str(path))
 
 
-def _save(directory: Path, state: Any, config: Any, meta: dict) -> None:
-    with checkpoints.create_manager(directory, max_to_keep=max(1, config.max_to_keep)) as manager:
-        checkpoints.save(manager, IMPORTED_STEP, jax.device_get(state),
-                         config_lib.to_dict(config), meta)
-    files.write_json(directory / "config.json", config_lib.to_dict(config))
-
-
 def import_torch(
     workdir: str | Path,
     *,
@@ -172,8 +165,12 @@ def import_torch(
     initialised = [part for part in parts if part not in params]
     meta = {"model": kind, "dataset": config.dataset, "seed": config.seed,
             "data_position": IMPORTED_STEP, "imported": imported, "initialised": initialised}
-    files.write_dir_atomically(workdir, lambda directory: _save(directory, state, config, meta),
-                               "--workdir", "import")
+    files.write_dir_atomically(
+        workdir,
+        lambda directory: checkpoints.save_workdir(directory, IMPORTED_STEP, state,
+                                                   config_lib.to_dict(config), meta,
+                                                   config.max_to_keep),
+        "--workdir", "import")
     counts = {part: traj.num_params(value) for part, value in params.items()}
     return {"workdir": str(workdir), "model": kind, "step": IMPORTED_STEP,
             "imported": imported, "initialised": initialised, "dropped": dropped,
