@@ -596,6 +596,57 @@ class OptimizerConfig:
         check_field_types(self)
 
 
+LRScheduleKind = Literal["constant", "cosine", "linear"]
+LR_SCHEDULES = typing.get_args(LRScheduleKind)
+
+
+@dataclasses.dataclass(frozen=True)
+class LRScheduleConfig:
+    """A factor on the learning rate of every optimizer of a run (G's, D's and the trajectory
+    model's), as a function of the training step: 1 until ``decay_start``, then down to
+    ``final_scale`` at ``decay_end`` along a half cosine (``"cosine"``) or a straight line
+    (``"linear"``), ``final_scale`` after. The update from step s to s + 1 uses the factor at
+    s. The factor multiplies Adam's update, which is what scaling its step size does, so the
+    optimizer state is the same for every schedule: a run trained at a constant rate resumes
+    with a decay (``cict train ... --set lr_schedule.kind=cosine --set
+    lr_schedule.decay_start=2000``), and its checkpoints load in either.
+
+    Attributes:
+      kind: ``"constant"`` (the original's: factor 1 throughout), ``"cosine"`` or ``"linear"``.
+      decay_start: the step where the decay begins.
+      decay_end: the step where the factor reaches ``final_scale`` (<= 0: the run's
+        ``num_steps``).
+      final_scale: the factor at and after ``decay_end``, in [0, 1].
+    """
+
+    kind: LRScheduleKind = "constant"
+    decay_start: int = 0
+    decay_end: int = 0
+    final_scale: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_field_types(self)
+        if self.decay_start < 0:
+            raise ConfigError(
+                f"LRScheduleConfig.decay_start: expected >= 0, got {self.decay_start}")
+        if not 0.0 <= self.final_scale <= 1.0:
+            raise ConfigError(
+                f"LRScheduleConfig.final_scale: expected a value in [0, 1], got "
+                f"{self.final_scale}")
+
+    def end(self, num_steps: int) -> int:
+        """``decay_end``, or ``num_steps`` where it is <= 0."""
+        return self.decay_end if self.decay_end > 0 else num_steps
+
+    def check_within(self, num_steps: int, where: str) -> None:
+        """Refuses a decay that ends at or before it starts (ConfigError naming ``where``)."""
+        if self.kind != "constant" and self.end(num_steps) <= self.decay_start:
+            raise ConfigError(
+                f"{where}.lr_schedule: decay_end ({self.end(num_steps)}"
+                f"{'' if self.decay_end > 0 else ' = num_steps'}) must be after decay_start "
+                f"({self.decay_start})")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrajectoryTrainConfig:
     """Everything `cict train-trajectory` needs; saved as JSON beside every checkpoint.
@@ -604,6 +655,7 @@ class TrajectoryTrainConfig:
       model: the trajectory model.
       loss: the HOS loss.
       optimizer: Adam with coupled weight decay.
+      lr_schedule: the learning-rate decay (constant by default).
       dataset: ``NAME/CONFIG`` of a dataset with the trajectory features.
       batch_size: examples per step.
       num_steps: total training steps.
@@ -619,6 +671,7 @@ class TrajectoryTrainConfig:
     model: TrajectoryConfig = dataclasses.field(default_factory=TrajectoryConfig)
     loss: HOSLossConfig = dataclasses.field(default_factory=HOSLossConfig)
     optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
+    lr_schedule: LRScheduleConfig = dataclasses.field(default_factory=LRScheduleConfig)
     dataset: str = "toy_trajectories/small"
     batch_size: int = 32
     num_steps: int = 1000
@@ -635,6 +688,7 @@ class TrajectoryTrainConfig:
         for name in ("batch_size", "num_steps", "max_to_keep"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"TrajectoryTrainConfig.{name}: expected a positive integer")
+        self.lr_schedule.check_within(self.num_steps, "TrajectoryTrainConfig")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -799,6 +853,7 @@ class CICTTrainConfig:
       trajectory: the trajectory model (K past maps of 200 x 400).
       loss: the HOS loss of the trajectory model.
       optimizer: the trajectory model's optimizer (G and D use ``intention.optimizer``).
+      lr_schedule: the learning-rate decay of all three optimizers (constant by default).
       camera: the camera of the dataset's images and its IPM sampling (the training loop takes
         it from the dataset when the dataset records one).
       mode: ``"staged"`` or ``"end_to_end"`` (``cict_jax.config`` module docstring).
@@ -821,6 +876,7 @@ class CICTTrainConfig:
     trajectory: TrajectoryConfig = dataclasses.field(default_factory=TrajectoryConfig)
     loss: HOSLossConfig = dataclasses.field(default_factory=HOSLossConfig)
     optimizer: OptimizerConfig = dataclasses.field(default_factory=OptimizerConfig)
+    lr_schedule: LRScheduleConfig = dataclasses.field(default_factory=LRScheduleConfig)
     camera: CameraConfig = dataclasses.field(default_factory=CameraConfig)
     mode: Mode = "staged"
     trajectory_maps: TrajectoryMaps = "generator"
@@ -847,6 +903,7 @@ class CICTTrainConfig:
         for name in ("batch_size", "num_steps", "max_to_keep"):
             if int(getattr(self, name)) <= 0:
                 raise ConfigError(f"CICTTrainConfig.{name}: expected a positive integer")
+        self.lr_schedule.check_within(self.num_steps, "CICTTrainConfig")
         if self.trajectory_loss_weight < 0:
             raise ConfigError("CICTTrainConfig.trajectory_loss_weight: expected >= 0")
         variant = [f"{name}={getattr(self.trajectory, name)!r}"

@@ -35,6 +35,7 @@ from cict_jax.pipeline.predict import (
     obstacles_from_maps,
 )
 from cict_jax.train.gan import GANState, create_gan_state, gan_metrics, gan_pass
+from cict_jax.train.optim import apply_scaled_gradients, lr_factor_at, lr_factor_schedule
 from cict_jax.train.state import TrajectoryTrainState, create_trajectory_state
 from cict_jax.train.steps import make_trajectory_loss
 
@@ -94,7 +95,8 @@ def make_cict_train_step(config: CICTTrainConfig, grid: pm.IpmGrid | None = None
       (``d_fake_unpaired``), ``g_loss``, ``g_adversarial``, ``g_l1`` (L_int), ``traj_loss``
       (L_T) and its ``traj_position`` / ``traj_velocity`` / ``traj_acceleration`` terms,
       ``g_grad_norm``, ``d_grad_norm``, ``traj_grad_norm``, ``intention_cotangent_norm`` (norm
-      of dL_T/dI that reached G: 0 in staged mode).
+      of dL_T/dI that reached G: 0 in staged mode), and ``lr_factor`` (the learning-rate
+      schedule's factor of this step) where ``config.lr_schedule`` is not constant.
     """
     grid = grid if grid is not None else camera_ipm_grid(config)
     traj_loss_fn = make_trajectory_loss_of_intention(config, grid)
@@ -104,6 +106,7 @@ def make_cict_train_step(config: CICTTrainConfig, grid: pm.IpmGrid | None = None
         config.trajectory, config.loss, config.queries_per_sample
     )
     weight = config.trajectory_loss_weight
+    schedule = lr_factor_schedule(config.lr_schedule, config.num_steps)
 
     def train_step(state: CICTState, host_batch: Mapping[str, jax.Array]):
         camera, route, intention = images_from_host(host_batch)
@@ -111,7 +114,8 @@ def make_cict_train_step(config: CICTTrainConfig, grid: pm.IpmGrid | None = None
         batch = batch_from_host(host_batch)
         b = camera.shape[0]
         traj_rng = jax.random.fold_in(state.trajectory.rng, state.trajectory.step)
-        gan = gan_pass(state.gan, camera, route, intention)
+        factor = lr_factor_at(schedule, state.trajectory.step)
+        gan = gan_pass(state.gan, camera, route, intention, factor)
         fakes = gan.fakes
 
         # Trajectory model: L_T on the maps of G (or of the dataset).
@@ -133,8 +137,8 @@ def make_cict_train_step(config: CICTTrainConfig, grid: pm.IpmGrid | None = None
         else:
             d_intention = jnp.zeros_like(d_intention)
         (g_grads,) = gan.generator_vjp(d_fakes)
-        generator = state.gan.generator.apply_gradients(grads=g_grads)
-        trajectory = state.trajectory.apply_gradients(grads=t_grads)
+        generator = apply_scaled_gradients(state.gan.generator, g_grads, factor)
+        trajectory = apply_scaled_gradients(state.trajectory, t_grads, factor)
 
         metrics = {
             "loss": gan.g_loss + weight * t_loss,
@@ -144,6 +148,8 @@ def make_cict_train_step(config: CICTTrainConfig, grid: pm.IpmGrid | None = None
             "traj_grad_norm": optax.tree.norm(t_grads),
             "intention_cotangent_norm": optax.tree.norm(d_intention),
         }
+        if factor is not None:
+            metrics["lr_factor"] = factor
         new_gan = state.gan.replace(
             generator=generator, discriminator=gan.discriminator, rng=gan.rng
         )

@@ -36,6 +36,7 @@ from cict_jax.pipeline.models import (
     init_discriminator_params,
     init_generator_params,
 )
+from cict_jax.train.optim import apply_scaled_gradients
 
 BATCH_KEYS = ("camera", "route", "intention")
 DEFAULT_CONFIG = IntentionConfig()
@@ -151,6 +152,7 @@ def discriminator_update(
     g_inputs: tuple[jax.Array, jax.Array],
     fakes: jax.Array,
     config: GANLossConfig,
+    lr_factor: jax.Array | None = None,
 ) -> tuple[train_state.TrainState, jax.Array, dict[str, jax.Array], Any]:
     """One optimizer step of D on real (V, R, I_gt) and the detached fakes.
 
@@ -160,6 +162,7 @@ def discriminator_update(
       g_inputs: (camera, route) that G was applied to (:func:`generator_inputs`).
       fakes: G(g_inputs), (B or 2 B, H, W, 1); gradients do not flow into it.
       config: loss settings.
+      lr_factor: the learning-rate schedule's factor for this step (None: 1).
     Returns:
       (updated TrainState, loss, loss terms, gradients).
     """
@@ -180,7 +183,7 @@ def discriminator_update(
         )
 
     (loss, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(discriminator.params)
-    return discriminator.apply_gradients(grads=grads), loss, terms, grads
+    return apply_scaled_gradients(discriminator, grads, lr_factor), loss, terms, grads
 
 
 def generator_loss_at(
@@ -237,7 +240,11 @@ class GANPass(NamedTuple):
 
 
 def gan_pass(
-    state: GANState, camera: jax.Array, route: jax.Array, intention: jax.Array
+    state: GANState,
+    camera: jax.Array,
+    route: jax.Array,
+    intention: jax.Array,
+    lr_factor: jax.Array | None = None,
 ) -> GANPass:
     """G's forward (once, on the paired and the unpaired inputs), D's step on the detached
     fakes, and the cotangent of G's loss under the updated D w.r.t. the fakes.
@@ -245,6 +252,7 @@ def gan_pass(
     Args:
       state: GANState.
       camera, route: (B, H, W, 3) float32 in [-1, 1]; intention: I_gt (B, H, W, 1).
+      lr_factor: the learning-rate schedule's factor for D's step (None: 1).
     """
     config = state.config.loss
     rng, dropout_rng = jax.random.split(state.rng)
@@ -258,7 +266,7 @@ def gan_pass(
     # G's forward runs once; its VJP gives G's gradient after D's update.
     fakes, generator_vjp = jax.vjp(generate, state.generator.params)
     discriminator, d_loss, d_terms, d_grads = discriminator_update(
-        state.discriminator, (camera, route, intention), g_inputs, fakes, config
+        state.discriminator, (camera, route, intention), g_inputs, fakes, config, lr_factor
     )
     (g_loss, g_terms), fakes_cotangent = jax.value_and_grad(
         lambda f: generator_loss_at(discriminator, f, g_inputs, intention, config), has_aux=True

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
-import optax
+from typing import Any
 
-from cict_jax.config import OptimizerConfig
+import jax
+import jax.numpy as jnp
+import optax
+from flax.training import train_state
+
+from cict_jax.config import LRScheduleConfig, OptimizerConfig
 
 
 def trajectory_optimizer(
@@ -24,3 +29,36 @@ def trajectory_optimizer(
         )
     )
     return optax.chain(*parts)
+
+
+def lr_factor_schedule(schedule: LRScheduleConfig, num_steps: int) -> optax.Schedule | None:
+    """The factor of ``schedule`` as an optax schedule of the step (``None`` for
+    ``"constant"``: the caller then applies its updates unscaled, as before schedules
+    existed, so that a constant run stays bit-identical)."""
+    if schedule.kind == "constant":
+        return None
+    start, span = schedule.decay_start, schedule.end(num_steps) - schedule.decay_start
+    if schedule.kind == "cosine":
+        decay = optax.cosine_decay_schedule(1.0, span, alpha=schedule.final_scale)
+    else:
+        decay = optax.linear_schedule(1.0, schedule.final_scale, span)
+    return optax.join_schedules([optax.constant_schedule(1.0), decay], [start])
+
+
+def apply_scaled_gradients(
+    state: train_state.TrainState, grads: Any, factor: jax.Array | None
+) -> train_state.TrainState:
+    """``state.apply_gradients(grads=grads)`` with the optimizer's update multiplied by
+    ``factor`` (() float32; ``None``: unscaled). For Adam, scaling the update is scaling the
+    learning rate; the optimizer's moments are those of the unscaled run."""
+    if factor is None:
+        return state.apply_gradients(grads=grads)
+    updates, opt_state = state.tx.update(grads, state.opt_state, state.params)
+    updates = jax.tree.map(lambda u: (u * factor).astype(u.dtype), updates)
+    return state.replace(step=state.step + 1, params=optax.apply_updates(state.params, updates),
+                         opt_state=opt_state)
+
+
+def lr_factor_at(schedule: optax.Schedule | None, step: jax.Array) -> jax.Array | None:
+    """The factor at ``step`` as () float32, or ``None`` for the constant schedule."""
+    return None if schedule is None else jnp.asarray(schedule(step), jnp.float32)

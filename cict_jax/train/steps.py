@@ -19,6 +19,7 @@ from cict_jax.datatypes import TrajectoryBatch
 from cict_jax.models import trajectory_api as traj
 from cict_jax.models.inputs import batch_command
 from cict_jax.pipeline.predict import batch_from_host
+from cict_jax.train.optim import apply_scaled_gradients, lr_factor_at, lr_factor_schedule
 from cict_jax.train.state import TrajectoryTrainState
 
 
@@ -72,9 +73,11 @@ def make_trajectory_train_step(config: TrajectoryTrainConfig) -> Callable:
     """train_step(state, host_batch) -> (state, metrics); pure, jit it at the call site.
 
     Metrics: ``loss``, ``loss_position``, ``loss_velocity``, ``loss_acceleration``,
-    ``grad_norm``, ``param_norm``, ``learning_rate``.
+    ``grad_norm``, ``param_norm``, ``learning_rate`` (Adam's step size times the schedule's
+    factor).
     """
     loss_fn = make_trajectory_loss(config.model, config.loss, config.queries_per_sample)
+    schedule = lr_factor_schedule(config.lr_schedule, config.num_steps)
 
     def train_step(state: TrajectoryTrainState, host_batch: dict):
         batch = batch_from_host(host_batch)
@@ -82,14 +85,15 @@ def make_trajectory_train_step(config: TrajectoryTrainConfig) -> Callable:
         (loss, (terms, _, _)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             state.params, batch, rng, True
         )
-        new_state = state.apply_gradients(grads=grads)
-        hyper = new_state.opt_state[-1].hyperparams
+        factor = lr_factor_at(schedule, state.step)
+        new_state = apply_scaled_gradients(state, grads, factor)
+        learning_rate = jnp.asarray(new_state.opt_state[-1].hyperparams["learning_rate"])
         out = {
             "loss": loss,
             **{f"loss_{k}": v for k, v in terms.items()},
             "grad_norm": optax.tree.norm(grads),
             "param_norm": optax.tree.norm(new_state.params),
-            "learning_rate": jnp.asarray(hyper["learning_rate"]),
+            "learning_rate": learning_rate if factor is None else learning_rate * factor,
         }
         return new_state, out
 
