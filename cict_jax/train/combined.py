@@ -35,7 +35,7 @@ from cict_jax.pipeline.predict import (
     obstacles_from_maps,
 )
 from cict_jax.train.gan import GANState, create_gan_state, gan_metrics, gan_pass
-from cict_jax.train.optim import apply_scaled_gradients, lr_factor_at, lr_factor_schedule
+from cict_jax.train.optim import apply_scaled_gradients, lr_factor_schedule
 from cict_jax.train.state import TrajectoryTrainState, create_trajectory_state
 from cict_jax.train.steps import make_trajectory_loss
 
@@ -114,7 +114,7 @@ def make_cict_train_step(config: CICTTrainConfig, grid: pm.IpmGrid | None = None
         batch = batch_from_host(host_batch)
         b = camera.shape[0]
         traj_rng = jax.random.fold_in(state.trajectory.rng, state.trajectory.step)
-        factor = lr_factor_at(schedule, state.trajectory.step)
+        factor = None if schedule is None else schedule(state.trajectory.step)
         gan = gan_pass(state.gan, camera, route, intention, factor)
         fakes = gan.fakes
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -31,8 +32,10 @@ def trajectory_optimizer(
     return optax.chain(*parts)
 
 
-def lr_factor_schedule(schedule: LRScheduleConfig, num_steps: int) -> optax.Schedule | None:
-    """The factor of ``schedule`` as an optax schedule of the step (``None`` for
+def lr_factor_schedule(
+    schedule: LRScheduleConfig, num_steps: int
+) -> Callable[[jax.Array], jax.Array] | None:
+    """step -> the factor of ``schedule`` at that step, () float32 (``None`` for
     ``"constant"``: the caller then applies its updates unscaled, as before schedules
     existed, so that a constant run stays bit-identical)."""
     if schedule.kind == "constant":
@@ -42,7 +45,8 @@ def lr_factor_schedule(schedule: LRScheduleConfig, num_steps: int) -> optax.Sche
         decay = optax.cosine_decay_schedule(1.0, span, alpha=schedule.final_scale)
     else:
         decay = optax.linear_schedule(1.0, schedule.final_scale, span)
-    return optax.join_schedules([optax.constant_schedule(1.0), decay], [start])
+    joined = optax.join_schedules([optax.constant_schedule(1.0), decay], [start])
+    return lambda step: jnp.asarray(joined(step), jnp.float32)
 
 
 def apply_scaled_gradients(
@@ -58,7 +62,3 @@ def apply_scaled_gradients(
     return state.replace(step=state.step + 1, params=optax.apply_updates(state.params, updates),
                          opt_state=opt_state)
 
-
-def lr_factor_at(schedule: optax.Schedule | None, step: jax.Array) -> jax.Array | None:
-    """The factor at ``step`` as () float32, or ``None`` for the constant schedule."""
-    return None if schedule is None else jnp.asarray(schedule(step), jnp.float32)

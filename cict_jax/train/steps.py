@@ -19,7 +19,7 @@ from cict_jax.datatypes import TrajectoryBatch
 from cict_jax.models import trajectory_api as traj
 from cict_jax.models.inputs import batch_command
 from cict_jax.pipeline.predict import batch_from_host
-from cict_jax.train.optim import apply_scaled_gradients, lr_factor_at, lr_factor_schedule
+from cict_jax.train.optim import apply_scaled_gradients, lr_factor_schedule
 from cict_jax.train.state import TrajectoryTrainState
 
 
@@ -85,7 +85,7 @@ def make_trajectory_train_step(config: TrajectoryTrainConfig) -> Callable:
         (loss, (terms, _, _)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             state.params, batch, rng, True
         )
-        factor = lr_factor_at(schedule, state.step)
+        factor = None if schedule is None else schedule(state.step)
         new_state = apply_scaled_gradients(state, grads, factor)
         learning_rate = jnp.asarray(new_state.opt_state[-1].hyperparams["learning_rate"])
         out = {

@@ -15,7 +15,7 @@ from cict_jax import config as config_lib
 from cict_jax.config import ConfigError, LRScheduleConfig, TrajectoryTrainConfig, preset
 from cict_jax.io import input_pipeline
 from cict_jax.train import combined
-from cict_jax.train.optim import apply_scaled_gradients, lr_factor_at, lr_factor_schedule
+from cict_jax.train.optim import apply_scaled_gradients, lr_factor_schedule
 from cict_jax.train.state import create_trajectory_state
 from cict_jax.train.steps import make_trajectory_train_step
 from cict_jax.train.tasks import create_cict_state
@@ -23,12 +23,13 @@ from data_pipelines import build
 
 
 def _factor(schedule: LRScheduleConfig, num_steps: int, step: int) -> float:
-    return float(lr_factor_at(lr_factor_schedule(schedule, num_steps), jnp.asarray(step)))
+    return float(lr_factor_schedule(schedule, num_steps)(jnp.asarray(step)))
 
 
 def test_constant_schedule_has_no_factor():
     assert lr_factor_schedule(LRScheduleConfig(), 100) is None
-    assert lr_factor_at(None, jnp.asarray(3)) is None
+    cosine = lr_factor_schedule(LRScheduleConfig(kind="cosine"), 100)
+    assert cosine(jnp.asarray(3)).dtype == jnp.float32
 
 
 @pytest.mark.parametrize("final_scale", [0.0, 0.1])
