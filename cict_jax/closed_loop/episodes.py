@@ -34,6 +34,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from cict_jax.closed_loop import collisions as collisions_lib
 from cict_jax.closed_loop import scores
 from cict_jax.control import controller as controller_lib
 from cict_jax.control import odometry as odometry_lib
@@ -158,6 +159,7 @@ class _Slot:
     max_abs_lateral_accel: float = 0.0
     last_accel: float = 0.0
     collision: str | None = None
+    collision_detail: dict | None = None
     failure: str | None = None
     done: bool = False
     path: list = dataclasses.field(default_factory=list)
@@ -211,6 +213,7 @@ def _record(slot: _Slot, policy_name: str, clock: ClockConfig) -> dict:
         "infraction_score": inf,
         "driving_score": rc * inf,
         "collisions": collisions,
+        "collision_detail": slot.collision_detail,
         "lane_departures": slot.lane_departures,
         "time_s": round(slot.state.time, 6),
         "time_limit_s": slot.limit,
@@ -250,9 +253,11 @@ def _advance(slot: _Slot, control: expert_lib.Control, clock: ClockConfig) -> No
     if departed:
         slot.departed_distance += step_len
     slot.departed = departed
-    kind = scores.collision_class(world_lib.collision_kinds(state))
+    hits = world_lib.collisions(state)
+    kind = scores.collision_class(hits.kinds)
     if kind is not None:
         slot.collision = kind
+        slot.collision_detail = _collision_detail(state, hits, slot.start_s)
         slot.failure = f"collision_{kind}"
         slot.done = True
     elif offset > scores.OFF_ROUTE_OFFSET:
@@ -263,6 +268,20 @@ def _advance(slot: _Slot, control: expert_lib.Control, clock: ClockConfig) -> No
     elif state.time >= slot.limit - 1e-9:
         slot.failure = "timeout"
         slot.done = True
+
+
+def _collision_detail(state: world_lib.WorldState, hits: world_lib.Collisions,
+                      start_s: float) -> dict:
+    detail = collisions_lib.describe(world_lib.ego_box(state), float(state.ego.v), hits.boxes,
+                                     hits.kinds, hits.speeds)
+    in_junction, right_of_way = world_lib.ego_in_junction(state)
+    detail.update(
+        in_junction=in_junction,
+        right_of_way=right_of_way,
+        lane_offset_m=float(world_lib.route_offset(state)),
+        route_progress_m=float(state.route_s - start_s),
+    )
+    return detail
 
 
 def _stop_control(v: float, config: controller_lib.ControllerConfig) -> expert_lib.Control:

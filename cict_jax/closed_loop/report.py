@@ -99,6 +99,13 @@ def ordered_tasks(summary: Mapping[str, Any]) -> list[str]:
     return known + [t for t in tasks if t not in TASK_ORDER]
 
 
+def _counts_text(counted: Sequence[tuple[str, int]]) -> str:
+    """``"a 3, b 1"``: the nonzero counts, most frequent first."""
+    return ", ".join(
+        f"{name} {n}" for name, n in sorted(counted, key=lambda cn: (-cn[1], cn[0])) if n
+    )
+
+
 def summary_rows(summary: Mapping[str, Any]) -> list[list[str]]:
     """The summary table as text cells, one row per task, columns as ``COLUMNS``.
 
@@ -125,9 +132,18 @@ def summary_rows(summary: Mapping[str, Any]) -> list[list[str]]:
             (str(cause), int(_number(n, f"{where}['failures'][{cause!r}]")))
             for cause, n in failures.items()
         ]
-        failure_text = ", ".join(
-            f"{cause} {n}" for cause, n in sorted(counted, key=lambda cn: (-cn[1], cn[0])) if n
-        )
+        failure_text = _counts_text(counted)
+        types = task.get("collision_types")
+        if types:
+            if not isinstance(types, Mapping):
+                raise ValueError(f"{where}['collision_types']: expected a dict type -> count, "
+                                 f"got {types!r}")
+            type_text = _counts_text(
+                [(str(t), int(_number(n, f"{where}['collision_types'][{t!r}]")))
+                 for t, n in types.items()]
+            )
+            if type_text:
+                failure_text += f" (collisions: {type_text})"
         rows.append(
             [
                 str(name),
@@ -277,6 +293,7 @@ _EPISODE_COLUMNS = (
     ("task", "Task", "{}"),
     ("success", "Success", "{}"),
     ("failure", "Failure", "{}"),
+    ("collision_type", "Collision", "{}"),
     ("route_completion", "Route Completion (%)", "{:.1f}"),
     ("infraction_score", "Infraction Score", "{:.3f}"),
     ("driving_score", "Driving Score", "{:.1f}"),
@@ -313,7 +330,11 @@ def _table(columns: Sequence[str], rows: Sequence[Sequence[str]], table_id: str,
 def _episode_cells(ep: Mapping[str, Any], i: int) -> list[str]:
     cells = []
     for key, _, fmt in _EPISODE_COLUMNS:
-        value = _require(ep, key, f"episodes[{i}]")
+        if key == "collision_type":  # records written before collision_detail have none
+            detail = ep.get("collision_detail")
+            value = detail.get("type") if isinstance(detail, Mapping) else None
+        else:
+            value = _require(ep, key, f"episodes[{i}]")
         if value is None:
             cells.append("-")
         elif isinstance(value, bool):

@@ -13,6 +13,11 @@ leaderboard's Driving Score, Route Completion and Infraction Score.
   their penalties (0.70, 0.80) never apply.
 - **Driving Score** DS = RC x IS (percent).
 
+A collision's record (``collision_detail``) also says which parts of the two bodies
+touched and what that makes it (``rear_end``, ``head_on``, ``struck_in_side``, ...: see
+:mod:`cict_jax.closed_loop.collisions`), whether the ego was in a junction and held its right
+of way, and its lane offset; the summary counts the types per task (``collision_types``).
+
 Failure causes, in the order they are assigned: ``collision_pedestrian``,
 ``collision_vehicle``, ``collision_static``, ``off_route`` (more than ``OFF_ROUTE_OFFSET``
 metres from the route: the car is lost), ``timeout``.
@@ -66,6 +71,17 @@ def route_completion(progress: float, route_to_drive: float, departed_distance: 
     return float(100.0 * np.clip(rc, 0.0, 1.0))
 
 
+def _collision_types(episodes: list[dict]) -> dict[str, int]:
+    """Counts of ``collision_detail["type"]`` (``closed_loop.collisions.TYPES``); records
+    written before the field count nothing."""
+    counts: dict[str, int] = {}
+    for ep in episodes:
+        detail = ep.get("collision_detail")
+        if detail:
+            counts[detail["type"]] = counts.get(detail["type"], 0) + 1
+    return counts
+
+
 def summarize(episodes: list[dict]) -> dict:
     """Per-task aggregates of episode records (see ``runner``): success rate, DS, RC, IS (means,
     percent where the record is), collision counts, failures by cause, comfort and time."""
@@ -87,6 +103,7 @@ def summarize(episodes: list[dict]) -> dict:
             "collisions": {k: int(sum(ep["collisions"][k] for ep in eps)) for k in PENALTIES},
             "lane_departures": int(sum(ep["lane_departures"] for ep in eps)),
             "failures": failures,
+            "collision_types": _collision_types(eps),
             "mean_time_s": float(np.mean([ep["time_s"] for ep in eps])),
             "max_abs_jerk": float(np.max([ep["max_abs_jerk"] for ep in eps])),
             "max_abs_lateral_accel": float(np.max([ep["max_abs_lateral_accel"] for ep in eps])),

@@ -651,6 +651,22 @@ def collided(state: WorldState) -> bool:
 def collision_kinds(state: WorldState) -> np.ndarray:
     """(K,) int32 ``scene.KIND_*`` of every box the ego body overlaps now (empty: no
     collision), in scene order (buildings and parked cars, traffic cars, pedestrians)."""
+    return collisions(state).kinds
+
+
+@dataclasses.dataclass(frozen=True)
+class Collisions:
+    """What the ego body overlaps now, in scene order (buildings and parked cars, traffic
+    cars, pedestrians): ``boxes`` (K, 7) in Scene form, ``kinds`` (K,) int32 ``scene.KIND_*``,
+    ``speeds`` (K,) m/s along each box's heading (0 for buildings and parked cars)."""
+
+    boxes: np.ndarray
+    kinds: np.ndarray
+    speeds: np.ndarray
+
+
+def collisions(state: WorldState) -> Collisions:
+    """Every box the ego body overlaps now (none: a collision-free state)."""
     st = state.static
     town = st.town
     box = ego_box(state)
@@ -665,7 +681,7 @@ def collision_kinds(state: WorldState) -> np.ndarray:
     px, py, pyaw = traffic_lib.pedestrian_poses(town, state.pedestrians)
     near_ped = np.hypot(px - bx, py - by) < 0.5 * (_PEDESTRIAN_DIAGONAL + ego_diag)
     if not (near_static.any() or near_car.any() or near_ped.any()):
-        return np.zeros(0, np.int32)
+        return Collisions(np.zeros((0, 7)), np.zeros(0, np.int32), np.zeros(0))
     car_i = np.nonzero(near_car)[0]
     ped_i = np.nonzero(near_ped)[0]
     car_b = np.stack(
@@ -680,8 +696,25 @@ def collision_kinds(state: WorldState) -> np.ndarray:
             traffic_lib.kinds(len(car_i), len(ped_i)),
         ]
     )
+    near_speeds = np.concatenate(
+        [
+            np.zeros(int(near_static.sum())),
+            np.asarray(cars.v, float)[car_i],
+            np.asarray(state.pedestrians.speed, float)[ped_i],
+        ]
+    )
     hit = boxes_overlap(box, near_boxes)
-    return near_kinds[hit].astype(np.int32)
+    return Collisions(near_boxes[hit], near_kinds[hit].astype(np.int32), near_speeds[hit])
+
+
+def ego_in_junction(state: WorldState) -> tuple[bool, bool]:
+    """(whether the ego's route position is on a junction connector, whether it holds that
+    connector's right of way)."""
+    i = _ego_route_lane(state)
+    if i < 0:
+        return False, False
+    on_connector = bool(state.static.table.is_connector[state.static.route.lanes[i]])
+    return on_connector, on_connector and state.ego_granted == i
 
 
 def measure(state: WorldState) -> dict:

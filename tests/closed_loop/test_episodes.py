@@ -171,6 +171,11 @@ def test_steering_into_a_building_is_a_static_collision():
     assert rec["failure"] == "collision_static", rec
     assert rec["collisions"] == {"pedestrian": 0, "vehicle": 0, "static": 1}
     assert rec["infraction_score"] == pytest.approx(0.65)
+    detail = rec["collision_detail"]
+    assert detail["type"] == "static" and detail["ego_side"] == "front", detail
+    assert detail["ego_speed"] > 0 and detail["other_speed"] == 0.0
+    assert detail["in_junction"] is False and detail["right_of_way"] is False
+    assert 0 < detail["route_progress_m"] < rec["distance_m"] + 1e-6
 
 
 def test_a_nan_plan_is_counted_and_the_car_stops():

@@ -245,3 +245,19 @@ def test_plots_are_png_images_with_one_bar_per_task():
     row = bars[bars.shape[0] - 60]
     is_bar = np.all(np.abs(row.astype(int) - [213, 123, 58]) < 8, axis=-1)
     assert np.count_nonzero(np.diff(is_bar.astype(int)) == 1) == 3
+
+
+def test_collision_types_follow_the_failures_and_fill_the_episode_column(tmp_path):
+    summary = copy.deepcopy(SUMMARY)
+    summary["tasks"]["dense"]["collision_types"] = {"rear_end": 1, "head_on": 0}
+    rows = report.summary_rows(summary)
+    assert rows[2][-1] == "collision_vehicle 1 (collisions: rear_end 1)"
+    assert rows[0][-1] == "-" and rows[1][-1] == "timeout 1"
+    episodes = copy.deepcopy(EPISODES)
+    episodes[5]["collision_detail"] = {"type": "rear_end", "ego_side": "front"}
+    page = _parse(report.report_html(summary, episodes, []))
+    collision_column = [r[4] for r in page.tables["episodes"]]
+    assert collision_column == ["-"] * 5 + ["rear_end"]
+    summary["tasks"]["dense"]["collision_types"] = ["rear_end"]
+    with pytest.raises(ValueError, match=r"\['dense'\]\['collision_types'\]"):
+        report.summary_rows(summary)

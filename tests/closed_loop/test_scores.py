@@ -50,3 +50,15 @@ def test_summary_per_task():
     assert out["empty"]["collisions"] == {"pedestrian": 0, "vehicle": 1, "static": 0}
     assert out["empty"]["failures"] == {"collision_vehicle": 1}
     assert out["dense"]["failures"] == {"timeout": 1} and out["dense"]["episodes"] == 1
+
+
+def test_summary_counts_collision_types_and_reads_old_records():
+    hit = _episode("dense", False, 30.0, {"vehicle": 1}, "collision_vehicle")
+    eps = [{**hit, "collision_detail": {"type": "rear_end"}},
+           {**hit, "collision_detail": {"type": "rear_end"}},
+           {**hit, "collision_detail": {"type": "head_on"}},
+           {**_episode("dense", True, 100.0), "collision_detail": None},
+           _episode("empty", True, 100.0)]  # written before collision_detail existed
+    out = scores.summarize(eps)
+    assert out["dense"]["collision_types"] == {"rear_end": 2, "head_on": 1}
+    assert out["empty"]["collision_types"] == {}

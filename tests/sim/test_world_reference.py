@@ -10,14 +10,17 @@ import numpy as np
 import pytest
 
 from cict_jax.closed_loop import episodes, policies
+from cict_jax.sim import scene as scene_lib
 from cict_jax.sim import suites
 from cict_jax.sim import town as town_lib
+from cict_jax.sim import traffic as traffic_lib
 from cict_jax.sim import world as world_lib
 
 TRAIN_TOWNS = (100_000,)
 
 
-STRAIGHT_EXPERT = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+STRAIGHT_EXPERT = [{'collision_detail': None,
+  'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
   'density': 'empty',
   'distance_m': 112.4687449400327,
   'driving_score': 100.0,
@@ -44,7 +47,8 @@ STRAIGHT_EXPERT = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
   'towns': 'train',
   'tracker': 'async'}]
 
-STRAIGHT_CV = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+STRAIGHT_CV = [{'collision_detail': None,
+  'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
   'density': 'empty',
   'distance_m': 112.40749888319834,
   'driving_score': 100.0,
@@ -71,7 +75,8 @@ STRAIGHT_CV = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
   'towns': 'train',
   'tracker': 'async'}]
 
-EXPERT_RECORDS = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+EXPERT_RECORDS = [{'collision_detail': None,
+  'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
   'density': 'dense',
   'distance_m': 339.10611022903294,
   'driving_score': 100.0,
@@ -97,7 +102,8 @@ EXPERT_RECORDS = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
   'town_seed': 100000,
   'towns': 'train',
   'tracker': 'async'},
- {'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+ {'collision_detail': None,
+  'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
   'density': 'regular',
   'distance_m': 394.7411720669504,
   'driving_score': 100.0,
@@ -123,7 +129,8 @@ EXPERT_RECORDS = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
   'town_seed': 900000,
   'towns': 'new',
   'tracker': 'async'},
- {'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+ {'collision_detail': None,
+  'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
   'density': 'empty',
   'distance_m': 81.22541694183585,
   'driving_score': 100.0,
@@ -150,7 +157,8 @@ EXPERT_RECORDS = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
   'towns': 'train',
   'tracker': 'async'}]
 
-CV_RECORDS = [{'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
+CV_RECORDS = [{'collision_detail': None,
+  'collisions': {'pedestrian': 0, 'static': 0, 'vehicle': 0},
   'density': 'regular',
   'distance_m': 147.4074985784419,
   'driving_score': 34.31099036245309,
@@ -400,6 +408,28 @@ def test_collision_kinds_equals_the_scene_wide_test():
             np.testing.assert_array_equal(ours, _collision_kinds_via_scene(probe))
             kinds_seen.update(ours.tolist())
     assert len(kinds_seen) >= 3  # static, car and pedestrian hits were all exercised
+
+
+def test_collisions_give_the_speed_of_the_car_hit():
+    spec = suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
+                                route_length=80.0)[0]
+    state = suites.make_world(spec, town_lib.TownConfig())
+    cars = state.cars
+    x, y, yaw = traffic_lib.car_poses(state.static.table, cars)
+    moving = np.nonzero(cars.v > 1.0)[0]
+    assert len(moving)
+    for i in moving[:5]:
+        # The ego's body centre dropped onto car i, turned across it.
+        c = state.static.config.vehicle.centre_offset
+        ego = dataclasses.replace(state.ego, x=float(x[i] - c), y=float(y[i]), yaw=0.0)
+        hits = world_lib.collisions(dataclasses.replace(state, ego=ego))
+        car_hits = hits.kinds == scene_lib.KIND_CAR
+        match = np.nonzero(car_hits & np.isclose(hits.boxes[:, 0], x[i])
+                           & np.isclose(hits.boxes[:, 1], y[i]))[0]
+        assert len(match) == 1
+        assert hits.speeds[match[0]] == pytest.approx(float(cars.v[i]))
+        np.testing.assert_array_equal(hits.kinds, world_lib.collision_kinds(
+            dataclasses.replace(state, ego=ego)))
 
 
 @pytest.mark.parametrize("seed", [0, 7, 1_000_003, 2**32 - 1, 2**40 + 5])
