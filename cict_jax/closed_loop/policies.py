@@ -115,9 +115,10 @@ class ConstantVelocityPolicy:
 class CICTPolicy:
     """The trained hierarchical model: camera + route map + LiDAR + speed -> trajectory.
 
-    Each planning tick is one jitted call over all ``batch_size`` cars (slots without a request
-    are padded and their outputs discarded), because G at batch 1 is limited by its weight
-    bandwidth. Each slot keeps the CNN features of its last K - 1 frames (streaming); a slot's
+    Each planning tick is one jitted call over the cars that plan (padded to the next power of
+    two, at most ``batch_size``; padded outputs are discarded), because G at batch 1 is limited
+    by its weight bandwidth; a car's first plan, which has no feature history yet, goes in a
+    second call. Each slot keeps the CNN features of its last K - 1 frames (streaming); a slot's
     first plan fills the history with its own frame, as the planner does without history.
 
     Args:
@@ -210,6 +211,14 @@ class CICTPolicy:
                              f"{mask.shape} {mask.dtype}")
         return pm.to_network_input(mask)[..., None]
 
+    def _rows(self, slots: list[int]) -> np.ndarray:
+        """The input rows of one batched call for ``slots``: those slots, then padding up to
+        the next power of two (at most ``batch_size``). A tick that plans few cars (the tail
+        of a run, a car that just started) so costs about their share of a full batch, and
+        each variant compiles for at most log2(batch_size) + 2 batch sizes."""
+        size = min(1 << (len(slots) - 1).bit_length(), self.batch_size)
+        return np.array(list(slots) + [slots[0]] * (size - len(slots)), np.intp)
+
     def plan(self, observations: list[dict | None]) -> list[PlanRecord | None]:
         """Plans for every slot whose observation is not None (``len == batch_size``)."""
         if len(observations) != self.batch_size:
@@ -221,19 +230,22 @@ class CICTPolicy:
         history = [i for i in wanted if i in self._cache]
         results: dict[int, dict] = {}
         if fresh:
-            out = jax.device_get(self._plan_fresh(self.params, camera, route, obstacles, v0,
-                                                  DRAW_TIMES))
-            for i in fresh:
-                results[i] = jax.tree.map(lambda a, i=i: a[i], out)
+            rows = self._rows(fresh)
+            out = jax.device_get(self._plan_fresh(self.params, camera[rows], route[rows],
+                                                  obstacles[rows], v0[rows], DRAW_TIMES))
+            for j, i in enumerate(fresh):
+                results[i] = jax.tree.map(lambda a, j=j: a[j], out)
         if history:
+            rows = self._rows(history)
             feat_dim = next(iter(self._cache.values()))[0].shape[0]
-            past = np.zeros((self.batch_size, k - 1, feat_dim), np.float32)
-            for i in history:
-                past[i] = np.stack(self._cache[i])
-            out = jax.device_get(self._plan_history(self.params, camera, route, obstacles, past,
-                                                    v0, DRAW_TIMES))
-            for i in history:
-                results[i] = jax.tree.map(lambda a, i=i: a[i], out)
+            past = np.zeros((len(rows), k - 1, feat_dim), np.float32)
+            for j, i in enumerate(history):
+                past[j] = np.stack(self._cache[i])
+            out = jax.device_get(self._plan_history(self.params, camera[rows], route[rows],
+                                                    obstacles[rows], past, v0[rows],
+                                                    DRAW_TIMES))
+            for j, i in enumerate(history):
+                results[i] = jax.tree.map(lambda a, j=j: a[j], out)
         plans: list[PlanRecord | None] = [None] * self.batch_size
         for i, res in results.items():
             cache = self._cache.get(i)

@@ -80,3 +80,37 @@ def test_the_runner_senses_with_the_policy_s_observe():
                                     batch_size=1)
     assert records[0]["plans"] >= 1 and len(policy.seen) == records[0]["plans"]
     assert all("intention" in keys for keys in policy.seen)
+
+
+def _recording(policy):
+    """Wraps the policy's two jitted plan calls to record the batch each one is given."""
+    sizes = []
+    for name in ("_plan_fresh", "_plan_history"):
+        fn = getattr(policy, name)
+
+        def wrapped(*args, fn=fn, name=name):
+            sizes.append((name, args[1].shape[0]))
+            return fn(*args)
+
+        setattr(policy, name, wrapped)
+    return sizes
+
+
+def test_a_tick_plans_only_its_cars_padded_to_a_power_of_two(tiny, observation):
+    config, params = tiny
+    one = policies.CICTPolicy(config, params, 1, precision="float32")
+    many = policies.CICTPolicy(config, params, 6, precision="float32")
+    sizes = _recording(many)
+    ref_first = one.plan([observation])[0]
+    ref_second = one.plan([observation])[0]  # with the first plan's features as history
+    # Slot 4 alone (fresh), then slot 4 again (history) beside slots 0, 1, 2 (fresh).
+    first = many.plan([None, None, None, None, observation, None])
+    second = many.plan([observation] * 3 + [None, observation, None])
+    assert sizes == [("_plan_fresh", 1), ("_plan_fresh", 4), ("_plan_history", 1)]
+    for got, want in [(first[4], ref_first), (second[4], ref_second), (second[0], ref_first)]:
+        np.testing.assert_allclose(got.payload, want.payload, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(got.positions, want.positions, rtol=1e-5, atol=1e-5)
+    assert [p is None for p in second] == [False, False, False, True, False, True]
+    many.plan([observation] * 6)  # slots 3 and 5 fresh, the four others with history
+    many.plan([observation] * 6)  # all six with history: 8 capped at the batch size
+    assert sizes[3:] == [("_plan_fresh", 2), ("_plan_history", 4), ("_plan_history", 6)]
