@@ -189,3 +189,22 @@ def test_route_intention_of_a_car_off_the_lane_leads_back_to_it(town):
     assert centre(rows.min()) > mask.shape[1] / 2 + 5
     with pytest.raises(ValueError, match="join must be >= 0"):
         world_lib.route_intention(state, join=-1.0)
+
+
+def test_ego_in_junction_reads_the_route_lane_and_its_right_of_way(town):
+    state = world_lib.reset(town, 4, world_lib.WorldConfig(density="empty"))
+    st = state.static
+    connectors = np.nonzero(st.connector_route_index)[0]
+    roads = np.nonzero(~np.asarray(st.connector_route_index))[0]
+    assert len(connectors) >= 2 and len(roads)
+    j, other, r = int(connectors[0]), int(connectors[1]), int(roads[0])
+
+    def at(lane_index, granted):
+        s = st.route_lane_start_list[lane_index] + 0.5
+        return world_lib.ego_in_junction(dataclasses.replace(state, route_s=s,
+                                                             ego_granted=granted))
+
+    assert at(j, -1) == (True, False)
+    assert at(j, j) == (True, True)
+    assert at(j, other) == (True, False)  # holding another junction's right of way
+    assert at(r, -1) == (False, False)
