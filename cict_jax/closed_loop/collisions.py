@@ -130,11 +130,12 @@ def describe(ego_box: np.ndarray, ego_speed: float, boxes: np.ndarray, kinds: np
     building; the nearest of those). None when ``boxes`` is empty."""
     boxes = np.asarray(boxes, float).reshape(-1, 7)
     kinds = np.asarray(kinds, int).reshape(-1)
+    speeds = np.asarray(speeds, float).reshape(-1)
     if len(boxes) == 0:
         return None
-    if len(kinds) != len(boxes) or len(np.asarray(speeds).reshape(-1)) != len(boxes):
+    if len(kinds) != len(boxes) or len(speeds) != len(boxes):
         raise ValueError(f"kinds, speeds: expected {len(boxes)} values each (one per box), got "
-                         f"{len(kinds)} and {len(np.asarray(speeds).reshape(-1))}")
+                         f"{len(kinds)} and {len(speeds)}")
     rank = np.array([_SEVERITY.index(int(k)) if int(k) in _SEVERITY else len(_SEVERITY)
                      for k in kinds])
     dist = np.hypot(boxes[:, 0] - ego_box[0], boxes[:, 1] - ego_box[1])
@@ -143,7 +144,7 @@ def describe(ego_box: np.ndarray, ego_speed: float, boxes: np.ndarray, kinds: np
     point = contact_point(ego_box, other)
     ego_side, other_side = contact_side(ego_box, point), contact_side(other, point)
     gap = _heading_gap_deg(float(ego_box[3]), float(other[3]))
-    other_speed = float(np.asarray(speeds, float).reshape(-1)[i])
+    other_speed = float(speeds[i])
     return {
         "type": collision_type(ego_side, other_side, gap, int(kinds[i]), other_speed),
         "ego_side": ego_side,

@@ -34,6 +34,7 @@ def test_collision_types_of_hand_placed_cars(other, speed, kind, ego_side, other
     rec = collisions.describe(EGO, 7.0, other[None], np.array([scene.KIND_CAR]),
                               np.array([speed]))
     assert (rec["type"], rec["ego_side"], rec["other_side"]) == (kind, ego_side, other_side)
+    assert rec["type"] in collisions.TYPES
     assert rec["ego_speed"] == 7.0 and rec["other_speed"] == speed
 
 
