@@ -8,6 +8,10 @@ from cict_jax.config import ConfigError, TrajectoryConfig
 from cict_jax.models import trajectory_api as traj
 
 CONFIG = TrajectoryConfig()
+# Compiled once per config; tests that are not about eager execution use these (op-by-op
+# dispatch of the third-order derivatives costs far more than one compilation).
+_encode = jax.jit(traj.encode, static_argnames=("config",))
+_batch_kinematics = jax.jit(traj.batch_kinematics, static_argnames=("config", "order", "method"))
 
 
 @pytest.fixture(scope="module")
@@ -207,10 +211,10 @@ def test_anchored_trajectory_starts_at_the_origin_with_the_head_s_higher_derivat
     p = traj.init(jax.random.key(4), config)
     maps = jnp.asarray(np.random.default_rng(1).uniform(-1, 1, (3, 2, 200, 400)), jnp.float32)
     v0 = jnp.asarray([0.5, 4.0, 11.0])
-    cond = traj.encode(p, maps, v0, config)
+    cond = _encode(p, maps, v0, config)
     t = jnp.broadcast_to(jnp.asarray([0.0, 0.3, 1.4, 3.0]), (3, 4))
-    got = traj.batch_kinematics(p, cond, t, config)
-    head = traj.batch_kinematics(p, cond, t, raw)
+    got = _batch_kinematics(p, cond, t, config)
+    head = _batch_kinematics(p, cond, t, raw)
     np.testing.assert_allclose(got.position[:, 0], 0.0, atol=1e-5)
     if anchor == "origin_velocity":
         expected_v = np.stack([np.asarray(v0), np.zeros(3)], -1)
@@ -226,7 +230,7 @@ def test_anchored_trajectory_starts_at_the_origin_with_the_head_s_higher_derivat
         np.testing.assert_allclose(getattr(got, field), getattr(head, field), rtol=1e-5,
                                    atol=1e-6)
     for method in ("jvp", "jet"):
-        other = traj.batch_kinematics(p, cond, t, config, method=method)
+        other = _batch_kinematics(p, cond, t, config, method=method)
         for field in ("position", "velocity", "acceleration", "jerk"):
             b = np.asarray(getattr(got, field))
             np.testing.assert_allclose(getattr(other, field), b, rtol=1e-4,

@@ -4,6 +4,8 @@ the stacked encoder, command branches, and that the defaults stay bit-identical.
 import dataclasses
 import importlib.util
 import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -18,6 +20,10 @@ from cict_jax.models.inputs import camera_to_network_input
 from cict_jax.models.trajectory import FrameCNN
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+REPO_ROOT = os.path.dirname(os.path.dirname(HERE))
+# The XLA flags the fixtures' float bits were recorded under (XLA's default backend
+# optimisation level, which the suite turns off: tests/conftest.py).
+RECORDED_XLA_FLAGS = "--xla_force_host_platform_device_count=4"
 # 128 x 128 is about the smallest frame the CNN's strides and pools leave a pixel of.
 SIZES = dict(num_frames=3, map_height=128, map_width=128, conv_features=(8, 16, 32, 32),
              gru_layers=1, gru_hidden=32, head_hidden=(32, 32), basis_width=16,
@@ -73,19 +79,40 @@ def _assert_matches_fixture(now: dict, saved: dict, exact: bool) -> None:
             np.testing.assert_array_equal(value, expected, err_msg=key)
 
 
+@pytest.fixture(scope="module")
+def default_outputs(tmp_path_factory) -> dict:
+    """Every output the fixture holds, computed now under the XLA flags it was recorded with:
+    in this process when the suite runs with them, else by the fixture's script in a
+    subprocess that has them."""
+    module = _fixture_module()
+    if os.environ.get("XLA_FLAGS") == RECORDED_XLA_FLAGS:
+        out = module.train_step_outputs()
+        for name, overrides in module.CASES.items():
+            out.update(module.case_outputs(name, overrides))
+        return out
+    out_dir = tmp_path_factory.mktemp("default_trajectory_fixture")
+    script = os.path.join(HERE, "data", "make_default_trajectory_fixture.py")
+    subprocess.run([sys.executable, script, str(out_dir)], cwd=REPO_ROOT, check=True,
+                   env=dict(os.environ, XLA_FLAGS=RECORDED_XLA_FLAGS), capture_output=True)
+    return dict(np.load(module.fixture_path(module.machine_tag(), str(out_dir))))
+
+
+def _with_prefix(outputs: dict, prefix: str) -> dict:
+    return {k: v for k, v in outputs.items() if k.startswith(prefix)}
+
+
 @pytest.mark.parametrize("case", ["neural", "discrete"])
-def test_default_variant_outputs_and_parameters_are_bit_identical_to_the_fixture(case):
+def test_default_variant_outputs_and_parameters_are_bit_identical_to_the_fixture(
+        case, default_outputs):
     """The fixture holds parameters (SHA-256 per leaf) and outputs computed by the code before
     the switches existed; the same seeds must give the same bits on the same CPU family."""
-    module = _fixture_module()
-    saved, exact = _saved_fixture(module)
-    _assert_matches_fixture(module.case_outputs(case, module.CASES[case]), saved, exact)
+    saved, exact = _saved_fixture(_fixture_module())
+    _assert_matches_fixture(_with_prefix(default_outputs, f"{case}/"), saved, exact)
 
 
-def test_default_hos_loss_and_gradient_are_bit_identical_to_the_fixture():
-    module = _fixture_module()
-    saved, exact = _saved_fixture(module)
-    _assert_matches_fixture(module.train_step_outputs(), saved, exact)
+def test_default_hos_loss_and_gradient_are_bit_identical_to_the_fixture(default_outputs):
+    saved, exact = _saved_fixture(_fixture_module())
+    _assert_matches_fixture(_with_prefix(default_outputs, "train/"), saved, exact)
 
 
 def test_the_fixtures_of_the_cpu_families_agree_in_value():
@@ -390,8 +417,8 @@ def test_the_gradient_of_the_loss_reaches_only_the_selected_branches(head, rando
             # The selected branch's gradient is that of a single-head model with its
             # parameters (the HOS loss averages over the batch either way).
             plain = TrajectoryBatch(maps=x, v0=v0, labels=labels)
-            want = jax.grad(lambda p: single_loss(p, plain, jax.random.key(0), False)[0])(
-                singles[1])
+            want = jax.jit(jax.grad(
+                lambda p: single_loss(p, plain, jax.random.key(0), False)[0]))(singles[1])
             for a, b in zip(jax.tree.leaves(grads["head"]), jax.tree.leaves(want["head"]),
                             strict=True):
                 np.testing.assert_allclose(np.asarray(a[1]), np.asarray(b), rtol=1e-4,

@@ -148,6 +148,7 @@ def test_combined_step_scales_g_d_and_the_trajectory_model(synthetic_tiny_dir):
                  lambda s: s.trajectory.params):
         _assert_trees_differ(part(state1), part(state0))
         _assert_trees_equal(part(state2), part(state1))
-    # The constant config's step is the one before schedules existed: no factor reported.
-    _, m_constant = jax.jit(combined.make_cict_train_step(constant))(state0, batch)
+    # The constant config's step is the one before schedules existed: no factor reported
+    # (its output structure, traced without compiling a second step).
+    _, m_constant = jax.eval_shape(combined.make_cict_train_step(constant), state0, batch)
     assert "lr_factor" not in m_constant
