@@ -6,8 +6,8 @@ import os
 
 # The suite compiles far more than it runs: the tiny preset's combined train step compiles in
 # 21 s instead of 57 s without LLVM's optimisation (and runs a step in 2.0 s instead of 0.6 s),
-# on a 2-core AMD EPYC. Float results change in the last bits only: fixtures of exact float
-# bits are compared by value under this flag (tests/models/test_trajectory_variants.py).
+# on a 2-core AMD EPYC. Float results change in the last bits only; the one test of recorded
+# float bits recomputes them under the recorded flags (tests/models/test_trajectory_variants.py).
 os.environ.setdefault(
     "XLA_FLAGS", "--xla_force_host_platform_device_count=4 --xla_backend_optimization_level=0"
 )

@@ -21,9 +21,6 @@ from cict_jax.models.trajectory import FrameCNN
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO_ROOT = os.path.dirname(os.path.dirname(HERE))
-# The XLA flags the fixtures' float bits were recorded under (XLA's default backend
-# optimisation level, which the suite turns off: tests/conftest.py).
-RECORDED_XLA_FLAGS = "--xla_force_host_platform_device_count=4"
 # 128 x 128 is about the smallest frame the CNN's strides and pools leave a pixel of.
 SIZES = dict(num_frames=3, map_height=128, map_width=128, conv_features=(8, 16, 32, 32),
              gru_layers=1, gru_hidden=32, head_hidden=(32, 32), basis_width=16,
@@ -85,7 +82,7 @@ def default_outputs(tmp_path_factory) -> dict:
     in this process when the suite runs with them, else by the fixture's script in a
     subprocess that has them."""
     module = _fixture_module()
-    if os.environ.get("XLA_FLAGS") == RECORDED_XLA_FLAGS:
+    if os.environ.get("XLA_FLAGS") == module.RECORDED_XLA_FLAGS:
         out = module.train_step_outputs()
         for name, overrides in module.CASES.items():
             out.update(module.case_outputs(name, overrides))
@@ -93,7 +90,7 @@ def default_outputs(tmp_path_factory) -> dict:
     out_dir = tmp_path_factory.mktemp("default_trajectory_fixture")
     script = os.path.join(HERE, "data", "make_default_trajectory_fixture.py")
     subprocess.run([sys.executable, script, str(out_dir)], cwd=REPO_ROOT, check=True,
-                   env=dict(os.environ, XLA_FLAGS=RECORDED_XLA_FLAGS), capture_output=True)
+                   env=dict(os.environ, XLA_FLAGS=module.RECORDED_XLA_FLAGS), capture_output=True)
     return dict(np.load(module.fixture_path(module.machine_tag(), str(out_dir))))
 
 

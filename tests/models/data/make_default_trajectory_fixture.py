@@ -19,9 +19,11 @@ import hashlib
 import os
 import sys
 
-# The XLA flags of tests/conftest.py: the number of host devices changes how XLA:CPU splits
-# some reductions, so the bits are compared under the tests' own setting.
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=4")
+# The XLA flags the committed files were recorded under: the number of host devices changes
+# how XLA:CPU splits some reductions, and the backend optimisation level (the default here; the
+# suite turns it off) changes the rounding, so the test recomputes the bits under these.
+RECORDED_XLA_FLAGS = "--xla_force_host_platform_device_count=4"
+os.environ.setdefault("XLA_FLAGS", RECORDED_XLA_FLAGS)
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
