@@ -562,13 +562,22 @@ class HOSLossConfig:
     Attributes:
       lambda_velocity: weight of the velocity term.
       lambda_acceleration: weight of the acceleration term.
+      lateral_weight: weight of the lateral (ego-frame y) component of every term's squared
+        error, the longitudinal (x) one keeping 1 (the paper's loss: 1). Longitudinal errors
+        (speed) dominate the unweighted loss; > 1 makes the lateral shape of the trajectory,
+        which keeps a car in its lane, count more.
     """
 
     lambda_velocity: float = 0.2
     lambda_acceleration: float = 0.05
+    lateral_weight: float = 1.0
 
     def __post_init__(self) -> None:
         check_field_types(self)
+        if not self.lateral_weight > 0:
+            raise ConfigError(
+                f"HOSLossConfig.lateral_weight: expected > 0, got {self.lateral_weight}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)

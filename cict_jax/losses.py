@@ -34,7 +34,8 @@ def hos_loss(
     L_T = mean_k |p_hat - y|^2 + l1 |v_hat - y'|^2 + l2 |a_hat - y''|^2, each term on normalised
     quantities: positions / max_dist, velocities / (max_dist / max_t), accelerations /
     (max_dist / max_t^2), so that l1 and l2 do not depend on units. |.|^2 is the squared L2 norm
-    over (x, y); the mean runs over the valid label times of every sample.
+    over (x, y), its y (lateral) component weighted by ``config.lateral_weight`` (1: the
+    paper's); the mean runs over the valid label times of every sample.
 
     Args:
       predicted: Kinematics with position, velocity, acceleration of shape (..., N, 2) in SI.
@@ -47,7 +48,12 @@ def hos_loss(
     """
     v_scale = max_dist / max_t
     a_scale = max_dist / max_t**2
-    sq = lambda a, b, s: jnp.sum(jnp.square((a - b) / s), axis=-1)
+    if config.lateral_weight == 1.0:  # the paper's loss, computed exactly as it always was
+        sq = lambda a, b, s: jnp.sum(jnp.square((a - b) / s), axis=-1)
+    else:
+        def sq(a, b, s):
+            e = jnp.square((a - b) / s)
+            return e[..., 0] + config.lateral_weight * e[..., 1]
     terms = {
         "position": masked_mean(sq(predicted.position, positions, max_dist), valid, axis=None),
         "velocity": masked_mean(sq(predicted.velocity, velocities, v_scale), valid, axis=None),
