@@ -36,6 +36,7 @@ import numpy as np
 
 from cict_jax.closed_loop import collisions as collisions_lib
 from cict_jax.closed_loop import scores
+from cict_jax.closed_loop import trace as trace_lib
 from cict_jax.control import controller as controller_lib
 from cict_jax.control import odometry as odometry_lib
 from cict_jax.control import tracking
@@ -164,6 +165,8 @@ class _Slot:
     done: bool = False
     path: list = dataclasses.field(default_factory=list)
     frames: list | None = None
+    trace: list | None = None  # per-step rows (``closed_loop.trace``) when tracing
+    plan_offsets: list | None = None  # the traced lane offsets of the plan requested this step
 
 
 def _new_slot(spec, town_config, clock, towns: dict) -> _Slot:
@@ -332,6 +335,13 @@ def _control_sync(slots, active, arrived, policy, clock) -> None:
         s.held = expert_lib.Control(steer=float(control.steer), accel=float(control.accel))
 
 
+def _draw_times() -> np.ndarray:
+    # The policies module needs JAX; expert-only runs never get here.
+    from cict_jax.closed_loop import policies
+
+    return policies.DRAW_TIMES
+
+
 def run_episodes(
     specs: list[suites_lib.EpisodeSpec],
     policy,
@@ -344,6 +354,7 @@ def run_episodes(
     frame_fn: Callable | None = None,
     observe_fn: Callable[[world_lib.WorldState], dict] | None = None,
     supervisor=None,
+    trace: bool = False,
 ) -> list[dict]:
     """Runs ``specs`` with ``policy``, ``batch_size`` cars in lockstep (a finished car's slot
     takes the next episode). Returns the episode records in the order of ``specs``.
@@ -359,6 +370,8 @@ def run_episodes(
         :class:`cict_jax.closed_loop.takeover.TakeoverRecorder`): ``start(i, slot)`` when a
         car's episode begins, ``command(i, slot, control) -> control`` before every world step
         (``control`` is the policy's), ``finish(i, slot, record)`` when it ends.
+      trace: keep a per-step trace of every episode in ``slot.trace`` (rows of
+        ``closed_loop.trace``; read it in ``on_done``).
     """
     if observe_fn is None:
         observe_fn = getattr(policy, "observe", world_lib.observe)
@@ -381,6 +394,8 @@ def run_episodes(
             slot = _new_slot(spec, town_config, clock, towns)
             if spec.episode_id in record_frames:
                 slot.frames = []
+            if trace:
+                slot.trace = []
             slots[i] = slot
             plan_index[i] = 0
             if hasattr(policy, "reset_slot"):
@@ -421,6 +436,10 @@ def run_episodes(
                     s.pending.append(
                         _Pending(arrival, t_start, s.odometry.pose.copy(), plan)
                     )
+                    if s.trace is not None:
+                        s.plan_offsets = trace_lib.plan_lane_offsets(
+                            s.state, plan.positions, _draw_times()
+                        )
                     if s.frames is not None and frame_fn is not None:
                         s.frames.append(frame_fn(s, observations[i], plan))
             controlling = [i for i in active if step_index[i] % clock.control_every == 0]
@@ -442,6 +461,15 @@ def run_episodes(
         for i in active:
             s = slots[i]
             control = s.held if supervisor is None else supervisor.command(i, s, s.held)
+            if s.trace is not None:
+                row = trace_lib.trace_row(
+                    s.state, control.steer, control.accel,
+                    None if s.plan is None else s.state.time - s.plan.t_start,
+                )
+                if s.plan_offsets is not None:
+                    row["plan_lane_offset_m"] = s.plan_offsets
+                    s.plan_offsets = None
+                s.trace.append(row)
             _advance(s, control, clock)
             if s.done:
                 rec = _record(s, policy.name, clock)

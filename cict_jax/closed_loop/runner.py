@@ -7,6 +7,9 @@
     out/videos/*.mp4      chosen and failed episodes (camera with I and the plan, the
                           potential map, a top view of the town)
     out/report.html       a self-contained page: table, plots, videos
+    out/traces/*.jsonl    with ``traces``: one row per world step of every episode driven
+                          (``closed_loop.trace``: lane offset, heading error, commands, where
+                          each plan aims)
     out/timing.json       wall-clock figures (kept apart: everything else is deterministic)
 
 Resuming: episodes already in ``episodes.jsonl`` are not run again (a line cut by a kill is
@@ -81,6 +84,15 @@ def check_settings(out: Path, settings: dict) -> None:
 
 def video_name(episode_id: str) -> str:
     return episode_id.replace("/", "_") + ".mp4"
+
+
+def trace_name(episode_id: str) -> str:
+    return episode_id.replace("/", "_") + ".jsonl"
+
+
+def write_trace(path: Path, rows: list[dict]) -> None:
+    """One JSON object per line, atomically."""
+    files.write_text(path, "".join(json.dumps(r) + "\n" for r in rows))
 
 
 def make_frame_fn():
@@ -170,6 +182,7 @@ def run_benchmark(
     videos: int = 1,
     max_failed_videos: int = 3,
     progress: bool = True,
+    traces: bool = False,
 ) -> dict:
     """Runs (or resumes) a benchmark in ``out_dir``; returns the summary.
 
@@ -180,6 +193,8 @@ def run_benchmark(
         latency_ms, seed, episodes); a resumed run must have the same.
       videos: videos of the first ``videos`` episodes, plus up to ``max_failed_videos`` failed
         ones.
+      traces: write ``out/traces/<episode>.jsonl`` for every episode this call drives
+        (episodes finished by an earlier call are not driven again, so get none).
     """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -188,11 +203,12 @@ def run_benchmark(
     with locks.exclusive(out, "benchmark output directory"):
         return _run_benchmark_locked(out, specs, policy, settings, town_config=town_config,
                                      clock=clock, batch_size=batch_size, videos=videos,
-                                     max_failed_videos=max_failed_videos, progress=progress)
+                                     max_failed_videos=max_failed_videos, progress=progress,
+                                     traces=traces)
 
 
 def _run_benchmark_locked(out: Path, specs, policy, settings, *, town_config, clock, batch_size,
-                          videos, max_failed_videos, progress) -> dict:
+                          videos, max_failed_videos, progress, traces) -> dict:
     check_settings(out, settings)
     jsonl = out / "episodes.jsonl"
     wanted = {s.episode_id for s in specs}
@@ -219,6 +235,10 @@ def _run_benchmark_locked(out: Path, specs, policy, settings, *, town_config, cl
 
     def finished(record, slot):
         write_video(slot)
+        if slot.trace is not None:
+            (out / "traces").mkdir(parents=True, exist_ok=True)
+            write_trace(out / "traces" / trace_name(record["episode_id"]), slot.trace)
+            slot.trace = None
         append_line(jsonl, record)
         done[record["episode_id"]] = record
         bar.update(1)
@@ -228,7 +248,8 @@ def _run_benchmark_locked(out: Path, specs, policy, settings, *, town_config, cl
     if todo:
         recs = episodes_lib.run_episodes(todo, policy, town_config=town_config, clock=clock,
                                          batch_size=batch_size, on_done=finished,
-                                         record_frames=film_now, frame_fn=frame_fn)
+                                         record_frames=film_now, frame_fn=frame_fn,
+                                         trace=traces)
         simulated = float(sum(r["time_s"] for r in recs))
     bar.close()
     drive_wall = time.perf_counter() - start

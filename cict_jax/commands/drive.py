@@ -94,6 +94,10 @@ def register(subparsers) -> None:
                    help="the dataset whose towns are the training towns (default: the "
                         "checkpoint's, or synthetic_driving/small)")
     p.add_argument("--out", required=True, type=arguments.output_dir, help="output directory")
+    p.add_argument("--traces", action="store_true",
+                   help="write OUT/traces/<episode>.jsonl: one row per world step (lane offset, "
+                        "heading error, speed, commands, where each plan aims; ground truth "
+                        "for diagnosis, not seen by the policy)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -189,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
     summary = runner.run_benchmark(
         args.out, specs, policy, settings, town_config=town_config, clock=clock,
         batch_size=args.batch_size, videos=args.videos, max_failed_videos=args.failed_videos,
-        progress=not args.no_progress,
+        progress=not args.no_progress, traces=args.traces,
     )
     from cict_jax.closed_loop import report
 

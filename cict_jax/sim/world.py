@@ -732,6 +732,12 @@ def measure(state: WorldState) -> dict:
     }
 
 
+def route_projection(state: WorldState) -> tuple[float, float, float, int]:
+    """The rear axle projected onto the route: (arc length s m, lateral offset m (left +),
+    the route's heading there rad, segment index)."""
+    return _ego_projection(state)
+
+
 def route_offset(state: WorldState) -> float:
     """Signed lateral offset of the rear axle from the route's lane centre, metres (left +)."""
     return _ego_projection(state)[1]

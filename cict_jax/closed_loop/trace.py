@@ -1,0 +1,84 @@
+"""Per-step traces of closed-loop episodes: how a car leaves its lane, step by step.
+
+A trace row is written at every world step (20 Hz by default), with ground truth the policy
+never sees (a diagnostic, not an input):
+
+    t                    simulated seconds since the episode started (before the step)
+    lane_offset_m        rear axle's signed offset from the route's lane centre (left +)
+    heading_error_deg    ego yaw minus the route's heading there, wrapped to (-180, 180]
+    speed                m/s
+    steer, accel         the command executed at this step (steer: normalised [-1, 1])
+    plan_age_s           seconds since the plan being tracked was requested (None: no plan)
+    plan_lane_offset_m   only at the steps where a plan was requested: the lane offsets of that
+                         plan's positions at PLAN_OFFSET_TIMES seconds, carried into the world by
+                         the true pose (where the plan aims relative to the lane centre)
+
+A car drifting out of its lane with plans that go straight ahead shows a heading error that
+stays while ``plan_lane_offset_m`` grows with ``lane_offset_m``; a plan that recovers aims
+nearer the centre than the car is.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cict_jax.sim import routing
+from cict_jax.sim import world as world_lib
+
+PLAN_OFFSET_TIMES = (1.0, 2.0, 3.0)  # seconds into a plan at which its lane offset is traced
+
+
+def wrap_degrees(angle_rad: float) -> float:
+    """``angle_rad`` in degrees, wrapped to (-180, 180]."""
+    deg = math.degrees(math.atan2(math.sin(angle_rad), math.cos(angle_rad)))
+    return 180.0 if deg == -180.0 else deg
+
+
+def plan_lane_offsets(state: world_lib.WorldState, positions: np.ndarray,
+                      draw_times: np.ndarray) -> list[float | None]:
+    """Lane offsets (m, left +) of a plan's positions at ``PLAN_OFFSET_TIMES``.
+
+    Args:
+      state: the world when the plan's observation was taken (its ego pose is the plan frame).
+      positions: (T, 2) plan positions at ``draw_times`` (T,) seconds, in that ego frame.
+    Returns:
+      one offset per time of ``PLAN_OFFSET_TIMES`` (None where the plan is not finite there or
+      the time lies outside ``draw_times``).
+    """
+    positions = np.asarray(positions, np.float64)
+    draw_times = np.asarray(draw_times, np.float64)
+    ego = state.ego
+    c, s = math.cos(ego.yaw), math.sin(ego.yaw)
+    route = state.static.route
+    out: list[float | None] = []
+    for t in PLAN_OFFSET_TIMES:
+        if not draw_times[0] <= t <= draw_times[-1]:
+            out.append(None)
+            continue
+        x = float(np.interp(t, draw_times, positions[:, 0]))
+        y = float(np.interp(t, draw_times, positions[:, 1]))
+        if not (math.isfinite(x) and math.isfinite(y)):
+            out.append(None)
+            continue
+        world_xy = np.array([ego.x + c * x - s * y, ego.y + s * x + c * y])
+        projected = routing.project(route.points, route.heading, route.s, world_xy,
+                                    s_hint=state.route_s)
+        out.append(float(projected[1]))
+    return out
+
+
+def trace_row(state: world_lib.WorldState, steer: float, accel: float,
+              plan_age_s: float | None) -> dict:
+    """The trace row of one world step (module docstring), before the step is taken."""
+    _, offset, route_heading, _ = world_lib.route_projection(state)
+    return {
+        "t": round(state.time, 6),
+        "lane_offset_m": float(offset),
+        "heading_error_deg": wrap_degrees(float(state.ego.yaw) - float(route_heading)),
+        "speed": float(state.ego.v),
+        "steer": float(steer),
+        "accel": float(accel),
+        "plan_age_s": None if plan_age_s is None else round(plan_age_s, 6),
+    }
