@@ -7,15 +7,20 @@ from cict_jax.datatypes import Kinematics
 from cict_jax.losses import hos_loss
 
 
-def test_hos_loss_hand_worked():
-    # One sample, two times; errors: position (2.5, 0) m, velocity (0, 25/3) m/s,
-    # acceleration (25/9, 25/9) m/s^2 at t0; zero at t1 (masked out in the second case).
+def _hand_worked_prediction() -> Kinematics:
     zeros = jnp.zeros((1, 2, 2))
-    pred = Kinematics(
+    return Kinematics(
         position=zeros.at[0, 0].set(jnp.array([2.5, 0.0])),
         velocity=zeros.at[0, 0].set(jnp.array([0.0, 25.0 / 3.0])),
         acceleration=zeros.at[0, 0].set(jnp.array([25.0 / 9.0, 25.0 / 9.0])),
     )
+
+
+def test_hos_loss_hand_worked():
+    # One sample, two times; errors: position (2.5, 0) m, velocity (0, 25/3) m/s,
+    # acceleration (25/9, 25/9) m/s^2 at t0; zero at t1 (masked out in the second case).
+    zeros = jnp.zeros((1, 2, 2))
+    pred = _hand_worked_prediction()
     valid = jnp.ones((1, 2), bool)
     loss, terms = hos_loss(pred, zeros, zeros, zeros, valid, max_dist=25.0, max_t=3.0)
     # normalised squared errors at t0: 0.01, 1.0, 2.0; mean over 2 times halves them.
@@ -47,11 +52,7 @@ def test_hos_loss_lateral_weight_scales_only_the_y_components():
     # velocity 4 * 1.0, acceleration 1 + 4 * 1 = 5 (normalised squared errors, halved by the
     # mean over the two times).
     zeros = jnp.zeros((1, 2, 2))
-    pred = Kinematics(
-        position=zeros.at[0, 0].set(jnp.array([2.5, 0.0])),
-        velocity=zeros.at[0, 0].set(jnp.array([0.0, 25.0 / 3.0])),
-        acceleration=zeros.at[0, 0].set(jnp.array([25.0 / 9.0, 25.0 / 9.0])),
-    )
+    pred = _hand_worked_prediction()
     valid = jnp.ones((1, 2), bool)
     loss, terms = hos_loss(pred, zeros, zeros, zeros, valid, max_dist=25.0, max_t=3.0,
                            config=HOSLossConfig(lateral_weight=4.0))
