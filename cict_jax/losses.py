@@ -42,9 +42,10 @@ def hos_loss(
       positions, velocities, accelerations: (..., N, 2) labels in SI units.
       valid: (..., N) bool mask of real (not padded) label times.
       max_dist: metres; max_t: seconds (the model's normalisation).
-      config: the weights l1 (velocity) and l2 (acceleration).
+      config: the weights l1 (velocity), l2 (acceleration) and the lateral weight.
     Returns:
-      (loss, terms) with terms ``position``, ``velocity``, ``acceleration`` (unweighted means).
+      (loss, terms) with terms ``position``, ``velocity``, ``acceleration`` (means before the
+      lambda weights; with ``lateral_weight`` applied).
     """
     v_scale = max_dist / max_t
     a_scale = max_dist / max_t**2
