@@ -82,3 +82,41 @@ def trace_row(state: world_lib.WorldState, steer: float, accel: float,
         "accel": float(accel),
         "plan_age_s": None if plan_age_s is None else round(plan_age_s, 6),
     }
+
+
+def outward_drift_recovery(
+    rows: list[dict],
+    *,
+    min_speed: float = 3.0,
+    heading_error_deg: tuple[float, float] = (4.0, 15.0),
+    min_drift_m: float = 1.0,
+    max_aim_m: float = 6.0,
+) -> np.ndarray:
+    """How much of an outward drift each plan takes back, from a trace's planning rows.
+
+    For a car at lane offset o with heading error e and speed v, a plan that goes straight
+    ahead would be at d = o + 3 v sin(e) from the lane centre 3 s later. The plan's own lane
+    offset at 3 s is a; the fraction returned for that plan is (d - a) / d: 0 for a plan that
+    goes straight ahead, 1 for one that aims back at the lane centre, < 0 for one that turns
+    further out. Only plans made while the car drifts outwards count: speed >= ``min_speed``,
+    |e| within ``heading_error_deg``, |d| >= ``min_drift_m`` and |d| >= |o| (the heading points
+    away from the centre), and |a| <= ``max_aim_m`` (plans into a turn aim off this lane).
+
+    Returns:
+      (P,) fractions, one per plan that counts, in trace order.
+    """
+    lo, hi = heading_error_deg
+    out = []
+    for r in rows:
+        offsets = r.get("plan_lane_offset_m")
+        if offsets is None or r["speed"] < min_speed:
+            continue
+        aim = offsets[PLAN_OFFSET_TIMES.index(3.0)]
+        if aim is None or abs(aim) > max_aim_m or not lo <= abs(r["heading_error_deg"]) <= hi:
+            continue
+        offset = r["lane_offset_m"]
+        straight = offset + 3.0 * r["speed"] * math.sin(math.radians(r["heading_error_deg"]))
+        if abs(straight) < min_drift_m or abs(straight) < abs(offset):
+            continue
+        out.append((straight - aim) / straight)
+    return np.asarray(out, np.float64)

@@ -143,3 +143,28 @@ def test_the_runner_writes_one_trace_file_per_episode_driven(tmp_path):
         assert len(rows) == round(record["time_s"] / 0.05)
         assert all(set(r) >= {"t", "lane_offset_m", "heading_error_deg", "speed", "steer",
                               "accel", "plan_age_s"} for r in rows)
+
+
+def _plan_row(offset, heading_deg, speed, aim_3s):
+    return {"t": 0.0, "lane_offset_m": offset, "heading_error_deg": heading_deg, "speed": speed,
+            "steer": 0.0, "accel": 0.0, "plan_age_s": 0.0,
+            "plan_lane_offset_m": [None, None, aim_3s]}
+
+
+def test_outward_drift_recovery_is_zero_straight_ahead_and_one_back_at_the_centre():
+    # 0.5 m left, heading 6 deg further left at 6 m/s: straight ahead ends at
+    # 0.5 + 18 sin(6 deg) = 2.3815 m.
+    straight = 0.5 + 18.0 * math.sin(math.radians(6.0))
+    rows = [
+        _plan_row(0.5, 6.0, 6.0, straight),      # goes straight ahead: 0
+        _plan_row(0.5, 6.0, 6.0, 0.0),           # aims at the centre: 1
+        _plan_row(0.5, 6.0, 6.0, straight / 2),  # takes half of it back
+        _plan_row(0.5, 6.0, 6.0, straight + 1),  # turns further out: < 0
+        _plan_row(0.5, 6.0, 2.0, 0.0),           # too slow: left out
+        _plan_row(0.5, 2.0, 6.0, 0.0),           # heading error under 4 deg: left out
+        _plan_row(2.0, -6.0, 6.0, 0.0),          # heading back towards the centre: left out
+        _plan_row(0.5, 6.0, 6.0, 9.0),           # a plan into a turn: left out
+        {k: v for k, v in _plan_row(0.5, 6.0, 6.0, 0.0).items() if k != "plan_lane_offset_m"},
+    ]
+    np.testing.assert_allclose(trace.outward_drift_recovery(rows),
+                               [0.0, 1.0, 0.5, -1.0 / straight], atol=1e-12)
