@@ -49,7 +49,9 @@ def hos_loss(
     """
     v_scale = max_dist / max_t
     a_scale = max_dist / max_t**2
-    if config.lateral_weight == 1.0:  # the paper's loss, computed exactly as it always was
+    # Weight 1 keeps the sum over (x, y): x + 1.0 * y compiles to other float bits (the
+    # bit-exact fixture test of the default loss and gradient fails with it).
+    if config.lateral_weight == 1.0:
         sq = lambda a, b, s: jnp.sum(jnp.square((a - b) / s), axis=-1)
     else:
         def sq(a, b, s):

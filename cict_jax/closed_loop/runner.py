@@ -82,12 +82,16 @@ def check_settings(out: Path, settings: dict) -> None:
         files.write_text(path, json.dumps(settings, indent=2, sort_keys=True) + "\n")
 
 
+def _file_stem(episode_id: str) -> str:
+    return episode_id.replace("/", "_")
+
+
 def video_name(episode_id: str) -> str:
-    return episode_id.replace("/", "_") + ".mp4"
+    return _file_stem(episode_id) + ".mp4"
 
 
 def trace_name(episode_id: str) -> str:
-    return episode_id.replace("/", "_") + ".jsonl"
+    return _file_stem(episode_id) + ".jsonl"
 
 
 def write_trace(path: Path, rows: list[dict]) -> None:

@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from cict_jax import geometry
 from cict_jax.sim import routing
 from cict_jax.sim import world as world_lib
 
@@ -32,8 +33,8 @@ PLAN_OFFSET_TIMES = (1.0, 2.0, 3.0)  # seconds into a plan at which its lane off
 
 def wrap_degrees(angle_rad: float) -> float:
     """``angle_rad`` in degrees, wrapped to (-180, 180]."""
-    deg = math.degrees(math.atan2(math.sin(angle_rad), math.cos(angle_rad)))
-    return 180.0 if deg == -180.0 else deg
+    # geometry.wrap_angle wraps to [-pi, pi); mirrored, the half-open end is at +180.
+    return -math.degrees(float(geometry.wrap_angle(-angle_rad)))
 
 
 def plan_lane_offsets(state: world_lib.WorldState, positions: np.ndarray,
@@ -50,7 +51,7 @@ def plan_lane_offsets(state: world_lib.WorldState, positions: np.ndarray,
     positions = np.asarray(positions, np.float64)
     draw_times = np.asarray(draw_times, np.float64)
     ego = state.ego
-    c, s = math.cos(ego.yaw), math.sin(ego.yaw)
+    to_world = geometry.rotation_2d(float(ego.yaw))
     route = state.static.route
     out: list[float | None] = []
     for t in PLAN_OFFSET_TIMES:
@@ -62,7 +63,7 @@ def plan_lane_offsets(state: world_lib.WorldState, positions: np.ndarray,
         if not (math.isfinite(x) and math.isfinite(y)):
             out.append(None)
             continue
-        world_xy = np.array([ego.x + c * x - s * y, ego.y + s * x + c * y])
+        world_xy = np.array([ego.x, ego.y]) + to_world @ np.array([x, y])
         projected = routing.project(route.points, route.heading, route.s, world_xy,
                                     s_hint=state.route_s)
         out.append(float(projected[1]))
