@@ -61,6 +61,20 @@ class ActionNoise:
         stream of its own, so the other draws do not depend on it.
       min_speed: m/s; below it no offset is applied (a car waiting at a stop line or behind a
         queue is not pushed into it).
+      drift: (min, max) |steering offset| of drift episodes, rad (sign random); (0, 0)
+        disables them. Over a drift episode the executed steering is held at the expert's
+        command of the episode's first step plus that constant offset, in place of the
+        episode's steering and lane-centre offsets: the expert does not counter it, so the car
+        turns steadily away from its path (at about v * offset / wheelbase rad/s) and is
+        released with a heading error and a lateral offset that both grow with the episode's
+        length. These are the states of a policy that leaves a turn a few degrees off the road
+        and drives on straight; the steering and lane-centre offsets, which the expert counters
+        as they come, do not reach them. Drawn from a stream of its own.
+      drift_probability: probability that an episode is a drift episode (when ``drift`` is
+        enabled).
+      drift_release_offset: m; a drift episode ends early once the car is this far from its
+        lane centre (the rest of the episode is driven clean), so drifts release the car
+        metres off rather than into the kerb.
     """
 
     gap: tuple[float, float] = (5.0, 15.0)
@@ -70,9 +84,12 @@ class ActionNoise:
     accel_probability: float = 0.5
     min_speed: float = 2.0
     lateral: tuple[float, float] = (0.0, 0.0)
+    drift: tuple[float, float] = (0.0, 0.0)
+    drift_probability: float = 0.5
+    drift_release_offset: float = 2.5
 
     def __post_init__(self) -> None:
-        for name in ("gap", "duration", "steer", "accel", "lateral"):
+        for name in ("gap", "duration", "steer", "accel", "lateral", "drift"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 raise ValueError(
@@ -84,12 +101,17 @@ class ActionNoise:
                 f"ActionNoise: gap and duration need a minimum > 0 seconds, got gap={self.gap!r}"
                 f", duration={self.duration!r}"
             )
-        if not 0.0 <= self.accel_probability <= 1.0:
-            raise ValueError(
-                f"ActionNoise.accel_probability: expected in [0, 1], got {self.accel_probability}"
-            )
+        for name in ("accel_probability", "drift_probability"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(
+                    f"ActionNoise.{name}: expected in [0, 1], got {getattr(self, name)}"
+                )
         if self.min_speed < 0:
             raise ValueError(f"ActionNoise.min_speed: expected >= 0 m/s, got {self.min_speed}")
+        if not self.drift_release_offset > 0:
+            raise ValueError(
+                f"ActionNoise.drift_release_offset: expected > 0 m, got {self.drift_release_offset}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,6 +124,8 @@ class NoiseSchedule:
       steer: (E,) signed peak steering offsets, rad.
       accel: (E,) signed peak acceleration offsets, m/s^2 (0: steering only).
       lateral: (E,) signed peak lane-centre offsets, m (> 0: left); None: none.
+      drift: (E,) signed held steering offsets of drift episodes, rad (0: not a drift
+        episode); None: none.
     """
 
     starts: np.ndarray
@@ -109,15 +133,24 @@ class NoiseSchedule:
     steer: np.ndarray
     accel: np.ndarray
     lateral: np.ndarray | None = None
+    drift: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.starts)
 
+    def episode(self, t: float) -> int:
+        """Index of the episode under way at ``t`` seconds since the start of the recording,
+        -1 between episodes."""
+        i = int(np.searchsorted(self.starts, t, side="right")) - 1
+        if i < 0 or t >= self.starts[i] + self.durations[i]:
+            return -1
+        return i
+
     def offsets(self, t: float) -> tuple[float, float, bool]:
         """(steering offset rad, acceleration offset m/s^2, inside an episode) at ``t``
         seconds since the start of the recording; (0, 0, False) between episodes."""
-        i = int(np.searchsorted(self.starts, t, side="right")) - 1
-        if i < 0 or t >= self.starts[i] + self.durations[i]:
+        i = self.episode(t)
+        if i < 0:
             return 0.0, 0.0, False
         u = (t - self.starts[i]) / self.durations[i]
         ramp = 1.0 - abs(2.0 * u - 1.0)
@@ -126,12 +159,18 @@ class NoiseSchedule:
     def lateral_offset(self, t: float) -> float:
         """The lane-centre offset (m) the expert steers for at ``t`` seconds since the start of
         the recording: rising linearly from 0 over an episode, 0 at and after its end."""
-        if self.lateral is None:
-            return 0.0
-        i = int(np.searchsorted(self.starts, t, side="right")) - 1
-        if i < 0 or t >= self.starts[i] + self.durations[i]:
+        i = self.episode(t)
+        if self.lateral is None or i < 0:
             return 0.0
         return float(self.lateral[i] * (t - self.starts[i]) / self.durations[i])
+
+    def drift_offset(self, t: float) -> float:
+        """The held steering offset (rad) of the drift episode under way at ``t`` seconds
+        since the start of the recording; 0 outside drift episodes."""
+        i = self.episode(t)
+        if self.drift is None or i < 0:
+            return 0.0
+        return float(self.drift[i])
 
 
 def noise_schedule(noise: ActionNoise, seed: int, length: float) -> NoiseSchedule:
@@ -141,6 +180,8 @@ def noise_schedule(noise: ActionNoise, seed: int, length: float) -> NoiseSchedul
         raise ValueError(f"noise_schedule: length must be >= 0 seconds, got {length}")
     rng = np.random.default_rng([int(seed), NOISE_SEED_TAG])
     lateral_rng = np.random.default_rng([int(seed), NOISE_SEED_TAG, 1])
+    drift_rng = np.random.default_rng([int(seed), NOISE_SEED_TAG, 2])
+    with_drift = noise.drift[1] > 0
     rows = []
     t = 0.0
     while True:
@@ -150,15 +191,22 @@ def noise_schedule(noise: ActionNoise, seed: int, length: float) -> NoiseSchedul
         accel = rng.choice([-1.0, 1.0]) * rng.uniform(*noise.accel)
         with_accel = rng.random() < noise.accel_probability
         lateral = lateral_rng.choice([-1.0, 1.0]) * lateral_rng.uniform(*noise.lateral)
+        drift = drift_rng.choice([-1.0, 1.0]) * drift_rng.uniform(*noise.drift)
+        is_drift = drift_rng.random() < noise.drift_probability
         t += gap
         if t >= length:
             break
-        rows.append((t, duration, steer, accel if with_accel else 0.0, lateral))
+        if with_drift and is_drift:
+            steer, lateral = 0.0, 0.0
+        else:
+            drift = 0.0
+        rows.append((t, duration, steer, accel if with_accel else 0.0, lateral, drift))
         t += duration
-    table = np.array(rows, np.float64).reshape(-1, 5)
+    table = np.array(rows, np.float64).reshape(-1, 6)
     return NoiseSchedule(
         starts=table[:, 0], durations=table[:, 1], steer=table[:, 2], accel=table[:, 3],
         lateral=table[:, 4] if noise.lateral[1] > 0 else None,
+        drift=table[:, 5] if with_drift else None,
     )
 
 
@@ -168,19 +216,27 @@ def perturb_control(
     t: float,
     speed: float,
     noise: ActionNoise,
+    held_steer: float | None = None,
 ) -> tuple[expert_lib.Control, float, float, bool]:
     """The command executed at ``t`` seconds into the recording when the expert commands
     ``control`` at ``speed`` m/s.
 
-    Returns (executed control, steering offset rad, acceleration offset m/s^2, perturbed).
-    Below ``noise.min_speed`` nothing is added and the step does not count as perturbed; a
-    throttle offset is dropped while the expert brakes (the noise never cancels its braking).
+    Returns (executed control, steering offset rad, acceleration offset m/s^2, perturbed);
+    the steering offset is executed minus commanded steering. Below ``noise.min_speed`` nothing
+    is added and the step does not count as perturbed; a throttle offset is dropped while the
+    expert brakes (the noise never cancels its braking). In a drift episode the executed
+    steering is ``held_steer`` (the expert's command at the episode's first perturbed step;
+    None: this step is that one) plus the episode's drift offset.
     """
     steer, accel, active = schedule.offsets(t)
     if not active or speed < noise.min_speed:
         return control, 0.0, 0.0, False
     if accel > 0 and control.accel < 0:
         accel = 0.0
+    drift = schedule.drift_offset(t)
+    if drift != 0.0:
+        held = control.steer if held_steer is None else held_steer
+        steer = held + drift - control.steer
     executed = expert_lib.Control(steer=control.steer + steer, accel=control.accel + accel)
     return executed, steer, accel, True
 
@@ -357,6 +413,8 @@ def record_drive(
     schedule = None if noise is None else noise_schedule(noise, seed, num_frames * config.dt)
     record_start = state.time
     rec = {k: [] for k in ("t", "pose", "v", "a", "steer", "s", "boxes", "noise")}
+    held: tuple[int, float] | None = None  # (drift episode, the expert's steering it holds)
+    released = -1  # the drift episode last ended early (by drift_release_offset)
     collisions = departures = 0
     for _ in range(num_frames):
         sc = world_lib.scene(state)
@@ -370,9 +428,22 @@ def record_drive(
             lateral_offset = schedule.lateral_offset(state.time - record_start)
         control, state = world_lib.expert_control(state, lateral_offset)
         if schedule is not None:
-            control, steer_off, accel_off, perturbed = perturb_control(
-                control, schedule, state.time - record_start, float(state.ego.v), noise
-            )
+            t_rel = state.time - record_start
+            episode = schedule.episode(t_rel)
+            drifting = schedule.drift_offset(t_rel) != 0.0
+            if drifting and abs(world_lib.route_offset(state)) >= noise.drift_release_offset:
+                released = episode
+            if episode == released:
+                steer_off, accel_off, perturbed = 0.0, 0.0, False
+            else:
+                if not drifting or float(state.ego.v) < noise.min_speed:
+                    held = None
+                elif held is None or held[0] != episode:
+                    held = (episode, control.steer)
+                control, steer_off, accel_off, perturbed = perturb_control(
+                    control, schedule, t_rel, float(state.ego.v), noise,
+                    None if held is None else held[1],
+                )
             rec["noise"].append((perturbed or lateral_offset != 0.0, steer_off, accel_off))
         state = world_lib.step(state, control)
         rec["a"].append(state.ego_accel)

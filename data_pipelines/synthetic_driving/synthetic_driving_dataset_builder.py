@@ -197,6 +197,12 @@ _DRIVE_SIZE = dict(
 )
 
 RECOVERY_NOISE = drive_lib.ActionNoise(gap=(4.0, 10.0), duration=(1.5, 3.0), lateral=(1.0, 2.5))
+# Three of four episodes hold the steering 0.015-0.035 rad off: at 6 m/s (the median speed of
+# the releases) over 1.5-3 s the car turns 4-16 degrees away from its lane and is released up
+# to 2 m aside, still heading out.
+DRIFT_NOISE = dataclasses.replace(
+    RECOVERY_NOISE, drift=(0.015, 0.035), drift_probability=0.75, drift_release_offset=2.0
+)
 
 
 class Builder(tfds.core.GeneratorBasedBuilder):
@@ -256,6 +262,17 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             ),
             **_DRIVE_SIZE,
             noise=RECOVERY_NOISE,
+            perturbed_fraction=0.75,
+        ),
+        SyntheticDrivingConfig(
+            name="drive_drift",
+            description=(
+                "the drives of `drive_recovery` where 3 of 4 perturbation episodes hold the "
+                "steering 0.015-0.035 rad off the expert's instead, so the recordings also "
+                "recover from heading several degrees away from the lane centre, metres off"
+            ),
+            **_DRIVE_SIZE,
+            noise=DRIFT_NOISE,
             perturbed_fraction=0.75,
         ),
         SyntheticDrivingConfig(

@@ -142,13 +142,19 @@ def test_drive_config_and_default_name():
     # The default is "small", declared where tfds reads it: a bare name builds "small".
     assert sd.Builder.DEFAULT_BUILDER_CONFIG_NAME == "small"
     names = [c.name for c in sd.Builder.BUILDER_CONFIGS]
-    assert names == ["tiny", "small", "full", "drive", "drive_recovery", "drive_takeover",
-                     "drive_clean"]
+    assert names == ["tiny", "small", "full", "drive", "drive_recovery", "drive_drift",
+                     "drive_takeover", "drive_clean"]
     assert build.get_builder("synthetic_driving").builder_config.name == "small"
     configs = {c.name: c for c in sd.Builder.BUILDER_CONFIGS}
     drive, small = configs["drive"], configs["small"]
     recovery = configs["drive_recovery"]
     assert recovery.towns == drive.towns and recovery.noise.lateral[1] > 1.0
+    # drive_drift: the drives of drive_recovery, most of their episodes drifts instead.
+    drift = configs["drive_drift"]
+    assert drift.towns == recovery.towns and drift.perturbed_fraction == recovery.perturbed_fraction
+    assert recovery.noise.drift == (0.0, 0.0) and drift.noise.drift[0] > 0
+    assert dataclasses.replace(drift.noise, drift=(0.0, 0.0), drift_probability=0.5,
+                               drift_release_offset=2.5) == recovery.noise
     assert small.noise is None and small.perturbed_fraction == 0.0
     assert dict(drive.towns)["train"] > dict(small.towns)["train"]
     assert drive.noise == drive_lib.ActionNoise()

@@ -239,3 +239,103 @@ def test_lateral_perturbations_give_recoveries_from_metres_off_the_lane(town):
     rel = log.times - log.times[0]
     moved = np.array([sched.lateral_offset(t) != 0.0 for t in rel]) & (log.speeds >= 2.0)
     assert np.all(log.perturbed[moved])
+
+
+DRIFT = dataclasses.replace(NOISE, lateral=(1.0, 2.5), drift=(0.015, 0.035), drift_probability=0.75)
+
+
+def test_drift_draws_leave_the_other_draws_unchanged():
+    plain = drive_lib.noise_schedule(dataclasses.replace(DRIFT, drift=(0.0, 0.0)), 5, 600.0)
+    drift = drive_lib.noise_schedule(DRIFT, 5, 600.0)
+    assert plain.drift is None
+    for field in ("starts", "durations", "accel"):
+        np.testing.assert_array_equal(getattr(plain, field), getattr(drift, field))
+    is_drift = drift.drift != 0
+    # A drift episode replaces the episode's steering and lane-centre offsets; the others
+    # keep the draws of a schedule without drift.
+    assert not drift.steer[is_drift].any() and not drift.lateral[is_drift].any()
+    np.testing.assert_array_equal(plain.steer[~is_drift], drift.steer[~is_drift])
+    np.testing.assert_array_equal(plain.lateral[~is_drift], drift.lateral[~is_drift])
+    mag = np.abs(drift.drift[is_drift])
+    assert np.all((mag >= 0.015) & (mag <= 0.035))
+    assert (drift.drift > 0).any() and (drift.drift < 0).any()
+    # 600 s at 5-15 s a pause: >= 37 episodes, three of four drifts.
+    assert 0.55 < is_drift.mean() < 0.95
+    assert drift.drift_offset(drift.starts[is_drift][0]) == drift.drift[is_drift][0]
+    assert drift.drift_offset(drift.starts[0] - 0.01) == 0.0
+
+
+def test_perturb_control_holds_the_steering_of_a_drift_episode():
+    sched = drive_lib.NoiseSchedule(
+        starts=np.array([0.0]), durations=np.array([2.0]), steer=np.array([0.0]),
+        accel=np.array([0.0]), drift=np.array([0.02]),
+    )
+    command = expert_lib.Control(steer=-0.03, accel=0.2)
+    # The first step holds the expert's own command: executed = command + drift.
+    executed, ds, _, perturbed = drive_lib.perturb_control(command, sched, 0.5, 5.0, DRIFT)
+    assert perturbed and executed.steer == pytest.approx(-0.01) and ds == pytest.approx(0.02)
+    # Later steps execute the held command + drift whatever the expert now commands; the
+    # offset is executed minus commanded.
+    executed, ds, _, _ = drive_lib.perturb_control(command, sched, 1.0, 5.0, DRIFT, 0.05)
+    assert executed.steer == pytest.approx(0.07) and ds == pytest.approx(0.10)
+    assert executed.accel == 0.2
+    assert drive_lib.perturb_control(command, sched, 2.0, 5.0, DRIFT, 0.05) == (
+        command, 0.0, 0.0, False
+    )
+
+
+def _drift_only(**kw) -> drive_lib.ActionNoise:
+    return drive_lib.ActionNoise(
+        gap=(5.0, 5.0), steer=(0.0, 0.0), accel=(0.0, 0.0), drift_probability=1.0, **kw
+    )
+
+
+def test_drift_episodes_turn_the_car_away_and_the_expert_brings_it_back(town):
+    noise = _drift_only(duration=(2.0, 2.0), drift=(0.02, 0.02))
+    cfg = world_lib.WorldConfig(density="empty")
+    log = drive_lib.record_drive(town, 1, 400, cfg, warmup_frames=50, noise=noise)
+    assert log.collisions == 0
+    sched = drive_lib.noise_schedule(noise, 1, 400 * cfg.dt)
+    offsets = _offsets(log)
+    curvature = np.abs(np.interp(log.route_s, log.route.s, log.route.curvature))
+    ends = np.flatnonzero(log.seconds_since_perturbation() == 0.0)
+    checked = 0
+    for e in ends[ends + 40 < len(log)]:
+        start = e - int(np.sum(log.perturbed[:e][::-1].cumprod()))
+        drift = sched.drift_offset(log.times[start] - log.times[0])
+        # The executed steering is constant over the episode (the expert's feedback is off):
+        # its command at the first step plus the drift.
+        np.testing.assert_allclose(log.steer[start:e], log.steer[start], atol=1e-12)
+        assert log.steer_offset[start] == pytest.approx(drift)
+        if curvature[start - 20 : e + 40].max() < 0.01 and log.speeds[start] >= 4.0:
+            # On a straight road the car left its lane centre on the drift's side ...
+            moved = offsets[e] - offsets[start]
+            assert np.sign(moved) == np.sign(drift) and abs(moved) > 0.5
+            # ... and the expert has it back within half a metre 4 s after the release.
+            assert abs(offsets[e + 40]) < 0.5
+            checked += 1
+    assert checked >= 2
+
+
+def test_drift_is_released_once_the_car_is_far_enough_off(town):
+    noise = _drift_only(duration=(4.0, 4.0), drift=(0.06, 0.06), drift_release_offset=0.8)
+    cfg = world_lib.WorldConfig(density="empty")
+    log = drive_lib.record_drive(town, 1, 300, cfg, warmup_frames=50, noise=noise)
+    offsets = _offsets(log)
+    ends = np.flatnonzero(log.seconds_since_perturbation() == 0.0)
+    assert len(ends) >= 2
+    for e in ends:
+        start = e - int(np.sum(log.perturbed[:e][::-1].cumprod()))
+        # Released well before the scheduled 4 s, at the first step past 0.8 m.
+        assert (e - start) * cfg.dt < 3.5
+        assert 0.8 <= abs(offsets[e]) < 1.3
+        assert np.all(np.abs(offsets[start:e]) < 0.8 + 1e-9)
+
+
+def test_bad_drift_settings_are_clear_errors():
+    with pytest.raises(ValueError, match="ActionNoise.drift"):
+        drive_lib.ActionNoise(drift=(0.05, 0.01))
+    with pytest.raises(ValueError, match="drift_probability"):
+        drive_lib.ActionNoise(drift_probability=-0.1)
+    with pytest.raises(ValueError, match="drift_release_offset"):
+        drive_lib.ActionNoise(drift_release_offset=0.0)
