@@ -85,6 +85,39 @@ def trace_row(state: world_lib.WorldState, steer: float, accel: float,
     }
 
 
+def straight_ahead_offset(lane_offset, heading_error_deg, speed, horizon_s: float = 3.0):
+    """The lane offset (m) a car at ``lane_offset`` m, ``heading_error_deg`` off its lane's
+    heading, at ``speed`` m/s, reaches ``horizon_s`` seconds later driving straight ahead on a
+    straight road: o + horizon * v * sin(e). Scalars or arrays (broadcast)."""
+    e = np.radians(np.asarray(heading_error_deg, np.float64))
+    v = np.asarray(speed, np.float64)
+    return np.asarray(lane_offset, np.float64) + horizon_s * v * np.sin(e)
+
+
+def drifting_outwards(
+    lane_offset,
+    heading_error_deg,
+    speed,
+    *,
+    min_speed: float = 3.0,
+    heading_error_range: tuple[float, float] = (4.0, 15.0),
+    min_drift_m: float = 1.0,
+) -> np.ndarray:
+    """Bool (broadcast shape): whether a car drifts out of its lane, the state of the failures
+    traces show: speed >= ``min_speed``, |heading error| within ``heading_error_range``
+    degrees, and its straight-ahead offset in 3 s (:func:`straight_ahead_offset`) at least
+    ``min_drift_m`` m from the lane centre and farther than the car is now (the heading points
+    away from the centre). Applies to trace rows and to recorded drives alike."""
+    lo, hi = heading_error_range
+    error = np.abs(np.asarray(heading_error_deg, np.float64))
+    offset = np.asarray(lane_offset, np.float64)
+    straight = straight_ahead_offset(offset, heading_error_deg, speed)
+    return (
+        (np.asarray(speed, np.float64) >= min_speed) & (error >= lo) & (error <= hi)
+        & (np.abs(straight) >= min_drift_m) & (np.abs(straight) >= np.abs(offset))
+    )
+
+
 def outward_drift_recovery(
     rows: list[dict],
     *,
@@ -99,25 +132,27 @@ def outward_drift_recovery(
     ahead would be at d = o + 3 v sin(e) from the lane centre 3 s later. The plan's own lane
     offset at 3 s is a; the fraction returned for that plan is (d - a) / d: 0 for a plan that
     goes straight ahead, 1 for one that aims back at the lane centre, < 0 for one that turns
-    further out. Only plans made while the car drifts outwards count: speed >= ``min_speed``,
-    |e| within ``heading_error_deg``, |d| >= ``min_drift_m`` and |d| >= |o| (the heading points
-    away from the centre), and |a| <= ``max_aim_m`` (plans into a turn aim off this lane).
+    further out. Only plans made while the car drifts outwards count
+    (:func:`drifting_outwards`: speed >= ``min_speed``, |e| within ``heading_error_deg``,
+    |d| >= ``min_drift_m`` and |d| >= |o|), and only where |a| <= ``max_aim_m`` (plans into
+    a turn aim off this lane).
 
     Returns:
       (P,) fractions, one per plan that counts, in trace order.
     """
-    lo, hi = heading_error_deg
     out = []
     for r in rows:
         offsets = r.get("plan_lane_offset_m")
-        if offsets is None or r["speed"] < min_speed:
+        if offsets is None:
             continue
         aim = offsets[PLAN_OFFSET_TIMES.index(3.0)]
-        if aim is None or abs(aim) > max_aim_m or not lo <= abs(r["heading_error_deg"]) <= hi:
+        if aim is None or abs(aim) > max_aim_m:
             continue
-        offset = r["lane_offset_m"]
-        straight = offset + 3.0 * r["speed"] * math.sin(math.radians(r["heading_error_deg"]))
-        if abs(straight) < min_drift_m or abs(straight) < abs(offset):
+        offset, error, speed = r["lane_offset_m"], r["heading_error_deg"], r["speed"]
+        if not drifting_outwards(offset, error, speed, min_speed=min_speed,
+                                 heading_error_range=heading_error_deg,
+                                 min_drift_m=min_drift_m):
             continue
+        straight = float(straight_ahead_offset(offset, error, speed))
         out.append((straight - aim) / straight)
     return np.asarray(out, np.float64)

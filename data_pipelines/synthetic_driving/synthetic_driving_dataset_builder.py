@@ -30,7 +30,11 @@ offsets added to the command the expert executes, while the expert keeps driving
 recovers). The label of a frame is the future actually driven, so a frame whose label window
 (frames t0 .. t0 + 3 s) holds a perturbed command would teach the noise: it is not an example
 (it may still serve as history). Frames right after an episode are examples: they show the
-expert bringing the car back to the lane centre and its speed.
+expert bringing the car back to the lane centre and its speed. ``drive_recovery`` adds
+lane-centre offsets (the expert steers for a centre moved 1-2.5 m aside, released at once);
+``drive_drift`` makes most episodes drifts (the steering held off the expert's command, which
+it does not counter), so its recordings also start recoveries with the car heading away from
+its lane, up to 2 m off.
 The builder prints how many frames were dropped (``dropped_perturbed``) per split.
 
 Features: ``data_pipelines.features.trajectory_features`` (``past_maps``: the K = 10 potential
@@ -576,26 +580,32 @@ def drive_examples(
     if isinstance(task, TakeoverTask):
         yield from _takeover_examples(task, rig, stats)
         return
+    log, rng = record_task_drive(task)
+    lighting = camera_lib.random_lighting(rng)
+    name = f"{task.split}/town{task.town_seed}/drive{task.drive_index}"
+    perturbed = is_perturbed_drive(cfg, task.drive_index)
+    yield from log_examples(log, name, cfg, rig, rng, lighting, perturbed=perturbed, stats=stats)
+
+
+def record_task_drive(task: DriveTask) -> tuple[drive_lib.DriveLog, np.random.Generator]:
+    """Records the expert drive of ``task`` as the build does (its density, noise and length),
+    without rendering; returns the log and the drive's generator after the density draw (it
+    draws the lighting and the sensor noise next)."""
+    cfg = task.config
     seed = drive_seed(task.town_seed, task.drive_index)
     rng = np.random.default_rng([seed, 17])
     names = [d for d, _ in cfg.densities]
     weights = np.array([w for _, w in cfg.densities], np.float64)
     density = names[int(rng.choice(len(names), p=weights / weights.sum()))]
-    town = _town(task.town_seed, cfg.town)
-    noise = cfg.noise if is_perturbed_drive(cfg, task.drive_index) else None
     log = drive_lib.record_drive(
-        town,
+        _town(task.town_seed, cfg.town),
         seed,
         cfg.examples_per_drive + cfg.num_frames - 1 + HORIZON_FRAMES,
         world_lib.WorldConfig(density=density),
         warmup_frames=cfg.warmup_frames,
-        noise=noise,
+        noise=cfg.noise if is_perturbed_drive(cfg, task.drive_index) else None,
     )
-    lighting = camera_lib.random_lighting(rng)
-    name = f"{task.split}/town{task.town_seed}/drive{task.drive_index}"
-    yield from log_examples(
-        log, name, cfg, rig, rng, lighting, perturbed=noise is not None, stats=stats
-    )
+    return log, rng
 
 
 def _takeover_examples(

@@ -168,3 +168,22 @@ def test_outward_drift_recovery_is_zero_straight_ahead_and_one_back_at_the_centr
     ]
     np.testing.assert_allclose(trace.outward_drift_recovery(rows),
                                [0.0, 1.0, 0.5, -1.0 / straight], atol=1e-12)
+
+
+def test_drifting_outwards_on_arrays_hand_worked():
+    # (offset m, heading error deg, speed m/s): straight ahead in 3 s ends at
+    # o + 3 v sin(e); 1 + 24 sin(5 deg) = 3.092 m, -1.5 + 24 sin(-5 deg) = -3.592 m.
+    offset = np.array([1.0, -1.5, 1.5, 1.0, 0.0, 0.2, 1.0])
+    error = np.array([5.0, -5.0, -5.0, 20.0, 5.0, 4.0, 5.0])
+    speed = np.array([8.0, 8.0, 8.0, 8.0, 8.0, 3.0, 2.9])
+    np.testing.assert_allclose(
+        trace.straight_ahead_offset(offset[:2], error[:2], speed[:2]),
+        [1 + 24 * math.sin(math.radians(5)), -1.5 - 24 * math.sin(math.radians(5))],
+        atol=1e-12,
+    )
+    # Out / out on the right / back towards the centre (1.5 - 2.09 m) / a turn's heading error /
+    # from the centre (2.09 m) / 0.2 + 9 sin(4 deg) = 0.83 m < 1 m / too slow.
+    assert trace.drifting_outwards(offset, error, speed).tolist() == [
+        True, True, False, False, True, False, False,
+    ]
+    assert trace.drifting_outwards(1.0, 5.0, 8.0, min_drift_m=3.5) == np.False_
