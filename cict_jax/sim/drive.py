@@ -5,8 +5,9 @@ labels.
 speeds, accelerations (longitudinal and world-frame vectors), the route command and every
 moving box at every frame. Given an :class:`ActionNoise` it perturbs the commands the expert
 executes in short seeded episodes (:func:`noise_schedule`; noise injection in the manner of
-CARLA's data collection and DART) while the expert keeps driving, so the recording shows it
-recovering from off-centre, off-speed states that clean drives never reach.
+CARLA's data collection and DART) while the expert keeps driving, or holds its steering off
+for a while (drift episodes), so the recording shows it recovering from off-centre, off-heading
+and off-speed states that clean drives never reach.
 
 :func:`frame_sensors` renders a frame's camera image and LiDAR sweep, the ground-truth
 intention mask (the next 30 m actually driven, projected into the camera) and the potential
