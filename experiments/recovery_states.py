@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import glob
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -121,12 +120,6 @@ def markdown(rows: dict[str, dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--configs", default="drive_recovery,drive_drift",
@@ -136,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="a `cict drive --traces` OUT directory (repeatable)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
+    from cict_jax.io import files
+
     rows = {}
     for name in [c for c in args.configs.split(",") if c]:
         rows[f"examples of {name}"] = summarize(example_states(name, args.towns))
@@ -146,8 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        _write(out / "recovery_states.json", json.dumps(rows, indent=1) + "\n")
-        _write(out / "recovery_states.md", table)
+        files.write_json(out / "recovery_states.json", rows)
+        files.write_text(out / "recovery_states.md", table)
     return 0
 
 

@@ -2,7 +2,6 @@
 counts hand-worked trace states right."""
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -50,7 +49,6 @@ def test_trace_states_and_their_summary_hand_worked(tmp_path):
     assert summary["drifting_outwards_by_offset"] == {
         "0-0.5 m": 1, "0.5-1 m": 0, "1-2 m": 1, "2-inf m": 1,
     }
-    assert 0.3 + 24 * math.sin(math.radians(6)) > 1.0  # the first row's straight-ahead offset
     table = recovery_states.markdown({"planning steps": summary})
     assert "| planning steps | 5 | 60.0 % | 3 (60.0 %) | 1 | 0 | 1 | 1 |" in table
 
