@@ -8,7 +8,10 @@ Two kinds:
   queries of those plans at any times (:meth:`query`), which the controller tracks. Plans are
   expressed in the ego frame at the instant their observation was taken.
 
-Planner policies here: the trained CICT model (:class:`CICTPolicy`: G + potential map +
+Planner policies here: the expert's own future as the plan (:class:`ExpertPlanPolicy`: the world
+rolled forward under the expert for the plan's horizon, privileged; what the labels of the
+datasets are, so it checks the tracker, the odometry and the latency handling on perfect
+plans), the trained CICT model (:class:`CICTPolicy`: G + potential map +
 trajectory model, one batched call per planning tick over all cars, the CNN feature cache kept
 per car across plans; with ``intention="oracle"`` the route's lane centre drawn as I_gt replaces
 G, which separates perception failures from planning ones), and the constant-velocity baseline
@@ -28,11 +31,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cict_jax import geometry
 from cict_jax import potential_map as pm
 from cict_jax.control import tracking
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline import planner
 from cict_jax.pipeline.models import inference_params
+from cict_jax.sim import frozen
 from cict_jax.sim import world as world_lib
 
 INTENTION_SOURCES = ("generator", "oracle")
@@ -71,6 +76,114 @@ class ExpertPolicy:
         del slot
 
 
+EXPERT_PLAN_DT = 0.05  # seconds between the samples of an expert plan (the world's step)
+
+
+class ExpertPlanPolicy:
+    """Plans with the expert's own future: the world (traffic included) rolled forward under
+    the expert for ``horizon`` seconds from the observed state, the ego's rear-axle path in the
+    ego frame of that instant, sampled every world step. These are the trajectories the
+    datasets label, so this policy is the planner an ideal trajectory model would be: it runs
+    through the same runtime, latency, odometry and controller as :class:`CICTPolicy`, and
+    where it fails and the expert does not, the tracker is at fault, not the plans.
+
+    Privileged: it observes the world state itself (``observe``), including the traffic's
+    future. A plan whose rollout collides keeps the poses driven until then.
+
+    The expert's memory (perception delay buffer, jerk-limited acceleration, rate-limited
+    steering, wander) is carried from plan to plan: each rollout starts from the memory the
+    slot's previous rollout had reached at the new plan's time, never from the controller's
+    commands, so that the car's tracking does not feed back into the expert's decisions.
+    """
+
+    name = "expert_plan"
+    kind = "planner"
+
+    def __init__(self, batch_size: int, horizon: float = 3.0):
+        if not horizon > 0:
+            raise ValueError(f"horizon: expected > 0 seconds, got {horizon}")
+        self.batch_size = int(batch_size)
+        self.horizon = float(horizon)
+        # slot -> (time of its last plan s, expert memories after 0, 1, ... steps of it)
+        self._memories: dict[int, tuple[float, list]] = {}
+
+    @staticmethod
+    def observe(state: world_lib.WorldState) -> dict:
+        return {"state": state, "speed": float(state.ego.v)}
+
+    def reset_slot(self, slot: int) -> None:
+        self._memories.pop(slot, None)
+
+    def rollout(
+        self, state: world_lib.WorldState, memory: Any = None
+    ) -> tuple[np.ndarray, np.ndarray, list]:
+        """The expert driving on from ``state`` for the horizon.
+
+        Args:
+          memory: the expert's ``ExpertMemory`` to start from (default: ``state.expert``).
+        Returns:
+          (times (K,) s, rear-axle positions (K, 2) m in the ego frame of ``state``, the
+          expert's memory after 0 .. K - 1 steps).
+        """
+        dt = float(state.static.config.dt)
+        steps = int(round(self.horizon / dt))
+        if memory is not None:
+            state = frozen.replace(state, expert=memory)
+        poses = [state.ego_pose]
+        memories = [state.expert]
+        for _ in range(steps):
+            control, state = world_lib.expert_control(state)
+            state = world_lib.step(state, control)
+            poses.append(state.ego_pose)
+            memories.append(state.expert)
+            if world_lib.collided(state):
+                break
+        poses = np.asarray(poses, np.float64)
+        positions = geometry.world_to_ego(poses[:, :2], poses[0])
+        if len(positions) == 1:  # collided at once: stand still
+            positions = np.concatenate([positions, positions])
+        return dt * np.arange(len(positions)), positions, memories
+
+    def _start_memory(self, slot: int, state: world_lib.WorldState):
+        last = self._memories.get(slot)
+        if last is None:
+            return None
+        t_last, memories = last
+        k = int(round((state.time - t_last) / float(state.static.config.dt)))
+        return memories[min(max(k, 0), len(memories) - 1)]
+
+    def plan(self, observations: list[dict | None]) -> list[PlanRecord | None]:
+        out: list[PlanRecord | None] = []
+        for slot, obs in enumerate(observations):
+            if obs is None:
+                out.append(None)
+                continue
+            if "state" not in obs:
+                raise ValueError("observation: the expert-plan policy needs the world 'state' "
+                                 f"(ExpertPlanPolicy.observe); the observation has {sorted(obs)}")
+            state = obs["state"]
+            times, positions, memories = self.rollout(state, self._start_memory(slot, state))
+            self._memories[slot] = (float(state.time), memories)
+            plan = tracking.SampledPlan(times, positions, horizon=self.horizon)
+            out.append(PlanRecord(plan, self.horizon, True, plan.kinematics(DRAW_TIMES)[0]))
+        return out
+
+    def query(self, plans: list[PlanRecord | None], t: np.ndarray):
+        """(pos, vel, acc) each (N, 2) of the plans at times t (N,) seconds; NaN where no plan."""
+        return _query_payloads(plans, t)
+
+
+def _query_payloads(plans: list[PlanRecord | None], t: np.ndarray):
+    n = len(plans)
+    pos = np.full((n, 2), np.nan)
+    vel = np.full((n, 2), np.nan)
+    acc = np.full((n, 2), np.nan)
+    for i, p in enumerate(plans):
+        if p is not None:
+            pos[i], vel[i], acc[i] = p.payload.kinematics(t[i])
+    return pos, vel, acc
+
+
 class ConstantVelocityPolicy:
     """Straight ahead at the speed measured when planning, at least ``min_speed`` (so that it
     starts from rest): the open-loop baseline in closed loop. It cannot turn, so it fails every
@@ -102,14 +215,7 @@ class ConstantVelocityPolicy:
 
     def query(self, plans: list[PlanRecord | None], t: np.ndarray):
         """(pos, vel, acc) each (N, 2) of the plans at times t (N,) seconds; NaN where no plan."""
-        n = len(plans)
-        pos = np.full((n, 2), np.nan)
-        vel = np.full((n, 2), np.nan)
-        acc = np.full((n, 2), np.nan)
-        for i, p in enumerate(plans):
-            if p is not None:
-                pos[i], vel[i], acc[i] = p.payload.kinematics(t[i])
-        return pos, vel, acc
+        return _query_payloads(plans, t)
 
 
 class CICTPolicy:

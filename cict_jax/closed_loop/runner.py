@@ -33,6 +33,7 @@ from cict_jax.closed_loop import scores
 from cict_jax.closed_loop import top_view as top_view_lib
 from cict_jax.closed_loop import video as video_lib
 from cict_jax.io import files, locks
+from cict_jax.sim import world as world_lib
 
 
 class RunMismatchError(ValueError):
@@ -115,8 +116,10 @@ def make_frame_fn():
                                    y + s * positions[:, 0] + c * positions[:, 1]], -1)
         top = top_view_lib.render_top_view(state, np.asarray(slot.path), plan_world)
         text = (f"{slot.spec.episode_id}  t {state.time:5.1f} s  v {float(state.ego.v):4.1f} m/s",)
+        # Privileged policies may sense the world state instead of the camera.
+        camera = obs["camera"] if "camera" in obs else world_lib.observe(state)["camera"]
         return video_lib.episode_frame(
-            obs["camera"], top,
+            camera, top,
             intention=None if plan is None else plan.intention,
             plan_positions=positions,
             potential_map=None if plan is None else plan.potential_map,
@@ -146,7 +149,11 @@ def run_settings(
         "policy": policy_name, "episodes_per_task": episodes_per_task, "seed": seed,
         "latency_ms": clock.latency_ms, "latency_jitter_ms": clock.latency_jitter_ms,
         "tracker": clock.tracker, "preview_s": clock.controller.preview, "dataset": dataset,
-        "route_length": route_length, **policy_settings,
+        "route_length": route_length,
+        # only where it is not the default, so that runs written before the mode existed resume
+        **({"preview_mode": clock.controller.preview_mode}
+           if clock.controller.preview_mode != "reference" else {}),
+        **policy_settings,
     }
 
 

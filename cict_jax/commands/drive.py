@@ -57,8 +57,10 @@ def register(subparsers) -> None:
     )
     p.add_argument("--workdir", default=None, type=arguments.existing_dir,
                    help="a `cict train` checkpoint (policy cict)")
-    p.add_argument("--policy", default=None, choices=("cict", "expert", "constant_velocity"),
-                   help="default: cict with --workdir, else required")
+    p.add_argument("--policy", default=None,
+                   choices=("cict", "expert", "expert_plan", "constant_velocity"),
+                   help="default: cict with --workdir, else required (expert_plan: the "
+                        "expert's own 3 s future as the plan, tracked like the model's)")
     p.add_argument("--suite", default="nocrash", type=_suite,
                    help="nocrash or carla (default nocrash)")
     p.add_argument("--tasks", default=None, help="comma-separated subset of the suite's tasks")
@@ -76,6 +78,12 @@ def register(subparsers) -> None:
     p.add_argument("--preview-s", type=_preview, default=None,
                    help="seconds the async tracker reads the plan ahead of the present "
                         "(default 0.3; 0: the paper's tracking by time exactly)")
+    p.add_argument("--preview-mode", default="reference",
+                   choices=("reference", "feedforward"),
+                   help="what the preview compares: the car now against the plan ahead "
+                        "(reference, default), or the car now against the plan now with the "
+                        "curvature and speed read ahead (feedforward: no corner cutting on "
+                        "exact plans)")
     p.add_argument("--batch-size", type=arguments.positive_int, default=8,
                    help="cars planned together (default 8)")
     p.add_argument("--seed", type=arguments.non_negative_int, default=0,
@@ -129,7 +137,8 @@ def make_policy(args: argparse.Namespace):
 
     kind = args.policy or ("cict" if args.workdir else None)
     if kind is None:
-        raise ValueError("--policy: required without --workdir (cict, expert, constant_velocity)")
+        raise ValueError("--policy: required without --workdir (cict, expert, expert_plan, "
+                         "constant_velocity)")
     if kind == "cict":
         if not args.workdir:
             raise ValueError("--policy cict: needs --workdir with a `cict train` checkpoint")
@@ -157,6 +166,8 @@ def make_policy(args: argparse.Namespace):
                          "model with --workdir)")
     if kind == "expert":
         return policies.ExpertPolicy(), {}, None
+    if kind == "expert_plan":
+        return policies.ExpertPlanPolicy(args.batch_size), {}, None
     return policies.ConstantVelocityPolicy(args.batch_size), {}, None
 
 
@@ -178,7 +189,9 @@ def run(args: argparse.Namespace) -> int:
     preview = episodes.DRIVE_PREVIEW_S if args.preview_s is None else args.preview_s
     clock = episodes.ClockConfig(
         latency_ms=args.latency_ms, latency_jitter_ms=args.latency_jitter_ms,
-        tracker=args.tracker, controller=controller_lib.ControllerConfig(preview=preview),
+        tracker=args.tracker,
+        controller=controller_lib.ControllerConfig(preview=preview,
+                                                   preview_mode=args.preview_mode),
     )
     policy, policy_settings, model_dataset = make_policy(args)
     dataset = args.dataset or model_dataset or "synthetic_driving/small"

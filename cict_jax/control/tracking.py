@@ -72,6 +72,7 @@ def track(
     horizon: np.ndarray | float,
     config: ctl.ControllerConfig = ctl.ControllerConfig(),
     age_on_arrival: np.ndarray | None = None,
+    present: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[Control, np.ndarray]:
     """Commands for N cars tracking their plans by time.
 
@@ -88,6 +89,10 @@ def track(
       config: gains and limits.
       age_on_arrival: (*B,) or scalar, how old the plan was (seconds after t_start) when it
         became usable; older than the horizon gives ``STALE``. None: not checked.
+      present: with ``config.preview_mode == "feedforward"``: (position, velocity,
+        acceleration) of the plan at ``query_time(t_since_plan, horizon)`` (no preview), each
+        (*B, 2) in the plan's frame; the errors are taken against it, the curvature, speed and
+        acceleration of the reference from ``kin_*``. Required in that mode, else unused.
     Returns:
       (Control(steer (*B,) rad, accel (*B,) m/s^2), status (*B,) int8 :class:`TrackStatus`).
     Raises:
@@ -130,12 +135,22 @@ def track(
             "(a plan from the future: check the clocks)"
         )
 
-    # One (*B, 14) array of every input: a single finiteness test and a single sanitising
-    # pass (zeros where anything is non-finite, so no warning fires; those cars are
-    # overridden below).
+    feedforward = config.preview_mode == "feedforward"
+    if feedforward:
+        if present is None:
+            raise ValueError('present: required with preview_mode "feedforward" (the plan at '
+                             "t_now - t_start, without the preview)")
+        present = tuple(np.asarray(a, dtype=np.float64) for a in present)
+        if any(a.shape != kin_pos.shape for a in present):
+            raise ValueError(f"present: expected three arrays of kin_pos's shape {kin_pos.shape}"
+                             f", got {[a.shape for a in present]}")
+    # One (*B, 14) (20 with ``present``) array of every input: a single finiteness test and
+    # a single sanitising pass (zeros where anything is non-finite, so no warning fires;
+    # those cars are overridden below).
     inputs = np.concatenate(
         [kin_pos, kin_vel, kin_acc, np.broadcast_to(plan_origin, batch + (3,)),
-         np.broadcast_to(current_pose, batch + (3,)), v[..., None], t[..., None]], axis=-1)
+         np.broadcast_to(current_pose, batch + (3,)), v[..., None], t[..., None],
+         *(present if feedforward else ())], axis=-1)
     finite = np.isfinite(inputs).all(axis=-1)
     status = np.full(batch, TrackStatus.OK, dtype=np.int8)
     beyond = finite & (t > horizon)
@@ -151,6 +166,11 @@ def track(
                                          safe[..., 6:9], safe[..., 9:12])
     v_safe = safe[..., 12]
     ref = ctl.reference_from_kinematics(pos, vel, acc)
+    if feedforward:
+        now = ctl.reference_from_kinematics(*ctl.to_current_frame(
+            safe[..., 14:16], safe[..., 16:18], safe[..., 18:20], safe[..., 6:9],
+            safe[..., 9:12]))
+        ref = dataclasses.replace(ref, position=now.position, heading=now.heading)
     law = ctl.control(ref, v_safe, config)
 
     steer, accel = law.steer, law.accel
@@ -347,7 +367,7 @@ def track_plan(
     age_on_arrival: np.ndarray | None = None,
 ) -> tuple[Control, np.ndarray]:
     """Queries ``plan`` at ``query_time(t_now - plan.t_start, plan.horizon, config.preview)``
-    and tracks it.
+    (and at the present instant for ``preview_mode="feedforward"``) and tracks it.
 
     Args:
       plan: any :class:`Plan` (batch shape B).
@@ -359,8 +379,10 @@ def track_plan(
     """
     t_since = np.asarray(t_now, dtype=np.float64) - np.asarray(plan.t_start, dtype=np.float64)
     pos, vel, acc = plan.kinematics(query_time(t_since, plan.horizon, config.preview))
+    present = (plan.kinematics(query_time(t_since, plan.horizon))
+               if config.preview_mode == "feedforward" else None)
     return track(pos, vel, acc, plan.origin, current_pose, v, t_since, plan.horizon, config,
-                 age_on_arrival=age_on_arrival)
+                 age_on_arrival=age_on_arrival, present=present)
 
 
 # --------------------------------------------------------------------------------------------

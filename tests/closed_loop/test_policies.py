@@ -10,7 +10,8 @@ from cict_jax.closed_loop import episodes, policies
 from cict_jax.config import preset
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline import models
-from cict_jax.sim import suites
+from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import frozen, suites
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 
@@ -114,3 +115,79 @@ def test_a_tick_plans_only_its_cars_padded_to_a_power_of_two(tiny, observation):
     many.plan([observation] * 6)  # slots 3 and 5 fresh, the four others with history
     many.plan([observation] * 6)  # all six with history: 8 capped at the batch size
     assert sizes[3:] == [("_plan_fresh", 2), ("_plan_history", 4), ("_plan_history", 6)]
+
+
+def _driven_state(steps: int):
+    """A world in which the expert has driven ``steps`` world steps (its memory settled)."""
+    state = world_lib.reset(town_lib.generate_town(31), 0, world_lib.WorldConfig(density="regular"))
+    for _ in range(steps):
+        control, state = world_lib.expert_control(state)
+        state = world_lib.step(state, control)
+    return state
+
+
+def test_expert_plan_is_the_expert_s_own_future_in_the_ego_frame():
+    state = _driven_state(80)  # 8 s: moving
+    policy = policies.ExpertPlanPolicy(1)
+    times, positions, _ = policy.rollout(state)
+    dt = state.static.config.dt
+    np.testing.assert_allclose(times, dt * np.arange(round(3.0 / dt) + 1))
+    # Drive on with the expert in the world itself and carry its poses into the ego frame of
+    # the start by hand.
+    x0, y0, yaw0 = state.ego_pose
+    c, s = np.cos(yaw0), np.sin(yaw0)
+    driven = [(0.0, 0.0)]
+    for _ in range(len(times) - 1):
+        control, state = world_lib.expert_control(state)
+        state = world_lib.step(state, control)
+        dx, dy = state.ego_pose[0] - x0, state.ego_pose[1] - y0
+        driven.append((c * dx + s * dy, -s * dx + c * dy))
+    np.testing.assert_allclose(positions, np.array(driven), atol=1e-9)
+    assert positions[-1, 0] > 10.0  # it drives on, it does not stand
+
+
+def test_expert_plan_carries_the_expert_s_memory_from_plan_to_plan():
+    state = _driven_state(60)
+    policy = policies.ExpertPlanPolicy(1)
+    policy.plan([policy.observe(state)])
+    for _ in range(2):  # 0.2 s of the expert driving in the world
+        control, state = world_lib.expert_control(state)
+        state = world_lib.step(state, control)
+    _, want, _ = policy.rollout(state)
+    # A car driven by a planner carries a stale expert memory in its state; the policy's
+    # next plan starts from the memory its previous rollout reached at this time instead.
+    stale = frozen.replace(state, expert=expert_lib.initial_memory(state.static.driver))
+    _, without_carry, _ = policy.rollout(stale)
+    assert np.abs(without_carry - want).max() > 0.01
+    np.testing.assert_allclose(policy.plan([policy.observe(stale)])[0].payload.positions, want,
+                               atol=1e-9)
+    policy.reset_slot(0)
+    np.testing.assert_allclose(policy.plan([policy.observe(stale)])[0].payload.positions,
+                               without_carry, atol=1e-9)
+
+
+def test_expert_plan_records_and_errors():
+    state = _driven_state(40)
+    policy = policies.ExpertPlanPolicy(2)
+    plans = policy.plan([None, policy.observe(state)])
+    assert plans[0] is None and plans[1].finite and plans[1].horizon == 3.0
+    times, positions, _ = policy.rollout(state)
+    np.testing.assert_allclose(plans[1].positions[-1], positions[-1])
+    pos, vel, _ = policy.query(plans, np.array([0.0, 1.0]))
+    assert np.isnan(pos[0]).all()
+    np.testing.assert_allclose(pos[1], positions[np.searchsorted(times, 1.0)], atol=1e-9)
+    assert 0.0 < np.hypot(*vel[1]) < 9.0
+    with pytest.raises(ValueError, match="needs the world 'state'"):
+        policy.plan([None, {"speed": 1.0}])
+    with pytest.raises(ValueError, match="horizon: expected > 0"):
+        policies.ExpertPlanPolicy(1, horizon=0.0)
+
+
+def test_expert_plan_policy_drives_its_episodes_like_the_expert():
+    specs = suites.episode_specs("nocrash", "train", 1, (100_001,), tasks=("regular",),
+                                 route_length=80.0)
+    records = episodes.run_episodes(specs, policies.ExpertPlanPolicy(1),
+                                    town_config=town_lib.TownConfig(), batch_size=1)
+    assert records[0]["policy"] == "expert_plan"
+    assert records[0]["success"], records[0]["failure"]
+    assert records[0]["plans"] >= 10 * 0.9 * records[0]["time_s"]
