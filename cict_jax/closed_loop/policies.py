@@ -116,33 +116,48 @@ class ExpertPlanPolicy:
 
     def rollout(
         self, state: world_lib.WorldState, memory: Any = None
-    ) -> tuple[np.ndarray, np.ndarray, list]:
+    ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray], list]:
         """The expert driving on from ``state`` for the horizon.
 
         Args:
           memory: the expert's ``ExpertMemory`` to start from (default: ``state.expert``).
         Returns:
-          (times (K,) s, rear-axle positions (K, 2) m in the ego frame of ``state``, the
-          expert's memory after 0 .. K - 1 steps).
+          (times (K,) s, (positions, velocities, accelerations) each (K, 2) of the rear axle
+          in the ego frame of ``state``, the expert's memory after 0 .. K - 1 steps). The
+          derivatives are exact, as the neural trajectory's are: velocity v (cos yaw, sin yaw)
+          and acceleration a (cos yaw, sin yaw) + v^2 kappa (-sin yaw, cos yaw) with the
+          command (a, steering angle) the expert applies from each sample, kappa =
+          tan(steer) / L.
         """
         dt = float(state.static.config.dt)
+        wheelbase = float(state.static.config.vehicle.wheelbase)
         steps = int(round(self.horizon / dt))
         if memory is not None:
             state = frozen.replace(state, expert=memory)
-        poses = [state.ego_pose]
+        samples = []  # (x, y, yaw, v, accel, steer) per sample
         memories = [state.expert]
-        for _ in range(steps):
-            control, state = world_lib.expert_control(state)
-            state = world_lib.step(state, control)
-            poses.append(state.ego_pose)
-            memories.append(state.expert)
-            if world_lib.collided(state):
+        for k in range(steps + 1):
+            control, next_state = world_lib.expert_control(state)
+            samples.append((*state.ego_pose, float(state.ego.v), float(control.accel),
+                            float(control.steer)))
+            if k == steps or world_lib.collided(state):
                 break
-        poses = np.asarray(poses, np.float64)
-        positions = geometry.world_to_ego(poses[:, :2], poses[0])
+            state = world_lib.step(next_state, control)
+            memories.append(state.expert)
+        x, y, yaw, v, accel, steer = np.asarray(samples, np.float64).T
+        origin = np.array([x[0], y[0], yaw[0]])
+        positions = geometry.world_to_ego(np.stack([x, y], -1), origin)
+        heading = yaw - yaw[0]
+        tangent = np.stack([np.cos(heading), np.sin(heading)], -1)
+        normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
+        kappa = np.tan(steer) / wheelbase
+        velocities = v[:, None] * tangent
+        accelerations = accel[:, None] * tangent + (v**2 * kappa)[:, None] * normal
         if len(positions) == 1:  # collided at once: stand still
-            positions = np.concatenate([positions, positions])
-        return dt * np.arange(len(positions)), positions, memories
+            positions, velocities, accelerations = (
+                np.concatenate([a, a]) for a in (positions, velocities * 0, accelerations * 0))
+        times = dt * np.arange(len(positions))
+        return times, (positions, velocities, accelerations), memories
 
     def _start_memory(self, slot: int, state: world_lib.WorldState):
         last = self._memories.get(slot)
@@ -162,9 +177,9 @@ class ExpertPlanPolicy:
                 raise ValueError("observation: the expert-plan policy needs the world 'state' "
                                  f"(ExpertPlanPolicy.observe); the observation has {sorted(obs)}")
             state = obs["state"]
-            times, positions, memories = self.rollout(state, self._start_memory(slot, state))
+            times, kinematics, memories = self.rollout(state, self._start_memory(slot, state))
             self._memories[slot] = (float(state.time), memories)
-            plan = tracking.SampledPlan(times, positions, horizon=self.horizon)
+            plan = tracking.SampledPlan(times, *kinematics, horizon=self.horizon)
             out.append(PlanRecord(plan, self.horizon, True, plan.kinematics(DRAW_TIMES)[0]))
         return out
 

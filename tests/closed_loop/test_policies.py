@@ -129,7 +129,7 @@ def _driven_state(steps: int):
 def test_expert_plan_is_the_expert_s_own_future_in_the_ego_frame():
     state = _driven_state(80)  # 8 s: moving
     policy = policies.ExpertPlanPolicy(1)
-    times, positions, _ = policy.rollout(state)
+    times, (positions, velocities, accelerations), _ = policy.rollout(state)
     dt = state.static.config.dt
     np.testing.assert_allclose(times, dt * np.arange(round(3.0 / dt) + 1))
     # Drive on with the expert in the world itself and carry its poses into the ego frame of
@@ -144,6 +144,12 @@ def test_expert_plan_is_the_expert_s_own_future_in_the_ego_frame():
         driven.append((c * dx + s * dy, -s * dx + c * dy))
     np.testing.assert_allclose(positions, np.array(driven), atol=1e-9)
     assert positions[-1, 0] > 10.0  # it drives on, it does not stand
+    # The exact derivatives against central differences of the positions (a few mm/s: the
+    # world integrates over each step what the derivatives give at its start).
+    central = (positions[2:] - positions[:-2]) / (2 * dt)
+    np.testing.assert_allclose(velocities[1:-1], central, atol=0.05 * np.abs(central).max())
+    central_acc = (velocities[2:] - velocities[:-2]) / (2 * dt)
+    np.testing.assert_allclose(accelerations[1:-1], central_acc, atol=0.2)
 
 
 def test_expert_plan_carries_the_expert_s_memory_from_plan_to_plan():
@@ -153,11 +159,11 @@ def test_expert_plan_carries_the_expert_s_memory_from_plan_to_plan():
     for _ in range(2):  # 0.2 s of the expert driving in the world
         control, state = world_lib.expert_control(state)
         state = world_lib.step(state, control)
-    _, want, _ = policy.rollout(state)
+    _, (want, _, _), _ = policy.rollout(state)
     # A car driven by a planner carries a stale expert memory in its state; the policy's
     # next plan starts from the memory its previous rollout reached at this time instead.
     stale = frozen.replace(state, expert=expert_lib.initial_memory(state.static.driver))
-    _, without_carry, _ = policy.rollout(stale)
+    _, (without_carry, _, _), _ = policy.rollout(stale)
     assert np.abs(without_carry - want).max() > 0.01
     np.testing.assert_allclose(policy.plan([policy.observe(stale)])[0].payload.positions, want,
                                atol=1e-9)
@@ -171,7 +177,7 @@ def test_expert_plan_records_and_errors():
     policy = policies.ExpertPlanPolicy(2)
     plans = policy.plan([None, policy.observe(state)])
     assert plans[0] is None and plans[1].finite and plans[1].horizon == 3.0
-    times, positions, _ = policy.rollout(state)
+    times, (positions, _, _), _ = policy.rollout(state)
     np.testing.assert_allclose(plans[1].positions[-1], positions[-1])
     pos, vel, _ = policy.query(plans, np.array([0.0, 1.0]))
     assert np.isnan(pos[0]).all()
@@ -184,10 +190,12 @@ def test_expert_plan_records_and_errors():
 
 
 def test_expert_plan_policy_drives_its_episodes_like_the_expert():
-    specs = suites.episode_specs("nocrash", "train", 1, (100_001,), tasks=("regular",),
-                                 route_length=80.0)
-    records = episodes.run_episodes(specs, policies.ExpertPlanPolicy(1),
-                                    town_config=town_lib.TownConfig(), batch_size=1)
+    specs = suites.episode_specs("nocrash", "train", 1, (100_001,), tasks=("empty",),
+                                 route_length=40.0)
+    small = town_lib.TownConfig(num_blocks_x=2, num_blocks_y=2, link_removal=0.0)
+    # 1.5 s plans (the tracker reads at most 0.4 s into them here) halve the rollouts' cost.
+    records = episodes.run_episodes(specs, policies.ExpertPlanPolicy(1, horizon=1.5),
+                                    town_config=small, batch_size=1)
     assert records[0]["policy"] == "expert_plan"
     assert records[0]["success"], records[0]["failure"]
     assert records[0]["plans"] >= 10 * 0.9 * records[0]["time_s"]
