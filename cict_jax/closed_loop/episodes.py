@@ -299,8 +299,6 @@ def _control_async(slots, active, policy, clock) -> None:
                         for i, s in enumerate(slots)])
     horizon = np.array([p.horizon if p is not None else 1.0 for p in plans])
     pos, vel, acc = policy.query(plans, tracking.query_time(t_since, horizon, cfg.preview))
-    present = (policy.query(plans, tracking.query_time(t_since, horizon))
-               if cfg.preview_mode == "feedforward" else None)
     for i in active:
         s = slots[i]
         if plans[i] is None:
@@ -310,7 +308,6 @@ def _control_async(slots, active, policy, clock) -> None:
             pos[i], vel[i], acc[i], s.plan.origin, s.odometry.pose,
             float(s.state.ego.v), t_since[i], plans[i].horizon, cfg,
             age_on_arrival=s.plan.arrival - s.plan.t_start,
-            present=None if present is None else tuple(a[i] for a in present),
         )
         if int(status) == tracking.TrackStatus.STALE:
             s.stale_ticks += 1

@@ -134,12 +134,8 @@ class RealtimeRuntime:
         t_query = float(tracking.query_time(t_since, plan.horizon,
                                                  self._config.preview))
         pos, vel, acc = (np.asarray(a, float) for a in plan.kinematics(t_query))
-        present = None
-        if self._config.preview_mode == "feedforward":
-            t_present = float(tracking.query_time(t_since, plan.horizon))
-            present = tuple(np.asarray(a, float) for a in plan.kinematics(t_present))
         control, status = tracking.track(pos, vel, acc, plan.origin, state["pose"], v, t_since,
-                                         plan.horizon, self._config, present=present)
+                                         plan.horizon, self._config)
         code = int(status)
         self.stats.status_counts[code] = self.stats.status_counts.get(code, 0) + 1
         if self._keep_log:

@@ -149,11 +149,7 @@ def run_settings(
         "policy": policy_name, "episodes_per_task": episodes_per_task, "seed": seed,
         "latency_ms": clock.latency_ms, "latency_jitter_ms": clock.latency_jitter_ms,
         "tracker": clock.tracker, "preview_s": clock.controller.preview, "dataset": dataset,
-        "route_length": route_length,
-        # only where it is not the default, so that runs written before the mode existed resume
-        **({"preview_mode": clock.controller.preview_mode}
-           if clock.controller.preview_mode != "reference" else {}),
-        **policy_settings,
+        "route_length": route_length, **policy_settings,
     }
 
 

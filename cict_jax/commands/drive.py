@@ -78,12 +78,6 @@ def register(subparsers) -> None:
     p.add_argument("--preview-s", type=_preview, default=None,
                    help="seconds the async tracker reads the plan ahead of the present "
                         "(default 0.3; 0: the paper's tracking by time exactly)")
-    p.add_argument("--preview-mode", default="reference",
-                   choices=("reference", "feedforward"),
-                   help="what the preview compares: the car now against the plan ahead "
-                        "(reference, default), or the car now against the plan now with the "
-                        "curvature and speed read ahead (feedforward: no corner cutting on "
-                        "exact plans)")
     p.add_argument("--batch-size", type=arguments.positive_int, default=8,
                    help="cars planned together (default 8)")
     p.add_argument("--seed", type=arguments.non_negative_int, default=0,
@@ -189,9 +183,7 @@ def run(args: argparse.Namespace) -> int:
     preview = episodes.DRIVE_PREVIEW_S if args.preview_s is None else args.preview_s
     clock = episodes.ClockConfig(
         latency_ms=args.latency_ms, latency_jitter_ms=args.latency_jitter_ms,
-        tracker=args.tracker,
-        controller=controller_lib.ControllerConfig(preview=preview,
-                                                   preview_mode=args.preview_mode),
+        tracker=args.tracker, controller=controller_lib.ControllerConfig(preview=preview),
     )
     policy, policy_settings, model_dataset = make_policy(args)
     dataset = args.dataset or model_dataset or "synthetic_driving/small"

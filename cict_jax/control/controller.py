@@ -55,8 +55,6 @@ REFERENCE_SPEED_EPS = 1e-3
 # reference's centre of curvature, where the projection onto the path is undefined.
 MIN_CURVATURE_DENOMINATOR = 0.1
 
-PREVIEW_MODES = ("reference", "feedforward")  # ControllerConfig.preview_mode
-
 
 @dataclasses.dataclass(frozen=True)
 class ControllerConfig:
@@ -93,12 +91,6 @@ class ControllerConfig:
         angle, so the curvature of its first tenths of a second lags the turn it draws;
         tracking slightly ahead follows the turn itself (as a human driver's steering preview
         does). ``cict drive`` uses ``closed_loop.episodes.DRIVE_PREVIEW_S``.
-      preview_mode: what the preview reads ahead. ``"reference"``: the whole reference
-        (position, heading, speed, curvature, acceleration), so the lateral and heading errors
-        are taken against a point ahead on the plan, whose heading makes the car turn in
-        early: on an exact plan it cuts corners. ``"feedforward"``:
-        position and heading (the errors) at the present instant, only the curvature
-        feed-forward and the speed law ahead (``tracking.track``'s ``present``).
     """
 
     wheelbase: float = WHEELBASE
@@ -117,19 +109,13 @@ class ControllerConfig:
     stop_decel: float = 4.0
     comfort_decel: float = 2.0
     preview: float = 0.0
-    preview_mode: str = "reference"
 
     def __post_init__(self) -> None:
         positive = ("wheelbase", "min_speed", "max_accel", "max_brake", "stop_decel",
                     "comfort_decel")
         non_negative = ("k_k", "k_theta", "k_e", "yaw_rate_gain", "k_v", "k_d", "stop_speed",
                         "start_accel", "preview")
-        if self.preview_mode not in PREVIEW_MODES:
-            raise ValueError("ControllerConfig.preview_mode: expected one of "
-                             f"{', '.join(PREVIEW_MODES)}, got {self.preview_mode!r}")
         for field in dataclasses.fields(self):
-            if field.name == "preview_mode":
-                continue
             value = getattr(self, field.name)
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise TypeError(

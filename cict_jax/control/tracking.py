@@ -72,7 +72,6 @@ def track(
     horizon: np.ndarray | float,
     config: ctl.ControllerConfig = ctl.ControllerConfig(),
     age_on_arrival: np.ndarray | None = None,
-    present: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[Control, np.ndarray]:
     """Commands for N cars tracking their plans by time.
 
@@ -89,10 +88,6 @@ def track(
       config: gains and limits.
       age_on_arrival: (*B,) or scalar, how old the plan was (seconds after t_start) when it
         became usable; older than the horizon gives ``STALE``. None: not checked.
-      present: with ``config.preview_mode == "feedforward"``: (position, velocity,
-        acceleration) of the plan at ``query_time(t_since_plan, horizon)`` (no preview), each
-        (*B, 2) in the plan's frame; the errors are taken against it, the curvature, speed and
-        acceleration of the reference from ``kin_*``. Required in that mode, else unused.
     Returns:
       (Control(steer (*B,) rad, accel (*B,) m/s^2), status (*B,) int8 :class:`TrackStatus`).
     Raises:
@@ -135,22 +130,12 @@ def track(
             "(a plan from the future: check the clocks)"
         )
 
-    feedforward = config.preview_mode == "feedforward"
-    if feedforward:
-        if present is None:
-            raise ValueError('present: required with preview_mode "feedforward" (the plan at '
-                             "t_now - t_start, without the preview)")
-        present = tuple(np.asarray(a, dtype=np.float64) for a in present)
-        if any(a.shape != kin_pos.shape for a in present):
-            raise ValueError(f"present: expected three arrays of kin_pos's shape {kin_pos.shape}"
-                             f", got {[a.shape for a in present]}")
-    # One (*B, 14) (20 with ``present``) array of every input: a single finiteness test and
-    # a single sanitising pass (zeros where anything is non-finite, so no warning fires;
-    # those cars are overridden below).
+    # One (*B, 14) array of every input: a single finiteness test and a single sanitising
+    # pass (zeros where anything is non-finite, so no warning fires; those cars are
+    # overridden below).
     inputs = np.concatenate(
         [kin_pos, kin_vel, kin_acc, np.broadcast_to(plan_origin, batch + (3,)),
-         np.broadcast_to(current_pose, batch + (3,)), v[..., None], t[..., None],
-         *(present if feedforward else ())], axis=-1)
+         np.broadcast_to(current_pose, batch + (3,)), v[..., None], t[..., None]], axis=-1)
     finite = np.isfinite(inputs).all(axis=-1)
     status = np.full(batch, TrackStatus.OK, dtype=np.int8)
     beyond = finite & (t > horizon)
@@ -166,11 +151,6 @@ def track(
                                          safe[..., 6:9], safe[..., 9:12])
     v_safe = safe[..., 12]
     ref = ctl.reference_from_kinematics(pos, vel, acc)
-    if feedforward:
-        now = ctl.reference_from_kinematics(*ctl.to_current_frame(
-            safe[..., 14:16], safe[..., 16:18], safe[..., 18:20], safe[..., 6:9],
-            safe[..., 9:12]))
-        ref = dataclasses.replace(ref, position=now.position, heading=now.heading)
     law = ctl.control(ref, v_safe, config)
 
     steer, accel = law.steer, law.accel
@@ -234,8 +214,9 @@ class SampledPlan:
     Attributes:
       times: (K,) strictly increasing seconds after t_start, K >= 2.
       positions: (*B, K, 2) metres in the plan's frame.
-      velocities: (*B, K, 2) m/s; None: central finite differences of the positions.
-      accelerations: (*B, K, 2) m/s^2; None: finite differences of the velocities.
+      velocities: (*B, K, 2) m/s; None: second-order finite differences of the positions
+        (central inside, one-sided at the ends).
+      accelerations: (*B, K, 2) m/s^2; None: the same differences of the velocities.
       t_start: (*B,) or scalar seconds.
       origin: (*B, 3) or (3,) odometry pose at t_start.
       horizon: seconds; None: ``times[-1]``.
@@ -263,9 +244,15 @@ class SampledPlan:
         if positions.ndim < 2 or positions.shape[-2:] != (times.size, 2):
             raise ValueError(f"SampledPlan.positions: expected shape {expected} (K = len(times)),"
                              f" got {positions.shape}")
-        velocities = (np.gradient(positions, times, axis=-2) if self.velocities is None
+        # Second-order differences at the ends too: a tracker re-planning at 10 Hz reads every
+        # plan within its first samples, where first-order one-sided differences of a turn's
+        # accelerations are off by a large fraction of the curvature.
+        edge = 2 if times.size >= 3 else 1
+        velocities = (np.gradient(positions, times, axis=-2, edge_order=edge)
+                      if self.velocities is None
                       else np.asarray(self.velocities, dtype=np.float64))
-        accelerations = (np.gradient(velocities, times, axis=-2) if self.accelerations is None
+        accelerations = (np.gradient(velocities, times, axis=-2, edge_order=edge)
+                         if self.accelerations is None
                          else np.asarray(self.accelerations, dtype=np.float64))
         for name, value in (("velocities", velocities), ("accelerations", accelerations)):
             if value.shape != positions.shape:
@@ -367,7 +354,7 @@ def track_plan(
     age_on_arrival: np.ndarray | None = None,
 ) -> tuple[Control, np.ndarray]:
     """Queries ``plan`` at ``query_time(t_now - plan.t_start, plan.horizon, config.preview)``
-    (and at the present instant for ``preview_mode="feedforward"``) and tracks it.
+    and tracks it.
 
     Args:
       plan: any :class:`Plan` (batch shape B).
@@ -379,10 +366,8 @@ def track_plan(
     """
     t_since = np.asarray(t_now, dtype=np.float64) - np.asarray(plan.t_start, dtype=np.float64)
     pos, vel, acc = plan.kinematics(query_time(t_since, plan.horizon, config.preview))
-    present = (plan.kinematics(query_time(t_since, plan.horizon))
-               if config.preview_mode == "feedforward" else None)
     return track(pos, vel, acc, plan.origin, current_pose, v, t_since, plan.horizon, config,
-                 age_on_arrival=age_on_arrival, present=present)
+                 age_on_arrival=age_on_arrival)
 
 
 # --------------------------------------------------------------------------------------------

@@ -38,7 +38,6 @@ def test_drive_with_the_expert_writes_the_run(tmp_path, capsys):
     (["--dataset", "kitti_raw/default"], "built-in world"),
     (["--intention", "oracle"], "only for --policy cict"),
     (["--intention", "lidar"], "--intention: invalid choice"),
-    (["--preview-mode", "ahead"], "--preview-mode: invalid choice"),
 ])
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys, args, message):
     assert _drive(tmp_path, *args) == 2
@@ -58,20 +57,6 @@ def test_a_checkpoint_of_another_model_is_refused(tmp_path, capsys):
 def test_cict_policy_needs_a_checkpoint(tmp_path, capsys):
     code = cli.main(["drive", "--policy", "cict", "--out", str(tmp_path / "out")])
     assert code == 2 and "needs --workdir" in capsys.readouterr().err
-
-
-def test_the_preview_mode_is_a_setting_of_the_run_only_when_not_the_default(tmp_path, capsys):
-    # Runs written before the mode existed have no such key and must still resume.
-    assert _drive(tmp_path, "--videos", "0") == 0
-    assert "preview_mode" not in json.loads((tmp_path / "out" / "run.json").read_text())
-    other = tmp_path / "ff"
-    other.mkdir()
-    assert _drive(other, "--videos", "0", "--preview-mode", "feedforward") == 0
-    run = json.loads((other / "out" / "run.json").read_text())
-    assert run["preview_mode"] == "feedforward"
-    # Resuming the first run with the other mode is refused (other settings).
-    assert _drive(tmp_path, "--videos", "0", "--preview-mode", "feedforward") == 2
-    assert "settings" in capsys.readouterr().err
 
 
 def test_expert_plan_takes_no_workdir(tmp_path, capsys):

@@ -205,86 +205,6 @@ def test_preview_reads_the_plan_ahead_of_the_present():
         ctl.ControllerConfig(preview=-0.1)
 
 
-class _CirclePlan:
-    """A plan on a left circle of radius R at speed v, starting at the origin heading +x."""
-
-    def __init__(self, radius, speed):
-        self.t_start, self.origin, self.horizon = 0.0, np.zeros(3), 3.0
-        self._at = _circle(radius, speed)
-
-    def kinematics(self, t):
-        return self._at(float(t))
-
-
-def test_feedforward_preview_steers_the_circle_s_curvature_reference_preview_turns_in():
-    radius, speed, preview = 12.0, 5.0, 0.8
-    plan = _CirclePlan(radius, speed)
-    car = np.zeros(3)  # on the plan at t = 0
-    cfg = ctl.ControllerConfig(preview=preview, preview_mode="feedforward")
-    control, _ = tracking.track_plan(plan, car, speed, 0.0, cfg)
-    # Errors against the present point are zero: the feed-forward alone, g k_k v / R.
-    g_kk = cfg.yaw_rate_gain * cfg.k_k
-    assert float(control.steer) == pytest.approx(math.atan(g_kk * cfg.wheelbase / radius),
-                                                 abs=1e-12)
-    # The whole reference read 4 m ahead (a = v preview / R of arc): against the point's
-    # tangent the car has the heading error -a and lies R (1 - cos a) to its left (outside);
-    # the heading term adds yaw towards the inside.
-    ref_cfg = ctl.ControllerConfig(preview=preview)
-    control_ref, _ = tracking.track_plan(plan, car, speed, 0.0, ref_cfg)
-    a = speed * preview / radius
-    e = radius * (1 - math.cos(a))
-    omega = ref_cfg.yaw_rate_gain * (
-        ref_cfg.k_k * speed / radius * math.cos(-a) / (1 - e / radius)
-        + ref_cfg.k_theta * speed * a - ref_cfg.k_e * speed * math.sin(a) / a * e)
-    assert float(control_ref.steer) == pytest.approx(
-        math.atan(omega * ref_cfg.wheelbase / speed), abs=1e-9)
-    assert float(control_ref.steer) > 1.5 * float(control.steer)
-    # The speed law reads ahead in both modes (the circle's speed is constant: no throttle).
-    assert float(control.accel) == pytest.approx(0.0, abs=1e-9)
-
-
-def _replanned_circle_radius(radius, speed, config, steps=400):
-    """The car's final distance from the centre of a left circle (centre (0, R)) when every
-    control tick tracks a fresh plan that starts at the car's projection onto the circle, as a
-    planner re-planning from the car at every tick gives."""
-    state = _state(0.0, 0.0, 0.0, speed)
-    for _ in range(steps):
-        phase = math.atan2(state.x, radius - state.y)
-
-        def at(t, phase=phase):
-            a = phase + speed / radius * t
-            return (np.array([radius * math.sin(a), radius - radius * math.cos(a)]),
-                    speed * np.array([math.cos(a), math.sin(a)]),
-                    speed**2 / radius * np.array([-math.sin(a), math.cos(a)]))
-
-        command, _ = tracking.track(*at(config.preview), WORLD, _pose(state), state.v, 0.0,
-                                    3.0, config, present=at(0.0))
-        state = vehicle.step(state, command.steer, command.accel, DT)
-    return math.hypot(state.x, state.y - radius)
-
-
-def test_feedforward_preview_does_not_cut_a_replanned_circle_reference_preview_does():
-    radius, speed = 12.0, 5.0
-    ff = _replanned_circle_radius(
-        radius, speed, ctl.ControllerConfig(preview=0.8, preview_mode="feedforward"))
-    ahead = _replanned_circle_radius(radius, speed, ctl.ControllerConfig(preview=0.8))
-    exact = _replanned_circle_radius(radius, speed, ctl.ControllerConfig(preview=0.0))
-    assert abs(ff - radius) < 0.1 and abs(exact - radius) < 0.1
-    assert radius - ahead > 0.5  # inside the circle: the corner is cut
-
-
-def test_feedforward_mode_needs_the_present_and_a_known_mode():
-    cfg = ctl.ControllerConfig(preview=0.5, preview_mode="feedforward")
-    with pytest.raises(ValueError, match="present: required"):
-        tracking.track(np.zeros(2), np.array([1.0, 0.0]), np.zeros(2), WORLD, WORLD, 1.0, 0.0,
-                       3.0, cfg)
-    with pytest.raises(ValueError, match="present: expected three arrays"):
-        tracking.track(np.zeros(2), np.array([1.0, 0.0]), np.zeros(2), WORLD, WORLD, 1.0, 0.0,
-                       3.0, cfg, present=(np.zeros(2), np.zeros(2), np.zeros((1, 2))))
-    with pytest.raises(ValueError, match="preview_mode: expected one of reference, feedforward"):
-        ctl.ControllerConfig(preview_mode="ahead")
-
-
 def test_sampled_plan_batched_interpolation_and_derivatives():
     times = np.linspace(0.0, 3.0, 31)
     cars = np.array([1.0, 2.0])[:, None, None]
@@ -299,6 +219,19 @@ def test_sampled_plan_batched_interpolation_and_derivatives():
         tracking.SampledPlan(times=np.array([0.0, 0.0]), positions=np.zeros((2, 2)))
     with pytest.raises(ValueError, match="SampledPlan.positions"):
         tracking.SampledPlan(times=times, positions=np.zeros((30, 2)))
+
+
+def test_sampled_plan_curvature_at_its_start_is_the_circle_s():
+    """A tracker re-planning at 10 Hz reads each plan in its first tenth of a second."""
+    radius, speed = 10.0, 5.0
+    times = np.linspace(0.0, 3.0, 61)  # 0.05 s, a rollout's world steps
+    angle = speed / radius * times
+    positions = radius * np.stack([np.sin(angle), 1 - np.cos(angle)], -1)
+    plan = tracking.SampledPlan(times=times, positions=positions)
+    for t in (0.0, 0.05, 0.1):
+        ref = ctl.reference_from_kinematics(*plan.kinematics(t))
+        assert float(ref.curvature) == pytest.approx(1 / radius, rel=0.01)
+        assert float(ref.speed) == pytest.approx(speed, rel=0.01)
 
 
 def test_standing_start_and_stop():
