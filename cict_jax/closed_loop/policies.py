@@ -76,9 +76,6 @@ class ExpertPolicy:
         del slot
 
 
-EXPERT_PLAN_DT = 0.05  # seconds between the samples of an expert plan (the world's step)
-
-
 class ExpertPlanPolicy:
     """Plans with the expert's own future: the world (traffic included) rolled forward under
     the expert for ``horizon`` seconds from the observed state, the ego's rear-axle path in the
