@@ -37,6 +37,7 @@ from cict_jax.control import tracking
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline import planner
 from cict_jax.pipeline.models import inference_params
+from cict_jax.sim import expert as expert_lib
 from cict_jax.sim import frozen
 from cict_jax.sim import world as world_lib
 
@@ -155,6 +156,20 @@ class ExpertPlanPolicy:
                 np.concatenate([a, a]) for a in (positions, velocities * 0, accelerations * 0))
         times = dt * np.arange(len(positions))
         return times, (positions, velocities, accelerations), memories
+
+    @staticmethod
+    def takeover_memory(state: world_lib.WorldState):
+        """The expert's memory for taking over ``state`` now from another driver: the car's
+        current steering angle and acceleration (clipped to the expert's comfort limits), a
+        settled perception of the present, the wander it had."""
+        memory = state.expert
+        return dataclasses.replace(
+            memory,
+            perceived=np.tile(np.asarray(world_lib.ego_perception(state), np.float64),
+                              (len(memory.perceived), 1)),
+            accel=float(np.clip(state.ego_accel, -expert_lib.MAX_DECEL, expert_lib.MAX_ACCEL)),
+            steer=float(state.ego_steer),
+        )
 
     def _start_memory(self, slot: int, state: world_lib.WorldState):
         last = self._memories.get(slot)

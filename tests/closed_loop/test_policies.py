@@ -199,3 +199,21 @@ def test_expert_plan_policy_drives_its_episodes_like_the_expert():
     assert records[0]["policy"] == "expert_plan"
     assert records[0]["success"], records[0]["failure"]
     assert records[0]["plans"] >= 10 * 0.9 * records[0]["time_s"]
+
+
+def test_takeover_memory_starts_from_the_car_s_command_and_the_present():
+    state = _driven_state(30)
+    state = frozen.replace(state, ego_steer=0.2, ego_accel=-6.0)  # as another driver left it
+    memory = policies.ExpertPlanPolicy.takeover_memory(state)
+    assert memory.steer == 0.2 and memory.accel == -expert_lib.MAX_DECEL
+    np.testing.assert_array_equal(memory.perceived,
+                                  np.tile(world_lib.ego_perception(state),
+                                          (len(state.expert.perceived), 1)))
+    assert memory.wander == state.expert.wander
+    # The rollout from it starts steering from 0.2 rad: its first curvature is near
+    # tan(0.2) / L, within the expert's steering rate of one step.
+    _, (_, vel, acc), _ = policies.ExpertPlanPolicy(1).rollout(state, memory)
+    kappa = (vel[0, 0] * acc[0, 1] - vel[0, 1] * acc[0, 0]) / np.hypot(*vel[0]) ** 3
+    wheelbase = state.static.config.vehicle.wheelbase
+    rate = 0.8 * state.static.config.dt
+    assert np.tan(0.2 - rate) / wheelbase - 1e-9 <= kappa <= np.tan(0.2 + rate) / wheelbase

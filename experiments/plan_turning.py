@@ -1,0 +1,177 @@
+"""How much do a policy's plans turn, against the expert's from the same states? At every
+planning step of a closed-loop run, the expert takes over the car as it is (its current steering
+and acceleration, ``ExpertPlanPolicy.takeover_memory``) and is rolled forward with the world;
+the curvature and heading of the policy's plan and of that rollout are compared at a few times
+into the plan, over the plans made while the car turns.
+
+    python -m experiments.plan_turning --workdir runs/cict_drive [--tasks empty] \
+        [--episodes 5] [--preview-s 0.8] [--out DIR]
+
+A plan "turns" when the expert's rollout starts with a curvature above ``--min-curvature``
+(1/m) at more than ``--min-speed`` m/s; curvatures and headings are signed along that turn
+(> 0: turning the expert's way), headings relative to the car's at the plan's instant. Prints a
+markdown table; ``--out`` also writes ``plans.jsonl`` (one row per plan), ``summary.json`` and
+``summary.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+PROBE_TIMES = (0.0, 0.3, 0.8, 1.5)  # seconds into each plan
+
+
+class ExpertComparison:
+    """A planner policy that drives as ``policy`` does and records, for every plan it makes,
+    the plan's and the expert's curvature and heading at ``PROBE_TIMES`` (:attr:`rows`)."""
+
+    kind = "planner"
+
+    def __init__(self, policy):
+        from cict_jax.closed_loop import policies
+
+        if policy.kind != "planner":
+            raise ValueError(f"policy: expected a planner policy, got {policy.name!r}")
+        self.policy = policy
+        self.name = policy.name
+        self.batch_size = policy.batch_size
+        self._expert = policies.ExpertPlanPolicy(policy.batch_size, horizon=max(PROBE_TIMES))
+        self._inner_observe = getattr(policy, "observe", None)
+        self.rows: list[dict] = []
+
+    def observe(self, state) -> dict:
+        from cict_jax.sim import world as world_lib
+
+        observe = self._inner_observe or world_lib.observe
+        return {**observe(state), "state": state}
+
+    def reset_slot(self, slot: int) -> None:
+        self.policy.reset_slot(slot)
+
+    def query(self, plans, t):
+        return self.policy.query(plans, t)
+
+    def plan(self, observations):
+        from cict_jax.control import controller as ctl
+        from cict_jax.control import tracking
+
+        plans = self.policy.plan(observations)
+        probes = {}
+        for t in PROBE_TIMES:
+            pos, vel, acc = self.policy.query(plans, np.full(len(plans), t))
+            probes[t] = ctl.reference_from_kinematics(pos, vel, acc)
+        for slot, obs in enumerate(observations):
+            if obs is None:
+                continue
+            state = obs["state"]
+            times, kinematics, _ = self._expert.rollout(
+                state, self._expert.takeover_memory(state))
+            if times[-1] < max(PROBE_TIMES):
+                continue  # the expert's rollout collides: no plan to compare with
+            expert = tracking.SampledPlan(times, *kinematics)
+            row = {"time": float(state.time), "speed": float(state.ego.v)}
+            for t in PROBE_TIMES:
+                ref = ctl.reference_from_kinematics(*expert.kinematics(t))
+                row[f"expert_curvature_{t}"] = float(ref.curvature)
+                row[f"expert_heading_{t}"] = float(ref.heading)
+                row[f"plan_curvature_{t}"] = float(probes[t].curvature[slot])
+                row[f"plan_heading_{t}"] = float(probes[t].heading[slot])
+            self.rows.append(row)
+        return plans
+
+
+def summarize(rows: list[dict], min_curvature: float = 0.03, min_speed: float = 2.0) -> dict:
+    """Medians over the turning plans of the signed curvature (1/m) and heading (rad) of the
+    expert's rollout and of the plan at each probe time, and the plan's share of the expert's.
+    """
+    if not min_curvature > 0:
+        raise ValueError(f"--min-curvature: expected > 0 1/m, got {min_curvature}")
+    start = np.array([r[f"expert_curvature_{PROBE_TIMES[0]}"] for r in rows], np.float64)
+    speed = np.array([r["speed"] for r in rows], np.float64)
+    turning = (np.abs(start) > min_curvature) & (speed > min_speed)
+    sign = np.sign(start[turning])
+    out = {"plans": len(rows), "turning": int(turning.sum()), "min_curvature": min_curvature,
+           "min_speed": min_speed, "times": {}}
+    if not turning.any():
+        return out
+    for t in PROBE_TIMES:
+        entry = {}
+        for quantity in ("curvature", "heading"):
+            values = {}
+            for who in ("expert", "plan"):
+                a = np.array([r[f"{who}_{quantity}_{t}"] for r in rows], np.float64)
+                values[who] = float(np.median(a[turning] * sign))
+            entry[quantity] = values
+        out["times"][str(t)] = entry
+    return out
+
+
+def markdown(summary: dict) -> str:
+    lines = [
+        f"{summary['turning']} of {summary['plans']} plans made while the car turned "
+        f"(the expert's curvature at the start above {summary['min_curvature']} 1/m, speed "
+        f"above {summary['min_speed']} m/s); medians, signed along the expert's turn:",
+        "",
+        "| time into the plan (s) | curvature: expert / plan (1/m) "
+        "| heading: expert / plan (rad) |",
+        "| --- | --- | --- |",
+    ]
+    for t, entry in summary["times"].items():
+        c, h = entry["curvature"], entry["heading"]
+        lines.append(f"| {t} | {c['expert']:.3f} / {c['plan']:.3f} | "
+                     f"{h['expert']:.3f} / {h['plan']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workdir", required=True, help="a `cict train` checkpoint")
+    parser.add_argument("--suite", default="nocrash")
+    parser.add_argument("--tasks", default="empty", help="comma-separated (default empty)")
+    parser.add_argument("--towns", default="train", choices=("train", "new"))
+    parser.add_argument("--episodes", type=int, default=5, help="per task (default 5)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--preview-s", type=float, default=0.8)
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--precision", default="float32", choices=("float32", "bfloat16"))
+    parser.add_argument("--min-curvature", type=float, default=0.03)
+    parser.add_argument("--min-speed", type=float, default=2.0)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+
+    from cict_jax.closed_loop import episodes, policies
+    from cict_jax.commands.drive import dataset_towns
+    from cict_jax.control import controller as ctl
+    from cict_jax.io import files
+    from cict_jax.pipeline import checkpoint
+    from cict_jax.sim import suites
+
+    config, params, _ = checkpoint.load_cict_checkpoint(args.workdir)
+    train_towns, every_town, town_config = dataset_towns(config.dataset)
+    specs = suites.episode_specs(args.suite, args.towns, args.episodes, train_towns,
+                                 seed=args.seed, tasks=tuple(args.tasks.split(",")))
+    suites.check_new_conditions(specs, every_town)
+    policy = ExpertComparison(policies.CICTPolicy(config, params, args.batch_size,
+                                                  precision=args.precision))
+    clock = episodes.ClockConfig(controller=ctl.ControllerConfig(preview=args.preview_s))
+    episodes.run_episodes(specs, policy, town_config=town_config, clock=clock,
+                          batch_size=args.batch_size)
+    summary = summarize(policy.rows, args.min_curvature, args.min_speed)
+    table = markdown(summary)
+    print(table)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        files.write_text(out / "plans.jsonl",
+                         "".join(json.dumps(r) + "\n" for r in policy.rows))
+        files.write_json(out / "summary.json", summary)
+        files.write_text(out / "summary.md", table)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
