@@ -6,6 +6,8 @@ into the plan, over the plans made while the car turns.
 
     python -m experiments.plan_turning --workdir runs/cict_drive [--tasks empty] \
         [--episodes 5] [--preview-s 0.8] [--out DIR]
+    python -m experiments.plan_turning --workdir runs/cict_drive --validation 512 \
+        [--data-dir D]     # open loop: the model against the recorded labels
 
 A plan "turns" when the expert's rollout starts with a curvature above ``--min-curvature``
 (1/m) at more than ``--min-speed`` m/s; curvatures and headings are signed along that turn
@@ -84,6 +86,53 @@ class ExpertComparison:
         return plans
 
 
+def _curvature_heading(velocity: np.ndarray, acceleration: np.ndarray):
+    from cict_jax.control import controller as ctl
+
+    ref = ctl.reference_from_kinematics(np.zeros_like(velocity), velocity, acceleration)
+    return ref.curvature, ref.heading
+
+
+def validation_rows(config, params, source, limit: int | None = None,
+                    batch_size: int = 16) -> list[dict]:
+    """The same rows open loop, on recorded examples: ``expert_*`` from the labels (the
+    expert's recorded future), ``plan_*`` from the model's prediction on the example. Examples
+    whose labels end before the last probe time are left out."""
+    import jax
+    import jax.numpy as jnp
+
+    from cict_jax.io import input_pipeline
+    from cict_jax.pipeline.predict import batch_from_host, make_cict_predict
+
+    predict = jax.jit(make_cict_predict(config))
+    size = (config.intention.image_height, config.intention.image_width)
+    rows = []
+    for batch in input_pipeline.eval_batches(source, batch_size, limit=limit, image_size=size):
+        device = jax.tree.map(jnp.asarray, batch)
+        times = np.asarray(batch["times"], np.float64)
+        probe = jnp.asarray(np.broadcast_to(np.asarray(PROBE_TIMES, np.float32),
+                                            (times.shape[0], len(PROBE_TIMES))))
+        kin = jax.tree.map(np.asarray, predict(params.generator, params.trajectory, device,
+                                               probe)["kinematics"])
+        labels = jax.tree.map(np.asarray, batch_from_host(device).labels)
+        plan_k, plan_h = _curvature_heading(kin.velocity, kin.acceleration)
+        label_k, label_h = _curvature_heading(labels.velocities, labels.accelerations)
+        valid = np.asarray(batch["valid"], bool)
+        for b in range(times.shape[0]):
+            # the labels' 0.1 s grid holds every probe time
+            index = [int(np.argmin(np.abs(times[b] - t))) for t in PROBE_TIMES]
+            if not valid[b, index].all():
+                continue  # padding, or a drive that ends within the probe times
+            row = {"time": 0.0, "speed": float(batch["v0"][b])}
+            for j, (t, i) in enumerate(zip(PROBE_TIMES, index, strict=True)):
+                row[f"expert_curvature_{t}"] = float(label_k[b, i])
+                row[f"expert_heading_{t}"] = float(label_h[b, i])
+                row[f"plan_curvature_{t}"] = float(plan_k[b, j])
+                row[f"plan_heading_{t}"] = float(plan_h[b, j])
+            rows.append(row)
+    return rows
+
+
 def summarize(rows: list[dict], min_curvature: float = 0.03, min_speed: float = 2.0) -> dict:
     """Medians over the turning plans of the signed curvature (1/m) and heading (rad) of the
     expert's rollout and of the plan at each probe time, and the plan's share of the expert's.
@@ -140,6 +189,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--precision", default="float32", choices=("float32", "bfloat16"))
     parser.add_argument("--min-curvature", type=float, default=0.03)
     parser.add_argument("--min-speed", type=float, default=2.0)
+    parser.add_argument("--validation", type=int, default=None, metavar="N",
+                        help="instead of driving: the first N validation examples of the "
+                             "model's dataset, open loop (the labels as the expert's plans)")
+    parser.add_argument("--dataset", default=None,
+                        help="--validation's dataset (default: the model's)")
+    parser.add_argument("--data-dir", default=None, help="where the dataset is built")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
 
@@ -151,23 +206,30 @@ def main(argv: list[str] | None = None) -> int:
     from cict_jax.sim import suites
 
     config, params, _ = checkpoint.load_cict_checkpoint(args.workdir)
-    train_towns, every_town, town_config = dataset_towns(config.dataset)
-    specs = suites.episode_specs(args.suite, args.towns, args.episodes, train_towns,
-                                 seed=args.seed, tasks=tuple(args.tasks.split(",")))
-    suites.check_new_conditions(specs, every_town)
-    policy = ExpertComparison(policies.CICTPolicy(config, params, args.batch_size,
-                                                  precision=args.precision))
-    clock = episodes.ClockConfig(controller=ctl.ControllerConfig(preview=args.preview_s))
-    episodes.run_episodes(specs, policy, town_config=town_config, clock=clock,
-                          batch_size=args.batch_size)
-    summary = summarize(policy.rows, args.min_curvature, args.min_speed)
+    if args.validation is not None:
+        from data_pipelines import build
+
+        source = build.data_source(args.dataset or config.dataset, "validation",
+                                   args.data_dir)
+        rows = validation_rows(config, params, source, limit=args.validation)
+    else:
+        train_towns, every_town, town_config = dataset_towns(config.dataset)
+        specs = suites.episode_specs(args.suite, args.towns, args.episodes, train_towns,
+                                     seed=args.seed, tasks=tuple(args.tasks.split(",")))
+        suites.check_new_conditions(specs, every_town)
+        policy = ExpertComparison(policies.CICTPolicy(config, params, args.batch_size,
+                                                      precision=args.precision))
+        clock = episodes.ClockConfig(controller=ctl.ControllerConfig(preview=args.preview_s))
+        episodes.run_episodes(specs, policy, town_config=town_config, clock=clock,
+                              batch_size=args.batch_size)
+        rows = policy.rows
+    summary = summarize(rows, args.min_curvature, args.min_speed)
     table = markdown(summary)
     print(table)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        files.write_text(out / "plans.jsonl",
-                         "".join(json.dumps(r) + "\n" for r in policy.rows))
+        files.write_text(out / "plans.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
         files.write_json(out / "summary.json", summary)
         files.write_text(out / "summary.md", table)
     return 0

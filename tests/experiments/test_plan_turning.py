@@ -1,6 +1,8 @@
 """experiments.plan_turning: the medians over turning plans hand-worked, and a closed-loop run
 of a policy that never turns against the expert's rollouts from the same states."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -60,3 +62,37 @@ def test_a_policy_that_never_turns_against_the_expert_in_closed_loop():
     assert heading.max() > 0.2 and curvature.max() > 0.03
     with pytest.raises(ValueError, match="planner policy"):
         plan_turning.ExpertComparison(policies.ExpertPolicy())
+
+
+def test_validation_rows_take_the_expert_from_the_labels(tiny_cict_workdir, synthetic_tiny_dir,
+                                                         tmp_path):
+    from cict_jax.pipeline import checkpoint
+    from data_pipelines import build
+
+    config, params, _ = checkpoint.load_cict_checkpoint(tiny_cict_workdir)
+    source = build.data_source(config.dataset, "validation", synthetic_tiny_dir)
+    rows = plan_turning.validation_rows(config, params, source, limit=5, batch_size=4)
+    assert len(rows) == 5
+    for b, row in enumerate(rows):
+        example = source[b]
+        trajectory = example["trajectory"]
+        times = np.asarray(trajectory["times"])
+        assert row["speed"] == pytest.approx(float(example["v0"]))
+        for t in plan_turning.PROBE_TIMES:
+            i = int(np.argmin(np.abs(times - t)))
+            (vx, vy), (ax, ay) = trajectory["velocities"][i], trajectory["accelerations"][i]
+            speed = np.hypot(vx, vy)
+            assert row[f"expert_heading_{t}"] == pytest.approx(np.arctan2(vy, vx), abs=1e-5)
+            assert row[f"expert_curvature_{t}"] == pytest.approx(
+                (vx * ay - vy * ax) / speed**3, rel=1e-4, abs=1e-5)
+            assert np.isfinite(row[f"plan_curvature_{t}"])
+    # --validation from the command line writes the same examples (its batches are larger, so
+    # the model's outputs may differ in the last bits).
+    out = tmp_path / "out"
+    assert plan_turning.main(["--workdir", str(tiny_cict_workdir), "--validation", "5",
+                              "--data-dir", str(synthetic_tiny_dir), "--out", str(out)]) == 0
+    written = [json.loads(line) for line in (out / "plans.jsonl").read_text().splitlines()]
+    expert_columns = [{k: v for k, v in r.items() if not k.startswith("plan_")} for r in rows]
+    assert [{k: v for k, v in r.items() if not k.startswith("plan_")}
+            for r in written] == expert_columns
+    assert json.loads((out / "summary.json").read_text())["plans"] == 5
