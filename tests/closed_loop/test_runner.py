@@ -103,3 +103,13 @@ def test_frame_fn_draws_the_plan_in_the_top_view():
     without = runner.make_frame_fn()(slot, obs, None)
     assert frame.shape == without.shape and frame.dtype == np.uint8
     assert np.any(frame != without)
+
+
+def test_frame_fn_renders_the_camera_for_a_policy_that_senses_the_state():
+    spec = _specs()[0]
+    slot = episodes._new_slot(spec, TOWN, episodes.ClockConfig(), {})
+    from cict_jax.sim import world
+
+    sensed = runner.make_frame_fn()(slot, policies.ExpertPlanPolicy.observe(slot.state), None)
+    camera = runner.make_frame_fn()(slot, world.observe(slot.state), None)
+    np.testing.assert_array_equal(sensed, camera)
