@@ -58,14 +58,13 @@ class ExpertComparison:
         return self.policy.query(plans, t)
 
     def plan(self, observations):
-        from cict_jax.control import controller as ctl
         from cict_jax.control import tracking
 
         plans = self.policy.plan(observations)
-        probes = {}
-        for t in PROBE_TIMES:
-            pos, vel, acc = self.policy.query(plans, np.full(len(plans), t))
-            probes[t] = ctl.reference_from_kinematics(pos, vel, acc)
+        # (len(plans), len(PROBE_TIMES)) curvature and heading of every plan
+        probed = [self.policy.query(plans, np.full(len(plans), t))[1:] for t in PROBE_TIMES]
+        plan_k, plan_h = _curvature_heading(np.stack([v for v, _ in probed], 1),
+                                            np.stack([a for _, a in probed], 1))
         for slot, obs in enumerate(observations):
             if obs is None:
                 continue
@@ -74,23 +73,31 @@ class ExpertComparison:
                 state, self._expert.takeover_memory(state))
             if times[-1] < max(PROBE_TIMES):
                 continue  # the expert's rollout collides: no plan to compare with
-            expert = tracking.SampledPlan(times, *kinematics)
-            row = {"time": float(state.time), "speed": float(state.ego.v)}
-            for t in PROBE_TIMES:
-                ref = ctl.reference_from_kinematics(*expert.kinematics(t))
-                row[f"expert_curvature_{t}"] = float(ref.curvature)
-                row[f"expert_heading_{t}"] = float(ref.heading)
-                row[f"plan_curvature_{t}"] = float(probes[t].curvature[slot])
-                row[f"plan_heading_{t}"] = float(probes[t].heading[slot])
-            self.rows.append(row)
+            _, vel, acc = tracking.SampledPlan(times, *kinematics).kinematics(
+                np.asarray(PROBE_TIMES))
+            expert_k, expert_h = _curvature_heading(vel, acc)
+            self.rows.append(_row(float(state.time), float(state.ego.v), expert_k, expert_h,
+                                  plan_k[slot], plan_h[slot]))
         return plans
 
 
 def _curvature_heading(velocity: np.ndarray, acceleration: np.ndarray):
+    """(curvature 1/m, heading rad) of (..., 2) velocities and accelerations."""
     from cict_jax.control import controller as ctl
 
     ref = ctl.reference_from_kinematics(np.zeros_like(velocity), velocity, acceleration)
     return ref.curvature, ref.heading
+
+
+def _row(time: float, speed: float, expert_k, expert_h, plan_k, plan_h) -> dict:
+    """One plan's row from its values at ``PROBE_TIMES`` (each (len(PROBE_TIMES),))."""
+    row = {"time": time, "speed": speed}
+    for j, t in enumerate(PROBE_TIMES):
+        row[f"expert_curvature_{t}"] = float(expert_k[j])
+        row[f"expert_heading_{t}"] = float(expert_h[j])
+        row[f"plan_curvature_{t}"] = float(plan_k[j])
+        row[f"plan_heading_{t}"] = float(plan_h[j])
+    return row
 
 
 def validation_rows(config, params, source, limit: int | None = None,
@@ -123,20 +130,14 @@ def validation_rows(config, params, source, limit: int | None = None,
             index = [int(np.argmin(np.abs(times[b] - t))) for t in PROBE_TIMES]
             if not valid[b, index].all():
                 continue  # padding, or a drive that ends within the probe times
-            row = {"time": 0.0, "speed": float(batch["v0"][b])}
-            for j, (t, i) in enumerate(zip(PROBE_TIMES, index, strict=True)):
-                row[f"expert_curvature_{t}"] = float(label_k[b, i])
-                row[f"expert_heading_{t}"] = float(label_h[b, i])
-                row[f"plan_curvature_{t}"] = float(plan_k[b, j])
-                row[f"plan_heading_{t}"] = float(plan_h[b, j])
-            rows.append(row)
+            rows.append(_row(0.0, float(batch["v0"][b]), label_k[b, index], label_h[b, index],
+                             plan_k[b], plan_h[b]))
     return rows
 
 
 def summarize(rows: list[dict], min_curvature: float = 0.03, min_speed: float = 2.0) -> dict:
     """Medians over the turning plans of the signed curvature (1/m) and heading (rad) of the
-    expert's rollout and of the plan at each probe time, and the plan's share of the expert's.
-    """
+    expert's rollout and of the plan at each probe time."""
     if not min_curvature > 0:
         raise ValueError(f"--min-curvature: expected > 0 1/m, got {min_curvature}")
     start = np.array([r[f"expert_curvature_{PROBE_TIMES[0]}"] for r in rows], np.float64)
