@@ -226,6 +226,12 @@ class ConstantVelocityPolicy:
         self.batch_size = batch_size
         self.min_speed = float(min_speed)
 
+    @staticmethod
+    def observe(state: world_lib.WorldState) -> dict:
+        """The speedometer and the clock: all a constant-velocity plan reads, so the runner
+        renders no camera, LiDAR or route map for it (videos render their own camera)."""
+        return {"speed": float(state.ego.v), "time": state.time}
+
     def reset_slot(self, slot: int) -> None:
         del slot
 

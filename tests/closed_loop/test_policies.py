@@ -81,6 +81,13 @@ def test_the_runner_senses_with_the_policy_s_observe():
                                     batch_size=1)
     assert records[0]["plans"] >= 1 and len(policy.seen) == records[0]["plans"]
     assert all("intention" in keys for keys in policy.seen)
+    # The plain policy reads only its speedometer (no camera, LiDAR or route map is rendered
+    # for it) and drives exactly the same episode.
+    plain = policies.ConstantVelocityPolicy(1)
+    assert sorted(plain.observe(suites.make_world(specs[0], town_lib.TownConfig()))) == [
+        "speed", "time"]
+    assert episodes.run_episodes(specs, plain, town_config=town_lib.TownConfig(),
+                                 batch_size=1) == records
 
 
 def _recording(policy):
