@@ -33,9 +33,14 @@ def run_study(
     seed: int = 0,
     route_length: float | None = None,
     progress: bool = True,
+    policy=None,
 ) -> dict:
     """Runs every (tracker, latency) point; returns ``{tracker: [{latency_ms, success_rate,
-    driving_score, route_completion}, ...]}`` and writes the JSON and the figure."""
+    driving_score, route_completion}, ...]}`` and writes the JSON and the figure.
+
+    ``policy``: the planner to study (``closed_loop.policies``, for ``batch_size`` cars);
+    default the checkpoint's CICT model, planning in bfloat16. The checkpoint's dataset names
+    the training towns either way."""
     from cict_jax.closed_loop import episodes as episodes_lib
     from cict_jax.closed_loop import policies, runner
     from cict_jax.commands.drive import dataset_towns
@@ -45,7 +50,13 @@ def run_study(
 
     out = Path(out)
     config, params, step = load_cict_checkpoint(workdir)
-    policy = policies.CICTPolicy(config, params, batch_size, precision="bfloat16")
+    policy_settings = {}
+    if policy is None:
+        policy = policies.CICTPolicy(config, params, batch_size, precision="bfloat16")
+        policy_settings = {"precision": "bfloat16"}
+    if policy.kind != "planner":
+        raise ValueError(f"policy: the latency study needs a planner; {policy.name!r} does "
+                         "not plan")
     train_towns, every_town, town_config = dataset_towns(config.dataset)
     specs = suites.episode_specs(suite, "train", episodes, train_towns, seed=seed, tasks=(task,),
                                  route_length=route_length)
@@ -57,7 +68,7 @@ def run_study(
             settings = runner.run_settings(
                 suite, "train", policy.name, clock, tasks=(task,), episodes_per_task=episodes,
                 seed=seed, dataset=config.dataset, route_length=route_length,
-                workdir=str(workdir), step=int(step), precision="bfloat16",
+                workdir=str(workdir), step=int(step), **policy_settings,
             )
             summary = runner.run_benchmark(
                 out / f"{tracker}_{int(latency)}ms", specs, policy, settings,

@@ -2,7 +2,10 @@
 anywhere), XLA's backend optimisation off, rank promotion raises, float64 available on
 request."""
 
+import fcntl
 import os
+import pathlib
+import shutil
 
 # The suite compiles far more than it runs: the tiny preset's combined train step compiles in
 # 21 s instead of 57 s without LLVM's optimisation (and runs a step in 2.0 s instead of 0.6 s),
@@ -22,6 +25,24 @@ SHARED_DATA = os.path.join(os.path.dirname(REPO_ROOT), "shared", "data")
 # Identical programs compiled by several tests (the full-size model) are compiled once.
 jax.config.update("jax_compilation_cache_dir", os.path.join(REPO_ROOT, ".jax_cache"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def _built_once(tmp_path_factory, name: str, build_into) -> pathlib.Path:
+    """``build_into(path)`` run once for the whole test run, its directory shared read-only:
+    under pytest-xdist the workers share one base directory and a file lock, so the first
+    worker that needs it builds it and the others wait for it and read it."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    path, done = root / name, root / f"{name}.complete"
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            shutil.rmtree(path, ignore_errors=True)
+            path.mkdir()
+            build_into(path)
+            done.touch()
+    return path
 
 
 def pytest_collection_modifyitems(config, items):
@@ -44,23 +65,21 @@ def shared_data():
 
 @pytest.fixture(scope="session")
 def toy_data_dir(tmp_path_factory):
-    """A tfds data dir holding toy_trajectories/tiny (built once per session, ~1 s)."""
+    """A tfds data dir holding toy_trajectories/tiny (built once per test run, ~1 s)."""
     from data_pipelines import build
 
-    data_dir = tmp_path_factory.mktemp("tfds")
-    build.build("toy_trajectories/tiny", data_dir)
-    return data_dir
+    return _built_once(tmp_path_factory, "tfds",
+                       lambda data_dir: build.build("toy_trajectories/tiny", data_dir))
 
 
 @pytest.fixture(scope="session")
 def synthetic_tiny_dir(tmp_path_factory):
-    """A tfds data dir holding synthetic_driving/tiny (built once per session, ~5 s); tests only
-    read it."""
+    """A tfds data dir holding synthetic_driving/tiny (built once per test run, ~5 s); tests
+    only read it."""
     from data_pipelines import build
 
-    data_dir = tmp_path_factory.mktemp("synthetic")
-    build.build("synthetic_driving/tiny", data_dir)
-    return data_dir
+    return _built_once(tmp_path_factory, "synthetic",
+                       lambda data_dir: build.build("synthetic_driving/tiny", data_dir))
 
 
 # The barely trained tiny CICT checkpoint of `cict train` (below).
@@ -73,14 +92,16 @@ TINY_CICT_SETTINGS = {"num_steps": TINY_CICT_STEPS, "checkpoint_every": 2, "samp
 def tiny_cict_workdir(tmp_path_factory, synthetic_tiny_dir):
     """A workdir of ``cict train --preset tiny`` with TINY_CICT_SETTINGS given as ``--set``
     (4 steps on synthetic_driving/tiny, checkpoints and sample panels at steps 2 and 4),
-    trained once per session (~10 s) for the tests of the CLI, the notebooks and driving.
+    trained once per test run (~30 s) for the tests of the CLI, the notebooks and driving.
     Tests that write into a workdir copy it (``shutil.copytree``)."""
     from cict_jax import cli
 
-    workdir = tmp_path_factory.mktemp("cict_train")
     settings = [arg for key, value in TINY_CICT_SETTINGS.items()
                 for arg in ("--set", f"{key}={value}")]
-    rc = cli.main(["train", "--preset", "tiny", "--workdir", str(workdir), "--data-dir",
-                   str(synthetic_tiny_dir), "--no-progress", *settings])
-    assert rc == 0
-    return workdir
+
+    def train(workdir):
+        rc = cli.main(["train", "--preset", "tiny", "--workdir", str(workdir), "--data-dir",
+                       str(synthetic_tiny_dir), "--no-progress", *settings])
+        assert rc == 0
+
+    return _built_once(tmp_path_factory, "cict_train", train)

@@ -214,7 +214,7 @@ def test_eval_of_a_trajectory_only_checkpoint_keeps_its_table(toy_data_dir, tmp_
     assert set(rows) == {"CICT (CT)", "constant velocity", "constant acceleration", "CTRV"}
 
 
-def test_drive_runs_the_trained_model_and_the_latency_study(trained, tmp_path, capsys):
+def test_drive_runs_the_trained_model(trained, tmp_path):
     # The shortest routes allowed (31 m: 35 m straight routes for seed 0, a 22 s time limit):
     # the barely trained model mostly stands still, so every episode lasts its time limit.
     out = tmp_path / "drive"
@@ -240,13 +240,28 @@ def test_drive_runs_the_trained_model_and_the_latency_study(trained, tmp_path, c
     policy, settings, _ = drive_command.make_policy(args)
     assert policy.name == "cict_oracle_intention" and settings["intention"] == "oracle"
 
+
+
+def test_the_latency_study_runs_both_trackers_at_every_latency(trained, tmp_path):
+    # The checkpoint names the towns; a constant-velocity planner keeps it cheap (the CICT
+    # model at latency is `cict drive`'s, above).
+    from cict_jax.closed_loop import policies
     from experiments import latency_study
 
     study = latency_study.run_study(trained, tmp_path / "latency", latencies=(0.0, 200.0),
                                     episodes=1, suite="carla", task="straight", batch_size=1,
-                                    route_length=31.0, progress=False)
-    assert [p["latency_ms"] for p in study["curves"]["async"]] == [0.0, 200.0]
+                                    route_length=31.0, progress=False,
+                                    policy=policies.ConstantVelocityPolicy(1))
     assert set(study["curves"]) == {"async", "sync"}
+    for points in study["curves"].values():
+        assert [p["latency_ms"] for p in points] == [0.0, 200.0]
+        assert all(p["success_rate"] == 100.0 for p in points)  # a straight route
+    run = json.loads((tmp_path / "latency" / "sync_200ms" / "run.json").read_text())
+    assert (run["policy"], run["tracker"], run["latency_ms"]) == ("constant_velocity", "sync",
+                                                                  200.0)
     assert (tmp_path / "latency" / "latency.png").stat().st_size > 1000
     saved = json.loads((tmp_path / "latency" / "latency.json").read_text())
     assert saved["curves"] == study["curves"]
+    with pytest.raises(ValueError, match="needs a planner"):
+        latency_study.run_study(trained, tmp_path / "expert", episodes=1,
+                                policy=policies.ExpertPolicy())
