@@ -33,6 +33,7 @@ command):
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -56,6 +57,13 @@ def model(config: TrajectoryConfig) -> TrajectoryModel:
 def init(rng: jax.Array, config: TrajectoryConfig = TrajectoryConfig()) -> Params:
     """Initial parameters (a pytree of float32 arrays; 3,065,858 values at the paper config).
     With command branches every leaf under ``head`` has a leading axis of ``num_branches``."""
+    return _init(rng, config)
+
+
+# Compiled: Flax's init runs the whole forward pass, which eagerly is hundreds of separately
+# compiled small ops.
+@functools.partial(jax.jit, static_argnums=1)
+def _init(rng: jax.Array, config: TrajectoryConfig) -> Params:
     inputs = jnp.zeros((1, config.num_frames, *config.frame_shape), jnp.float32)
     args = [inputs, jnp.zeros((1,), jnp.float32), jnp.zeros((1, 1), jnp.float32)]
     kwargs = {}

@@ -11,6 +11,7 @@ checkpoint for inference) needs nothing else.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -76,12 +77,16 @@ def _blank_image(config: IntentionConfig, channels: int) -> jax.Array:
     return jnp.zeros((1, config.image_height, config.image_width, channels), jnp.float32)
 
 
+# Compiled, as every init here: Flax's init runs the whole forward pass, which eagerly is
+# hundreds of separately compiled small ops.
+@functools.partial(jax.jit, static_argnums=1)
 def init_generator_params(rng: jax.Array, config: IntentionConfig) -> Any:
     """G's initial parameters (PyTorch's default initialisation; deterministic given rng)."""
     image = _blank_image(config, 3)
     return generator_model(config).init(rng, image, image)["params"]
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def init_discriminator_params(rng: jax.Array, config: IntentionConfig) -> Any:
     """D's initial parameters (deterministic given rng)."""
     image = _blank_image(config, 3)

@@ -11,8 +11,9 @@ from cict_jax.train.state import create_trajectory_state
 from cict_jax.train.steps import make_trajectory_train_step
 from data_pipelines import build
 
+# The tiny preset's narrow networks: the step's contract does not depend on their width.
 CONFIG = config_lib.replace(
-    TrajectoryTrainConfig(), {"batch_size": 4, "optimizer.learning_rate": 1e-3}
+    config_lib.trajectory_preset("tiny"), {"batch_size": 4, "optimizer.learning_rate": 1e-3}
 )
 
 
