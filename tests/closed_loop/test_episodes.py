@@ -30,6 +30,12 @@ class ScriptedPolicy:
         self.log = []  # (t_start, t_query) per slot and call
         self.observed = []
 
+    @staticmethod
+    def observe(state):
+        """The clock and the speedometer: its plans are functions of time (no camera, LiDAR or
+        route map is rendered for it)."""
+        return {"time": state.time, "speed": float(state.ego.v)}
+
     def reset_slot(self, slot):
         pass
 
@@ -145,6 +151,10 @@ class TowardsNearestBuilding(ScriptedPolicy):
     def __init__(self, buildings):
         super().__init__(1, straight(4.0))
         self.buildings = buildings
+
+    @staticmethod
+    def observe(state):
+        return {"time": state.time, "true_pose": state.ego_pose}
 
     def plan(self, observations):
         obs = observations[0]
