@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from cict_jax import config as config_lib
-from cict_jax.config import TrajectoryTrainConfig
 from cict_jax.evaluate import make_trajectory_eval_step
 from cict_jax.io import input_pipeline
 from cict_jax.train.state import create_trajectory_state
