@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
+from typing import Any
 
 DEFAULT_LATENCIES = (0.0, 100.0, 200.0, 300.0, 400.0, 500.0)
 
@@ -33,7 +34,7 @@ def run_study(
     seed: int = 0,
     route_length: float | None = None,
     progress: bool = True,
-    policy=None,
+    policy: Any = None,
 ) -> dict:
     """Runs every (tracker, latency) point; returns ``{tracker: [{latency_ms, success_rate,
     driving_score, route_completion}, ...]}`` and writes the JSON and the figure.
