@@ -45,20 +45,25 @@ def run_study(
     from cict_jax.closed_loop import episodes as episodes_lib
     from cict_jax.closed_loop import policies, runner
     from cict_jax.commands.drive import dataset_towns
-    from cict_jax.io import files
-    from cict_jax.pipeline.checkpoint import load_cict_checkpoint
+    from cict_jax.io import checkpoints, files
+    from cict_jax.pipeline.checkpoint import check_model_kind, load_cict_checkpoint
     from cict_jax.sim import suites
 
     out = Path(out)
-    config, params, step = load_cict_checkpoint(workdir)
     policy_settings = {}
     if policy is None:
+        config, params, step = load_cict_checkpoint(workdir)
+        dataset = config.dataset
         policy = policies.CICTPolicy(config, params, batch_size, precision="bfloat16")
         policy_settings = {"precision": "bfloat16"}
+    else:  # the checkpoint names the towns: its config is enough, not its parameters
+        step, saved, meta = checkpoints.read_json_items(workdir)
+        check_model_kind(workdir, meta, "cict")
+        dataset = saved["dataset"]
     if policy.kind != "planner":
         raise ValueError(f"policy: the latency study needs a planner; {policy.name!r} does "
                          "not plan")
-    train_towns, every_town, town_config = dataset_towns(config.dataset)
+    train_towns, every_town, town_config = dataset_towns(dataset)
     specs = suites.episode_specs(suite, "train", episodes, train_towns, seed=seed, tasks=(task,),
                                  route_length=route_length)
     suites.check_new_conditions(specs, every_town)
@@ -68,7 +73,7 @@ def run_study(
             clock = episodes_lib.ClockConfig(latency_ms=float(latency), tracker=tracker)
             settings = runner.run_settings(
                 suite, "train", policy.name, clock, tasks=(task,), episodes_per_task=episodes,
-                seed=seed, dataset=config.dataset, route_length=route_length,
+                seed=seed, dataset=dataset, route_length=route_length,
                 workdir=str(workdir), step=int(step), **policy_settings,
             )
             summary = runner.run_benchmark(

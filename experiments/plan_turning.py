@@ -109,7 +109,7 @@ def validation_rows(config, params, source, limit: int | None = None,
     import jax.numpy as jnp
 
     from cict_jax.io import input_pipeline
-    from cict_jax.pipeline.predict import batch_from_host, make_cict_predict
+    from cict_jax.pipeline.predict import make_cict_predict
 
     predict = jax.jit(make_cict_predict(config))
     size = (config.intention.image_height, config.intention.image_width)
@@ -121,9 +121,9 @@ def validation_rows(config, params, source, limit: int | None = None,
                                             (times.shape[0], len(PROBE_TIMES))))
         kin = jax.tree.map(np.asarray, predict(params.generator, params.trajectory, device,
                                                probe)["kinematics"])
-        labels = jax.tree.map(np.asarray, batch_from_host(device).labels)
         plan_k, plan_h = _curvature_heading(kin.velocity, kin.acceleration)
-        label_k, label_h = _curvature_heading(labels.velocities, labels.accelerations)
+        label_k, label_h = _curvature_heading(np.asarray(batch["velocities"]),
+                                              np.asarray(batch["accelerations"]))
         valid = np.asarray(batch["valid"], bool)
         for b in range(times.shape[0]):
             # the labels' 0.1 s grid holds every probe time

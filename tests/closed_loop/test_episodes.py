@@ -30,11 +30,9 @@ class ScriptedPolicy:
         self.log = []  # (t_start, t_query) per slot and call
         self.observed = []
 
-    @staticmethod
-    def observe(state):
-        """The clock and the speedometer: its plans are functions of time (no camera, LiDAR or
-        route map is rendered for it)."""
-        return {"time": state.time, "speed": float(state.ego.v)}
+    # The clock and the speedometer: its plans are functions of time (no camera, LiDAR or
+    # route map is rendered for it).
+    observe = staticmethod(policies.ConstantVelocityPolicy.observe)
 
     def reset_slot(self, slot):
         pass
