@@ -279,7 +279,11 @@ def describe(config: Any) -> list[tuple[str, str, Any, Any, str]]:
     return rows
 
 
-Anchor = Literal["none", "origin", "origin_velocity"]
+Anchor = Literal["none", "origin", "origin_velocity", "origin_acceleration"]
+ANCHORS = typing.get_args(Anchor)
+# The anchors that pin y'(0) to (v0, 0), and the one that also pins y''(0) to the measured
+# acceleration at t0 (carried in the condition after v0).
+VELOCITY_ANCHORS = ("origin_velocity", "origin_acceleration")
 ANCHORS = typing.get_args(Anchor)
 ComputeDtype = Literal["float32", "bfloat16"]
 COMPUTE_DTYPES = typing.get_args(ComputeDtype)
@@ -369,9 +373,16 @@ class TrajectoryConfig:
       anchor: what the trajectory is pinned to at t = 0. ``"none"`` (the original: the head's
         output is the position), ``"origin"`` (y(t) = f(t) - f(0), so y(0) = 0 exactly) or
         ``"origin_velocity"`` (also y'(0) = (v0, 0): the ego frame's heading at t0 is its x
-        axis, which is how every builder labels; needs ``use_v0``). Anchoring adds no
-        parameters and leaves acceleration and jerk as the head's; it removes the offset and
-        initial-velocity error that a briefly trained head has at small t.
+        axis, which is how every builder labels; needs ``use_v0``) or ``"origin_acceleration"``
+        (also y''(0) = a0, the acceleration measured at t0 in the ego frame: its tangential
+        part and the centripetal v0 x yaw rate, the state the kinematic baselines extrapolate;
+        so the trajectory starts as constant acceleration and turn rate and the network
+        learns what follows. a0 is read from the trajectory labels at t = 0, where the
+        kinematic baselines read it, and carried in the condition after v0; the neural and
+        polynomial heads; `cict train-trajectory` only, as the hierarchical model's planner
+        measures no acceleration). Anchoring adds no parameters; ``"origin"`` and
+        ``"origin_velocity"`` leave acceleration and jerk as the head's. It removes the
+        offset and initial-velocity error that a briefly trained head has at small t.
       time_init_scale: multiplies the initial weights of the head's time input (PyTorch's
         and flax's default initialisations give them std ~ 1 / sqrt(fan_in), which makes the
         freshly initialised trajectory almost linear in t; anchored trajectories only learn
@@ -467,10 +478,22 @@ class TrajectoryConfig:
                 "TrajectoryConfig.discrete_steps: expected an integer >= 4 (the discrete head's "
                 f"output times; its jerk is a third finite difference), got {self.discrete_steps}"
             )
-        if self.anchor == "origin_velocity" and not self.use_v0:
+        if self.anchor in VELOCITY_ANCHORS and not self.use_v0:
             raise ConfigError(
-                "TrajectoryConfig.anchor: 'origin_velocity' pins y'(0) to (v0, 0) and needs "
+                f"TrajectoryConfig.anchor: {self.anchor!r} pins y'(0) to (v0, 0) and needs "
                 "use_v0=True; use 'origin' or 'none' without v0"
+            )
+        if self.anchor == "origin_acceleration" and self.head == "discrete":
+            raise ConfigError(
+                "TrajectoryConfig.anchor: 'origin_acceleration' pins y''(0), which the discrete "
+                "head's piecewise-linear trajectory does not have; use head='neural' or "
+                "'polynomial', or anchor='origin_velocity'"
+            )
+        if self.anchor == "origin_acceleration" and self.head == "polynomial" and (
+                self.poly_degree < 2):
+            raise ConfigError(
+                "TrajectoryConfig.poly_degree: anchor 'origin_acceleration' sets the tau^2 "
+                f"coefficient and needs a degree >= 2, got {self.poly_degree}"
             )
         if len(self.conv_features) != 4:
             raise ConfigError(
@@ -487,8 +510,9 @@ class TrajectoryConfig:
 
     @property
     def condition_dim(self) -> int:
-        """D: the size of the condition vector [r, v0 / max_speed] (r alone without v0)."""
-        return self.gru_hidden + int(self.use_v0)
+        """D: the size of the condition vector [r, v0 / max_speed] (r alone without v0;
+        [r, v0 / max_speed, a0_x, a0_y] in m/s^2 with ``anchor="origin_acceleration"``)."""
+        return self.gru_hidden + int(self.use_v0) + 2 * int(self.anchor == "origin_acceleration")
 
     @property
     def frame_shape(self) -> tuple[int, ...]:
@@ -924,6 +948,12 @@ class CICTTrainConfig:
                 "train-trajectory`; the hierarchical model's trajectory model reads G's "
                 "potential maps (inputs='potential_maps', with their intention layer) with the "
                 "recurrent encoder and one head"
+            )
+        if self.trajectory.anchor == "origin_acceleration":
+            raise ConfigError(
+                "CICTTrainConfig.trajectory.anchor: 'origin_acceleration' reads the acceleration "
+                "measured at t0, which the hierarchical model's planner does not measure; it is "
+                "a `cict train-trajectory` variant (use 'origin_velocity', 'origin' or 'none')"
             )
 
 

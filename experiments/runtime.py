@@ -27,8 +27,9 @@ PLAN_QUERIES = 33
 
 
 def plan_inputs(model, seed: int = 1) -> dict[str, Any]:
-    """Random inputs of one plan for ``model`` (a TrajectoryConfig): frames, v0, command and
-    (``motion_input="history"``) the motion history."""
+    """Random inputs of one plan for ``model`` (a TrajectoryConfig): frames, v0, command,
+    (``motion_input="history"``) the motion history and (``anchor="origin_acceleration"``)
+    the acceleration at t0."""
     import jax.numpy as jnp
 
     rng = np.random.default_rng(seed)
@@ -38,13 +39,16 @@ def plan_inputs(model, seed: int = 1) -> dict[str, Any]:
     history = None
     if model.motion_input == "history":
         history = jnp.asarray(rng.uniform(-1.0, 1.0, (1, model.num_frames, 4)), jnp.float32)
+    accel0 = None
+    if model.anchor == "origin_acceleration":
+        accel0 = jnp.asarray([[0.5, 0.2]], jnp.float32)
     return {"frames": jnp.asarray(frames, jnp.float32), "v0": jnp.asarray([5.0], jnp.float32),
-            "command": command, "history": history}
+            "command": command, "history": history, "accel0": accel0}
 
 
 def make_plan(model):
-    """plan(params, frames, v0, command, history) -> Kinematics at PLAN_QUERIES times, orders
-    0-3; jitted."""
+    """plan(params, frames, v0, command, history, accel0) -> Kinematics at PLAN_QUERIES times,
+    orders 0-3; jitted."""
     import jax
     import jax.numpy as jnp
 
@@ -53,8 +57,8 @@ def make_plan(model):
     t = jnp.linspace(0.0, model.max_t, PLAN_QUERIES)[None]
 
     @jax.jit
-    def plan(params, frames, v0, command, history=None):
-        cond = traj.encode(params, frames, v0, model, history=history)
+    def plan(params, frames, v0, command, history=None, accel0=None):
+        cond = traj.encode(params, frames, v0, model, history=history, accel0=accel0)
         return traj.batch_kinematics(params, cond, t, model, order=3, command=command)
 
     return plan
@@ -73,7 +77,7 @@ def time_model(model, *, repeats: int) -> dict[str, float]:
     plan = make_plan(model)
     seconds = median_seconds(
         lambda: block(plan(params, inputs["frames"], inputs["v0"], inputs["command"],
-                           inputs["history"])),
+                           inputs["history"], inputs["accel0"])),
         repeats=repeats, warmup=2)
     return {"num_params": int(traj.num_params(params)), "plan_ms": 1e3 * seconds}
 

@@ -6,9 +6,11 @@
     kins = traj.batch_kinematics(params, conditions, t, config, command=batch_command(batch,
                                  config))
 
-With ``motion_input="history"`` the encoder also reads the motion history:
-``traj.encode(..., history=batch_motion_history(batch, config))``; ``traj.encode_batch(params,
-batch, config)`` passes whatever the variant reads.
+With ``motion_input="history"`` the encoder also reads the motion history
+(``traj.encode(..., history=batch_motion_history(batch, config))``), and with
+``anchor="origin_acceleration"`` the condition carries the acceleration at t0
+(``traj.encode(..., accel0=batch_accel0(batch, config))``: the labels' at t = 0);
+``traj.encode_batch(params, batch, config)`` passes whatever the variant reads.
 """
 
 from __future__ import annotations
@@ -68,6 +70,16 @@ def batch_motion_history(batch: TrajectoryBatch, config: TrajectoryConfig) -> ja
             "input pipeline does, given the model config)"
         )
     return batch.motion
+
+
+def batch_accel0(batch: TrajectoryBatch, config: TrajectoryConfig) -> jax.Array | None:
+    """The accelerations at t0 (B, 2) m/s^2 of ``batch`` for a model with ``anchor=
+    "origin_acceleration"``, else None: the labels' acceleration at their first time, which
+    every builder puts at t = 0 (where the kinematic baselines read the state at t0,
+    ``cict_jax.baselines.kinematic.initial_state``)."""
+    if config.anchor != "origin_acceleration":
+        return None
+    return jnp.asarray(batch.labels.accelerations, jnp.float32)[:, 0]
 
 
 def without_intention_layer(maps: jax.Array) -> jax.Array:

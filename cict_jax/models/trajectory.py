@@ -34,7 +34,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from cict_jax.config import TrajectoryConfig
+from cict_jax.config import VELOCITY_ANCHORS, TrajectoryConfig
 from cict_jax.models.inputs import motion_to_network_input, without_intention_layer
 from cict_jax.models.layers import matmul
 
@@ -430,22 +430,24 @@ def head_taylor(
 
 def anchor_terms(
     head_params, condition: jax.Array, config: TrajectoryConfig
-) -> tuple[jax.Array, jax.Array]:
-    """(offset, slope), each (2,) in normalised units, such that the anchored trajectory is
-    y_hat(tau) = f(tau) - offset - tau * slope (``TrajectoryConfig.anchor``): offset = f(0) pins
-    y(0) = 0; slope = f'(0) - u0 with u0 = (v0 T / max_dist, 0) pins y'(0) = (v0, 0)."""
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(offset, slope, bend), each (2,) in normalised units, such that the anchored trajectory
+    is y_hat(tau) = f(tau) - offset - tau * slope - tau^2 / 2 * bend
+    (``TrajectoryConfig.anchor``): offset = f(0) pins y(0) = 0; slope = f'(0) - u0 with
+    u0 = (v0 T / max_dist, 0) pins y'(0) = (v0, 0); bend = f''(0) - a_n with a_n the measured
+    acceleration at t0 (:func:`initial_acceleration`) pins y''(0) = a0 (zero for the other
+    anchors)."""
     zero = jnp.zeros((2,), condition.dtype)
     if config.anchor == "none":
-        return zero, zero
-    with_velocity = config.anchor == "origin_velocity"
-    f = head_taylor(
-        head_params, condition, jnp.zeros((), condition.dtype), config, int(with_velocity)
-    )
-    if not with_velocity:
-        return f[0], zero
-    v0 = condition[config.gru_hidden] * config.max_speed
-    u0 = jnp.stack([v0 * config.max_t / config.max_dist, jnp.zeros_like(v0)])
-    return f[0], f[1] - u0
+        return zero, zero, zero
+    order = {"origin": 0, "origin_velocity": 1, "origin_acceleration": 2}[config.anchor]
+    f = head_taylor(head_params, condition, jnp.zeros((), condition.dtype), config, order)
+    if order == 0:
+        return f[0], zero, zero
+    slope = f[1] - initial_velocity(condition, config)
+    if order == 1:
+        return f[0], slope, zero
+    return f[0], slope, f[2] - initial_acceleration(condition, config)
 
 
 def anchored(
@@ -453,11 +455,20 @@ def anchored(
     config: TrajectoryConfig,
 ) -> list[jax.Array]:
     """The head's derivatives ``derivs`` (d^k f / d tau^k, k = 0.., each (*S, 2)) turned into
-    the anchored trajectory's by subtracting :func:`anchor_terms` (orders >= 2 are unchanged)."""
+    the anchored trajectory's by subtracting :func:`anchor_terms` (orders >= 2 are unchanged,
+    orders >= 3 with ``anchor="origin_acceleration"``)."""
     if config.anchor == "none":
         return derivs
-    offset, slope = anchor_terms(head_params, condition, config)
-    offset, slope = (x.reshape((1,) * tau.ndim + (2,)) for x in (offset, slope))
+    offset, slope, bend = (x.reshape((1,) * tau.ndim + (2,))
+                           for x in anchor_terms(head_params, condition, config))
+    if config.anchor == "origin_acceleration":
+        tt = tau[..., None]
+        out = [derivs[0] - offset - tt * slope - 0.5 * tt * tt * bend]
+        if len(derivs) > 1:
+            out.append(derivs[1] - slope - tt * bend)
+        if len(derivs) > 2:
+            out.append(derivs[2] - bend)
+        return out + list(derivs[3:])
     out = [derivs[0] - offset - tau[..., None] * slope]
     if len(derivs) > 1:
         out.append(derivs[1] - slope)
@@ -520,18 +531,29 @@ def initial_velocity(condition: jax.Array, config: TrajectoryConfig) -> jax.Arra
     return jnp.stack([v0 * config.max_t / config.max_dist, jnp.zeros_like(v0)])
 
 
+def initial_acceleration(condition: jax.Array, config: TrajectoryConfig) -> jax.Array:
+    """a_n = a0 max_t^2 / max_dist: the measured acceleration at t0 (a0_x, a0_y) m/s^2 in
+    normalised units, read from the condition (``anchor="origin_acceleration"``: the two
+    values after v0)."""
+    start = config.gru_hidden + 1
+    return condition[start:start + 2] * config.max_t ** 2 / config.max_dist
+
+
 def polynomial_coefficients(
     head_params, condition: jax.Array, config: TrajectoryConfig
 ) -> jax.Array:
     """(K, 2) normalised coefficients c_1..c_K of the polynomial head, y_hat(tau) =
     sum_k c_k tau^k (position / max_dist against tau = t / max_t). With ``anchor=
-    "origin_velocity"`` c_1 is u0 (:func:`initial_velocity`), so y'(0) = (v0, 0); the MLP's
-    two outputs for c_1 are then unused."""
+    "origin_velocity"`` c_1 is u0 (:func:`initial_velocity`), so y'(0) = (v0, 0), and with
+    ``"origin_acceleration"`` also c_2 = a_n / 2 (:func:`initial_acceleration`), so y''(0) =
+    a0; the MLP's outputs for those coefficients are then unused."""
     k = config.poly_degree
     out = condition_mlp(head_params, condition, condition_mlp_layers(config, 2 * k))
     coefficients = out.reshape(k, 2)
-    if config.anchor == "origin_velocity":
+    if config.anchor in VELOCITY_ANCHORS:
         coefficients = coefficients.at[0].set(initial_velocity(condition, config))
+    if config.anchor == "origin_acceleration":
+        coefficients = coefficients.at[1].set(0.5 * initial_acceleration(condition, config))
     return coefficients
 
 
@@ -706,11 +728,23 @@ class TrajectoryModel(nn.Module):
         self.encoder = encoders.ENCODERS[self.config.encoder](self.config)
         self.head = branches.make_head(self.config)
 
-    def condition(self, r: jax.Array, v0: jax.Array) -> jax.Array:
-        """Concatenates r (B, hidden) and v0 / max_speed (B,) into the condition (B, D)."""
+    def condition(self, r: jax.Array, v0: jax.Array, accel0: jax.Array | None = None
+                  ) -> jax.Array:
+        """Concatenates r (B, hidden), v0 / max_speed (B,) and, with ``anchor=
+        "origin_acceleration"``, the measured acceleration at t0 ``accel0`` (B, 2) m/s^2 into
+        the condition (B, D)."""
+        needs_accel = self.config.anchor == "origin_acceleration"
+        if needs_accel != (accel0 is not None):
+            raise ValueError(
+                f"accel0: a model with anchor={self.config.anchor!r} needs "
+                f"{'the' if needs_accel else 'no'} measured acceleration at t0"
+            )
         if not self.config.use_v0:
             return r
-        return jnp.concatenate([r, (v0 / self.config.max_speed)[:, None]], axis=-1)
+        parts = [r, (v0 / self.config.max_speed)[:, None]]
+        if needs_accel:
+            parts.append(accel0.astype(r.dtype))
+        return jnp.concatenate(parts, axis=-1)
 
     def model_input(self, maps: jax.Array) -> jax.Array:
         """The maps the encoder sees: without their intention layer in the "w/o intention"
@@ -720,21 +754,24 @@ class TrajectoryModel(nn.Module):
         return without_intention_layer(maps)
 
     def encode(self, maps: jax.Array, v0: jax.Array, history: jax.Array | None = None, *,
-               train: bool = False) -> jax.Array:
-        """Conditions (B, D) of the frames (B, K, *frame), v0 (B,) m/s and, with
-        ``motion_input="history"``, the motion history (B, K, 4): x, y metres (ego frame of
-        t0), speed m/s, yaw rate rad/s (scaled to the network's inputs here)."""
+               accel0: jax.Array | None = None, train: bool = False) -> jax.Array:
+        """Conditions (B, D) of the frames (B, K, *frame), v0 (B,) m/s, with
+        ``motion_input="history"`` the motion history (B, K, 4): x, y metres (ego frame of
+        t0), speed m/s, yaw rate rad/s (scaled to the network's inputs here), and with
+        ``anchor="origin_acceleration"`` the acceleration at t0 (B, 2) m/s^2."""
         if history is not None:
             history = motion_to_network_input(history, self.config)
-        return self.condition(self.encoder(self.model_input(maps), history, train=train), v0)
+        r = self.encoder(self.model_input(maps), history, train=train)
+        return self.condition(r, v0, accel0)
 
     def frame_features(self, frames: jax.Array) -> jax.Array:
         return self.encoder.frame_features(self.model_input(frames))
 
     def encode_features(
-        self, features: jax.Array, v0: jax.Array, *, train: bool = False
+        self, features: jax.Array, v0: jax.Array, *, accel0: jax.Array | None = None,
+        train: bool = False,
     ) -> jax.Array:
-        return self.condition(self.encoder.recurrent(features, train=train), v0)
+        return self.condition(self.encoder.recurrent(features, train=train), v0, accel0)
 
     def position(
         self, condition: jax.Array, t: jax.Array, command: jax.Array | None = None
@@ -760,11 +797,12 @@ class TrajectoryModel(nn.Module):
 
     def __call__(
         self, maps: jax.Array, v0: jax.Array, t: jax.Array, command: jax.Array | None = None,
-        history: jax.Array | None = None,
+        history: jax.Array | None = None, accel0: jax.Array | None = None,
     ) -> jax.Array:
         """maps (B, K, *frame), v0 (B,), t (B, N), command (B,) int with branches, history
-        (B, K, 4) with ``motion_input="history"`` -> positions (B, N, 2); used by ``init``."""
-        condition = self.encode(maps, v0, history)
+        (B, K, 4) with ``motion_input="history"``, accel0 (B, 2) with ``anchor=
+        "origin_acceleration"`` -> positions (B, N, 2); used by ``init``."""
+        condition = self.encode(maps, v0, history, accel0=accel0)
         if command is None:
             return jax.vmap(self.position)(condition, t)
         return jax.vmap(self.position)(condition, t, command)

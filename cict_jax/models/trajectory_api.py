@@ -44,7 +44,7 @@ from cict_jax import kinematics as kin_lib
 from cict_jax.config import MOTION_HISTORY_CHANNELS, TrajectoryConfig
 from cict_jax.datatypes import Kinematics, TrajectoryBatch
 from cict_jax.models import branches
-from cict_jax.models.inputs import batch_motion_history, encoder_inputs
+from cict_jax.models.inputs import batch_accel0, batch_motion_history, encoder_inputs
 from cict_jax.models.trajectory import TrajectoryModel, discrete_grid, head_kinematics
 
 Params = Any
@@ -71,6 +71,8 @@ def _init(rng: jax.Array, config: TrajectoryConfig) -> Params:
         args.append(jnp.zeros((1,), jnp.int32))
     if config.motion_input == "history":
         kwargs["history"] = jnp.zeros((1, config.num_frames, MOTION_HISTORY_CHANNELS))
+    if config.anchor == "origin_acceleration":
+        kwargs["accel0"] = jnp.zeros((1, 2), jnp.float32)
     return model(config).init(rng, *args, **kwargs)["params"]
 
 
@@ -175,6 +177,29 @@ def check_history(history: Any, config: TrajectoryConfig, batch: int,
         raise ValueError(f"{name}: expected finite values")
 
 
+def check_accel0(accel0: Any, config: TrajectoryConfig, batch: int,
+                 name: str = "accel0") -> None:
+    """Raises ValueError unless ``accel0`` fits ``config``: a floating (B, 2) array of finite
+    values (when known), the acceleration at t0 in m/s^2 in the ego frame of t0, with
+    ``anchor="origin_acceleration"``; None otherwise."""
+    if config.anchor != "origin_acceleration":
+        if accel0 is not None:
+            raise ValueError(f"{name}: only a model with anchor='origin_acceleration' reads the "
+                             f"acceleration at t0 (this one has anchor={config.anchor!r}); "
+                             "pass none")
+        return
+    if accel0 is None or tuple(np.shape(accel0)) != (batch, 2) or not jnp.issubdtype(
+            jnp.result_type(accel0), jnp.floating):
+        got = "None" if accel0 is None else f"{jnp.result_type(accel0)} {np.shape(accel0)}"
+        raise ValueError(
+            f"{name}: the model is anchored at the acceleration measured at t0 (anchor="
+            f"'origin_acceleration'); expected ({batch}, 2) float32 m/s^2 (x forward, y left "
+            f"in the ego frame of t0), got {got}"
+        )
+    if _is_concrete(accel0) and not np.all(np.isfinite(np.asarray(accel0))):
+        raise ValueError(f"{name}: expected finite values")
+
+
 def check_times(t: Any, name: str = "t") -> None:
     """Raises ValueError for negative or non-finite query times (when the values are known)."""
     if _is_concrete(t):
@@ -195,10 +220,12 @@ def encode(
     config: TrajectoryConfig = TrajectoryConfig(),
     *,
     history: jax.Array | None = None,
+    accel0: jax.Array | None = None,
     train: bool = False,
     rng: jax.Array | None = None,
 ) -> jax.Array:
-    """The condition c = [r(C), v0] of each sample.
+    """The condition c = [r(C), v0] of each sample ([r, v0, a0] with ``anchor=
+    "origin_acceleration"``).
 
     Args:
       params: from :func:`init`.
@@ -209,6 +236,9 @@ def encode(
       history: with ``config.motion_input == "history"``, the ego's motion at the K past
         frames (B, K, 4) float32, oldest first: x, y metres in the ego frame of t0, speed
         m/s, yaw rate rad/s (the dataset's ``motion_history``); else None.
+      accel0: with ``config.anchor == "origin_acceleration"``, the acceleration at t0 (B, 2)
+        float32 m/s^2 in the ego frame of t0 (x forward: the tangential acceleration; y left:
+        the centripetal v0 x yaw rate), which the trajectory's y''(0) is pinned to; else None.
       train: enables GRU dropout (needs ``rng``).
     Returns:
       (B, D) float32 conditions, D = ``config.condition_dim`` (shared by every branch of a
@@ -217,10 +247,11 @@ def encode(
     check_inputs(maps, config)
     check_v0(v0, np.shape(maps)[0])
     check_history(history, config, np.shape(maps)[0])
+    check_accel0(accel0, config, np.shape(maps)[0])
     rngs = {"dropout": rng} if train else None
     return model(config).apply(
-        {"params": params}, maps, v0, history, train=train, method=TrajectoryModel.encode,
-        rngs=rngs,
+        {"params": params}, maps, v0, history, accel0=accel0, train=train,
+        method=TrajectoryModel.encode, rngs=rngs,
     )
 
 
@@ -243,10 +274,12 @@ def encode_batch(
     rng: jax.Array | None = None,
 ) -> jax.Array:
     """:func:`encode` of a :class:`~cict_jax.datatypes.TrajectoryBatch` with what the model's
-    variant reads from it: maps or camera frames (``inputs.encoder_inputs``), v0 and, with
-    ``motion_input="history"``, the motion history (``inputs.batch_motion_history``)."""
+    variant reads from it: maps or camera frames (``inputs.encoder_inputs``), v0, with
+    ``motion_input="history"`` the motion history (``inputs.batch_motion_history``) and with
+    ``anchor="origin_acceleration"`` the acceleration at t0 (``inputs.batch_accel0``)."""
     return encode(params, encoder_inputs(batch, config), batch.v0, config,
-                  history=batch_motion_history(batch, config), train=train, rng=rng)
+                  history=batch_motion_history(batch, config),
+                  accel0=batch_accel0(batch, config), train=train, rng=rng)
 
 
 def encode_features(
@@ -254,9 +287,12 @@ def encode_features(
     features: jax.Array,
     v0: jax.Array,
     config: TrajectoryConfig = TrajectoryConfig(),
+    *,
+    accel0: jax.Array | None = None,
 ) -> jax.Array:
-    """Conditions (B, D) from cached per-frame features (B, K, F), oldest first, and v0 (B,)
-    (the recurrent encoder only)."""
+    """Conditions (B, D) from cached per-frame features (B, K, F), oldest first, v0 (B,) and
+    with ``anchor="origin_acceleration"`` the acceleration at t0 (B, 2) m/s^2 (the recurrent
+    encoder only)."""
     _check_recurrent(config, "encode_features")
     if config.motion_input != "v0":
         raise ValueError(
@@ -264,8 +300,9 @@ def encode_features(
             "a motion history (motion_input='v0'); use encode(..., history=...)"
         )
     check_v0(v0, np.shape(features)[0])
+    check_accel0(accel0, config, np.shape(features)[0])
     return model(config).apply(
-        {"params": params}, features, v0, method=TrajectoryModel.encode_features
+        {"params": params}, features, v0, accel0=accel0, method=TrajectoryModel.encode_features
     )
 
 

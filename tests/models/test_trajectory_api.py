@@ -255,3 +255,113 @@ def test_anchor_and_time_init_scale_are_validated_and_scale_only_the_time_row():
     time_row = SMALL["gru_hidden"]
     np.testing.assert_allclose(k1[time_row], 7.0 * k0[time_row], rtol=1e-6)
     np.testing.assert_array_equal(np.delete(k1, time_row, 0), np.delete(k0, time_row, 0))
+
+
+ACCEL = TrajectoryConfig(anchor="origin_acceleration", **SMALL)
+
+
+def _accel_inputs():
+    maps = jnp.asarray(np.random.default_rng(2).uniform(-1, 1, (3, 2, 200, 400)), jnp.float32)
+    v0 = jnp.asarray([0.5, 4.0, 11.0])
+    accel0 = jnp.asarray([[1.2, 0.0], [-2.5, 0.8], [0.3, -1.6]], jnp.float32)
+    return maps, v0, accel0
+
+
+def test_origin_acceleration_pins_position_velocity_and_acceleration_at_t0():
+    """y(t) = f(t) - f(0) - t (f'(0) - (v0, 0)) - t^2 / 2 (f''(0) - a0): at t = 0 the position
+    is 0, the velocity (v0, 0) and the acceleration a0; the jerk is the raw head's, so the
+    difference to the raw head is a quadratic in t; every backend agrees (``jvp``
+    differentiates the anchored position function itself, independently of the Taylor terms)."""
+    p = traj.init(jax.random.key(6), ACCEL)
+    maps, v0, accel0 = _accel_inputs()
+    cond = _encode(p, maps, v0, ACCEL, accel0=accel0)
+    assert cond.shape == (3, ACCEL.condition_dim) == (3, SMALL["gru_hidden"] + 3)
+    np.testing.assert_array_equal(cond[:, -2:], accel0)
+    t = jnp.broadcast_to(jnp.asarray([0.0, 0.4, 1.1, 2.0, 3.0]), (3, 5))
+    got = _batch_kinematics(p, cond, t, ACCEL)
+    np.testing.assert_allclose(got.position[:, 0], 0.0, atol=3e-5)
+    np.testing.assert_allclose(got.velocity[:, 0], np.stack([v0, np.zeros(3)], -1), atol=2e-5)
+    np.testing.assert_allclose(got.acceleration[:, 0], accel0, atol=2e-5)
+    raw = TrajectoryConfig(**SMALL)  # the same head, read on [r, v0]
+    head = _batch_kinematics(p, cond[:, :raw.condition_dim], t, raw)
+    np.testing.assert_allclose(got.jerk, head.jerk, rtol=1e-5, atol=1e-6)
+    shift = np.asarray(head.position - got.position, np.float64)
+    ts = np.asarray(t[0], np.float64)
+    for i in range(3):
+        for axis in range(2):
+            coef = np.polyfit(ts, shift[i, :, axis], 2)
+            np.testing.assert_allclose(np.polyval(coef, ts), shift[i, :, axis], atol=2e-4)
+    for method in ("jvp", "jet"):
+        other = _batch_kinematics(p, cond, t, ACCEL, method=method)
+        for field in ("position", "velocity", "acceleration", "jerk"):
+            b = np.asarray(getattr(got, field))
+            np.testing.assert_allclose(getattr(other, field), b, rtol=1e-4,
+                                       atol=1e-4 * np.abs(b).max() + 1e-5)
+
+
+def test_origin_acceleration_with_a_silent_head_is_constant_acceleration_and_turn():
+    """With the head's layers zeroed f = 0, so the trajectory is the anchor's alone: by hand,
+    x = v0 t + a_x t^2 / 2 and y = a_y t^2 / 2, velocity and acceleration their derivatives."""
+    p = traj.init(jax.random.key(7), ACCEL)
+    p = {**p, "head": jax.tree.map(jnp.zeros_like, p["head"])}
+    maps, v0, accel0 = _accel_inputs()
+    cond = _encode(p, maps, v0, ACCEL, accel0=accel0)
+    t = np.array([0.0, 0.5, 1.5, 3.0], np.float32)
+    kin = _batch_kinematics(p, cond, jnp.broadcast_to(t, (3, 4)), ACCEL)
+    v, a = np.asarray(v0)[:, None], np.asarray(accel0)
+    x = v * t + 0.5 * a[:, :1] * t**2
+    y = 0.5 * a[:, 1:] * t**2
+    np.testing.assert_allclose(kin.position, np.stack([x, y], -1), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(kin.velocity, np.stack([v + a[:, :1] * t, a[:, 1:] * t], -1),
+                               rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(kin.acceleration, np.broadcast_to(a[:, None], (3, 4, 2)),
+                               rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(kin.jerk, 0.0, atol=1e-6)
+
+
+def test_the_polynomial_head_anchored_at_the_acceleration_has_c2_from_a0():
+    config = TrajectoryConfig(anchor="origin_acceleration", head="polynomial", **SMALL)
+    p = traj.init(jax.random.key(8), config)
+    maps, v0, accel0 = _accel_inputs()
+    cond = _encode(p, maps, v0, config, accel0=accel0)
+    kin = _batch_kinematics(p, cond, jnp.zeros((3, 1)), config)
+    np.testing.assert_array_equal(np.asarray(kin.position), 0.0)
+    np.testing.assert_allclose(kin.velocity[:, 0], np.stack([v0, np.zeros(3)], -1), atol=1e-5)
+    np.testing.assert_allclose(kin.acceleration[:, 0], accel0, atol=1e-5)
+
+
+def test_encode_batch_reads_the_acceleration_at_t0_from_the_labels(random_labels):
+    from cict_jax.datatypes import TrajectoryBatch
+
+    p = traj.init(jax.random.key(6), ACCEL)
+    maps, v0, _ = _accel_inputs()
+    labels = random_labels(3, batch=3)
+    batch = TrajectoryBatch(maps=maps, v0=v0, labels=labels)
+    cond = traj.encode_batch(p, batch, ACCEL)
+    np.testing.assert_array_equal(cond[:, -2:], labels.accelerations[:, 0])
+    np.testing.assert_allclose(
+        cond, _encode(p, maps, v0, ACCEL, accel0=labels.accelerations[:, 0]), rtol=1e-6)
+
+
+def test_origin_acceleration_inputs_and_combinations_are_validated():
+    from cict_jax.config import CICTTrainConfig, replace
+
+    p = traj.init(jax.random.key(6), ACCEL)
+    maps, v0, accel0 = _accel_inputs()
+    with pytest.raises(ValueError, match=r"accel0: the model is anchored.*got None"):
+        traj.encode(p, maps, v0, ACCEL)
+    with pytest.raises(ValueError, match=r"accel0: .*expected \(3, 2\) float32 m/s\^2"):
+        traj.encode(p, maps, v0, ACCEL, accel0=accel0[:, :1])
+    with pytest.raises(ValueError, match="accel0: expected finite values"):
+        traj.encode(p, maps, v0, ACCEL, accel0=accel0.at[0, 0].set(jnp.nan))
+    plain = TrajectoryConfig(anchor="origin_velocity", **SMALL)
+    with pytest.raises(ValueError, match="accel0: only a model with anchor='origin_acceleration'"):
+        traj.encode(traj.init(jax.random.key(6), plain), maps, v0, plain, accel0=accel0)
+    with pytest.raises(ConfigError, match="use_v0"):
+        TrajectoryConfig(anchor="origin_acceleration", use_v0=False)
+    with pytest.raises(ConfigError, match="discrete"):
+        TrajectoryConfig(anchor="origin_acceleration", head="discrete")
+    with pytest.raises(ConfigError, match="poly_degree.*degree >= 2"):
+        TrajectoryConfig(anchor="origin_acceleration", head="polynomial", poly_degree=1)
+    with pytest.raises(ConfigError, match="planner does not measure"):
+        replace(CICTTrainConfig(), {"trajectory.anchor": "origin_acceleration"})
