@@ -280,7 +280,6 @@ def describe(config: Any) -> list[tuple[str, str, Any, Any, str]]:
 
 
 Anchor = Literal["none", "origin", "origin_velocity", "origin_acceleration"]
-ANCHORS = typing.get_args(Anchor)
 # The anchors that pin y'(0) to (v0, 0), and the one that also pins y''(0) to the measured
 # acceleration at t0 (carried in the condition after v0).
 VELOCITY_ANCHORS = ("origin_velocity", "origin_acceleration")

@@ -283,7 +283,7 @@ ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
 def head_layers(config: TrajectoryConfig) -> list[tuple[str, int, str]]:
     """The head's layers, in order, as (parameter name, width, activation after it): the one
     definition that :class:`TrajectoryHead` builds and :func:`head_taylor` propagates through.
-    ``fc1`` is the :class:`ConditionedDense` over [r, tau, v0]; the last layer is linear."""
+    ``fc1`` is the :class:`ConditionedDense` over [r, tau, v0(, a0)]; the last layer is linear."""
     widths = (*config.head_hidden, config.basis_width, 2)
     activations = ["tanh"] * len(config.head_hidden) + [config.activation, "linear"]
     return [(f"fc{i + 1}", w, act) for i, (w, act) in enumerate(zip(widths, activations,
@@ -294,31 +294,36 @@ def conditioned_dense_terms(
     kernel: jax.Array, bias: jax.Array, condition: jax.Array, hidden: int, use_v0: bool
 ) -> tuple[jax.Array, jax.Array]:
     """(base, time_weight) of the head's first layer: its pre-activation at normalised time
-    tau is ``base + tau * time_weight``, with base = W_r r + W_v v0 + b (once per condition).
+    tau is ``base + tau * time_weight``, with base = W_r r + W_v v0 (+ W_a a0) + b (once per
+    condition).
 
     Args:
-      kernel: (hidden + 1 + use_v0, F), rows in the input order [r, tau, v0].
-      bias: (F,); condition: (D,) = [r, v0 / max_speed] (r alone without v0).
+      kernel: (D + 1, F), rows in the input order [r, tau, v0(, a0_x, a0_y)].
+      bias: (F,); condition: (D,) = [r, v0 / max_speed] (r alone without v0; with
+        ``anchor="origin_acceleration"`` also the measured a0, so the head learns how the
+        initial acceleration goes on).
     Returns:
       base (F,), time_weight (F,).
     """
     base = condition[:hidden] @ kernel[:hidden] + bias
     if use_v0:
         base = base + condition[hidden] * kernel[hidden + 1]
+        if condition.shape[0] > hidden + 1:
+            base = base + condition[hidden + 1:] @ kernel[hidden + 2:]
     return base, kernel[hidden]
 
 
 class ConditionedDense(nn.Module):
-    """The head's first layer, ``Dense`` over [r, tau, v0] with the same (in, out) kernel, split so
-    that the condition's part W_r r + W_v v0 + b is computed once per condition and only the
-    time column is evaluated per query time (and differentiated with respect to time)."""
+    """The head's first layer, ``Dense`` over [r, tau, v0(, a0)] with the same (in, out) kernel,
+    split so that the condition's part W_r r + W_v v0 + b is computed once per condition and only
+    the time column is evaluated per query time (and differentiated with respect to time)."""
 
     features: int
     time_init_scale: float = 1.0
 
     @nn.compact
     def __call__(self, condition: jax.Array, tau: jax.Array, hidden: int, use_v0: bool):
-        in_dim = hidden + 1 + int(use_v0)
+        in_dim = condition.shape[0] + 1
 
         def init(key, shape, dtype=jnp.float32):
             kernel = nn.initializers.lecun_normal()(key, shape, dtype)
@@ -334,9 +339,10 @@ class ConditionedDense(nn.Module):
 class TrajectoryHead(nn.Module):
     """The neural trajectory: (condition c, normalised time tau = t / T) -> normalised position.
 
-    Input [r, tau, v0 / max_speed] (the original's order); FC 512 tanh x 3, FC 256 cos (or relu
-    for the "w/o cos" ablation), FC 2 linear (:func:`head_layers`). Positions in metres are the
-    output x max_dist. ``condition`` is one condition (D,) with D = gru_hidden (+1 with v0);
+    Input [r, tau, v0 / max_speed] (the original's order; then a0_x, a0_y m/s^2 with
+    ``anchor="origin_acceleration"``); FC 512 tanh x 3, FC 256 cos (or relu for the "w/o cos"
+    ablation), FC 2 linear (:func:`head_layers`). Positions in metres are the output x
+    max_dist. ``condition`` is one condition (D,) with D = gru_hidden (+1 with v0, +2 with a0);
     ``tau`` has any shape S; the output is (*S, 2). Batch over conditions with ``jax.vmap``.
     """
 

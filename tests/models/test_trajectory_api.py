@@ -6,6 +6,7 @@ from jax import enable_x64
 
 from cict_jax.config import ConfigError, TrajectoryConfig
 from cict_jax.models import trajectory_api as traj
+from cict_jax.models.trajectory import head_taylor
 
 CONFIG = TrajectoryConfig()
 # Compiled once per config; tests that are not about eager execution use these (op-by-op
@@ -282,10 +283,11 @@ def test_origin_acceleration_pins_position_velocity_and_acceleration_at_t0():
     np.testing.assert_allclose(got.position[:, 0], 0.0, atol=3e-5)
     np.testing.assert_allclose(got.velocity[:, 0], np.stack([v0, np.zeros(3)], -1), atol=2e-5)
     np.testing.assert_allclose(got.acceleration[:, 0], accel0, atol=2e-5)
-    raw = TrajectoryConfig(**SMALL)  # the same head, read on [r, v0]
-    head = _batch_kinematics(p, cond[:, :raw.condition_dim], t, raw)
-    np.testing.assert_allclose(got.jerk, head.jerk, rtol=1e-5, atol=1e-6)
-    shift = np.asarray(head.position - got.position, np.float64)
+    # The raw head f on the same [r, v0, a0], in metres and seconds.
+    raw = jax.vmap(lambda c, tt: head_taylor(p["head"], c, tt / ACCEL.max_t, ACCEL, 3))(cond, t)
+    np.testing.assert_allclose(got.jerk, raw[3] * ACCEL.max_dist / ACCEL.max_t**3, rtol=1e-5,
+                               atol=1e-6)
+    shift = np.asarray(raw[0] * ACCEL.max_dist - got.position, np.float64)
     ts = np.asarray(t[0], np.float64)
     for i in range(3):
         for axis in range(2):
@@ -317,6 +319,27 @@ def test_origin_acceleration_with_a_silent_head_is_constant_acceleration_and_tur
     np.testing.assert_allclose(kin.acceleration, np.broadcast_to(a[:, None], (3, 4, 2)),
                                rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(kin.jerk, 0.0, atol=1e-6)
+
+
+def test_the_neural_head_reads_a0_after_v0_in_its_first_layer():
+    """The head sees the measured a0 (its first layer has two rows more, after v0), so its
+    jerk, which the anchor leaves alone, changes with a0; with those rows zeroed it does not."""
+    p = traj.init(jax.random.key(9), ACCEL)
+    kernel = p["head"]["fc1"]["kernel"]
+    hidden = SMALL["gru_hidden"]
+    assert kernel.shape[0] == hidden + 4  # [r, tau, v0, a0_x, a0_y]
+    maps, v0, accel0 = _accel_inputs()
+    t = jnp.broadcast_to(jnp.asarray([0.5, 2.0]), (3, 2))
+
+    def jerk(params, a):
+        return np.asarray(_batch_kinematics(
+            params, _encode(params, maps, v0, ACCEL, accel0=a), t, ACCEL).jerk)
+
+    assert np.abs(jerk(p, accel0) - jerk(p, -accel0)).max() > 1e-4
+    silent = {**p, "head": {**p["head"], "fc1": {
+        **p["head"]["fc1"], "kernel": kernel.at[hidden + 2:].set(0.0)}}}
+    np.testing.assert_allclose(jerk(silent, accel0), jerk(silent, -accel0), rtol=1e-6,
+                               atol=1e-7)
 
 
 def test_the_polynomial_head_anchored_at_the_acceleration_has_c2_from_a0():
