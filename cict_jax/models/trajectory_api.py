@@ -84,6 +84,12 @@ def _is_concrete(x: Any) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def _check_finite(x: Any, name: str) -> None:
+    """Raises ValueError for non-finite values, where they are known (not under a trace)."""
+    if _is_concrete(x) and not np.all(np.isfinite(np.asarray(x))):
+        raise ValueError(f"{name}: expected finite values")
+
+
 def check_maps(maps: Any, config: TrajectoryConfig, name: str = "maps") -> None:
     """Raises ValueError unless ``maps`` is (B, K, H, W) floating with values in [-1, 1]."""
     shape = tuple(np.shape(maps))
@@ -173,8 +179,7 @@ def check_history(history: Any, config: TrajectoryConfig, batch: int,
             f"yaw rate rad/s per past frame), got {jnp.result_type(history)} "
             f"{tuple(np.shape(history))}"
         )
-    if _is_concrete(history) and not np.all(np.isfinite(np.asarray(history))):
-        raise ValueError(f"{name}: expected finite values")
+    _check_finite(history, name)
 
 
 def check_accel0(accel0: Any, config: TrajectoryConfig, batch: int,
@@ -196,8 +201,7 @@ def check_accel0(accel0: Any, config: TrajectoryConfig, batch: int,
             f"'origin_acceleration'); expected ({batch}, 2) float32 m/s^2 (x forward, y left "
             f"in the ego frame of t0), got {got}"
         )
-    if _is_concrete(accel0) and not np.all(np.isfinite(np.asarray(accel0))):
-        raise ValueError(f"{name}: expected finite values")
+    _check_finite(accel0, name)
 
 
 def check_times(t: Any, name: str = "t") -> None:

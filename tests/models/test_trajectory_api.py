@@ -230,17 +230,22 @@ def test_anchored_trajectory_starts_at_the_origin_with_the_head_s_higher_derivat
     for field in ("acceleration", "jerk"):
         np.testing.assert_allclose(getattr(got, field), getattr(head, field), rtol=1e-5,
                                    atol=1e-6)
-    for method in ("jvp", "jet"):
-        other = _batch_kinematics(p, cond, t, config, method=method)
-        for field in ("position", "velocity", "acceleration", "jerk"):
-            b = np.asarray(getattr(got, field))
-            np.testing.assert_allclose(getattr(other, field), b, rtol=1e-4,
-                                       atol=1e-4 * np.abs(b).max() + 1e-6)
+    _assert_backends_agree(p, cond, t, config, got, atol_floor=1e-6)
     # One query against the batch: the same sums in another order. Anchoring subtracts the
     # head's value at t = 0, so near t = 0 the result is a difference of two larger numbers
     # and carries their float32 rounding (seen: 1.3e-5 m on AVX2).
     np.testing.assert_allclose(traj.position(p, cond[1], t[1], config), got.position[1],
                                rtol=1e-5, atol=3e-5)
+
+
+def _assert_backends_agree(p, cond, t, config, got, atol_floor):
+    """The ``jvp`` and ``jet`` backends give ``got`` (the default backend's kinematics)."""
+    for method in ("jvp", "jet"):
+        other = _batch_kinematics(p, cond, t, config, method=method)
+        for field in ("position", "velocity", "acceleration", "jerk"):
+            b = np.asarray(getattr(got, field))
+            np.testing.assert_allclose(getattr(other, field), b, rtol=1e-4,
+                                       atol=1e-4 * np.abs(b).max() + atol_floor)
 
 
 def test_anchor_and_time_init_scale_are_validated_and_scale_only_the_time_row():
@@ -293,12 +298,7 @@ def test_origin_acceleration_pins_position_velocity_and_acceleration_at_t0():
         for axis in range(2):
             coef = np.polyfit(ts, shift[i, :, axis], 2)
             np.testing.assert_allclose(np.polyval(coef, ts), shift[i, :, axis], atol=2e-4)
-    for method in ("jvp", "jet"):
-        other = _batch_kinematics(p, cond, t, ACCEL, method=method)
-        for field in ("position", "velocity", "acceleration", "jerk"):
-            b = np.asarray(getattr(got, field))
-            np.testing.assert_allclose(getattr(other, field), b, rtol=1e-4,
-                                       atol=1e-4 * np.abs(b).max() + 1e-5)
+    _assert_backends_agree(p, cond, t, ACCEL, got, atol_floor=1e-5)
 
 
 def test_origin_acceleration_with_a_silent_head_is_constant_acceleration_and_turn():
