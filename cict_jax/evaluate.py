@@ -6,7 +6,8 @@
     rows = evaluate_dwa(source, dwa.DWAConfig())   # CI+DWA on the dataset's maps
 
 The kinematic rows (``cict_jax.baselines.kinematic``) are constant velocity, constant
-acceleration and constant turn rate and velocity (CTRV), extrapolated from the state at t0.
+acceleration, constant turn rate and velocity (CTRV) and constant turn rate and acceleration
+(CTRA), extrapolated from the state at t0.
 The CI+DWA row (``cict_jax.baselines.dwa``) plans on the potential map with the dynamic window
 approach, nothing learned.
 
@@ -103,7 +104,7 @@ def evaluate(
       progress: show a progress bar with the rate in samples/s (stderr).
     Returns:
       ``{"CICT (CT)": {...}, "constant velocity": {...}, "constant acceleration": {...},
-      "CTRV": {...}}``, each with ADE, FDE, E_x, E_y, E_v, S (exact jerk) and
+      "CTRV": {...}, "CTRA": {...}}``, each with ADE, FDE, E_x, E_y, E_v, S (exact jerk) and
       ``num_samples``.
     """
     step = eval_step or jax.jit(make_trajectory_eval_step(config))

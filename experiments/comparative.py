@@ -38,7 +38,7 @@ from experiments.seed_stats import summarize_over_seeds
 
 COLUMNS = ("ADE", "E_x", "E_y", "FDE", "E_v", "S")
 # The rows that are computed, not trained (same for every seed: evaluated once).
-KINEMATIC_ROWS = ("constant velocity", "constant acceleration", "CTRV")
+KINEMATIC_ROWS = ("constant velocity", "constant acceleration", "CTRV", "CTRA")
 DWA_ROW = "CI+DWA"
 UNTRAINED_ROWS = (DWA_ROW, *KINEMATIC_ROWS)
 

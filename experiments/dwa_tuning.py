@@ -6,10 +6,10 @@ small grid, every point evaluated on the same examples, beside the kinematic row
         [--points '[{"window_s": 0.1, "w_progress": 0.25}, ...]']
 
 Writes ``OUT/results.json`` (every grid point: its config fields and metrics; the kinematic
-rows, constant velocity, constant acceleration and CTRV; the dataset, split, limit and machine)
-and ``OUT/table.md`` (the grid sorted by ADE, then the kinematic rows). The examples are decoded
-once and only their map of t0 is kept, so a grid point costs one planner compilation plus the
-planning itself.
+rows, constant velocity, constant acceleration, CTRV and CTRA; the dataset, split, limit and
+machine) and ``OUT/table.md`` (the grid sorted by ADE, then the kinematic rows). The examples
+are decoded once and only their map of t0 is kept, so a grid point costs one planner
+compilation plus the planning itself.
 """
 
 from __future__ import annotations
@@ -106,7 +106,7 @@ def evaluate_grid(batches: list[dict], points: list[dict], progress: bool = True
 
 
 def kinematic_rows(batches: list[dict]) -> dict[str, dict[str, float]]:
-    """The kinematic baselines' rows on the same examples (constant velocity, ..., CTRV)."""
+    """The kinematic baselines' rows on the same examples (constant velocity, ..., CTRA)."""
     from cict_jax.baselines import kinematic
 
     per_batch = [kinematic.kinematic_metrics(b) for b in batches]

@@ -18,7 +18,8 @@ Rows (the switches of ``cict train-trajectory --set``; the defaults are CI+CT):
   through the CNN and an LSTM, one discrete-trajectory branch per route command. Differences
   from the publication: README, "Reproducing the paper".
 * CI+DWA: the dynamic window approach on the potential map of t0 (no learning).
-* constant velocity, constant acceleration, CTRV: kinematic extrapolations of the state at t0.
+* constant velocity, constant acceleration, CTRV, CTRA: kinematic extrapolations of the state at
+  t0.
 
 On a dataset without camera frames or route commands (kitti_odometry) the NI, DI and VTGNet
 rows are left out and the table says so; so is VTGNet on a build without ``motion_history``

@@ -13,7 +13,7 @@ Rows (``cict train-trajectory --set`` switches on the defaults, which are CI+CT)
 * w/o cos: the basis layer's cosine replaced by a ReLU (``model.activation=relu``).
 * w/o HOS: position loss only (lambda_1 = lambda_2 = 0).
 * big HOS: lambda_1 = 1.0, lambda_2 = 0.5.
-* constant velocity, constant acceleration, CTRV and CI+DWA as in Table I.
+* constant velocity, constant acceleration, CTRV, CTRA and CI+DWA as in Table I.
 """
 
 from __future__ import annotations

@@ -111,7 +111,7 @@ def test_eval_table_has_model_oracle_baseline_and_iou(trained, data_dir, capsys,
     result = json.loads((trained / "eval_test.json").read_text())
     rows = result["metrics"]
     assert set(rows) == {"CICT (CI+CT)", "CT on I_gt maps", "constant velocity",
-                         "constant acceleration", "CTRV"}
+                         "constant acceleration", "CTRV", "CTRA"}
     test_size = len(build.data_source(NAME, "test", data_dir))
     # The progress bar counts samples (the last batch's padding excluded), rate in samples/s.
     assert f"{test_size}/{test_size}" in captured.err and "samples/s" in captured.err
@@ -211,7 +211,8 @@ def test_eval_of_a_trajectory_only_checkpoint_keeps_its_table(toy_data_dir, tmp_
     captured = capsys.readouterr()
     assert "| CICT (CT) |" in captured.out and "samples/s" not in captured.err
     rows = json.loads((tmp_path / "eval_test.json").read_text())["metrics"]
-    assert set(rows) == {"CICT (CT)", "constant velocity", "constant acceleration", "CTRV"}
+    assert set(rows) == {"CICT (CT)", "constant velocity", "constant acceleration", "CTRV",
+                         "CTRA"}
 
 
 def test_drive_runs_the_trained_model(trained, tmp_path):

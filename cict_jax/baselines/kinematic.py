@@ -3,7 +3,8 @@
     kin = constant_velocity(v0, t)                  # straight ahead at v0
     kin = constant_acceleration(v0, a0, t)          # straight ahead, v0 + a0 t, never reversing
     kin = constant_turn_rate(v0, yaw_rate, t)       # CTRV: an arc of radius v0 / yaw_rate
-    rows = kinematic_metrics(host_batch)            # per-sample metrics of all three
+    kin = constant_turn_rate_acceleration(v0, a0, yaw_rate, t)  # CTRA: CTRV with v0 + a0 t
+    rows = kinematic_metrics(host_batch)            # per-sample metrics of all four
 
 Every function is pure NumPy (they need no parameters and no device), works on a batch
 (``v0`` (B,), ``t`` (B, N)) and returns :class:`cict_jax.datatypes.Kinematics` in the ego frame
@@ -16,7 +17,8 @@ axis is the direction of travel at t0, so the acceleration's y component is the 
 part v0 * yaw_rate). This is the state an IMU and wheel odometry measure at t0; where a
 dataset's labels are derivatives of a smoothed fit, it carries the little future information
 of that fit's window, so these baselines are if anything optimistic. The learned models see
-``v0`` only.
+``v0``, and with ``anchor="origin_acceleration"`` also the acceleration at t0 (both of its
+components: what CTRA reads).
 """
 
 from __future__ import annotations
@@ -86,6 +88,56 @@ def constant_turn_rate(v0: np.ndarray, yaw_rate: np.ndarray, t: np.ndarray) -> K
     )
 
 
+def _turn_integrals(theta: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, ...]:
+    """With theta = w tau: int_0^tau (cos, sin)(w s) ds and int_0^tau s (cos, sin)(w s) ds,
+    written without dividing by w so that w -> 0 gives the straight-line limits."""
+    sinc = np.sinc(theta / np.pi)  # sin(theta) / theta
+    half = np.sinc(theta / (2 * np.pi))  # sin(theta / 2) / (theta / 2)
+    cos_int = tau * sinc
+    sin_int = tau * np.sin(theta / 2) * half
+    s_cos_int = tau**2 * (sinc - 0.5 * half**2)
+    # (sin theta - theta cos theta) / theta^2; its series where the difference cancels.
+    small = np.abs(theta) < 1e-2
+    safe = np.where(small, 1.0, theta)
+    ratio = np.where(small, theta / 3 - theta**3 / 30,
+                     (np.sin(safe) - safe * np.cos(safe)) / safe**2)
+    s_sin_int = tau**2 * ratio
+    return cos_int, sin_int, s_cos_int, s_sin_int
+
+
+def constant_turn_rate_acceleration(
+    v0: np.ndarray, a0: np.ndarray, yaw_rate: np.ndarray, t: np.ndarray
+) -> Kinematics:
+    """CTRA: constant tangential acceleration ``a0`` and yaw rate ``yaw_rate`` (B,) each, from
+    speed ``v0`` (B,) m/s, at times ``t`` (B, N) s: speed v0 + a0 t along the heading yaw_rate
+    t. As in :func:`constant_acceleration` a braking car stops at ``t = -v0 / a0`` and stands
+    (no reversing, no turning on the spot). Zero yaw rate is constant acceleration, zero a0
+    is CTRV."""
+    t = np.asarray(t, np.float64)
+    v0, a, w = _column(v0, t), _column(a0, t), _column(yaw_rate, t)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        stop = np.where(a < 0, -v0 / a, np.inf)
+    moving = t < stop
+    tau = np.minimum(t, stop)
+    theta = w * tau
+    cos_int, sin_int, s_cos_int, s_sin_int = _turn_integrals(theta, tau)
+    x = v0 * cos_int + a * s_cos_int
+    y = v0 * sin_int + a * s_sin_int
+    speed = np.where(moving, v0 + a * t, 0.0)
+    a_on = np.where(moving, a, 0.0)
+    w_on = np.where(moving, w, 0.0)
+    cos, sin = np.cos(theta), np.sin(theta)
+    f32 = lambda p, q: np.stack([p, q], -1).astype(np.float32)
+    # v = s u(theta); a = s' u + s w n; jerk = 2 s' w n - s w^2 u (n = u rotated by 90 deg).
+    return Kinematics(
+        f32(x, y),
+        f32(speed * cos, speed * sin),
+        f32(a_on * cos - speed * w_on * sin, a_on * sin + speed * w_on * cos),
+        f32(-2 * a_on * w_on * sin - speed * w_on**2 * cos,
+            2 * a_on * w_on * cos - speed * w_on**2 * sin),
+    )
+
+
 def initial_state(host_batch: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(v0, a0, yaw_rate)`` (B,) each, from ``v0`` and the labels' acceleration at t = 0
     (see the module docstring). Raises ValueError unless the labels start at t = 0."""
@@ -117,6 +169,7 @@ BASELINES: dict[str, Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], 
     "constant velocity": lambda v0, a0, w, t: constant_velocity(v0, t),
     "constant acceleration": lambda v0, a0, w, t: constant_acceleration(v0, a0, t),
     "CTRV": lambda v0, a0, w, t: constant_turn_rate(v0, w, t),
+    "CTRA": constant_turn_rate_acceleration,
 }
 
 

@@ -14,7 +14,7 @@ def register(subparsers) -> None:
         description=(
             "Build toy_trajectories/small if missing, train the trajectory model, evaluate it on "
             "the test split next to the kinematic baselines (constant velocity, constant "
-            "acceleration, CTRV), print the metrics table and write workdir/trajectories.png."
+            "acceleration, CTRV, CTRA), print the metrics table and write workdir/trajectories.png."
         ),
     )
     p.add_argument("--workdir", default="runs/demo", type=arguments.output_dir)

@@ -14,7 +14,8 @@ def register(subparsers) -> None:
         description=(
             "Build synthetic_driving/small if missing, train the `small` configuration of the "
             "hierarchical model, evaluate it on the test towns next to the kinematic baselines "
-            "(constant velocity, constant acceleration, CTRV), print the table and write figures "
+            "(constant velocity, constant acceleration, CTRV, CTRA), print the table and write "
+            "figures "
             "(workdir/plans, workdir/samples), then drive a few closed-loop episodes with it "
             "(workdir/drive: report.html, a video, the table)."
         ),

@@ -18,7 +18,8 @@ def register(subparsers) -> None:
         help="evaluate a trained model: ADE, FDE, E_x, E_y, E_v, S",
         description=(
             "Evaluate the checkpoint in --workdir on a dataset split. Prints a markdown table (the"
-            " model and the kinematic baselines: constant velocity, constant acceleration, CTRV) "
+            " model and the kinematic baselines: constant velocity, constant acceleration, CTRV, "
+            "CTRA) "
             "and writes it as JSON to workdir/eval_<split>.json; --figure writes predicted vs. "
             "ground-truth trajectories drawn on their potential maps (for a hierarchical model: on"
             " the maps made from G's intention)."

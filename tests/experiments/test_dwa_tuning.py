@@ -60,7 +60,7 @@ def test_a_grid_point_is_evaluated_and_the_table_is_sorted_by_ade():
     table = dwa_tuning.markdown([worse, result], baselines).splitlines()
     assert table[2].startswith("| max_speed=6.0, num_speeds=3")
     assert table[3].startswith("| window_s=1.0 | 2.000")
-    assert table[-1].startswith("| CTRV |")
+    assert table[-1].startswith("| CTRA |")
 
 
 def test_tuning_on_the_test_split_is_refused(tmp_path, capsys):
