@@ -24,6 +24,7 @@ TINY_CAMERA = {
 VARIANTS = {
     "NI+DT": {"model.encoder": "stacked", "model.head": "discrete"},
     "DI+CT": {"model.branches": "command"},
+    "CT anchored at a0": {"model.anchor": "origin_acceleration"},
 }
 
 
@@ -85,3 +86,32 @@ def test_cli_trains_and_evaluates_a_command_branched_camera_model(synthetic_tiny
                      "--dataset", "toy_trajectories/tiny", "--no-progress"]) == 2
     assert ("cict eval: error: dataset 'toy_trajectories/tiny' has no 'past_images' feature"
             in capsys.readouterr().err)
+
+
+def test_cli_trains_and_evaluates_a_model_anchored_at_the_measured_acceleration(
+        synthetic_tiny_dir, tmp_path, capsys):
+    """`--set model.anchor=origin_acceleration` end to end: the condition reads a0 from the
+    labels in training and in `cict eval`, and the evaluated trajectories start with it."""
+    from cict_jax import pipeline
+    from cict_jax.models import trajectory_api as traj
+
+    workdir = tmp_path / "ct_a0"
+    rc = cli.main(["train-trajectory", "--preset", "tiny", "--dataset",
+                   "synthetic_driving/tiny", "--data-dir", str(synthetic_tiny_dir),
+                   "--workdir", str(workdir), "--steps", "2", "--no-progress",
+                   "--set", "model.anchor=origin_acceleration"])
+    assert rc == 0
+    capsys.readouterr()
+    assert cli.main(["eval", "--workdir", str(workdir), "--data-dir", str(synthetic_tiny_dir),
+                     "--split", "validation", "--batch-size", "4", "--no-progress"]) == 0
+    rows = json.loads((workdir / "eval_validation.json").read_text())["metrics"]
+    assert {"CICT (CT)", "CTRA"} <= set(rows) and np.isfinite(rows["CICT (CT)"]["ADE"])
+    train_config, params, _ = pipeline.load_trajectory_checkpoint(workdir)
+    model_config = train_config.model
+    assert model_config.anchor == "origin_acceleration"
+    source = build.data_source("synthetic_driving/tiny", "validation", synthetic_tiny_dir)
+    batch = batch_from_host(next(input_pipeline.eval_batches(source, 4, model=model_config)))
+    cond = traj.encode_batch(params, batch, model_config)
+    kin = traj.batch_kinematics(params, cond, jax.numpy.zeros((4, 1)), model_config)
+    np.testing.assert_allclose(kin.acceleration[:, 0], batch.labels.accelerations[:, 0],
+                               atol=1e-4)
