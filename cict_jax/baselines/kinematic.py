@@ -70,14 +70,14 @@ def constant_turn_rate(v0: np.ndarray, yaw_rate: np.ndarray, t: np.ndarray) -> K
     """CTRV: constant speed ``v0`` and yaw rate ``yaw_rate`` (B,) rad/s (positive turns left),
     an arc of radius v0 / yaw_rate through the origin tangent to x; ``t`` (B, N).
 
-    Written with ``np.sinc`` so that a zero yaw rate is the straight line exactly."""
+    Written without dividing by the yaw rate (:func:`_turn_integrals`), so that a zero yaw
+    rate is the straight line exactly."""
     t = np.asarray(t, np.float64)
     v = _column(v0, t)
     w = _column(yaw_rate, t)
     theta = w * t
-    # sin(wt) / w = t sinc(wt / pi); (1 - cos wt) / w = t sin(wt / 2) sinc(wt / (2 pi)).
-    x = v * t * np.sinc(theta / np.pi)
-    y = v * t * np.sin(theta / 2) * np.sinc(theta / (2 * np.pi))
+    cos_int, sin_int, _, _ = _turn_integrals(theta, t)
+    x, y = v * cos_int, v * sin_int
     cos, sin = np.cos(theta), np.sin(theta)
     f32 = lambda a, b: np.stack([a, b], -1).astype(np.float32)
     return Kinematics(

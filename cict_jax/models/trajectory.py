@@ -434,26 +434,26 @@ def head_taylor(
     return tuple(z)
 
 
+# The derivative orders of y_hat that each anchor pins at tau = 0 (0: position, 1: velocity,
+# 2: acceleration).
+ANCHOR_ORDERS = {"none": 0, "origin": 1, "origin_velocity": 2, "origin_acceleration": 3}
+
+
 def anchor_terms(
     head_params, condition: jax.Array, config: TrajectoryConfig
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """(offset, slope, bend), each (2,) in normalised units, such that the anchored trajectory
-    is y_hat(tau) = f(tau) - offset - tau * slope - tau^2 / 2 * bend
-    (``TrajectoryConfig.anchor``): offset = f(0) pins y(0) = 0; slope = f'(0) - u0 with
-    u0 = (v0 T / max_dist, 0) pins y'(0) = (v0, 0); bend = f''(0) - a_n with a_n the measured
-    acceleration at t0 (:func:`initial_acceleration`) pins y''(0) = a0 (zero for the other
-    anchors)."""
-    zero = jnp.zeros((2,), condition.dtype)
-    if config.anchor == "none":
-        return zero, zero, zero
-    order = {"origin": 0, "origin_velocity": 1, "origin_acceleration": 2}[config.anchor]
-    f = head_taylor(head_params, condition, jnp.zeros((), condition.dtype), config, order)
-    if order == 0:
-        return f[0], zero, zero
-    slope = f[1] - initial_velocity(condition, config)
-    if order == 1:
-        return f[0], slope, zero
-    return f[0], slope, f[2] - initial_acceleration(condition, config)
+) -> tuple[jax.Array, ...]:
+    """The pinned Taylor coefficients c_0.., each (2,) in normalised units, such that the
+    anchored trajectory is y_hat(tau) = f(tau) - sum_j c_j tau^j / j!
+    (``TrajectoryConfig.anchor``): c_0 = f(0) pins y(0) = 0; c_1 = f'(0) - u0 with
+    u0 = (v0 T / max_dist, 0) pins y'(0) = (v0, 0); c_2 = f''(0) - a_n with a_n the measured
+    acceleration at t0 (:func:`initial_acceleration`) pins y''(0) = a0. As many as the anchor
+    pins orders (:data:`ANCHOR_ORDERS`; none for ``"none"``)."""
+    count = ANCHOR_ORDERS[config.anchor]
+    if count == 0:
+        return ()
+    f = head_taylor(head_params, condition, jnp.zeros((), condition.dtype), config, count - 1)
+    measured = [initial_velocity, initial_acceleration][:count - 1]
+    return (f[0], *(f[j + 1] - fn(condition, config) for j, fn in enumerate(measured)))
 
 
 def anchored(
@@ -461,24 +461,21 @@ def anchored(
     config: TrajectoryConfig,
 ) -> list[jax.Array]:
     """The head's derivatives ``derivs`` (d^k f / d tau^k, k = 0.., each (*S, 2)) turned into
-    the anchored trajectory's by subtracting :func:`anchor_terms` (orders >= 2 are unchanged,
-    orders >= 3 with ``anchor="origin_acceleration"``)."""
-    if config.anchor == "none":
-        return derivs
-    offset, slope, bend = (x.reshape((1,) * tau.ndim + (2,))
-                           for x in anchor_terms(head_params, condition, config))
-    if config.anchor == "origin_acceleration":
-        tt = tau[..., None]
-        out = [derivs[0] - offset - tt * slope - 0.5 * tt * tt * bend]
-        if len(derivs) > 1:
-            out.append(derivs[1] - slope - tt * bend)
-        if len(derivs) > 2:
-            out.append(derivs[2] - bend)
-        return out + list(derivs[3:])
-    out = [derivs[0] - offset - tau[..., None] * slope]
-    if len(derivs) > 1:
-        out.append(derivs[1] - slope)
-    return out + list(derivs[2:])
+    the anchored trajectory's by subtracting the derivatives of the polynomial of
+    :func:`anchor_terms` (orders at or above the number of pinned ones are unchanged)."""
+    coefficients = [c.reshape((1,) * tau.ndim + (2,))
+                    for c in anchor_terms(head_params, condition, config)]
+    tt = tau[..., None]
+    out = []
+    for k, value in enumerate(derivs):
+        # d^k/dtau^k of c_j tau^j / j! is c_j tau^(j - k) / (j - k)!.
+        for j in range(k, len(coefficients)):
+            power = j - k
+            term = coefficients[j] if power == 0 else (
+                tt * coefficients[j] if power == 1 else 0.5 * tt * tt * coefficients[j])
+            value = value - term
+        out.append(value)
+    return out
 
 
 def position_taylor(
