@@ -43,6 +43,10 @@ from cict_jax.sim import world as world_lib
 
 INTENTION_SOURCES = ("generator", "oracle")
 
+# G's slice in a batched planning call. On a 2-core AVX2 EPYC (small preset, float32) a
+# tick for 8 cars took 50 ms in slices of 4 against 70 ms in one slice of 8; at 32 cars the
+# slice made no difference (250 ms).
+GENERATOR_CHUNK = 4
 DRAW_TIMES = np.linspace(0.0, 3.0, 16, dtype=np.float32)  # plan positions kept for videos
 
 
@@ -270,12 +274,14 @@ class CICTPolicy:
       intention: ``"generator"`` (G's mask: the model under test) or ``"oracle"`` (the
         route's lane centre rendered as I_gt, ``world.route_intention``, in place of G: a
         privileged ablation; the policy's name is then ``cict_oracle_intention``).
+      generator_chunk: G runs on slices of this many cars within the one call (None: all
+        at once); see ``pipeline.planner.make_batched_plan_fn``.
     """
 
     kind = "planner"
 
     def __init__(self, config, params, batch_size: int, *, precision: str = "bfloat16",
-                 intention: str = "generator"):
+                 intention: str = "generator", generator_chunk: int | None = GENERATOR_CHUNK):
         if intention not in INTENTION_SOURCES:
             raise ValueError(f"intention: expected one of {', '.join(INTENTION_SOURCES)}, "
                              f"got {intention!r}")
@@ -291,20 +297,11 @@ class CICTPolicy:
         if precision != "float32":
             gen = inference_params(gen, jnp.dtype(precision).type)
         self.params = dataclasses.replace(params, generator=gen)
-        if intention == "oracle":
-            from_mask = planner.make_plan_from_intention_fn(config)
-            # G's argument pair (camera, route) becomes (intention, unused) so that both
-            # sources share one calling convention.
-            def plan_fn(p, intention_image, _unused, o, f, v, t):
-                return from_mask(p, intention_image, o, f, v, t)
-        else:
-            plan_fn = planner.make_plan_fn(config)
-        axes = (None, 0, 0, 0, 0, 0, None)
-        self._plan_history = jax.jit(jax.vmap(plan_fn, in_axes=axes))
+        plan_fn = planner.make_batched_plan_fn(config, generator_chunk=generator_chunk,
+                                               from_intention=intention == "oracle")
+        self._plan_history = jax.jit(plan_fn)
         self._plan_fresh = jax.jit(
-            jax.vmap(lambda p, c, r, o, v, t: plan_fn(p, c, r, o, None, v, t),
-                     in_axes=(None, 0, 0, 0, 0, None))
-        )
+            lambda p, c, r, o, v, t: plan_fn(p, c, r, o, None, v, t))
         m = config.trajectory
         self._query = jax.jit(
             lambda tp, cond, t: traj.batch_kinematics(tp, cond, t[:, None], m, order=2)

@@ -37,6 +37,7 @@ from cict_jax.pipeline.models import (
 from cict_jax.pipeline.planner import (
     DEFAULT_QUERY_TIMES,
     PlannerInputError,
+    make_batched_plan_fn,
     make_plan_fn,
     plan_from_sensors,
 )
@@ -69,6 +70,7 @@ __all__ = [
     "load_checkpoint",
     "load_cict_checkpoint",
     "load_trajectory_checkpoint",
+    "make_batched_plan_fn",
     "make_cict_predict",
     "make_plan_fn",
     "obstacles_from_maps",

@@ -156,6 +156,58 @@ def make_plan_fn(
     return plan
 
 
+def make_batched_plan_fn(
+    config: CICTTrainConfig,
+    grid: pm.IpmGrid | None = None,
+    *,
+    generator_dtype: Any = None,
+    generator_chunk: int | None = None,
+    from_intention: bool = False,
+) -> Callable:
+    """:func:`make_plan_fn` for B cars at once; pure (jit it once per config):
+    plan(params, camera (B, H, W, 3), route (B, H, W, 3), obstacles (B, 200, 400),
+    past_features (B, K - 1, F) or None, v0 (B,), times (N,)) -> the same dict with a leading
+    B on every entry.
+
+    G runs on the batch dimension itself, in slices of ``generator_chunk`` cars (None: the
+    whole batch in one slice); what follows G is vmapped over the cars. ``jax.vmap`` of
+    :func:`make_plan_fn` gives the same values, but on XLA:CPU its G is markedly slower: the
+    vmapped U-Net's layout changes cost about 1.6 x the batched G at B = 8 (2-core EPYC), and
+    slices of 4 run faster than one slice of 8 there (activations that stay in cache).
+
+    With ``from_intention``, ``camera`` is G's output instead, (B, H, W, 1) in [-1, 1] (e.g.
+    an oracle mask), ``route`` is not read and ``params.generator`` neither.
+    """
+    grid = grid if grid is not None else camera_ipm_grid(config)
+    g_model = generator_model(config.intention, generator_dtype)
+    from_mask = make_plan_from_intention_fn(config, grid)
+    below_g = jax.vmap(from_mask, in_axes=(None, 0, 0, 0, 0, None))
+    below_g_fresh = jax.vmap(lambda p, i, o, v, t: from_mask(p, i, o, None, v, t),
+                             in_axes=(None, 0, 0, 0, None))
+    if generator_chunk is not None and generator_chunk < 1:
+        raise ValueError(f"generator_chunk: expected a positive number of cars or None, got "
+                         f"{generator_chunk!r}")
+
+    def intention_of(params, camera, route):
+        if from_intention:
+            return jnp.asarray(camera, jnp.float32)
+        v = pm.to_network_input(jnp.asarray(camera))
+        r = pm.to_network_input(jnp.asarray(route))
+        b = v.shape[0]
+        step = b if generator_chunk is None else generator_chunk
+        parts = [g_model.apply({"params": params.generator}, v[i:i + step], r[i:i + step],
+                               deterministic=True) for i in range(0, b, step)]
+        return jnp.concatenate(parts).astype(jnp.float32)
+
+    def plan(params, camera, route, obstacles, past_features, v0, times):
+        intention = intention_of(params, camera, route)
+        if past_features is None:
+            return below_g_fresh(params, intention, obstacles, v0, times)
+        return below_g(params, intention, obstacles, past_features, v0, times)
+
+    return plan
+
+
 def make_plan_from_intention_fn(config: CICTTrainConfig, grid: pm.IpmGrid | None = None
                                 ) -> Callable:
     """plan(params, intention, obstacles, past_features, v0, times) -> dict; pure: the

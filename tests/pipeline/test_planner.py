@@ -92,6 +92,42 @@ def test_derivatives_match_finite_differences(setup, sample):
         assert np.abs(fd - exact).max() < 0.02 * (np.abs(exact).max() + 1e-2), (lower, higher)
 
 
+def test_batched_plan_equals_planning_each_car_alone(setup, sample):
+    config, params, fn = setup
+    times = np.linspace(0.0, 3.0, 9, dtype=np.float32)
+    obstacles = planner.obstacles_from_lidar(sample["lidar"])
+    # Three different cars: the sample, its mirror image with no obstacles, a darker copy.
+    cameras = np.stack([sample["image"], sample["image"][:, ::-1], sample["image"] // 2])
+    routes = np.stack([sample["route_map"], sample["route_map"][:, ::-1], sample["route_map"]])
+    obst = np.stack([obstacles, np.zeros_like(obstacles), obstacles])
+    v0 = np.array([float(sample["v0"]), 0.0, 7.5], np.float32)
+    past = np.stack([np.asarray(planner.past_frame_features(
+        params, _past_maps(sample)[:-1], config))] * 3)
+    past[1] *= 0.5
+    # Slices of 2 over 3 cars: one full slice and one short one.
+    batched = jax.jit(planner.make_batched_plan_fn(config, generator_chunk=2))
+    for history in (past, None):
+        out = batched(params, cameras, routes, obst, history, v0, times)
+        for i in range(3):
+            alone = fn(params, cameras[i], routes[i], obst[i],
+                       None if history is None else history[i], v0[i], times)
+            np.testing.assert_allclose(out["intention"][i], alone["intention"], atol=1e-5)
+            np.testing.assert_allclose(out["condition"][i], alone["condition"],
+                                       rtol=1e-4, atol=1e-5)
+            np.testing.assert_allclose(out["kinematics"].position[i],
+                                       alone["kinematics"].position, rtol=1e-4, atol=1e-4)
+    assert np.abs(out["condition"][0] - out["condition"][1]).max() > 1e-4
+    # Planning from a given intention skips G (the oracle ablation's path).
+    from_mask = jax.jit(planner.make_batched_plan_fn(config, from_intention=True))
+    masks = np.asarray(out["intention"])
+    got = from_mask(params, masks, None, obst, None, v0, times)
+    want = jax.jit(planner.make_plan_from_intention_fn(config))(
+        params, masks[2], obst[2], None, v0[2], times)
+    np.testing.assert_allclose(got["condition"][2], want["condition"], rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="generator_chunk"):
+        planner.make_batched_plan_fn(config, generator_chunk=0)
+
+
 def test_bad_sensor_inputs_name_the_input(setup, sample):
     config, params, fn = setup
     args = dict(camera=sample["image"], route=sample["route_map"], lidar=sample["lidar"],
