@@ -378,9 +378,10 @@ class TrajectoryConfig:
         so the trajectory starts as constant acceleration and turn rate and the network
         learns what follows. a0 is read from the trajectory labels at t = 0, where the
         kinematic baselines read it, and carried in the condition after v0; the neural and
-        polynomial heads; `cict train-trajectory` only, as the hierarchical model's planner
-        measures no acceleration). Anchoring adds no parameters; ``"origin"`` and
-        ``"origin_velocity"`` leave acceleration and jerk as the head's. It removes the
+        polynomial heads; in closed loop the planner reads it from the world's IMU
+        accelerometer, ``observe(...)["imu_accel"]``, and the head's first layer reads it,
+        2 x its width more parameters). ``"origin"`` and ``"origin_velocity"`` add no
+        parameters and leave acceleration and jerk as the head's. It removes the
         offset and initial-velocity error that a briefly trained head has at small t.
       time_init_scale: multiplies the initial weights of the head's time input (PyTorch's
         and flax's default initialisations give them std ~ 1 / sqrt(fan_in), which makes the
@@ -947,12 +948,6 @@ class CICTTrainConfig:
                 "train-trajectory`; the hierarchical model's trajectory model reads G's "
                 "potential maps (inputs='potential_maps', with their intention layer) with the "
                 "recurrent encoder and one head"
-            )
-        if self.trajectory.anchor == "origin_acceleration":
-            raise ConfigError(
-                "CICTTrainConfig.trajectory.anchor: 'origin_acceleration' reads the acceleration "
-                "measured at t0, which the hierarchical model's planner does not measure; it is "
-                "a `cict train-trajectory` variant (use 'origin_velocity', 'origin' or 'none')"
             )
 
 

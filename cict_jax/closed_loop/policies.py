@@ -301,7 +301,9 @@ class CICTPolicy:
                                                from_intention=intention == "oracle")
         self._plan_history = jax.jit(plan_fn)
         self._plan_fresh = jax.jit(
-            lambda p, c, r, o, v, t: plan_fn(p, c, r, o, None, v, t))
+            lambda p, c, r, o, v, t, a: plan_fn(p, c, r, o, None, v, t, a))
+        # A model anchored at the measured acceleration reads the IMU's accelerometer.
+        self.reads_accel = config.trajectory.anchor == "origin_acceleration"
         m = config.trajectory
         self._query = jax.jit(
             lambda tp, cond, t: traj.batch_kinematics(tp, cond, t[:, None], m, order=2)
@@ -319,6 +321,7 @@ class CICTPolicy:
         route = np.zeros((n, h, w, 3), np.uint8)
         obstacles = np.zeros((n, cfg.trajectory.map_height, cfg.trajectory.map_width), bool)
         v0 = np.zeros((n,), np.float32)
+        accel0 = np.zeros((n, 2), np.float32) if self.reads_accel else None
         if self.intention_source == "oracle":
             camera = np.zeros((n, h, w, 1), np.float32)  # the intention in [-1, 1]
             route = np.zeros((n,), np.float32)
@@ -332,7 +335,10 @@ class CICTPolicy:
                 route[i] = planner.check_image(obs["route_map"], cfg, "route_map")
             obstacles[i] = planner.obstacles_from_lidar(obs["lidar"])
             v0[i] = obs["speed"]
-        return camera, route, obstacles, v0
+            if accel0 is not None:
+                accel0[i] = planner.check_accel0(obs.get("imu_accel"), cfg,
+                                                 "observation['imu_accel']")
+        return camera, route, obstacles, v0, accel0
 
     @staticmethod
     def _oracle_intention(obs: dict, h: int, w: int) -> np.ndarray:
@@ -359,7 +365,7 @@ class CICTPolicy:
         """Plans for every slot whose observation is not None (``len == batch_size``)."""
         if len(observations) != self.batch_size:
             raise ValueError(f"observations: expected {self.batch_size}, got {len(observations)}")
-        camera, route, obstacles, v0 = self._inputs(observations)
+        camera, route, obstacles, v0, accel0 = self._inputs(observations)
         k = self.config.trajectory.num_frames
         wanted = [i for i, o in enumerate(observations) if o is not None]
         fresh = [i for i in wanted if i not in self._cache]
@@ -368,7 +374,8 @@ class CICTPolicy:
         if fresh:
             rows = self._rows(fresh)
             out = jax.device_get(self._plan_fresh(self.params, camera[rows], route[rows],
-                                                  obstacles[rows], v0[rows], DRAW_TIMES))
+                                                  obstacles[rows], v0[rows], DRAW_TIMES,
+                                                  None if accel0 is None else accel0[rows]))
             for j, i in enumerate(fresh):
                 results[i] = jax.tree.map(lambda a, j=j: a[j], out)
         if history:
@@ -379,7 +386,8 @@ class CICTPolicy:
                 past[j] = np.stack(self._cache[i])
             out = jax.device_get(self._plan_history(self.params, camera[rows], route[rows],
                                                     obstacles[rows], past, v0[rows],
-                                                    DRAW_TIMES))
+                                                    DRAW_TIMES,
+                                                    None if accel0 is None else accel0[rows]))
             for j, i in enumerate(history):
                 results[i] = jax.tree.map(lambda a, j=j: a[j], out)
         plans: list[PlanRecord | None] = [None] * self.batch_size

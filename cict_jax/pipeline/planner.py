@@ -89,6 +89,30 @@ def obstacles_from_lidar(points: Any, name: str = "lidar") -> np.ndarray:
         raise PlannerInputError(str(err)) from err
 
 
+def check_accel0(accel0: Any, config: CICTTrainConfig, name: str = "accel0"
+                 ) -> np.ndarray | None:
+    """(2,) float32 finite acceleration at t0 (ego frame: forward, left; m/s^2) for a model
+    with ``trajectory.anchor="origin_acceleration"``, None for the others; else
+    PlannerInputError naming ``name``."""
+    reads = config.trajectory.anchor == "origin_acceleration"
+    if accel0 is None:
+        if reads:
+            raise PlannerInputError(
+                f"{name}: missing; the model (trajectory.anchor='origin_acceleration') reads "
+                "the acceleration at t0, (2,) m/s^2 in the ego frame (forward, left)")
+        return None
+    if not reads:
+        raise PlannerInputError(
+            f"{name}: the model (trajectory.anchor={config.trajectory.anchor!r}) does not read "
+            "the acceleration at t0; give it only to an 'origin_acceleration' model")
+    a = np.asarray(accel0, np.float64)
+    if a.shape != (2,) or not np.isfinite(a).all():
+        raise PlannerInputError(
+            f"{name}: expected a finite (2,) acceleration at t0, m/s^2 (forward, left), got "
+            f"{np.asarray(accel0).tolist()!r}")
+    return a.astype(np.float32)
+
+
 def check_past_maps(maps: Any, config: CICTTrainConfig, name: str = "past_maps") -> np.ndarray:
     """(K - 1, 200, 400) uint8 potential maps of the previous frames, oldest first."""
     maps = np.asarray(maps)
@@ -122,7 +146,8 @@ def with_precision(
 def make_plan_fn(
     config: CICTTrainConfig, grid: pm.IpmGrid | None = None, *, generator_dtype: Any = None
 ) -> Callable:
-    """plan(params, camera, route, obstacles, past_features, v0, times) -> dict; pure.
+    """plan(params, camera, route, obstacles, past_features, v0, times, accel0=None) -> dict;
+    pure.
 
     G and the trajectory encoder compute in ``config``'s ``compute_dtype`` (see
     :func:`with_precision`); ``generator_dtype`` overrides G's (``jnp.bfloat16`` or
@@ -136,6 +161,9 @@ def make_plan_fn(
       past_features: (K - 1, F) float32 cached CNN features of the previous frames, or None.
       v0: () float32 speed at t0, m/s.
       times: (N,) float32 seconds after t0.
+      accel0: (2,) float32 acceleration at t0 in the ego frame (forward, left), m/s^2, for a
+        model with ``trajectory.anchor="origin_acceleration"`` (the world's ``imu_accel``);
+        None otherwise.
     Returns:
       ``intention`` (H, W, 1) in (-1, 1); ``potential_map`` (200, 400) in [-1, 1];
       ``frame_features`` (F,) of the new frame (push it into the cache); ``condition`` (D,);
@@ -146,12 +174,12 @@ def make_plan_fn(
     g_model = generator_model(config.intention, generator_dtype)
     plan_from_intention = make_plan_from_intention_fn(config, grid)
 
-    def plan(params, camera, route, obstacles, past_features, v0, times):
+    def plan(params, camera, route, obstacles, past_features, v0, times, accel0=None):
         v = pm.to_network_input(jnp.asarray(camera)[None])
         r = pm.to_network_input(jnp.asarray(route)[None])
         intention = g_model.apply({"params": params.generator}, v, r, deterministic=True)[0]
         return plan_from_intention(params, intention.astype(jnp.float32), obstacles,
-                                   past_features, v0, times)
+                                   past_features, v0, times, accel0)
 
     return plan
 
@@ -166,8 +194,8 @@ def make_batched_plan_fn(
 ) -> Callable:
     """:func:`make_plan_fn` for B cars at once; pure (jit it once per config):
     plan(params, camera (B, H, W, 3), route (B, H, W, 3), obstacles (B, 200, 400),
-    past_features (B, K - 1, F) or None, v0 (B,), times (N,)) -> the same dict with a leading
-    B on every entry.
+    past_features (B, K - 1, F) or None, v0 (B,), times (N,), accel0 (B, 2) or None) -> the
+    same dict with a leading B on every entry.
 
     G runs on the batch dimension itself, in slices of ``generator_chunk`` cars (None: the
     whole batch in one slice); what follows G is vmapped over the cars. ``jax.vmap`` of
@@ -181,9 +209,6 @@ def make_batched_plan_fn(
     grid = grid if grid is not None else camera_ipm_grid(config)
     g_model = generator_model(config.intention, generator_dtype)
     from_mask = make_plan_from_intention_fn(config, grid)
-    below_g = jax.vmap(from_mask, in_axes=(None, 0, 0, 0, 0, None))
-    below_g_fresh = jax.vmap(lambda p, i, o, v, t: from_mask(p, i, o, None, v, t),
-                             in_axes=(None, 0, 0, 0, None))
     if generator_chunk is not None and generator_chunk < 1:
         raise ValueError(f"generator_chunk: expected a positive number of cars or None, got "
                          f"{generator_chunk!r}")
@@ -199,26 +224,31 @@ def make_batched_plan_fn(
                                deterministic=True) for i in range(0, b, step)]
         return jnp.concatenate(parts).astype(jnp.float32)
 
-    def plan(params, camera, route, obstacles, past_features, v0, times):
+    def plan(params, camera, route, obstacles, past_features, v0, times, accel0=None):
         intention = intention_of(params, camera, route)
-        if past_features is None:
-            return below_g_fresh(params, intention, obstacles, v0, times)
-        return below_g(params, intention, obstacles, past_features, v0, times)
+
+        def one_car(intention, obstacles, past, v0, accel0):
+            return from_mask(params, intention, obstacles, past, v0, times, accel0)
+
+        in_axes = (0, 0, None if past_features is None else 0, 0,
+                   None if accel0 is None else 0)
+        return jax.vmap(one_car, in_axes=in_axes)(intention, obstacles, past_features, v0,
+                                                   accel0)
 
     return plan
 
 
 def make_plan_from_intention_fn(config: CICTTrainConfig, grid: pm.IpmGrid | None = None
                                 ) -> Callable:
-    """plan(params, intention, obstacles, past_features, v0, times) -> dict; pure: the
-    planner below G (:func:`make_plan_fn` is G followed by this). ``intention`` is (H, W, 1)
+    """plan(params, intention, obstacles, past_features, v0, times, accel0=None) -> dict; pure:
+    the planner below G (:func:`make_plan_fn` is G followed by this). ``intention`` is (H, W, 1)
     in [-1, 1], G's output range (``potential_map.to_network_input`` of a uint8 mask); the
     other arguments and the returned dict are :func:`make_plan_fn`'s (``params.generator``
     is not read)."""
     grid = grid if grid is not None else camera_ipm_grid(config)
     m = config.trajectory
 
-    def plan(params, intention, obstacles, past_features, v0, times):
+    def plan(params, intention, obstacles, past_features, v0, times, accel0=None):
         intention = jnp.asarray(intention, jnp.float32)
         cmap = pm.potential_map_jnp(intention, obstacles, grid)
         feature = traj.frame_features(params.trajectory, cmap[None], m)[0]
@@ -228,7 +258,9 @@ def make_plan_from_intention_fn(config: CICTTrainConfig, grid: pm.IpmGrid | None
             past = jnp.asarray(past_features)
         features = jnp.concatenate([past, feature[None]], axis=0)
         condition = traj.encode_features(
-            params.trajectory, features[None], jnp.reshape(jnp.asarray(v0, jnp.float32), (1,)), m
+            params.trajectory, features[None], jnp.reshape(jnp.asarray(v0, jnp.float32), (1,)), m,
+            accel0=None if accel0 is None else jnp.reshape(jnp.asarray(accel0, jnp.float32),
+                                                           (1, 2)),
         )[0]
         kin = traj.kinematics(params.trajectory, condition, jnp.asarray(times, jnp.float32), m,
                               order=3)
@@ -263,6 +295,7 @@ def plan_from_sensors(
     times: Any = DEFAULT_QUERY_TIMES,
     plan_fn: Callable | None = None,
     camera_model: geometry.Camera | None = None,
+    accel0: Any = None,
 ) -> dict[str, np.ndarray]:
     """Checks the sensor inputs and plans once (host arrays in, NumPy out).
 
@@ -276,6 +309,8 @@ def plan_from_sensors(
       camera_model: the ``geometry.Camera`` that took ``camera``, when known (a dataset's
         ``build.dataset_camera``, a vehicle's calibration); planning refuses one that is not
         the checkpoint's (:func:`check_camera`).
+      accel0: (2,) acceleration at t0 in the ego frame (forward, left), m/s^2: required by a
+        model with ``trajectory.anchor="origin_acceleration"`` and refused by the others.
     Returns:
       ``times`` (N,), ``positions``, ``velocities``, ``accelerations``, ``jerk`` (N, 2),
       ``intention`` (H, W) uint8, ``potential_map`` (200, 400) uint8, ``condition`` (D,)
@@ -290,9 +325,11 @@ def plan_from_sensors(
         raise PlannerInputError(f"v0: expected a finite speed >= 0 m/s, got {v0}")
     times = np.asarray(times, np.float32)
     traj.check_times(times, "times")
+    accel0 = check_accel0(accel0, config)
     past = None if past_maps is None else past_frame_features(params, past_maps, config)
     fn = plan_fn or jax.jit(make_plan_fn(config))
-    out = jax.device_get(fn(params, camera, route, obstacles, past, np.float32(v0), times))
+    out = jax.device_get(fn(params, camera, route, obstacles, past, np.float32(v0), times,
+                            accel0))
     kin = out["kinematics"]
     return {
         "times": times,

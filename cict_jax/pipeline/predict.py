@@ -25,7 +25,7 @@ from cict_jax import potential_map as pm
 from cict_jax.config import CICTTrainConfig
 from cict_jax.datatypes import TrajectoryBatch, TrajectoryLabels
 from cict_jax.models import trajectory_api as traj
-from cict_jax.models.inputs import camera_to_network_input
+from cict_jax.models.inputs import batch_accel0, camera_to_network_input
 from cict_jax.pipeline.models import generator_model
 
 
@@ -98,8 +98,9 @@ def make_cict_predict(config: CICTTrainConfig, grid: pm.IpmGrid | None = None) -
         intention = g_model.apply({"params": g_params}, camera, route, deterministic=True)
         current = pm.potential_map_jnp(intention, obstacles, grid)
         maps = jnp.concatenate([batch.maps[:, :-1], current[:, None]], axis=1)
-        cond = traj.encode(traj_params, maps, batch.v0, m)
-        cond_gt = traj.encode(traj_params, batch.maps, batch.v0, m)
+        accel0 = batch_accel0(batch, m)
+        cond = traj.encode(traj_params, maps, batch.v0, m, accel0=accel0)
+        cond_gt = traj.encode(traj_params, batch.maps, batch.v0, m, accel0=accel0)
         return {
             "intention": intention,
             "maps": current,

@@ -30,6 +30,7 @@ from cict_jax.sim import camera as camera_lib
 from cict_jax.sim import expert as expert_lib
 from cict_jax.sim import frozen, routing
 from cict_jax.sim import gnss as gnss_lib
+from cict_jax.sim import imu as imu_lib
 from cict_jax.sim import lidar as lidar_lib
 from cict_jax.sim import scene as scene_lib
 from cict_jax.sim import streams as streams_lib
@@ -55,6 +56,7 @@ class SensorRig:
         0.5 m ahead of the rear axle, level).
       lidar: the LiDAR (32 beams, 360 deg, 50 m).
       gnss: GPS and IMU yaw noise.
+      imu: the IMU accelerometer's noise.
       ipm_supersample: IPM sub-samples per potential-map pixel side (datasets).
       intention_length: metres of future path in I_gt (datasets).
     """
@@ -62,6 +64,7 @@ class SensorRig:
     camera: geometry.Camera = dataclasses.field(default_factory=geometry.carla_camera)
     lidar: lidar_lib.LidarConfig = dataclasses.field(default_factory=lidar_lib.LidarConfig)
     gnss: gnss_lib.GnssConfig = dataclasses.field(default_factory=gnss_lib.GnssConfig)
+    imu: imu_lib.ImuConfig = dataclasses.field(default_factory=imu_lib.ImuConfig)
     ipm_supersample: int = 2
     intention_length: float = intention.INTENTION_LENGTH
 
@@ -135,6 +138,9 @@ class WorldStatic:
     static_box_reach: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
     # {tag: the per-step random stream ``_rng(seed, step, tag)``}, cheap to open each step.
     streams: dict = dataclasses.field(init=False, repr=False, compare=False)
+    # (2,) the accelerometer's constant bias in this world, m/s^2 (its own stream: drawing
+    # it changes no other draw).
+    imu_accel_bias: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         def derive(name, value):
@@ -164,6 +170,8 @@ class WorldStatic:
         derive("ego_box_diagonal", ego_diag)
         derive("static_box_reach", 0.5 * (self.static_box_diagonal + ego_diag))
         derive("streams", {tag: streams_lib.StepStreams(self.seed, tag) for tag in _STEP_TAGS})
+        derive("imu_accel_bias",
+               imu_lib.draw_bias(_rng(self.seed, -1, _IMU_TAG), self.config.sensors.imu))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,8 +232,9 @@ def _rng(seed: int, step_index: int, tag: int) -> np.random.Generator:
 
 
 # The per-step streams: 1 traffic cars' turns, 2 pedestrians, 3 the expert, 4 observe,
-# 5 the GNSS errors, 6 measure (0 is the reset's).
-_STEP_TAGS = (1, 2, 3, 4, 5, 6)
+# 5 the GNSS errors, 6 measure, 7 the accelerometer (0 is the reset's).
+_IMU_TAG = 7
+_STEP_TAGS = (1, 2, 3, 4, 5, 6, _IMU_TAG)
 
 
 def _step_rng(static: WorldStatic, step_index: int, tag: int) -> np.random.Generator:
@@ -720,7 +729,8 @@ def ego_in_junction(state: WorldState) -> tuple[bool, bool]:
 def measure(state: WorldState) -> dict:
     """The ego's cheap sensors without rendering: ``speed`` m/s (wheel odometry), ``imu_yaw``
     rad and ``gps`` (2,) m (the same correlated errors as :func:`observe`, its own white-noise
-    draw), ``time`` s. Deterministic given the seed and the step."""
+    draw), ``time`` s. Deterministic given the seed and the step. (The accelerometer,
+    :func:`imu_acceleration`, is read where a plan is made: :func:`observe`.)"""
     st = state.static
     rng = _step_rng(st, state.step_index, 6)
     reading = gnss_lib.read_gnss(state.gnss, state.ego_pose, rng, st.config.sensors.gnss)
@@ -730,6 +740,19 @@ def measure(state: WorldState) -> dict:
         "gps": reading.position,
         "time": state.time,
     }
+
+
+def imu_acceleration(state: WorldState) -> np.ndarray:
+    """(2,) the IMU accelerometer's reading now, ego frame (forward, left), m/s^2: the
+    acceleration and the centripetal v^2 tan(steer) / L of the last step (``sim.imu``) plus
+    the world's constant bias and white noise (its own stream, so reading it changes no other
+    draw). Deterministic given the seed and the step."""
+    st = state.static
+    truth = imu_lib.true_acceleration(state.ego.v, state.ego_accel, state.ego_steer,
+                                      st.config.vehicle.wheelbase)
+    return imu_lib.read_accelerometer(truth, st.imu_accel_bias,
+                                      _step_rng(st, state.step_index, _IMU_TAG),
+                                      st.config.sensors.imu)
 
 
 def route_projection(state: WorldState) -> tuple[float, float, float, int]:
@@ -800,7 +823,8 @@ def observe(state: WorldState) -> dict:
 
     Returns a dict: ``camera`` (H, W, 3) uint8 RGB; ``lidar`` (N, 4) float32 ego-frame
     (x, y, z, intensity); ``gps`` (2,) noisy world position, m; ``imu_yaw`` noisy yaw, rad;
-    ``route_map`` (H, W, 3) uint8 R cropped with the noisy GPS / yaw; ``speed`` m/s;
+    ``imu_accel`` (2,) noisy ego-frame acceleration (forward, left), m/s^2; ``route_map``
+    (H, W, 3) uint8 R cropped with the noisy GPS / yaw; ``speed`` m/s;
     ``time`` s; ``command`` the route command at the ego (``routing.COMMAND_*``); and
     ``true_pose`` (3,) for evaluation only (a driving policy must not use it).
     """
@@ -819,6 +843,7 @@ def observe(state: WorldState) -> dict:
         "lidar": points.astype(np.float32),
         "gps": reading.position,
         "imu_yaw": reading.yaw,
+        "imu_accel": imu_acceleration(state),
         "route_map": route_img,
         "speed": float(state.ego.v),
         "time": state.time,
