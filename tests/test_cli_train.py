@@ -193,6 +193,11 @@ def test_plan_on_a_sample_and_on_saved_files(trained, data_dir, tmp_path, capsys
     assert cli.main([*args, "--out", str(tmp_path / "d")]) != 0
     assert re.search(r"camera.*\(128, 256, 3\)", capsys.readouterr().err)
     assert not (tmp_path / "d" / "plan.json").exists()
+    # An acceleration at t0 for a model that does not read it (not anchored at a0).
+    cv2.imwrite(str(tmp_path / "v.png"), ex["image"][..., ::-1])
+    assert cli.main([*args, "--accel0", "0.5", "0", "--out", str(tmp_path / "e")]) != 0
+    assert re.search(r"accel0.*does not read", capsys.readouterr().err)
+    assert reference["accel0"] is None
 
 
 def test_eval_of_a_trajectory_only_checkpoint_keeps_its_table(toy_data_dir, tmp_path, capsys):

@@ -35,6 +35,10 @@ def register(subparsers) -> None:
                    help=".npy (N, 4) LiDAR points, ego frame, metres")
     p.add_argument("--v0", type=arguments.non_negative_float, default=None,
                    help="current speed, m/s")
+    p.add_argument("--accel0", type=float, nargs=2, default=None, metavar=("AX", "AY"),
+                   help="current acceleration, m/s^2, ego frame (forward, left): needed by a "
+                   "model trained with model.anchor=origin_acceleration (with --sample: the "
+                   "sample's label at t = 0)")
     p.add_argument("--out", default=None, type=arguments.output_dir,
                    help="output directory (default: workdir/plan)")
     p.add_argument(
@@ -113,8 +117,11 @@ def run(args: argparse.Namespace) -> int:
     files.check_output_dir(out_dir, "--out" if args.out else "--workdir (default --out)")
     config, params, step = pipeline.load_cict_checkpoint(args.workdir)
     label, camera_model = None, None
+    accel0 = None if args.accel0 is None else np.asarray(args.accel0)
     if args.sample:
         camera, route, lidar, v0, past_maps, label, camera_model = _sample_inputs(args, config)
+        if accel0 is None and config.trajectory.anchor == "origin_acceleration":
+            accel0 = label["accelerations"][0]  # where training reads a0
     else:
         missing = [n for n in ("camera", "route", "lidar", "v0") if getattr(args, n) is None]
         if missing:
@@ -132,13 +139,14 @@ def run(args: argparse.Namespace) -> int:
     plan_fn = jax.jit(planner.make_plan_fn(config))
     result = planner.plan_from_sensors(params, config, camera, route, lidar, v0,
                                        past_maps=past_maps, plan_fn=plan_fn,
-                                       camera_model=camera_model)
+                                       camera_model=camera_model, accel0=accel0)
     out_dir.mkdir(parents=True, exist_ok=True)
     record = {
         "checkpoint_step": step,
         "generator_compute": str(np.dtype(jax.tree.leaves(params.generator)[0].dtype)),
         "precision": args.precision,
         "v0": v0,
+        "accel0": None if accel0 is None else np.asarray(accel0, float).tolist(),
         **{k: result[k].tolist() for k in ("times", "positions", "velocities", "accelerations",
                                            "jerk")},
         "units": {"times": "s", "positions": "m", "velocities": "m/s",

@@ -224,3 +224,27 @@ def test_takeover_memory_starts_from_the_car_s_command_and_the_present():
     wheelbase = state.static.config.vehicle.wheelbase
     rate = 0.8 * state.static.config.dt
     assert np.tan(0.2 - rate) / wheelbase - 1e-9 <= kappa <= np.tan(0.2 + rate) / wheelbase
+
+
+def test_a_model_anchored_at_a0_plans_from_the_imu_accelerometer(tiny, observation):
+    from cict_jax import config as config_lib
+    from cict_jax.pipeline import planner
+
+    config, params = tiny
+    anchored = config_lib.replace(config, {"trajectory.anchor": "origin_acceleration"})
+    params = params.replace(trajectory=jax.jit(traj.init, static_argnums=1)(
+        jax.random.key(3), anchored.trajectory))
+    policy = policies.CICTPolicy(anchored, params, 2, precision="float32")
+    turning = {**observation, "imu_accel": np.array([0.8, -0.3]), "speed": 6.0}
+    plans = policy.plan([observation, turning])
+    pos, vel, acc = policy.query(plans, np.zeros(2))
+    # y(0) = 0, y'(0) = (v0, 0), y''(0) = the accelerometer's reading, for each car.
+    np.testing.assert_allclose(pos, 0.0, atol=1e-5)
+    np.testing.assert_allclose(vel, [[observation["speed"], 0.0], [6.0, 0.0]], atol=1e-4)
+    np.testing.assert_allclose(acc, [observation["imu_accel"], [0.8, -0.3]], atol=1e-3)
+    # The same car planned alone gives the same plan (the batch does not mix cars).
+    alone = policies.CICTPolicy(anchored, params, 1, precision="float32").plan([turning])[0]
+    np.testing.assert_allclose(alone.payload, plans[1].payload, rtol=1e-5, atol=1e-5)
+    without = {k: v for k, v in observation.items() if k != "imu_accel"}
+    with pytest.raises(planner.PlannerInputError, match=r"observation\['imu_accel'\]: missing"):
+        policy.plan([without, None])

@@ -386,5 +386,6 @@ def test_origin_acceleration_inputs_and_combinations_are_validated():
         TrajectoryConfig(anchor="origin_acceleration", head="discrete")
     with pytest.raises(ConfigError, match="poly_degree.*degree >= 2"):
         TrajectoryConfig(anchor="origin_acceleration", head="polynomial", poly_degree=1)
-    with pytest.raises(ConfigError, match="planner does not measure"):
-        replace(CICTTrainConfig(), {"trajectory.anchor": "origin_acceleration"})
+    # The hierarchical model takes it too: its planner reads the IMU's accelerometer.
+    assert replace(CICTTrainConfig(), {"trajectory.anchor": "origin_acceleration"}
+                   ).trajectory.condition_dim == CICTTrainConfig().trajectory.condition_dim + 2

@@ -155,6 +155,25 @@ def test_bad_sensor_inputs_name_the_input(setup, sample):
                                   plan_fn=fn)
 
 
+def test_the_acceleration_at_t0_is_required_exactly_where_the_model_reads_it(setup, sample):
+    from cict_jax import config as config_lib
+
+    config, params, _ = setup
+    anchored = config_lib.replace(config, {"trajectory.anchor": "origin_acceleration"})
+    params_a = params.replace(trajectory=traj.init(jax.random.key(4), anchored.trajectory))
+    inputs = (sample["image"], sample["route_map"], sample["lidar"], float(sample["v0"]))
+    out = planner.plan_from_sensors(params_a, anchored, *inputs, accel0=[0.4, -0.7])
+    np.testing.assert_allclose(out["accelerations"][0], [0.4, -0.7], atol=1e-3)
+    with pytest.raises(planner.PlannerInputError, match="accel0: missing"):
+        planner.plan_from_sensors(params_a, anchored, *inputs)
+    with pytest.raises(planner.PlannerInputError, match=r"accel0: expected a finite \(2,\)"):
+        planner.plan_from_sensors(params_a, anchored, *inputs, accel0=[0.4, float("nan")])
+    with pytest.raises(planner.PlannerInputError, match=r"accel0: expected a finite \(2,\)"):
+        planner.plan_from_sensors(params_a, anchored, *inputs, accel0=[0.4])
+    with pytest.raises(planner.PlannerInputError, match="does not read"):
+        planner.plan_from_sensors(params, config, *inputs, accel0=[0.4, -0.7])
+
+
 def test_the_camera_travels_with_the_data_and_a_mismatch_is_refused(synthetic_tiny_dir):
     """Two cameras: the synthetic dataset's CARLA rig (recorded in its metadata) and a lower,
     narrower one. The IPM grid follows the config's camera, and a plan on images of the other

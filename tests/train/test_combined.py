@@ -159,3 +159,24 @@ def test_config_rejects_unknown_keys_and_inconsistent_modes():
     with pytest.raises(ConfigError, match="unknown config"):
         preset("huge")
     assert preset("paper") == CICTTrainConfig()
+
+
+def test_the_model_anchored_at_a0_trains_and_predicts_from_the_labels_a0(configs, grid,
+                                                                        host_batch):
+    config = config_lib.replace(configs[1], {"trajectory.anchor": "origin_acceleration"})
+    state = create_cict_state(config)
+    step = jax.jit(combined.make_cict_train_step(config, grid))
+    losses = []
+    for _ in range(4):
+        state, metrics = step(state, host_batch)
+        losses.append(float(metrics["traj_loss"]))
+    assert np.isfinite(losses).all() and losses[-1] < losses[0]
+    # Inference (cict eval's path): the trajectory starts with the labels' acceleration at t0.
+    out = jax.jit(predict.make_cict_predict(config, grid))(
+        state.gan.generator.params, state.trajectory.params, host_batch,
+        jnp.asarray(host_batch["times"]))
+    a0 = np.asarray(host_batch["accelerations"])[:, 0]
+    assert np.abs(a0).max() > 0.05  # the batch holds accelerating or turning cars
+    for kin in (out["kinematics"], out["kinematics_gt_maps"]):
+        np.testing.assert_allclose(np.asarray(kin.acceleration)[:, 0], a0, atol=2e-3)
+        np.testing.assert_allclose(np.asarray(kin.position)[:, 0], 0.0, atol=1e-5)
