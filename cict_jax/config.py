@@ -295,6 +295,7 @@ TRAJECTORY_ENCODERS = typing.get_args(TrajectoryEncoderKind)
 TrajectoryBranches = Literal["none", "command"]
 TRAJECTORY_BRANCHES = typing.get_args(TrajectoryBranches)
 TrajectoryMotionInput = Literal["v0", "history"]
+Accel0Source = Literal["labels", "history"]
 TRAJECTORY_MOTION_INPUTS = typing.get_args(TrajectoryMotionInput)
 # The ego-motion values per past frame that ``motion_input="history"`` feeds the recurrent
 # encoder: x, y (ego frame of t0), speed, yaw rate (``data_pipelines.features.motion_history``).
@@ -306,7 +307,11 @@ ROUTE_COMMANDS = ("left", "straight", "right", "follow")
 # What a saved TrajectoryConfig from before a field existed had: its value then.
 _TRAJECTORY_FIELD_HISTORY = {"head": "neural", "inputs": "potential_maps",
                              "encoder": "recurrent", "branches": "none",
-                             "intention_layer": True, "motion_input": "v0"}
+                             "intention_layer": True, "motion_input": "v0",
+                             "accel0_source": "labels", "past_frame_interval": 0.1}
+# Of those, the ones the hierarchical model (``cict train``) may set: they change what a0 is,
+# not the model's variant.
+_ACCEL0_FIELDS = ("accel0_source", "past_frame_interval")
 # The TrajectoryConfig fields that only one head reads: the other heads' parameters do not
 # depend on them.
 _HEAD_ONLY_FIELDS = {"poly_degree": "polynomial", "discrete_steps": "discrete"}
@@ -435,6 +440,19 @@ class TrajectoryConfig:
         rad/s, concatenated to that frame's CNN features before the recurrent layers; needs
         ``encoder="recurrent"`` or ``"lstm"`` and a dataset that records the feature:
         synthetic_driving and kitti_odometry from version 1.1.0).
+      accel0_source: where ``anchor="origin_acceleration"`` takes a0 in training and
+        evaluation. ``"labels"``: the labels' acceleration at t = 0, where the kinematic
+        baselines read it; it holds the command applied just after t0 (in synthetic_driving
+        the expert's next command, in kitti_odometry a fit that sees 0.5 s ahead), which a
+        car cannot measure at t0. ``"history"``: causal, from the dataset's
+        ``motion_history`` (as a car measures it): a0_x = (v(t0) - v(t0 - dt)) / dt and
+        a0_y = v(t0) x the yaw rate over (t0 - dt, t0], dt = ``past_frame_interval``. `cict
+        train` (whose planner reads the car's accelerometer in closed loop) needs
+        ``"history"``: a model that learned to read the next command from a0 does not start
+        from rest when its own a0 is 0.
+      past_frame_interval: seconds between the dataset's past frames, for
+        ``accel0_source="history"``: 0.1 in synthetic_driving, kitti_odometry and kitti_raw,
+        0.125 in robotcar (every second frame of its 16 Hz camera).
     """
 
     num_frames: int = 10
@@ -464,6 +482,8 @@ class TrajectoryConfig:
     image_width: int = 256
     intention_layer: bool = True
     motion_input: TrajectoryMotionInput = "v0"
+    accel0_source: Accel0Source = "labels"
+    past_frame_interval: float = 0.1
 
     def __post_init__(self) -> None:
         check_field_types(self)
@@ -559,6 +579,16 @@ def check_trajectory_variant(config: TrajectoryConfig) -> None:
         raise ConfigError(
             "TrajectoryConfig.intention_layer: False removes the potential maps' intention "
             f"layer; it needs inputs='potential_maps', got inputs={config.inputs!r}"
+        )
+    if config.accel0_source != "labels" and config.anchor != "origin_acceleration":
+        raise ConfigError(
+            "TrajectoryConfig.accel0_source: a0 is read by anchor='origin_acceleration' only; "
+            f"got anchor={config.anchor!r}"
+        )
+    if not config.past_frame_interval > 0:
+        raise ConfigError(
+            "TrajectoryConfig.past_frame_interval: expected > 0 seconds between past frames, "
+            f"got {config.past_frame_interval}"
         )
     if config.motion_input == "history" and config.encoder == "stacked":
         raise ConfigError(
@@ -941,13 +971,22 @@ class CICTTrainConfig:
             raise ConfigError("CICTTrainConfig.trajectory_loss_weight: expected >= 0")
         variant = [f"{name}={getattr(self.trajectory, name)!r}"
                    for name, value in _TRAJECTORY_FIELD_HISTORY.items()
-                   if name != "head" and getattr(self.trajectory, name) != value]
+                   if name != "head" and name not in _ACCEL0_FIELDS
+                   and getattr(self.trajectory, name) != value]
         if variant:
             raise ConfigError(
                 f"CICTTrainConfig.trajectory: {', '.join(variant)} is a baseline of `cict "
                 "train-trajectory`; the hierarchical model's trajectory model reads G's "
                 "potential maps (inputs='potential_maps', with their intention layer) with the "
                 "recurrent encoder and one head"
+            )
+        if (self.trajectory.anchor == "origin_acceleration"
+                and self.trajectory.accel0_source != "history"):
+            raise ConfigError(
+                "CICTTrainConfig.trajectory.accel0_source: the hierarchical model's planner "
+                "measures a0 from the past (the accelerometer in closed loop), so training must "
+                "read it from the motion history too: set trajectory.accel0_source=history "
+                "(the labels' a0 holds the command after t0)"
             )
 
 

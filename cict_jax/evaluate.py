@@ -144,7 +144,7 @@ def evaluate_cict(
     bar = sample_progress(source, limit, "eval", progress)
     with bar:
         for batch in input_pipeline.eval_batches(source, batch_size, limit=limit,
-                                                 image_size=size):
+                                                 image_size=size, model=config.trajectory):
             out = jax.tree.map(np.asarray, step(params.generator, params.trajectory,
                                                  jax.tree.map(jnp.asarray, batch)))
             model_rows.append({k: v for k, v in out.items() if "/" not in k and "iou" not in k})

@@ -86,7 +86,8 @@ def cict_trajectory_figure(
     intention, drawn on the potential map C(t0) made from that intention."""
     num = min(num, len(source))
     size = (config.intention.image_height, config.intention.image_width)
-    host = next(input_pipeline.eval_batches(source, num, limit=num, image_size=size))
+    host = next(input_pipeline.eval_batches(source, num, limit=num, image_size=size,
+                                            model=config.trajectory))
     t = np.linspace(0.0, config.trajectory.max_t, 61, dtype=np.float32)
     predict = jax.jit(make_cict_predict(config))
     out = jax.device_get(predict(params.generator, params.trajectory, host,

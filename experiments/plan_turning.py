@@ -114,7 +114,8 @@ def validation_rows(config, params, source, limit: int | None = None,
     predict = jax.jit(make_cict_predict(config))
     size = (config.intention.image_height, config.intention.image_width)
     rows = []
-    for batch in input_pipeline.eval_batches(source, batch_size, limit=limit, image_size=size):
+    for batch in input_pipeline.eval_batches(source, batch_size, limit=limit, image_size=size,
+                                             model=config.trajectory):
         device = jax.tree.map(jnp.asarray, batch)
         times = np.asarray(batch["times"], np.float64)
         probe = jnp.asarray(np.broadcast_to(np.asarray(PROBE_TIMES, np.float32),

@@ -37,8 +37,8 @@ def register(subparsers) -> None:
                    help="current speed, m/s")
     p.add_argument("--accel0", type=float, nargs=2, default=None, metavar=("AX", "AY"),
                    help="current acceleration, m/s^2, ego frame (forward, left): needed by a "
-                   "model trained with model.anchor=origin_acceleration (with --sample: the "
-                   "sample's label at t = 0)")
+                   "model trained with trajectory.anchor=origin_acceleration (with --sample: the "
+                   "sample's, as training reads it)")
     p.add_argument("--out", default=None, type=arguments.output_dir,
                    help="output directory (default: workdir/plan)")
     p.add_argument(
@@ -105,7 +105,21 @@ def _sample_inputs(args, config):
     label = {k: np.asarray(v) for k, v in ex["trajectory"].items()}
     camera_model = build.camera_of_example(ex, dataset, args.data_dir)
     return (ex.get("image"), ex.get("route_map"), ex.get("lidar"), float(ex["v0"]), maps[:-1],
-            label, camera_model)
+            label, camera_model, _sample_accel0(ex, label, config.trajectory))
+
+
+def _sample_accel0(example, label, model) -> np.ndarray | None:
+    """The a0 that training reads from a sample (``TrajectoryConfig.accel0_source``), for a
+    model anchored at it; else None."""
+    if model.anchor != "origin_acceleration":
+        return None
+    if model.accel0_source == "labels":
+        return label["accelerations"][0]
+    from cict_jax.io.input_pipeline import decode_motion_history
+    from cict_jax.models.inputs import accel0_from_motion
+
+    motion = decode_motion_history(example, model.num_frames)
+    return np.asarray(accel0_from_motion(motion, model.past_frame_interval), np.float64)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -119,9 +133,9 @@ def run(args: argparse.Namespace) -> int:
     label, camera_model = None, None
     accel0 = None if args.accel0 is None else np.asarray(args.accel0)
     if args.sample:
-        camera, route, lidar, v0, past_maps, label, camera_model = _sample_inputs(args, config)
-        if accel0 is None and config.trajectory.anchor == "origin_acceleration":
-            accel0 = label["accelerations"][0]  # where training reads a0
+        camera, route, lidar, v0, past_maps, label, camera_model, sample_a0 = _sample_inputs(
+            args, config)
+        accel0 = sample_a0 if accel0 is None else accel0
     else:
         missing = [n for n in ("camera", "route", "lidar", "v0") if getattr(args, n) is None]
         if missing:

@@ -68,13 +68,15 @@ def decode_trajectory_example(example: dict[str, Any]) -> dict[str, np.ndarray]:
 def model_features(model: TrajectoryConfig | None) -> tuple[str, ...]:
     """The dataset features that the trajectory model ``model`` reads besides ``past_maps``,
     ``v0`` and ``trajectory`` (every trajectory dataset's): ``past_images`` for camera inputs,
-    ``command`` for command branches, ``motion_history`` for ``motion_input="history"``.
-    They are also the host batch keys they decode to."""
+    ``command`` for command branches, ``motion_history`` for ``motion_input="history"`` and
+    for ``accel0_source="history"``. They are also the host batch keys they decode to."""
     if model is None:
         return ()
     return ((("past_images",) if model.inputs == "camera" else ())
             + (("command",) if model.branches == "command" else ())
-            + (("motion_history",) if model.motion_input == "history" else ()))
+            + (("motion_history",) if model.motion_input == "history"
+               or model.accel0_source == "history"
+               else ()))
 
 
 # The features that a newer version of a builder records and an older build may lack, with
@@ -95,13 +97,13 @@ def check_dataset_features(
         raise ValueError(
             f"dataset {dataset!r} was built without the {', '.join(map(repr, missing))} "
             f"feature (the ego's motion at the past frames, which motion_input='history' "
-            f"reads); {hint}"
+            f"and accel0_source='history' read); {hint}"
         )
     if missing:
         why = {"past_images": "the past camera frames that inputs='camera' reads",
                "command": "the route command that selects the branch of branches='command'",
                "motion_history": "the ego's motion at the past frames that "
-                                 "motion_input='history' reads"}
+                                 "motion_input='history' and accel0_source='history' read"}
         raise ValueError(
             f"dataset {dataset!r} has no {', '.join(repr(f) for f in missing)} feature ("
             + "; ".join(why[f] for f in missing)
@@ -228,14 +230,21 @@ def decode_cict_example(
     """tfds example -> host dict of ``CICT_HOST_KEYS``: ``camera``, ``route`` (H, W, 3) uint8,
     ``intention`` (H, W, 1) uint8, plus the trajectory fields of
     :func:`decode_trajectory_example`."""
+    out = decode_cict_images(example, image_size)
+    out.update(decode_trajectory_example(example))
+    return out
+
+
+def decode_cict_images(example: dict[str, Any], image_size: tuple[int, int]
+                       ) -> dict[str, np.ndarray]:
+    """``camera``, ``route`` (H, W, 3) uint8 and ``intention`` (H, W, 1) uint8 of a tfds
+    example."""
     h, w = image_size
-    out = {
+    return {
         "camera": _image(example, "image", (h, w, 3)),
         "route": _image(example, "route_map", (h, w, 3)),
         "intention": _image(example, "intention", (h, w, 1)),
     }
-    out.update(decode_trajectory_example(example))
-    return out
 
 
 class _Decode(grain.transforms.Map):
@@ -246,16 +255,14 @@ class _Decode(grain.transforms.Map):
 
     def __init__(self, image_size: tuple[int, int] | None = None,
                  model: TrajectoryConfig | None = None):
-        if image_size is not None and model_features(model):
-            raise ValueError("the hierarchical model's batches (image_size) have no "
-                             "trajectory-model variant features")
         self.image_size = image_size
         self.model = model
 
     def map(self, example):
-        if self.image_size is None:
-            return decode_model_example(example, self.model)
-        return decode_cict_example(example, self.image_size)
+        out = decode_model_example(example, self.model)
+        if self.image_size is not None:
+            out.update(decode_cict_images(example, self.image_size))
+        return out
 
 
 def train_dataset(
@@ -317,7 +324,7 @@ def eval_batches(
     ``HOST_KEYS`` (plus :func:`model_features` of the trajectory model ``model``), or with
     ``image_size`` (H, W) ``CICT_HOST_KEYS``."""
     decode = _Decode(image_size, model).map
-    keys = (HOST_KEYS + model_features(model)) if image_size is None else CICT_HOST_KEYS
+    keys = (HOST_KEYS if image_size is None else CICT_HOST_KEYS) + model_features(model)
     n = len(source) if limit is None else min(limit, len(source))
     for start in range(0, n, batch_size):
         rows = [decode(source[i]) for i in range(start, min(start + batch_size, n))]

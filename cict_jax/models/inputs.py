@@ -73,13 +73,33 @@ def batch_motion_history(batch: TrajectoryBatch, config: TrajectoryConfig) -> ja
 
 
 def batch_accel0(batch: TrajectoryBatch, config: TrajectoryConfig) -> jax.Array | None:
-    """The accelerations at t0 (B, 2) m/s^2 of ``batch`` for a model with ``anchor=
-    "origin_acceleration"``, else None: the labels' acceleration at their first time, which
-    every builder puts at t = 0 (where the kinematic baselines read the state at t0,
-    ``cict_jax.baselines.kinematic.initial_state``)."""
+    """The accelerations at t0 (B, 2) m/s^2 (ego frame: forward, left) of ``batch`` for a
+    model with ``anchor="origin_acceleration"``, else None. ``accel0_source="labels"``: the
+    labels' acceleration at their first time, which every builder puts at t = 0 (where the
+    kinematic baselines read the state at t0, ``cict_jax.baselines.kinematic.initial_state``).
+    ``"history"``: :func:`accel0_from_motion` of the batch's motion history (causal)."""
     if config.anchor != "origin_acceleration":
         return None
-    return jnp.asarray(batch.labels.accelerations, jnp.float32)[:, 0]
+    if config.accel0_source == "labels":
+        return jnp.asarray(batch.labels.accelerations, jnp.float32)[:, 0]
+    if batch.motion is None:
+        raise ValueError(
+            "batch: the model reads a0 from the ego's motion history (TrajectoryConfig."
+            "accel0_source='history') but the batch has none; decode the dataset's "
+            "'motion_history' (the input pipeline does, given the model config)"
+        )
+    return accel0_from_motion(batch.motion, config.past_frame_interval)
+
+
+def accel0_from_motion(motion: jax.Array, interval: float) -> jax.Array:
+    """The causal acceleration at t0 (..., 2) m/s^2 from a motion history (..., K, 4) (x, y,
+    speed, yaw rate of the K past frames, the last at t0; ``interval`` seconds apart): the
+    mean tangential acceleration over the last interval, (v_K - v_{K-1}) / interval, and the
+    centripetal v_K x the yaw rate over it (what the dataset's yaw rate at t0 is)."""
+    motion = jnp.asarray(motion, jnp.float32)
+    speed, yaw_rate = motion[..., 2], motion[..., 3]
+    return jnp.stack([(speed[..., -1] - speed[..., -2]) / interval,
+                      speed[..., -1] * yaw_rate[..., -1]], axis=-1)
 
 
 def without_intention_layer(maps: jax.Array) -> jax.Array:

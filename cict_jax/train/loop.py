@@ -205,11 +205,12 @@ def make_task(config: TrainConfig, data_dir: str | Path | None = None) -> TrainT
                 f"hierarchical model trains on {', '.join(CICT_FEATURES)} (it has "
                 f"{sorted(declared)})"
             )
-    if isinstance(config, TrajectoryTrainConfig) and input_pipeline.model_features(config.model):
+    model = config.model if isinstance(config, TrajectoryTrainConfig) else config.trajectory
+    if input_pipeline.model_features(model):
         # Checked on the builder's declared features, before a missing dataset is built.
         input_pipeline.check_dataset_features(
             config.dataset, build.get_builder(config.dataset, data_dir).info.features.keys(),
-            config.model)
+            model)
     train_src = build.data_source(config.dataset, "train", data_dir, build_missing=True)
     val_src = build.data_source(config.dataset, "validation", data_dir)
     if isinstance(config, CICTTrainConfig):

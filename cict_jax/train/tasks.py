@@ -211,7 +211,7 @@ def cict_task(
     eval_step = jax.jit(make_cict_eval_step(config, grid))
     size = (config.intention.image_height, config.intention.image_width)
     sample_host = next(input_pipeline.eval_batches(validation_source, 1, limit=1,
-                                                   image_size=size))
+                                                   image_size=size, model=config.trajectory))
 
     def params_of(state) -> CICTParams:
         return CICTParams(state.gan.generator.params, state.trajectory.params)
@@ -241,7 +241,7 @@ def cict_task(
         place_batch=lambda host: parallel.shard_batch(host, mesh),
         batches=lambda start: input_pipeline.train_iterator(
             train_source, config.batch_size, seed=config.seed, start_step=start,
-            image_size=size),
+            image_size=size, model=config.trajectory),
         evaluate=run_eval,
         sample_panel=sample_panel,
         sample_every=config.sample_every,

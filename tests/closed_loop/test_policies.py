@@ -231,7 +231,8 @@ def test_a_model_anchored_at_a0_plans_from_the_imu_accelerometer(tiny, observati
     from cict_jax.pipeline import planner
 
     config, params = tiny
-    anchored = config_lib.replace(config, {"trajectory.anchor": "origin_acceleration"})
+    anchored = config_lib.replace(config, {"trajectory.anchor": "origin_acceleration",
+                                           "trajectory.accel0_source": "history"})
     params = params.replace(trajectory=jax.jit(traj.init, static_argnums=1)(
         jax.random.key(3), anchored.trajectory))
     policy = policies.CICTPolicy(anchored, params, 2, precision="float32")

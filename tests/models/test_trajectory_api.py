@@ -386,6 +386,42 @@ def test_origin_acceleration_inputs_and_combinations_are_validated():
         TrajectoryConfig(anchor="origin_acceleration", head="discrete")
     with pytest.raises(ConfigError, match="poly_degree.*degree >= 2"):
         TrajectoryConfig(anchor="origin_acceleration", head="polynomial", poly_degree=1)
-    # The hierarchical model takes it too: its planner reads the IMU's accelerometer.
-    assert replace(CICTTrainConfig(), {"trajectory.anchor": "origin_acceleration"}
-                   ).trajectory.condition_dim == CICTTrainConfig().trajectory.condition_dim + 2
+    # The hierarchical model takes it with the causal a0 (its planner reads the
+    # accelerometer, which measures the past), not the labels' (the command after t0).
+    causal = {"trajectory.anchor": "origin_acceleration", "trajectory.accel0_source": "history"}
+    assert replace(CICTTrainConfig(), causal).trajectory.condition_dim == (
+        CICTTrainConfig().trajectory.condition_dim + 2)
+    with pytest.raises(ConfigError, match="accel0_source=history"):
+        replace(CICTTrainConfig(), {"trajectory.anchor": "origin_acceleration"})
+    with pytest.raises(ConfigError, match="accel0_source: a0 is read by anchor"):
+        TrajectoryConfig(accel0_source="history")
+    with pytest.raises(ConfigError, match="past_frame_interval"):
+        TrajectoryConfig(anchor="origin_acceleration", accel0_source="history",
+                         past_frame_interval=0.0)
+
+
+def test_the_causal_a0_reads_the_last_interval_of_the_motion_history():
+    from cict_jax.datatypes import TrajectoryBatch, TrajectoryLabels
+    from cict_jax.models.inputs import batch_accel0
+
+    config = TrajectoryConfig(anchor="origin_acceleration", accel0_source="history",
+                              past_frame_interval=0.125, **SMALL)
+    # Two cars, K = 3 frames (x, y, speed, yaw rate): speeding up 5 -> 5.25 m/s over the last
+    # 0.125 s while turning left at 0.2 rad/s; braking 4 -> 3.5 m/s, turning right.
+    motion = np.array([[[-1.2, 0, 4.9, 0.1], [-0.6, 0, 5.0, 0.1], [0, 0, 5.25, 0.2]],
+                       [[-1.0, 0, 4.2, 0.0], [-0.5, 0, 4.0, 0.0], [0, 0, 3.5, -0.1]]],
+                      np.float32)
+    labels = TrajectoryLabels(times=np.zeros((2, 4), np.float32),
+                              positions=np.zeros((2, 4, 2), np.float32),
+                              velocities=np.zeros((2, 4, 2), np.float32),
+                              accelerations=np.full((2, 4, 2), 9.0, np.float32),
+                              valid=np.ones((2, 4), bool))
+    batch = TrajectoryBatch(maps=np.zeros((2, 3, 8, 8), np.float32),
+                            v0=np.array([5.25, 3.5], np.float32), labels=labels, motion=motion)
+    np.testing.assert_allclose(np.asarray(batch_accel0(batch, config)),
+                               [[2.0, 1.05], [-4.0, -0.35]], rtol=1e-5)
+    # The labels' a0 (the command after t0) only with accel0_source="labels".
+    plain = TrajectoryConfig(anchor="origin_acceleration", **SMALL)
+    np.testing.assert_allclose(np.asarray(batch_accel0(batch, plain)), 9.0)
+    with pytest.raises(ValueError, match="accel0_source='history'.*motion_history"):
+        batch_accel0(TrajectoryBatch(maps=batch.maps, v0=batch.v0, labels=labels), config)

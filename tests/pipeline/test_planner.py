@@ -159,7 +159,8 @@ def test_the_acceleration_at_t0_is_required_exactly_where_the_model_reads_it(set
     from cict_jax import config as config_lib
 
     config, params, _ = setup
-    anchored = config_lib.replace(config, {"trajectory.anchor": "origin_acceleration"})
+    anchored = config_lib.replace(config, {"trajectory.anchor": "origin_acceleration",
+                                           "trajectory.accel0_source": "history"})
     params_a = params.replace(trajectory=traj.init(jax.random.key(4), anchored.trajectory))
     inputs = (sample["image"], sample["route_map"], sample["lidar"], float(sample["v0"]))
     out = planner.plan_from_sensors(params_a, anchored, *inputs, accel0=[0.4, -0.7])

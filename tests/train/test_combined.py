@@ -161,22 +161,36 @@ def test_config_rejects_unknown_keys_and_inconsistent_modes():
     assert preset("paper") == CICTTrainConfig()
 
 
-def test_the_model_anchored_at_a0_trains_and_predicts_from_the_labels_a0(configs, grid,
-                                                                        host_batch):
-    config = config_lib.replace(configs[1], {"trajectory.anchor": "origin_acceleration"})
+def test_the_model_anchored_at_a0_trains_and_predicts_from_the_causal_a0(configs, grid, data_dir):
+    from cict_jax.models.inputs import accel0_from_motion
+
+    config = config_lib.replace(configs[1], {"trajectory.anchor": "origin_acceleration",
+                                             "trajectory.accel0_source": "history"})
+    src = build.data_source(NAME, "train", data_dir)
+    host = next(input_pipeline.eval_batches(src, 4, image_size=(128, 256),
+                                            model=config.trajectory))
     state = create_cict_state(config)
     step = jax.jit(combined.make_cict_train_step(config, grid))
     losses = []
     for _ in range(4):
-        state, metrics = step(state, host_batch)
+        state, metrics = step(state, host)
         losses.append(float(metrics["traj_loss"]))
     assert np.isfinite(losses).all() and losses[-1] < losses[0]
-    # Inference (cict eval's path): the trajectory starts with the labels' acceleration at t0.
+    # Inference (cict eval's path): the trajectory starts with the a0 measured from the
+    # motion history: (v_K - v_{K-1}) / 0.1 s forward, v_K x yaw rate_K to the left.
     out = jax.jit(predict.make_cict_predict(config, grid))(
-        state.gan.generator.params, state.trajectory.params, host_batch,
-        jnp.asarray(host_batch["times"]))
-    a0 = np.asarray(host_batch["accelerations"])[:, 0]
+        state.gan.generator.params, state.trajectory.params, host, jnp.asarray(host["times"]))
+    motion = np.asarray(host["motion_history"], np.float64)
+    a0 = np.stack([(motion[:, -1, 2] - motion[:, -2, 2]) / 0.1,
+                   motion[:, -1, 2] * motion[:, -1, 3]], -1)
+    np.testing.assert_allclose(np.asarray(accel0_from_motion(motion, 0.1)), a0, rtol=1e-5,
+                               atol=1e-5)
     assert np.abs(a0).max() > 0.05  # the batch holds accelerating or turning cars
     for kin in (out["kinematics"], out["kinematics_gt_maps"]):
         np.testing.assert_allclose(np.asarray(kin.acceleration)[:, 0], a0, atol=2e-3)
         np.testing.assert_allclose(np.asarray(kin.position)[:, 0], 0.0, atol=1e-5)
+    # The labels' a0 is the command after t0 instead: close to the causal one, not equal.
+    labels_a0 = np.asarray(host["accelerations"])[:, 0]
+    assert 0 < np.abs(labels_a0 - a0).max() < 1.0
+    with pytest.raises(ConfigError, match="accel0_source=history"):
+        config_lib.replace(configs[1], {"trajectory.anchor": "origin_acceleration"})
