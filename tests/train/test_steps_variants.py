@@ -25,6 +25,8 @@ VARIANTS = {
     "NI+DT": {"model.encoder": "stacked", "model.head": "discrete"},
     "DI+CT": {"model.branches": "command"},
     "CT anchored at a0": {"model.anchor": "origin_acceleration"},
+    "CT anchored at the causal a0": {"model.anchor": "origin_acceleration",
+                                     "model.accel0_source": "history"},
 }
 
 
