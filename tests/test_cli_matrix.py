@@ -18,6 +18,7 @@ NUMERIC_TYPES = (arguments.positive_int, arguments.non_negative_int, arguments.f
 # dest of a flag -> an invalid value. "{file}" is an existing file, "{dir}" an existing
 # directory, "{missing}" a path that does not exist.
 INVALID = {
+    "accel0": "nan",
     "batch_size": "0",
     "budget": "huge",
     "camera": "{missing}",
