@@ -35,7 +35,8 @@ def register(subparsers) -> None:
                    help=".npy (N, 4) LiDAR points, ego frame, metres")
     p.add_argument("--v0", type=arguments.non_negative_float, default=None,
                    help="current speed, m/s")
-    p.add_argument("--accel0", type=arguments.finite_float, nargs=2, default=None, metavar=("AX", "AY"),
+    p.add_argument("--accel0", type=arguments.finite_float, nargs=2, default=None,
+                   metavar=("AX", "AY"),
                    help="current acceleration, m/s^2, ego frame (forward, left): needed by a "
                    "model trained with trajectory.anchor=origin_acceleration (with --sample: the "
                    "sample's, as training reads it)")
