@@ -87,6 +87,9 @@ def places(tmp_path):
          r"--batch-size: expected an integer >= 1"),
         (["drive", "--policy", "expert", "--out", "{tmp}/o", "--batch-size", "0"],
          r"--batch-size: expected an integer >= 1"),
+        (["collect-takeovers", "--workdir", "{tmp}", "--out", "{tmp}/o", "--relabel",
+          "--max-offset", "1", "--hold-s", "4"],
+         r"--max-offset, --hold-s: takeover settings; --relabel makes no takeover"),
         # found by the suite: trained for minutes, then failed at the first checkpoint; built
         # a dataset, then found it has no camera images
         (["train", "--preset", "tiny", "--workdir", "{tmp}", "--data-dir", "{tmp}/data"],

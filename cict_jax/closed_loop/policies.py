@@ -37,8 +37,7 @@ from cict_jax.control import tracking
 from cict_jax.models import trajectory_api as traj
 from cict_jax.pipeline import planner
 from cict_jax.pipeline.models import inference_params
-from cict_jax.sim import expert as expert_lib
-from cict_jax.sim import frozen
+from cict_jax.sim import rollout as rollout_lib
 from cict_jax.sim import world as world_lib
 
 INTENTION_SOURCES = ("generator", "oracle")
@@ -133,28 +132,14 @@ class ExpertPlanPolicy:
         """
         dt = float(state.static.config.dt)
         wheelbase = float(state.static.config.vehicle.wheelbase)
-        steps = int(round(self.horizon / dt))
-        if memory is not None:
-            state = frozen.replace(state, expert=memory)
-        samples = []  # (x, y, yaw, v, accel, steer) per sample
-        memories = [state.expert]
-        for k in range(steps + 1):
-            control, next_state = world_lib.expert_control(state)
-            samples.append((*state.ego_pose, float(state.ego.v), float(control.accel),
-                            float(control.steer)))
-            if k == steps or world_lib.collided(state):
-                break
-            state = world_lib.step(next_state, control)
-            memories.append(state.expert)
-        x, y, yaw, v, accel, steer = np.asarray(samples, np.float64).T
-        origin = np.array([x[0], y[0], yaw[0]])
-        positions = geometry.world_to_ego(np.stack([x, y], -1), origin)
-        heading = yaw - yaw[0]
-        tangent = np.stack([np.cos(heading), np.sin(heading)], -1)
-        normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
-        kappa = np.tan(steer) / wheelbase
-        velocities = v[:, None] * tangent
-        accelerations = accel[:, None] * tangent + (v**2 * kappa)[:, None] * normal
+        samples, memories = rollout_lib.expert_rollout(state, self.horizon, memory)
+        origin = samples[0, :3]
+        # The track in the ego frame of its first sample: its yaw there is 0.
+        track = rollout_lib.rollout_track(
+            np.column_stack([samples[:, :2], samples[:, 2] - origin[2], samples[:, 3:]]),
+            dt, wheelbase)
+        positions = geometry.world_to_ego(samples[:, :2], origin)
+        velocities, accelerations = track[:, 4:6], track[:, 6:8]
         if len(positions) == 1:  # collided at once: stand still
             positions, velocities, accelerations = (
                 np.concatenate([a, a]) for a in (positions, velocities * 0, accelerations * 0))
@@ -163,17 +148,9 @@ class ExpertPlanPolicy:
 
     @staticmethod
     def takeover_memory(state: world_lib.WorldState):
-        """The expert's memory for taking over ``state`` now from another driver: the car's
-        current steering angle and acceleration (clipped to the expert's comfort limits), a
-        settled perception of the present, the wander it had."""
-        memory = state.expert
-        return dataclasses.replace(
-            memory,
-            perceived=np.tile(np.asarray(world_lib.ego_perception(state), np.float64),
-                              (len(memory.perceived), 1)),
-            accel=float(np.clip(state.ego_accel, -expert_lib.MAX_DECEL, expert_lib.MAX_ACCEL)),
-            steer=float(state.ego_steer),
-        )
+        """The expert's memory for taking over ``state`` now from another driver
+        (``sim.rollout.takeover_memory``)."""
+        return rollout_lib.takeover_memory(state)
 
     def _start_memory(self, slot: int, state: world_lib.WorldState):
         last = self._memories.get(slot)

@@ -39,12 +39,14 @@ import numpy as np
 
 from cict_jax.sim import drive as drive_lib
 from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import rollout as rollout_lib
 from cict_jax.sim import suites as suites_lib
 from cict_jax.sim import takeover_log
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 
 FRAME_DT = 0.1  # s, the recording rate of the dataset (10 Hz)
+LABEL_HORIZON = 3.0  # s, the datasets' label horizon
 TAKEOVER_SEED_TAG = 43
 _FRAME_FIELDS = ("t", "pose", "v", "s", "boxes", "a", "steer")
 
@@ -103,6 +105,7 @@ class _Recording:
     steps: int = 0
     departures: int = 0
     awaiting_post: bool = False  # the newest frame's applied accel/steer is not known yet
+    rollouts: list = dataclasses.field(default_factory=list)  # RelabelRecorder's, per frame
 
 
 def takeover_trigger(
@@ -121,7 +124,77 @@ def takeover_trigger(
     return None
 
 
-class TakeoverRecorder:
+class _FrameRecorder:
+    """What the two recorders share: per car, the 10 Hz frames of the drive the runner makes
+    (pose, speed, route progress, moving boxes, and the command applied after each frame),
+    turned into a DriveLog as the episode ends."""
+
+    def __init__(self, dt: float, on_log) -> None:
+        every = FRAME_DT / dt
+        if abs(every - round(every)) > 1e-9 or round(every) < 1:
+            raise ValueError(
+                f"{type(self).__name__}: the world step {dt} s must divide the {FRAME_DT} s frame"
+            )
+        self.frame_every = int(round(every))
+        self.on_log = on_log
+        self._recordings: dict[int, _Recording] = {}
+
+    def _new_recording(self, slot) -> _Recording:
+        rng = np.random.default_rng([int(slot.spec.seed), TAKEOVER_SEED_TAG])
+        return _Recording(rng=rng, frames={k: [] for k in _FRAME_FIELDS}, noise=[])
+
+    def start(self, index: int, slot) -> None:
+        self._recordings[index] = self._new_recording(slot)
+
+    def _record_applied(self, rec: _Recording, state: world_lib.WorldState) -> None:
+        """The command applied after the newest frame, once the world has stepped past it."""
+        if rec.awaiting_post:
+            rec.frames["a"].append(state.ego_accel)
+            rec.frames["steer"].append(state.ego_steer)
+            rec.awaiting_post = False
+
+    def _record_frame(self, rec: _Recording, state: world_lib.WorldState) -> bool:
+        """Records a frame if ``state`` falls on the 10 Hz grid; returns whether it did."""
+        if state.step_index % self.frame_every != 0:
+            return False
+        sc_boxes = world_lib.scene(state).boxes[len(state.static.town.static_boxes):]
+        rec.frames["t"].append(state.time)
+        rec.frames["pose"].append(state.ego_pose)
+        rec.frames["v"].append(float(state.ego.v))
+        rec.frames["s"].append(state.route_s)
+        rec.frames["boxes"].append(sc_boxes)
+        rec.noise.append([0.0, 0.0, 0.0])
+        rec.awaiting_post = True
+        return True
+
+    def _extra_log_fields(self, rec: _Recording) -> dict:
+        return {}
+
+    def _info(self, rec: _Recording) -> dict:
+        return {"learner_share": rec.learner_steps / max(rec.steps, 1)}
+
+    def finish(self, index: int, slot, record: dict) -> None:
+        rec = self._recordings.pop(index)
+        state = slot.state
+        self._record_applied(rec, state)
+        noise = np.array(rec.noise, np.float64).reshape(-1, 3)
+        if slot.collision is not None and len(noise):
+            noise[-1, 0] = 1.0  # a drive into a collision is no example, whoever drove
+        log = drive_lib.drive_log_from_frames(
+            state, rec.frames, collisions=int(slot.collision is not None),
+            lane_departures=slot.lane_departures, noise=noise, **self._extra_log_fields(rec),
+        )
+        info = {
+            "episode_id": slot.spec.episode_id,
+            "frames": len(log),
+            **self._info(rec),
+            "failure": record.get("failure"),
+            "success": record.get("success"),
+        }
+        self.on_log(slot.spec, log, info)
+
+
+class TakeoverRecorder(_FrameRecorder):
     """The supervisor of :func:`cict_jax.closed_loop.episodes.run_episodes` that lets the
     expert take over and records each episode as a DriveLog.
 
@@ -130,15 +203,8 @@ class TakeoverRecorder:
     """
 
     def __init__(self, config: TakeoverConfig, dt: float, on_log) -> None:
-        every = FRAME_DT / dt
-        if abs(every - round(every)) > 1e-9 or round(every) < 1:
-            raise ValueError(
-                f"TakeoverRecorder: the world step {dt} s must divide the {FRAME_DT} s frame"
-            )
+        super().__init__(dt, on_log)
         self.config = config
-        self.frame_every = int(round(every))
-        self.on_log = on_log
-        self._recordings: dict[int, _Recording] = {}
 
     def _random_gap(self, rec: _Recording) -> float:
         if self.config.random_gap is None:
@@ -146,8 +212,7 @@ class TakeoverRecorder:
         return float(rec.rng.uniform(*self.config.random_gap))
 
     def start(self, index: int, slot) -> None:
-        rng = np.random.default_rng([int(slot.spec.seed), TAKEOVER_SEED_TAG])
-        rec = _Recording(rng=rng, frames={k: [] for k in _FRAME_FIELDS}, noise=[])
+        rec = self._new_recording(slot)
         rec.next_random = slot.state.time + self._random_gap(rec)
         self._recordings[index] = rec
 
@@ -157,12 +222,8 @@ class TakeoverRecorder:
         """The control executed over the next world step of car ``index``; updates the expert's
         memory in ``slot.state`` and records a frame every ``FRAME_DT``."""
         rec = self._recordings[index]
-        state = slot.state
-        if rec.awaiting_post:
-            rec.frames["a"].append(state.ego_accel)
-            rec.frames["steer"].append(state.ego_steer)
-            rec.awaiting_post = False
-        expert, slot.state = world_lib.expert_control(state)
+        self._record_applied(rec, slot.state)
+        expert, slot.state = world_lib.expert_control(slot.state)
         state = slot.state
         now = state.time
         if now >= rec.expert_until:
@@ -179,48 +240,76 @@ class TakeoverRecorder:
                 rec.expert_until = now + self.config.hold_s
                 rec.next_random = rec.expert_until + self._random_gap(rec)
         by_expert = now < rec.expert_until
-        if state.step_index % self.frame_every == 0:
-            sc_boxes = world_lib.scene(state).boxes[len(state.static.town.static_boxes):]
-            rec.frames["t"].append(now)
-            rec.frames["pose"].append(state.ego_pose)
-            rec.frames["v"].append(float(state.ego.v))
-            rec.frames["s"].append(state.route_s)
-            rec.frames["boxes"].append(sc_boxes)
-            rec.noise.append([0.0, 0.0, 0.0])
-            rec.awaiting_post = True
+        framed = self._record_frame(rec, state)
         rec.steps += 1
         if not by_expert:
             rec.learner_steps += 1
             row = rec.noise[-1] if rec.noise else [0.0, 0.0, 0.0]
             # The step after the newest frame was the learner's: no label may hold it.
             row[0] = 1.0
-            if state.step_index % self.frame_every == 0:
+            if framed:
                 row[1] = learner.steer - expert.steer
                 row[2] = learner.accel - expert.accel
         return expert if by_expert else learner
 
-    def finish(self, index: int, slot, record: dict) -> None:
-        rec = self._recordings.pop(index)
+    def _info(self, rec: _Recording) -> dict:
+        return {**super()._info(rec), "takeovers": dict(rec.takeovers)}
+
+
+class RelabelRecorder(_FrameRecorder):
+    """The supervisor that lets the learner drive every step and labels every recorded frame
+    by the expert (DAgger's relabelling): at each 10 Hz frame the world is forked and the
+    expert takes over from the car as it is (``sim.rollout.takeover_memory``: the car's
+    current command, a settled perception) and drives on for ``horizon`` seconds; that path,
+    with exact derivatives, is the frame's label (``DriveLog.expert_rollouts``). The past
+    frames of every example are then the learner's own drive, as in closed loop.
+
+    A rollout that collides before the horizon ends early and gives no example. Every frame is
+    flagged perturbed (the learner's command follows it), with the learner's command minus the
+    expert's as the offsets.
+    """
+
+    def __init__(self, dt: float, on_log, horizon: float = LABEL_HORIZON) -> None:
+        super().__init__(dt, on_log)
+        if not horizon > 0:
+            raise ValueError(f"RelabelRecorder: horizon expected > 0 s, got {horizon!r}")
+        self.horizon = float(horizon)
+
+    def command(
+        self, index: int, slot, learner: expert_lib.Control
+    ) -> expert_lib.Control:
+        """The learner's control, unchanged; records a frame and its expert rollout every
+        ``FRAME_DT`` and keeps the expert's memory following the car."""
+        rec = self._recordings[index]
+        self._record_applied(rec, slot.state)
+        expert, slot.state = world_lib.expert_control(slot.state)
         state = slot.state
-        if rec.awaiting_post:
-            rec.frames["a"].append(state.ego_accel)
-            rec.frames["steer"].append(state.ego_steer)
-        noise = np.array(rec.noise, np.float64).reshape(-1, 3)
-        if slot.collision is not None and len(noise):
-            noise[-1, 0] = 1.0  # a drive into a collision is no example, whoever drove
-        log = drive_lib.drive_log_from_frames(
-            state, rec.frames, collisions=int(slot.collision is not None),
-            lane_departures=slot.lane_departures, noise=noise,
-        )
-        info = {
-            "episode_id": slot.spec.episode_id,
-            "frames": len(log),
-            "learner_share": rec.learner_steps / max(rec.steps, 1),
-            "takeovers": dict(rec.takeovers),
-            "failure": record.get("failure"),
-            "success": record.get("success"),
-        }
-        self.on_log(slot.spec, log, info)
+        if self._record_frame(rec, state):
+            rec.noise[-1] = [1.0, learner.steer - expert.steer, learner.accel - expert.accel]
+            rec.rollouts.append(self._rollout(state))
+        rec.steps += 1
+        rec.learner_steps += 1
+        return learner
+
+    def _rollout(self, state: world_lib.WorldState) -> np.ndarray:
+        config = state.static.config
+        samples, _ = rollout_lib.expert_rollout(
+            state, self.horizon, rollout_lib.takeover_memory(state))
+        track = rollout_lib.rollout_track(samples, float(config.dt),
+                                          float(config.vehicle.wheelbase))
+        full = int(round(self.horizon / float(config.dt))) + 1
+        out = np.full((full, len(rollout_lib.TRACK_COLUMNS)), np.nan)
+        out[: len(track)] = track
+        return out
+
+    def _extra_log_fields(self, rec: _Recording) -> dict:
+        width = len(rollout_lib.TRACK_COLUMNS)
+        rollouts = np.array(rec.rollouts, np.float64).reshape(len(rec.rollouts), -1, width)
+        return {"expert_rollouts": rollouts}
+
+    def _info(self, rec: _Recording) -> dict:
+        complete = sum(bool(np.isfinite(r[-1, 0])) for r in rec.rollouts)
+        return {**super()._info(rec), "complete_rollouts": complete}
 
 
 # --- files ---------------------------------------------------------------------------------
@@ -238,14 +327,17 @@ def collect_takeovers(
     town_config: town_lib.TownConfig,
     clock,
     batch_size: int,
-    config: TakeoverConfig,
+    config: TakeoverConfig | None,
     progress: bool = True,
 ) -> list[dict]:
-    """Drives ``specs`` with ``policy`` under expert takeovers and writes
+    """Drives ``specs`` with ``policy`` under expert takeovers (``config``), or with every
+    frame relabelled by the expert and no takeover (``config`` None, :class:`RelabelRecorder`),
+    and writes
 
         out/run.json          the run's settings (a resumed run must match them)
         out/logs/*.npz        one takeover log per episode (``sim.takeover_log.save_log``)
-        out/takeovers.jsonl   per episode: frames, learner share, takeovers by cause, outcome
+        out/takeovers.jsonl   per episode: frames, learner share, takeovers by cause (or the
+                              complete rollouts), outcome
 
     Episodes whose log exists are not driven again (resumable). Returns the info of every
     episode of ``specs``.
@@ -276,7 +368,8 @@ def collect_takeovers(
             bar.update(1)
 
         if todo:
-            recorder = TakeoverRecorder(config, clock.dt, on_log)
+            recorder = (RelabelRecorder(clock.dt, on_log) if config is None
+                        else TakeoverRecorder(config, clock.dt, on_log))
             episodes_lib.run_episodes(todo, policy, town_config=town_config, clock=clock,
                                       batch_size=batch_size, supervisor=recorder)
         bar.close()

@@ -1,7 +1,8 @@
 """`cict collect-takeovers`: a trained model drives the training towns while the expert takes
 over when it drifts or fails to brake, and every episode is saved as a takeover log; building
 ``synthetic_driving/drive_takeover`` with ``--manual-dir DIR/logs`` aggregates them with the
-expert recordings (DAgger)."""
+expert recordings (DAgger). With ``--relabel`` the model drives throughout and every 10 Hz
+frame is labelled by the expert taking over from it (``synthetic_driving/drive_relabel``)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ _positive = arguments.bounded(arguments.finite_float, lambda v: v > 0, "expected
 _hold = arguments.bounded(arguments.finite_float, lambda v: v >= 3.0,
                           "expected >= 3 s (the label horizon): a shorter takeover gives no "
                           "frame whose label the expert drove")
+_TAKEOVER_DEFAULTS = {"max_offset": 0.6, "hold_s": 5.0, "random_gap": (2.0, 6.0)}
 _seed = arguments.bounded(arguments.integer, lambda v: v >= 1,
                           "expected >= 1: seed 0 draws the episodes `cict drive` evaluates on, "
                           "which must not become training data")
@@ -45,7 +47,11 @@ def register(subparsers) -> None:
             "--max-offset, when the model does not brake where the expert brakes hard, and at "
             "random times; it then drives --hold-s seconds. Writes DIR/logs/*.npz (one per "
             "episode), DIR/takeovers.jsonl and DIR/run.json; resumable. Build "
-            "synthetic_driving/drive_takeover with --manual-dir DIR/logs to train on them."
+            "synthetic_driving/drive_takeover with --manual-dir DIR/logs to train on them. "
+            "With --relabel the expert never takes control: the model drives every step, and "
+            "every 10 Hz frame is labelled by the expert driving on from that state for 3 s "
+            "in a fork of the world (DAgger's relabelling; build "
+            "synthetic_driving/drive_relabel from those logs)."
         ),
     )
     p.add_argument("--workdir", required=True, type=arguments.existing_dir,
@@ -57,12 +63,16 @@ def register(subparsers) -> None:
                    help="episode seed offset, >= 1 (0 draws the benchmark's own episodes)")
     p.add_argument("--route-length", type=drive_command._route_length, default=None,
                    help="metres of every route (default: the tasks')")
-    p.add_argument("--max-offset", type=_positive, default=0.6,
-                   help="metres off the lane centre that make the expert take over")
-    p.add_argument("--hold-s", type=_hold, default=5.0,
-                   help="seconds the expert keeps control (>= 3, the label horizon)")
-    p.add_argument("--random-gap", type=_random_gap, default=(2.0, 6.0),
-                   help="MIN,MAX seconds of model driving before a random takeover, or none")
+    p.add_argument("--relabel", action="store_true",
+                   help="no takeovers: label every frame by an expert rollout from it")
+    p.add_argument("--max-offset", type=_positive, default=None,
+                   help="metres off the lane centre that make the expert take over "
+                        "(default 0.6)")
+    p.add_argument("--hold-s", type=_hold, default=None,
+                   help="seconds the expert keeps control (>= 3, the label horizon; default 5)")
+    p.add_argument("--random-gap", type=_random_gap, default=None,
+                   help="MIN,MAX seconds of model driving before a random takeover, or none "
+                        "(default 2,6)")
     p.add_argument("--batch-size", type=arguments.positive_int, default=8,
                    help="cars driven in lockstep")
     p.add_argument("--precision", default="bfloat16", choices=("bfloat16", "float32"))
@@ -75,6 +85,11 @@ def run(args: argparse.Namespace) -> int:
     from cict_jax.closed_loop import episodes, takeover
     from cict_jax.sim import suites
 
+    given = [f"--{name.replace('_', '-')}" for name in _TAKEOVER_DEFAULTS
+             if getattr(args, name) is not None]
+    if args.relabel and given:
+        raise ValueError(f"{', '.join(given)}: takeover settings; --relabel makes no takeover "
+                         "(the model drives every step)")
     tasks = tuple(args.tasks.split(",")) if args.tasks else None
     known = {task.name for task in suites.check_suite("nocrash")}
     if tasks is not None and not set(tasks) <= known:
@@ -85,15 +100,21 @@ def run(args: argparse.Namespace) -> int:
     train_towns, _, town_config = drive_command.dataset_towns(dataset)
     specs = suites.episode_specs("nocrash", "train", args.episodes, train_towns, seed=args.seed,
                                  tasks=tasks, route_length=args.route_length)
-    config = takeover.TakeoverConfig(max_offset=args.max_offset, hold_s=args.hold_s,
-                                     random_gap=args.random_gap)
+    if args.relabel:
+        config = None
+        recording = {"relabel": {"horizon": takeover.LABEL_HORIZON}}
+    else:
+        values = {name: default if getattr(args, name) is None else getattr(args, name)
+                  for name, default in _TAKEOVER_DEFAULTS.items()}
+        config = takeover.TakeoverConfig(**values)
+        recording = {"takeover": {
+            "max_offset": config.max_offset, "hold_s": config.hold_s,
+            "random_gap": config.random_gap, "brake_trigger": config.brake_trigger,
+            "brake_margin": config.brake_margin, "min_speed": config.min_speed}}
     settings = {
-        "kind": "takeovers", "dataset": dataset, "seed": args.seed, "tasks": tasks,
-        "episodes_per_task": args.episodes, "route_length": args.route_length,
-        "takeover": {"max_offset": config.max_offset, "hold_s": config.hold_s,
-                     "random_gap": config.random_gap, "brake_trigger": config.brake_trigger,
-                     "brake_margin": config.brake_margin, "min_speed": config.min_speed},
-        **policy_settings,
+        "kind": "relabelled" if args.relabel else "takeovers", "dataset": dataset,
+        "seed": args.seed, "tasks": tasks, "episodes_per_task": args.episodes,
+        "route_length": args.route_length, **recording, **policy_settings,
     }
     infos = takeover.collect_takeovers(
         args.out, specs, policy, json.loads(json.dumps(settings)), town_config=town_config,
@@ -101,10 +122,13 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
     )
     frames = sum(i["frames"] for i in infos)
-    causes = {k: sum(i["takeovers"][k] for i in infos) for k in ("offset", "brake", "random")}
     learner = sum(i["learner_share"] * i["frames"] for i in infos) / max(frames, 1)
-    print(json.dumps({"episodes": len(infos), "frames": frames, "learner_share": learner,
-                      "takeovers": causes,
-                      "success_rate": 100.0 * sum(bool(i["success"]) for i in infos)
-                      / len(infos)}))
+    summary = {"episodes": len(infos), "frames": frames, "learner_share": learner}
+    if args.relabel:
+        summary["complete_rollouts"] = sum(i["complete_rollouts"] for i in infos)
+    else:
+        summary["takeovers"] = {k: sum(i["takeovers"][k] for i in infos)
+                                for k in ("offset", "brake", "random")}
+    summary["success_rate"] = 100.0 * sum(bool(i["success"]) for i in infos) / len(infos)
+    print(json.dumps(summary))
     return 0

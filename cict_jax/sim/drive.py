@@ -29,6 +29,7 @@ from cict_jax.sim import camera as camera_lib
 from cict_jax.sim import expert as expert_lib
 from cict_jax.sim import gnss as gnss_lib
 from cict_jax.sim import lidar as lidar_lib
+from cict_jax.sim import rollout as rollout_lib
 from cict_jax.sim import routing
 from cict_jax.sim import scene as scene_lib
 from cict_jax.sim import town as town_lib
@@ -304,6 +305,10 @@ class DriveLog:
       steer_offset: (T,) rad and accel_offset: (T,) m/s^2, the offsets added to the expert's
         command over the step after each frame (executed = expert + offset, before the
         vehicle's limits); zeros without noise.
+      expert_rollouts: (T, K, 8) or None: per frame, the expert taking over from the car there
+        and driving on (``sim.rollout``: columns ``rollout.TRACK_COLUMNS``, world frame, one
+        row per world step, NaN past a collision that ended it early). Where present the
+        frames' labels are these rollouts, not the recorded future (on-policy relabelling).
     """
 
     town: town_lib.Town
@@ -329,10 +334,20 @@ class DriveLog:
     perturbed: np.ndarray | None = None
     steer_offset: np.ndarray | None = None
     accel_offset: np.ndarray | None = None
+    expert_rollouts: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         # A log made without noise reads as one whose commands were never perturbed.
         n = len(self.times)
+        if self.expert_rollouts is not None:
+            rollouts = np.asarray(self.expert_rollouts, np.float64)
+            width = len(rollout_lib.TRACK_COLUMNS)
+            if rollouts.ndim != 3 or rollouts.shape[0] != n or rollouts.shape[2] != width:
+                raise ValueError(
+                    f"DriveLog.expert_rollouts: expected shape ({n}, K, {width}), got "
+                    f"{rollouts.shape}"
+                )
+            object.__setattr__(self, "expert_rollouts", rollouts)
         for name, dtype in (
             ("perturbed", np.bool_),
             ("steer_offset", np.float64),
@@ -470,6 +485,7 @@ def drive_log_from_frames(
     collisions: int,
     lane_departures: int,
     noise: np.ndarray | None = None,
+    expert_rollouts: np.ndarray | None = None,
 ) -> DriveLog:
     """The :class:`DriveLog` of frames recorded from one world.
 
@@ -481,6 +497,7 @@ def drive_log_from_frames(
       collisions, lane_departures: counts over the drive.
       noise: (T, 3) per frame (perturbed flag, steering offset rad, acceleration offset m/s^2),
         or None for a clean expert drive.
+      expert_rollouts: (T, K, 8) per frame, the expert's rollout from it (``DriveLog``).
     """
     st = state.static
     town, route, config = st.town, st.route, st.config
@@ -525,6 +542,7 @@ def drive_log_from_frames(
         perturbed=noise[:, 0] > 0 if noise is not None else None,
         steer_offset=noise[:, 1] if noise is not None else None,
         accel_offset=noise[:, 2] if noise is not None else None,
+        expert_rollouts=expert_rollouts,
     )
 
 
@@ -576,20 +594,40 @@ def frame_labels(
     """The trajectory label of frame ``index`` in its ego frame, relabelled when the recorded
     future drives into an obstacle of ``potential_map`` (docs/conventions.md, "Relabelling").
 
+    The future is the recorded drive's, or where the log holds ``expert_rollouts`` the
+    expert's rollout from that frame (``valid`` False past its end).
+
     Returns (labels dict of ``times``, ``positions``, ``velocities``, ``accelerations``,
     ``valid``; relabelled flag).
     """
-    lab = labels.trajectory_labels(
-        log.times,
-        log.poses[:, :2],
-        log.poses[:, 2],
-        index,
-        horizon=horizon,
-        num_times=num_times,
-        velocities=log.velocities,
-        accelerations=log.accelerations,
-    )
+    if log.expert_rollouts is not None:
+        track = log.expert_rollouts[index]
+        track = track[np.isfinite(track[:, 0])]
+        lab = labels.trajectory_labels(
+            track[:, 0], track[:, 1:3], track[:, 3], 0, horizon=horizon, num_times=num_times,
+            velocities=track[:, 4:6], accelerations=track[:, 6:8],
+        )
+    else:
+        lab = labels.trajectory_labels(
+            log.times,
+            log.poses[:, :2],
+            log.poses[:, 2],
+            index,
+            horizon=horizon,
+            num_times=num_times,
+            velocities=log.velocities,
+            accelerations=log.accelerations,
+        )
     return relabel.relabel_causal_stop(lab, potential_map)
+
+
+def complete_rollouts(log: DriveLog, horizon: float = labels.DEFAULT_HORIZON) -> np.ndarray:
+    """(T,) bool: the frames whose expert rollout reaches ``horizon`` seconds (all False for a
+    log without rollouts)."""
+    if log.expert_rollouts is None:
+        return np.zeros(len(log), bool)
+    ends = np.nanmax(log.expert_rollouts[:, :, 0], axis=1, initial=-np.inf)
+    return ends >= horizon - 1e-9
 
 
 def gnss_track(

@@ -19,7 +19,11 @@ from cict_jax.sim import drive as drive_lib
 from cict_jax.sim import suites as suites_lib
 from cict_jax.sim import town as town_lib
 
-LOG_FORMAT_VERSION = 1
+LOG_FORMAT_VERSION = 2
+# Version 2 adds the optional per-frame expert rollouts of relabelled logs; version 1 logs
+# (takeovers only) read unchanged.
+READABLE_FORMATS = (1, 2)
+_OPTIONAL_FIELDS = ("expert_rollouts",)
 
 
 def log_file_name(episode_id: str) -> str:
@@ -34,6 +38,9 @@ def save_log(path: str | Path, spec: suites_lib.EpisodeSpec, log: drive_lib.Driv
         for name in ("times", "poses", "speeds", "accel", "steer", "route_s",
                      "dynamic_boxes", "perturbed", "steer_offset", "accel_offset")
     }
+    for name in _OPTIONAL_FIELDS:
+        if getattr(log, name) is not None:
+            arrays[name] = np.asarray(getattr(log, name))
     meta = {
         "format": LOG_FORMAT_VERSION,
         "spec": dataclasses.asdict(spec),
@@ -54,9 +61,9 @@ def _read(path: Path) -> tuple[dict, dict]:
             arrays = {k: data[k] for k in data.files if k != "meta"}
     except (OSError, ValueError, KeyError) as err:
         raise ValueError(f"{path}: not a takeover log written by save_log ({err})") from None
-    if meta.get("format") != LOG_FORMAT_VERSION:
+    if meta.get("format") not in READABLE_FORMATS:
         raise ValueError(
-            f"{path}: log format {meta.get('format')!r}; expected {LOG_FORMAT_VERSION}"
+            f"{path}: log format {meta.get('format')!r}; expected one of {READABLE_FORMATS}"
         )
     return meta, arrays
 
@@ -97,6 +104,6 @@ def load_log(
     )
     log = drive_lib.drive_log_from_frames(
         state, frames, collisions=meta["collisions"], lane_departures=meta["lane_departures"],
-        noise=noise,
+        noise=noise, expert_rollouts=arrays.get("expert_rollouts"),
     )
     return spec, log

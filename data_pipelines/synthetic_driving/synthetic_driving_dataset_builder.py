@@ -141,6 +141,9 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
         recordings in the manual directory (``cict collect-takeovers``: a trained policy
         drives, the expert takes over; ``cict_jax.closed_loop.takeover``), DAgger's aggregate
         of the expert data and the on-policy data.
+      relabelled_logs: those logs are relabelled ones (``cict collect-takeovers --relabel``:
+        the policy drives throughout and every frame is labelled by an expert rollout), not
+        takeover logs; a log of the other kind is refused.
     """
 
     town: town_lib.TownConfig = dataclasses.field(default_factory=town_lib.TownConfig)
@@ -154,6 +157,7 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
     perturbed_fraction: float = 0.0
     warmup_frames: int = WARMUP_FRAMES
     takeover_logs: bool = False
+    relabelled_logs: bool = False
 
     def __post_init__(self) -> None:
         if self.warmup_frames < 0:
@@ -169,6 +173,11 @@ class SyntheticDrivingConfig(tfds.core.BuilderConfig):
             raise ValueError(
                 "SyntheticDrivingConfig: takeover_logs needs noise (an ActionNoise): its "
                 "examples carry perturbed_drive and recovering"
+            )
+        if self.relabelled_logs and not self.takeover_logs:
+            raise ValueError(
+                "SyntheticDrivingConfig: relabelled_logs needs takeover_logs (the logs are read "
+                "from the manual directory)"
             )
         if self.perturbed_fraction > 0 and self.noise is None:
             raise ValueError(
@@ -291,6 +300,20 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             noise=RECOVERY_NOISE,
             perturbed_fraction=0.75,
             takeover_logs=True,
+        ),
+        SyntheticDrivingConfig(
+            name="drive_relabel",
+            description=(
+                "the drives of `drive_recovery` plus, in the train split, every frame of "
+                "closed-loop drives of a trained policy (`cict collect-takeovers --relabel`, "
+                "read from --manual-dir), each labelled by the expert taking over from that "
+                "state: DAgger's relabelled on-policy data"
+            ),
+            **_DRIVE_SIZE,
+            noise=RECOVERY_NOISE,
+            perturbed_fraction=0.75,
+            takeover_logs=True,
+            relabelled_logs=True,
         ),
         SyntheticDrivingConfig(
             name="drive_clean",
@@ -545,23 +568,31 @@ def is_perturbed_drive(config: SyntheticDrivingConfig, drive_index: int) -> bool
     return drive_index >= config.drives_per_town - num_perturbed
 
 
-def example_frames(perturbed: np.ndarray, num_frames: int) -> tuple[np.ndarray, np.ndarray]:
+def example_frames(
+    perturbed: np.ndarray, num_frames: int, complete_rollouts: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Which frames of a recording are examples and which must be rendered.
 
     Args:
       perturbed: (T,) bool, ``DriveLog.perturbed``.
       num_frames: K, past frames per example.
+      complete_rollouts: (T,) bool for a relabelled log (``drive.complete_rollouts``): its
+        labels are the expert's rollouts, not the recorded future; None otherwise.
     Returns:
       (is_example, needed), both (T,) bool. A frame is an example when it has K - 1 frames
-      before it, ``HORIZON_FRAMES`` after it, and no perturbed command in its label window;
-      it is needed when it is an example or one of the K - 1 frames before one.
+      before it and a label: ``HORIZON_FRAMES`` recorded after it with no perturbed command
+      in its label window, or for a relabelled log a complete rollout; it is needed when it
+      is an example or one of the K - 1 frames before one.
     """
     n = len(perturbed)
-    last = n - HORIZON_FRAMES
     is_example = np.zeros(n, bool)
-    if last > num_frames - 1:
-        overlaps = drive_lib.label_overlaps_perturbation(perturbed, HORIZON_FRAMES)
-        is_example[num_frames - 1 : last] = ~overlaps[num_frames - 1 : last]
+    if complete_rollouts is not None:
+        is_example[num_frames - 1 :] = np.asarray(complete_rollouts, bool)[num_frames - 1 :]
+    else:
+        last = n - HORIZON_FRAMES
+        if last > num_frames - 1:
+            overlaps = drive_lib.label_overlaps_perturbation(perturbed, HORIZON_FRAMES)
+            is_example[num_frames - 1 : last] = ~overlaps[num_frames - 1 : last]
     counts = np.concatenate([[0], np.cumsum(is_example)])
     idx = np.arange(n)
     needed = counts[np.minimum(idx + num_frames, n)] - counts[idx] > 0
@@ -623,10 +654,19 @@ def _takeover_examples(
             f"{train_towns[-1]}); takeover logs only join the train split"
         )
     spec, log = takeover_log.load_log(task.path, cfg.town, town=_town(spec.town_seed, cfg.town))
+    want = "relabelled" if cfg.relabelled_logs else "takeover"
+    got = "relabelled" if log.expert_rollouts is not None else "takeover"
+    if got != want:
+        flag = " --relabel" if cfg.relabelled_logs else ""
+        raise ValueError(
+            f"{task.path}: a {got} log; synthetic_driving/{cfg.name} reads {want} logs "
+            f"(`cict collect-takeovers{flag}`)"
+        )
     rng = np.random.default_rng([spec.seed, spec.town_seed, 17])
     # The lighting the policy drove in, so that the rendered frames are the ones it saw.
     lighting = suites.episode_lighting(spec)
-    name = f"{task.split}/takeover/{spec.episode_id.replace('/', '_')}"
+    kind = "relabel" if cfg.relabelled_logs else "takeover"
+    name = f"{task.split}/{kind}/{spec.episode_id.replace('/', '_')}"
     yield from log_examples(log, name, cfg, rig, rng, lighting, perturbed=True, stats=stats)
 
 
@@ -649,8 +689,11 @@ def log_examples(
     density = log.density
     gps, imu_yaw = drive_lib.gnss_track(log, rng)
     raster = drive_lib.route_raster(log)
-    last = len(log) - HORIZON_FRAMES  # examples need 3 s of recorded future
-    is_example, needed = example_frames(log.perturbed, k)
+    relabelled_log = log.expert_rollouts is not None
+    # Examples need 3 s of recorded future, or their own expert rollout.
+    last = len(log) if relabelled_log else len(log) - HORIZON_FRAMES
+    is_example, needed = example_frames(
+        log.perturbed, k, drive_lib.complete_rollouts(log) if relabelled_log else None)
     since_perturbation = log.seconds_since_perturbation()
     map_png = collections.deque(maxlen=k)
     image_jpeg = collections.deque(maxlen=k)
@@ -707,7 +750,8 @@ def log_examples(
                 relabelled=relabelled_count,
                 perturbed_drives=int(perturbed),
                 perturbations=int(starts.sum()),
-                dropped_perturbed=int(overlaps[k - 1 : max(last, k - 1)].sum()),
+                dropped_perturbed=(0 if relabelled_log
+                                   else int(overlaps[k - 1 : max(last, k - 1)].sum())),
                 collisions=log.collisions,
                 lane_departures=log.lane_departures,
                 emergencies=log.emergencies,

@@ -251,3 +251,138 @@ def test_the_town_config_is_the_builder_s(driven):
     assert log.town.seed == spec.town_seed
     assert town_lib.generate_town(spec.town_seed, TOWN).static_boxes.shape == \
         log.town.static_boxes.shape
+
+
+# --- relabelling: the learner drives, every frame is labelled by an expert rollout ----------
+
+
+def _relabel_drive(specs=None, policy=None):
+    out, paths = [], {}
+
+    def on_done(record, slot):
+        paths[slot.spec.episode_id] = (record, np.array(slot.path))
+
+    recorder = takeover.RelabelRecorder(0.05, lambda spec, log, info: out.append([spec, log, info]))
+    episodes.run_episodes(specs or _specs(route_length=60.0), policy or DriftingPolicy(1),
+                          town_config=TOWN, batch_size=1, supervisor=recorder, on_done=on_done)
+    return [(s, log, info, *paths[s.episode_id]) for s, log, info in out]
+
+
+@pytest.fixture(scope="module")
+def relabelled():
+    return _relabel_drive()
+
+
+def test_the_learner_drives_every_step_under_relabelling(relabelled):
+    spec, log, info, record, path = relabelled[0]
+    assert info["learner_share"] == 1.0 and "takeovers" not in info
+    # The same drive without a supervisor: the recorder changes nothing the car does.
+    alone = {}
+    episodes.run_episodes([spec], DriftingPolicy(1), town_config=TOWN, batch_size=1,
+                          on_done=lambda rec, slot: alone.update(path=np.array(slot.path)))
+    np.testing.assert_array_equal(path, alone["path"])
+    n = len(log)
+    np.testing.assert_array_equal(log.poses[:, :2], path[: 2 * n : 2])
+    assert log.perturbed.all()
+    assert np.any(log.steer_offset != 0)
+
+
+def test_each_frame_s_rollout_starts_at_the_frame_and_returns_to_the_lane(relabelled):
+    _, log, info, _, _ = relabelled[0]
+    rollouts = log.expert_rollouts
+    assert rollouts.shape == (len(log), 61, len(sd.drive_lib.rollout_lib.TRACK_COLUMNS))
+    np.testing.assert_array_equal(rollouts[:, 0, 1:4], log.poses)
+    np.testing.assert_allclose(np.hypot(*rollouts[:, 0, 4:6].T), log.speeds)
+    complete = sd.drive_lib.complete_rollouts(log)
+    assert info["complete_rollouts"] == complete.sum() > 0.8 * len(log)
+    # The learner drifts left of the lane; from every frame more than 0.5 m off, the expert
+    # comes back towards the lane centre within the 3 s (the recovery the labels teach).
+    route = log.route
+    def offset(xy):
+        d = np.linalg.norm(route.points[None] - xy[:, None], axis=-1)
+        return d.min(axis=1)
+    start = offset(log.poses[:, :2])
+    end = offset(rollouts[:, -1, 1:3][complete])
+    far = start[complete] > 0.5
+    assert far.sum() >= 5
+    assert np.all(end[far] < start[complete][far])
+
+
+def test_a_relabelled_log_round_trips_and_labels_from_its_rollouts(relabelled, tmp_path):
+    spec, log, _, _, _ = relabelled[0]
+    path = tmp_path / "r.npz"
+    takeover_log.save_log(path, spec, log)
+    _, log2 = takeover_log.load_log(path, TOWN)
+    np.testing.assert_array_equal(log2.expert_rollouts, log.expert_rollouts)
+    i = int(np.flatnonzero(sd.drive_lib.complete_rollouts(log))[20])
+    free = np.full((200, 400), 255, np.uint8)  # no obstacle: no causal-stop relabelling
+    lab, relabelled_stop = sd.drive_lib.frame_labels(log, i, free)
+    assert not relabelled_stop and lab["valid"].all()
+    # The label's end point is the rollout's pose 3 s on, carried into the frame's ego frame
+    # by hand; its start velocity is the frame's speed straight ahead.
+    x0, y0, yaw = log.poses[i]
+    dx, dy = log.expert_rollouts[i, -1, 1:3] - (x0, y0)
+    expected = [np.cos(yaw) * dx + np.sin(yaw) * dy, -np.sin(yaw) * dx + np.cos(yaw) * dy]
+    np.testing.assert_allclose(lab["positions"][-1], expected, atol=1e-6)
+    np.testing.assert_allclose(lab["velocities"][0], [log.speeds[i], 0.0], atol=1e-9)
+    # It is not the learner's own future, which drifts on.
+    assert np.abs(lab["positions"][-1] - sd.drive_lib.labels.trajectory_labels(
+        log.times, log.poses[:, :2], log.poses[:, 2], i)["positions"][-1]).max() > 0.1
+
+
+def test_an_incomplete_rollout_gives_a_partial_label_and_no_example(relabelled):
+    _, log, _, _, _ = relabelled[0]
+    rollouts = log.expert_rollouts.copy()
+    cut = 12
+    rollouts[cut, 31:] = np.nan  # as if the expert collided after 1.5 s
+    short = dataclasses.replace(log, expert_rollouts=rollouts)
+    assert not sd.drive_lib.complete_rollouts(short)[cut]
+    lab, _ = sd.drive_lib.frame_labels(short, cut, np.full((200, 400), 255, np.uint8))
+    assert lab["valid"][:16].all() and not lab["valid"][16:].any()
+    k = sd.ft.DEFAULT_NUM_FRAMES
+    is_example, needed = sd.example_frames(short.perturbed, k,
+                                           sd.drive_lib.complete_rollouts(short))
+    assert not is_example[cut] and not is_example[: k - 1].any()
+    assert is_example[k - 1 :].sum() == sd.drive_lib.complete_rollouts(short)[k - 1 :].sum()
+    # The frames of a relabelled drive's last 3 s are examples too: their labels are rollouts.
+    assert is_example[-1] == sd.drive_lib.complete_rollouts(short)[-1]
+    assert needed[is_example].all()
+
+
+def _relabel_config():
+    return dataclasses.replace(_takeover_config(), name="relabel_test", relabelled_logs=True)
+
+
+def test_the_builder_makes_examples_labelled_by_the_rollouts(relabelled, tmp_path):
+    spec, log, _, _, _ = relabelled[0]
+    path = tmp_path / "a.npz"
+    takeover_log.save_log(path, spec, log)
+    cfg = _relabel_config()
+    examples = list(itertools.islice(
+        sd.drive_examples(sd.TakeoverTask("train", str(path), cfg)), 2))
+    is_example, _ = sd.example_frames(log.perturbed, cfg.num_frames,
+                                      sd.drive_lib.complete_rollouts(log))
+    assert [ex["frame"] for _, ex in examples] == list(np.flatnonzero(is_example)[:2])
+    key, ex = examples[0]
+    assert key.startswith("train/relabel/carla_straight_train_000/")
+    assert ex["perturbed_drive"] and ex["recovering"] == -1.0
+    lab, _ = sd.drive_lib.frame_labels(log, ex["frame"], np.full((200, 400), 255, np.uint8))
+    np.testing.assert_allclose(ex["trajectory"]["positions"], lab["positions"], atol=1e-4)
+
+
+def test_a_log_of_the_other_kind_is_refused(relabelled, driven, tmp_path):
+    spec, log, _, _, _ = relabelled[0]
+    takeover_log.save_log(tmp_path / "r.npz", spec, log)
+    with pytest.raises(ValueError, match="r.npz: a relabelled log; .* reads takeover logs"):
+        list(sd.drive_examples(sd.TakeoverTask("train", str(tmp_path / "r.npz"),
+                                               _takeover_config())))
+    spec, log, _, _, _ = driven[0]
+    takeover_log.save_log(tmp_path / "t.npz", spec, log)
+    with pytest.raises(ValueError, match=r"t.npz: a takeover log; .* reads relabelled logs "
+                                         r"\(`cict collect-takeovers --relabel`\)"):
+        list(sd.drive_examples(sd.TakeoverTask("train", str(tmp_path / "t.npz"),
+                                               _relabel_config())))
+    with pytest.raises(ValueError, match="relabelled_logs needs takeover_logs"):
+        dataclasses.replace(_takeover_config(), takeover_logs=False, relabelled_logs=True)
+    with pytest.raises(ValueError, match=r"expert_rollouts: expected shape \(\d+, K, 8\)"):
+        dataclasses.replace(log, expert_rollouts=np.zeros((3, 61, 8)))
