@@ -503,13 +503,13 @@ class TrajectoryConfig:
                 f"TrajectoryConfig.anchor: {self.anchor!r} pins y'(0) to (v0, 0) and needs "
                 "use_v0=True; use 'origin' or 'none' without v0"
             )
-        if self.anchor == "origin_acceleration" and self.head == "discrete":
+        if self.reads_accel0 and self.head == "discrete":
             raise ConfigError(
                 "TrajectoryConfig.anchor: 'origin_acceleration' pins y''(0), which the discrete "
                 "head's piecewise-linear trajectory does not have; use head='neural' or "
                 "'polynomial', or anchor='origin_velocity'"
             )
-        if self.anchor == "origin_acceleration" and self.head == "polynomial" and (
+        if self.reads_accel0 and self.head == "polynomial" and (
                 self.poly_degree < 2):
             raise ConfigError(
                 "TrajectoryConfig.poly_degree: anchor 'origin_acceleration' sets the tau^2 "
@@ -529,10 +529,16 @@ class TrajectoryConfig:
             raise ConfigError("TrajectoryConfig: max_t, max_dist and max_speed must be > 0")
 
     @property
+    def reads_accel0(self) -> bool:
+        """Whether the model reads the measured acceleration at t0 (``anchor=
+        "origin_acceleration"``): its inputs, condition and plans then carry a0."""
+        return self.anchor == "origin_acceleration"
+
+    @property
     def condition_dim(self) -> int:
         """D: the size of the condition vector [r, v0 / max_speed] (r alone without v0;
         [r, v0 / max_speed, a0_x, a0_y] in m/s^2 with ``anchor="origin_acceleration"``)."""
-        return self.gru_hidden + int(self.use_v0) + 2 * int(self.anchor == "origin_acceleration")
+        return self.gru_hidden + int(self.use_v0) + 2 * int(self.reads_accel0)
 
     @property
     def frame_shape(self) -> tuple[int, ...]:
@@ -580,7 +586,7 @@ def check_trajectory_variant(config: TrajectoryConfig) -> None:
             "TrajectoryConfig.intention_layer: False removes the potential maps' intention "
             f"layer; it needs inputs='potential_maps', got inputs={config.inputs!r}"
         )
-    if config.accel0_source != "labels" and config.anchor != "origin_acceleration":
+    if config.accel0_source != "labels" and not config.reads_accel0:
         raise ConfigError(
             "TrajectoryConfig.accel0_source: a0 is read by anchor='origin_acceleration' only; "
             f"got anchor={config.anchor!r}"
@@ -980,8 +986,7 @@ class CICTTrainConfig:
                 "potential maps (inputs='potential_maps', with their intention layer) with the "
                 "recurrent encoder and one head"
             )
-        if (self.trajectory.anchor == "origin_acceleration"
-                and self.trajectory.accel0_source != "history"):
+        if self.trajectory.reads_accel0 and self.trajectory.accel0_source != "history":
             raise ConfigError(
                 "CICTTrainConfig.trajectory.accel0_source: the hierarchical model's planner "
                 "measures a0 from the past (the accelerometer in closed loop), so training must "

@@ -40,7 +40,7 @@ def plan_inputs(model, seed: int = 1) -> dict[str, Any]:
     if model.motion_input == "history":
         history = jnp.asarray(rng.uniform(-1.0, 1.0, (1, model.num_frames, 4)), jnp.float32)
     accel0 = None
-    if model.anchor == "origin_acceleration":
+    if model.reads_accel0:
         accel0 = jnp.asarray([[0.5, 0.2]], jnp.float32)
     return {"frames": jnp.asarray(frames, jnp.float32), "v0": jnp.asarray([5.0], jnp.float32),
             "command": command, "history": history, "accel0": accel0}

@@ -280,7 +280,7 @@ class CICTPolicy:
         self._plan_fresh = jax.jit(
             lambda p, c, r, o, v, t, a: plan_fn(p, c, r, o, None, v, t, a))
         # A model anchored at the measured acceleration reads the IMU's accelerometer.
-        self.reads_accel = config.trajectory.anchor == "origin_acceleration"
+        self.reads_accel = config.trajectory.reads_accel0
         m = config.trajectory
         self._query = jax.jit(
             lambda tp, cond, t: traj.batch_kinematics(tp, cond, t[:, None], m, order=2)

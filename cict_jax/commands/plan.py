@@ -112,7 +112,7 @@ def _sample_inputs(args, config):
 def _sample_accel0(example, label, model) -> np.ndarray | None:
     """The a0 that training reads from a sample (``TrajectoryConfig.accel0_source``), for a
     model anchored at it; else None."""
-    if model.anchor != "origin_acceleration":
+    if not model.reads_accel0:
         return None
     if model.accel0_source == "labels":
         return label["accelerations"][0]

@@ -78,7 +78,7 @@ def batch_accel0(batch: TrajectoryBatch, config: TrajectoryConfig) -> jax.Array 
     labels' acceleration at their first time, which every builder puts at t = 0 (where the
     kinematic baselines read the state at t0, ``cict_jax.baselines.kinematic.initial_state``).
     ``"history"``: :func:`accel0_from_motion` of the batch's motion history (causal)."""
-    if config.anchor != "origin_acceleration":
+    if not config.reads_accel0:
         return None
     if config.accel0_source == "labels":
         return jnp.asarray(batch.labels.accelerations, jnp.float32)[:, 0]

@@ -555,7 +555,7 @@ def polynomial_coefficients(
     coefficients = out.reshape(k, 2)
     if config.anchor in VELOCITY_ANCHORS:
         coefficients = coefficients.at[0].set(initial_velocity(condition, config))
-    if config.anchor == "origin_acceleration":
+    if config.reads_accel0:
         coefficients = coefficients.at[1].set(0.5 * initial_acceleration(condition, config))
     return coefficients
 
@@ -736,7 +736,7 @@ class TrajectoryModel(nn.Module):
         """Concatenates r (B, hidden), v0 / max_speed (B,) and, with ``anchor=
         "origin_acceleration"``, the measured acceleration at t0 ``accel0`` (B, 2) m/s^2 into
         the condition (B, D)."""
-        needs_accel = self.config.anchor == "origin_acceleration"
+        needs_accel = self.config.reads_accel0
         if needs_accel != (accel0 is not None):
             raise ValueError(
                 f"accel0: a model with anchor={self.config.anchor!r} needs "

@@ -71,7 +71,7 @@ def _init(rng: jax.Array, config: TrajectoryConfig) -> Params:
         args.append(jnp.zeros((1,), jnp.int32))
     if config.motion_input == "history":
         kwargs["history"] = jnp.zeros((1, config.num_frames, MOTION_HISTORY_CHANNELS))
-    if config.anchor == "origin_acceleration":
+    if config.reads_accel0:
         kwargs["accel0"] = jnp.zeros((1, 2), jnp.float32)
     return model(config).init(rng, *args, **kwargs)["params"]
 
@@ -187,7 +187,7 @@ def check_accel0(accel0: Any, config: TrajectoryConfig, batch: int,
     """Raises ValueError unless ``accel0`` fits ``config``: a floating (B, 2) array of finite
     values (when known), the acceleration at t0 in m/s^2 in the ego frame of t0, with
     ``anchor="origin_acceleration"``; None otherwise."""
-    if config.anchor != "origin_acceleration":
+    if not config.reads_accel0:
         if accel0 is not None:
             raise ValueError(f"{name}: only a model with anchor='origin_acceleration' reads the "
                              f"acceleration at t0 (this one has anchor={config.anchor!r}); "

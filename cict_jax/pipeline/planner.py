@@ -94,7 +94,7 @@ def check_accel0(accel0: Any, config: CICTTrainConfig, name: str = "accel0"
     """(2,) float32 finite acceleration at t0 (ego frame: forward, left; m/s^2) for a model
     with ``trajectory.anchor="origin_acceleration"``, None for the others; else
     PlannerInputError naming ``name``."""
-    reads = config.trajectory.anchor == "origin_acceleration"
+    reads = config.trajectory.reads_accel0
     if accel0 is None:
         if reads:
             raise PlannerInputError(
