@@ -105,12 +105,12 @@ def drive_demo(workdir: Path, config, params, step: int, *, episodes: int,
                                  route_length=route_length)
     suites.check_new_conditions(specs, every_town)
     batch = len(specs)
-    policy = policies.CICTPolicy(config, params, batch, precision="bfloat16")
+    policy = policies.CICTPolicy(config, params, batch)  # G's precision: "auto"
     clock = episodes_lib.ClockConfig()
     settings = runner.run_settings(
         "nocrash", "train", policy.name, clock, tasks=tasks, episodes_per_task=episodes, seed=0,
         dataset=config.dataset, route_length=route_length, workdir=str(workdir), step=int(step),
-        precision="bfloat16",
+        precision=policy.precision,
     )
     summary = runner.run_benchmark(workdir / "drive", specs, policy, settings,
                                    town_config=town_config, clock=clock, batch_size=batch,

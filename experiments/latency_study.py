@@ -54,8 +54,8 @@ def run_study(
     if policy is None:
         config, params, step = load_cict_checkpoint(workdir)
         dataset = config.dataset
-        policy = policies.CICTPolicy(config, params, batch_size, precision="bfloat16")
-        policy_settings = {"precision": "bfloat16"}
+        policy = policies.CICTPolicy(config, params, batch_size)  # G's precision: "auto"
+        policy_settings = {"precision": policy.precision}
     else:  # the checkpoint names the towns: its config is enough, not its parameters
         step, saved, meta = checkpoints.read_json_items(workdir)
         check_model_kind(workdir, meta, "cict")

@@ -163,9 +163,9 @@ def test_plan_on_a_sample_and_on_saved_files(trained, data_dir, tmp_path, capsys
                    str(data_dir), "--out", str(tmp_path / "a"), "--precision", "float32"])
     assert rc == 0
     reference = _check_plan(tmp_path / "a")
-    # The default, bfloat16 G: the same plan to within 1 cm.
+    # A bfloat16 G: the same plan to within 1 cm.
     rc = cli.main(["plan", "--workdir", str(trained), "--sample", "test:1", "--data-dir",
-                   str(data_dir), "--out", str(tmp_path / "a16")])
+                   str(data_dir), "--out", str(tmp_path / "a16"), "--precision", "bfloat16"])
     assert rc == 0
     fast = _check_plan(tmp_path / "a16")
     assert (reference["generator_compute"], fast["generator_compute"]) == ("float32", "bfloat16")
@@ -233,7 +233,11 @@ def test_drive_runs_the_trained_model(trained, tmp_path):
     for r in records:
         # Planned at 10 Hz from the first instant on, every plan finite.
         assert r["plans"] == pytest.approx(10 * r["time_s"], abs=1.5) and r["nan_plans"] == 0
-    assert json.loads((out / "run.json").read_text())["precision"] == "bfloat16"
+    # The default precision is "auto", resolved for this machine and recorded as resolved.
+    from cict_jax.pipeline import planner
+
+    assert json.loads((out / "run.json").read_text())["precision"] == \
+        planner.resolve_precision("auto")
     assert list((out / "videos").glob("*.mp4")) or list((out / "videos").glob("*.gif"))
 
     # --intention oracle builds the oracle policy and records it (its planning is tested in

@@ -246,8 +246,10 @@ class CICTPolicy:
       params: its ``CICTParams``.
       batch_size: number of cars planned together.
       precision: ``"bfloat16"`` (G with bfloat16 matmul operands, float32 accumulation; the
-        trajectory encoder keeps the checkpoint's compute dtype) or ``"float32"`` (everything
-        float32, the reference); see ``pipeline.planner.with_precision``.
+        trajectory encoder keeps the checkpoint's compute dtype), ``"float32"`` (everything
+        float32, the reference) or ``"auto"`` (bfloat16 where the hardware multiplies it
+        natively, else float32: ``pipeline.planner.resolve_precision``); see
+        ``pipeline.planner.with_precision``. ``self.precision`` holds the resolved one.
       intention: ``"generator"`` (G's mask: the model under test) or ``"oracle"`` (the
         route's lane centre rendered as I_gt, ``world.route_intention``, in place of G: a
         privileged ablation; the policy's name is then ``cict_oracle_intention``).
@@ -257,7 +259,7 @@ class CICTPolicy:
 
     kind = "planner"
 
-    def __init__(self, config, params, batch_size: int, *, precision: str = "bfloat16",
+    def __init__(self, config, params, batch_size: int, *, precision: str = "auto",
                  intention: str = "generator", generator_chunk: int | None = GENERATOR_CHUNK):
         if intention not in INTENTION_SOURCES:
             raise ValueError(f"intention: expected one of {', '.join(INTENTION_SOURCES)}, "
@@ -266,6 +268,8 @@ class CICTPolicy:
         self.name = "cict" if intention == "generator" else "cict_oracle_intention"
         if intention == "oracle":
             self.observe = world_lib.observe_with_intention
+        precision = planner.resolve_precision(precision)
+        self.precision = precision
         config = planner.with_precision(config, precision)
         self.config = config
         self.batch_size = int(batch_size)

@@ -16,6 +16,9 @@ from typing import Any
 
 from cict_jax.io import files
 
+# --precision of the planning commands (``pipeline.planner.PRECISIONS``, which resolves "auto").
+PRECISIONS = ("auto", "bfloat16", "float32")
+
 
 def integer(text: str) -> int:
     """Any integer."""

@@ -75,7 +75,8 @@ def register(subparsers) -> None:
                         "(default 2,6)")
     p.add_argument("--batch-size", type=arguments.positive_int, default=8,
                    help="cars driven in lockstep")
-    p.add_argument("--precision", default="bfloat16", choices=("bfloat16", "float32"))
+    p.add_argument("--precision", default="auto", choices=arguments.PRECISIONS,
+                   help="G's compute dtype (as `cict drive --precision`)")
     p.add_argument("--out", required=True, type=arguments.output_dir, help="output directory")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)

@@ -86,8 +86,9 @@ def register(subparsers) -> None:
                    help="videos of the first N episodes (default 1), plus failed ones")
     p.add_argument("--failed-videos", type=arguments.non_negative_int, default=3,
                    help="videos of failed episodes")
-    p.add_argument("--precision", default="bfloat16", choices=("bfloat16", "float32"),
-                   help="G's compute dtype when planning (default bfloat16)")
+    p.add_argument("--precision", default="auto", choices=arguments.PRECISIONS,
+                   help="G's compute dtype when planning; auto (default): bfloat16 on CPUs "
+                        "with AMX / AVX512-BF16 and on an accelerator, else float32")
     p.add_argument("--intention", default="generator", choices=("generator", "oracle"),
                    help="policy cict: G's intention (default) or the oracle, the route's lane "
                         "centre drawn as I_gt in place of G (a privileged ablation that "
@@ -149,7 +150,7 @@ def make_policy(args: argparse.Namespace):
         config, params, step = checkpoint.load_cict_checkpoint(args.workdir)
         policy = policies.CICTPolicy(config, params, args.batch_size, precision=args.precision,
                                      intention=args.intention)
-        settings = {"workdir": str(args.workdir), "step": int(step), "precision": args.precision}
+        settings = {"workdir": str(args.workdir), "step": int(step), "precision": policy.precision}
         if args.intention != "generator":
             settings["intention"] = args.intention
         return policy, settings, config.dataset

@@ -44,12 +44,13 @@ def register(subparsers) -> None:
                    help="output directory (default: workdir/plan)")
     p.add_argument(
         "--precision",
-        choices=("bfloat16", "float32"),
-        default="bfloat16",
-        help="operand dtype of G's matmuls (float32 accumulation). bfloat16 (default) is about "
-        "2x faster on CPUs with AVX512-BF16 / AMX and moves the plan by millimetres; float32 "
-        "is the reference (G and the trajectory encoder in float32; the trajectory queries "
-        "are float32 in both)",
+        choices=arguments.PRECISIONS,
+        default="auto",
+        help="operand dtype of G's matmuls (float32 accumulation). bfloat16 is about 2x faster "
+        "on CPUs with AVX512-BF16 / AMX (slower on others) and moves the plan by millimetres; "
+        "float32 is the reference (G and the trajectory encoder in float32; the trajectory "
+        "queries are float32 in both); auto (default): bfloat16 on such CPUs and on an "
+        "accelerator, else float32",
     )
     p.set_defaults(func=run)
 
@@ -148,8 +149,9 @@ def run(args: argparse.Namespace) -> int:
         lidar, v0, past_maps = read_lidar(args.lidar), args.v0, None
     import jax
 
-    config = planner.with_precision(config, args.precision)
-    if args.precision != "float32":
+    precision = planner.resolve_precision(args.precision)
+    config = planner.with_precision(config, precision)
+    if precision != "float32":
         params = params.replace(generator=pipeline.inference_params(params.generator))
     plan_fn = jax.jit(planner.make_plan_fn(config))
     result = planner.plan_from_sensors(params, config, camera, route, lidar, v0,
@@ -159,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
     record = {
         "checkpoint_step": step,
         "generator_compute": str(np.dtype(jax.tree.leaves(params.generator)[0].dtype)),
-        "precision": args.precision,
+        "precision": precision,
         "v0": v0,
         "accel0": None if accel0 is None else np.asarray(accel0, float).tolist(),
         **{k: result[k].tolist() for k in ("times", "positions", "velocities", "accelerations",

@@ -36,12 +36,50 @@ from cict_jax.pipeline.models import generator_model
 from cict_jax.pipeline.predict import camera_ipm_grid, config_camera
 
 DEFAULT_QUERY_TIMES = np.linspace(0.0, 3.0, 33, dtype=np.float32)  # 33 queries over 3 s
-# What planning runs by default: G with bfloat16 matmul operands (float32 accumulation). On
-# the small model's test plans it moves positions by well under 1 cm from float32
+# What planning runs with: G with bfloat16 matmul operands (float32 accumulation) or float32.
+# bfloat16 moves the small model's test plans by well under 1 cm from float32
 # (tests/test_cli_train.py). The trajectory encoder keeps its config's compute_dtype (float32
 # by default: in bfloat16 its memory-bound patch matmuls and batch-1 GRU were not faster on
-# a 2-core AMX CPU); the trajectory queries are always float32.
-DEFAULT_PRECISION = "bfloat16"
+# a 2-core AMX CPU); the trajectory queries are always float32. "auto" picks bfloat16 where
+# the hardware multiplies it natively (an accelerator, or a CPU with AMX-BF16 or AVX512-BF16:
+# G about 2x faster on a 2-core AMX Xeon) and float32 elsewhere (a planning tick for 8 cars
+# took 82 ms in bfloat16 against 67 ms in float32 on a 2-core AVX2 EPYC).
+DEFAULT_PRECISION = "bfloat16"  # what "auto" resolves to on bfloat16 hardware
+PRECISIONS = ("auto", "bfloat16", "float32")
+BF16_CPU_FLAGS = frozenset({"amx_bf16", "avx512_bf16"})
+
+
+def cpu_flags(cpuinfo: str = "/proc/cpuinfo") -> frozenset[str]:
+    """The CPU feature flags the kernel reports (the first ``flags`` line of ``cpuinfo``);
+    empty where there is no such file (not Linux)."""
+    try:
+        with open(cpuinfo) as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return frozenset(line.partition(":")[2].split())
+    except OSError:
+        pass
+    return frozenset()
+
+
+def resolve_precision(
+    precision: str, *, platform: str | None = None, flags: frozenset[str] | None = None
+) -> str:
+    """``"bfloat16"`` or ``"float32"`` for a requested precision (one of ``PRECISIONS``).
+
+    ``"auto"`` is bfloat16 on an accelerator (``platform`` other than ``"cpu"``; default: JAX's
+    default backend) and on a CPU whose ``flags`` (default: :func:`cpu_flags`) include one of
+    ``BF16_CPU_FLAGS``, else float32.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision: expected one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision != "auto":
+        return precision
+    platform = jax.default_backend() if platform is None else platform
+    if platform != "cpu":
+        return DEFAULT_PRECISION
+    flags = cpu_flags() if flags is None else flags
+    return DEFAULT_PRECISION if flags & BF16_CPU_FLAGS else "float32"
 
 
 class PlannerInputError(ValueError):

@@ -213,3 +213,31 @@ def test_the_camera_travels_with_the_data_and_a_mismatch_is_refused(synthetic_ti
     # A checkpoint's config (JSON) carries its camera.
     saved = config_lib.from_dict(config_lib.CICTTrainConfig, config_lib.to_dict(config_low))
     assert saved.camera == config_low.camera and saved.camera != config_carla.camera
+
+
+def test_auto_precision_is_bfloat16_only_where_the_hardware_multiplies_it():
+    amx = frozenset({"sse2", "avx2", "amx_bf16", "amx_tile"})
+    avx2 = frozenset({"sse2", "avx2", "fma"})
+    assert planner.resolve_precision("auto", platform="cpu", flags=amx) == "bfloat16"
+    assert planner.resolve_precision("auto", platform="cpu",
+                                     flags=avx2 | {"avx512_bf16"}) == "bfloat16"
+    assert planner.resolve_precision("auto", platform="cpu", flags=avx2) == "float32"
+    assert planner.resolve_precision("auto", platform="gpu", flags=frozenset()) == "bfloat16"
+    for explicit in ("bfloat16", "float32"):
+        assert planner.resolve_precision(explicit, platform="cpu", flags=avx2) == explicit
+    with pytest.raises(ValueError, match="precision: expected one of auto, bfloat16, float32"):
+        planner.resolve_precision("float16")
+    from cict_jax.commands import arguments
+
+    assert arguments.PRECISIONS == planner.PRECISIONS
+
+
+def test_cpu_flags_are_read_from_the_first_flags_line(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nmodel name\t: X\nflags\t\t: fpu sse2 avx2 amx_bf16\n"
+                    "processor\t: 1\nflags\t\t: fpu\n")
+    assert planner.cpu_flags(str(info)) == {"fpu", "sse2", "avx2", "amx_bf16"}
+    assert planner.cpu_flags(str(tmp_path / "missing")) == frozenset()
+    # This machine: auto follows its own flags on the CPU backend.
+    expected = "bfloat16" if planner.cpu_flags() & planner.BF16_CPU_FLAGS else "float32"
+    assert planner.resolve_precision("auto", platform="cpu") == expected
