@@ -382,6 +382,36 @@ class DriveLog:
         more = (route.s > s_end + 0.25) & (route.s <= s_end + (length - driven) + 1.0)
         return np.concatenate([xy, route.points[more]])
 
+    def expert_path_world(self, index: int, length: float) -> np.ndarray:
+        """The path the expert drives from frame ``index`` on, (M, 2) world metres, at least
+        ``length`` metres long where the route allows: for an on-policy log, where another
+        driver made the recording, the drawn intention must be the expert's, not the driven
+        future (which drifts where the learner drifted).
+
+        With ``expert_rollouts``: that frame's rollout, then the route's lane centre beyond
+        the rollout's end. Without: the recorded positions up to the first frame whose
+        command was not the expert's (``perturbed``), then the route's lane centre beyond it.
+        """
+        route = self.route
+        if self.expert_rollouts is not None:
+            track = self.expert_rollouts[index]
+            xy = track[np.isfinite(track[:, 0]), 1:3]
+        else:
+            flagged = np.flatnonzero(self.perturbed[index:])
+            end = index + (int(flagged[0]) if len(flagged) else len(self) - index)
+            xy = self.poses[index : max(end, index) + 1, :2]
+        driven = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
+        # Where the path's end lies along the route: the nearest lane-centre point at or
+        # after the frame's progress, within the distance driven plus a margin.
+        s0 = self.route_s[index]
+        window = np.flatnonzero((route.s >= s0 - 2.0) & (route.s <= s0 + driven + 10.0))
+        if not len(window):
+            return xy
+        nearest = window[np.argmin(np.linalg.norm(route.points[window] - xy[-1], axis=1))]
+        s_end = route.s[nearest]
+        more = (route.s > s_end + 0.25) & (route.s <= s_end + max(length - driven, 0.0) + 1.0)
+        return np.concatenate([xy, route.points[more]])
+
     def scene(self, index: int) -> scene_lib.Scene:
         """The Scene of frame ``index`` (static town boxes plus that frame's moving boxes)."""
         town = self.town
@@ -555,13 +585,16 @@ def frame_sensors(
     rig: SensorRig,
     rng: np.random.Generator,
     lighting: camera_lib.Lighting | None = None,
+    *,
+    on_policy: bool = False,
 ) -> dict[str, np.ndarray]:
     """Sensor readings and image-space labels of one recorded frame.
 
     Returns a dict with ``camera`` (H, W, 3) uint8 RGB, ``lidar`` (N, 4) float32 ego-frame
     (x, y, z, intensity), ``intention`` (H, W) uint8 I_gt (255 on the path band),
     ``potential_map`` (200, 400) uint8 C, ``path`` (M, 2) the next ``rig.intention_length``
-    metres driven, ego frame (:meth:`DriveLog.future_path_world`).
+    metres driven, ego frame (:meth:`DriveLog.future_path_world`; with ``on_policy``, for a
+    log another driver made, the expert's path instead, :meth:`DriveLog.expert_path_world`).
     """
     sc = log.scene(index)
     pose = log.poses[index]
@@ -569,9 +602,8 @@ def frame_sensors(
         sc, pose, rig.camera, lighting=lighting or camera_lib.Lighting()
     )
     points = lidar_lib.cast_lidar(sc, pose, rng, config=rig.lidar)
-    path = intention.path_ahead(
-        log.future_path_world(index, rig.intention_length), pose, rig.intention_length
-    )
+    future = log.expert_path_world if on_policy else log.future_path_world
+    path = intention.path_ahead(future(index, rig.intention_length), pose, rig.intention_length)
     mask = intention.intention_mask(path, rig.camera, length=rig.intention_length)
     cmap = pm.potential_map_from_sensors(mask, points, rig.camera, supersample=rig.ipm_supersample)
     return {

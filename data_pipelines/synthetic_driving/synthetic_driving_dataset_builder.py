@@ -667,7 +667,8 @@ def _takeover_examples(
     lighting = suites.episode_lighting(spec)
     kind = "relabel" if cfg.relabelled_logs else "takeover"
     name = f"{task.split}/{kind}/{spec.episode_id.replace('/', '_')}"
-    yield from log_examples(log, name, cfg, rig, rng, lighting, perturbed=True, stats=stats)
+    yield from log_examples(log, name, cfg, rig, rng, lighting, perturbed=True, stats=stats,
+                            on_policy=True)
 
 
 def log_examples(
@@ -680,11 +681,14 @@ def log_examples(
     *,
     perturbed: bool,
     stats: DriveStats | None = None,
+    on_policy: bool = False,
 ) -> Iterator[tuple[str, dict]]:
     """The examples ``(key, example)`` of one recorded drive, in frame order: its frames with
     K past frames, a complete label and no perturbed command in the label window, rendered
     under ``lighting`` (GPS, LiDAR noise drawn from ``rng``); ``perturbed`` says whether the
-    drive carried perturbations (the ``perturbed_drive`` feature)."""
+    drive carried perturbations (the ``perturbed_drive`` feature); ``on_policy`` that another
+    driver made the log (takeover or relabelled logs), whose I_gt is then drawn along the
+    expert's path (``DriveLog.expert_path_world``), not the driven one."""
     k = cfg.num_frames
     density = log.density
     gps, imu_yaw = drive_lib.gnss_track(log, rng)
@@ -705,7 +709,7 @@ def log_examples(
             map_png.clear()
             image_jpeg.clear()
             continue
-        sensors = drive_lib.frame_sensors(log, i, rig, rng, lighting)
+        sensors = drive_lib.frame_sensors(log, i, rig, rng, lighting, on_policy=on_policy)
         map_png.append(ft.png_bytes(sensors["potential_map"]))
         image_jpeg.append(_jpeg_bytes(sensors["camera"]))
         if not is_example[i]:

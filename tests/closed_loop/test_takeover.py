@@ -6,9 +6,11 @@ import dataclasses
 import itertools
 import json
 
+import cv2
 import numpy as np
 import pytest
 
+from cict_jax import intention
 from cict_jax.closed_loop import episodes, policies, runner, takeover
 from cict_jax.sim import suites, takeover_log
 from cict_jax.sim import town as town_lib
@@ -368,6 +370,13 @@ def test_the_builder_makes_examples_labelled_by_the_rollouts(relabelled, tmp_pat
     assert ex["perturbed_drive"] and ex["recovering"] == -1.0
     lab, _ = sd.drive_lib.frame_labels(log, ex["frame"], np.full((200, 400), 255, np.uint8))
     np.testing.assert_allclose(ex["trajectory"]["positions"], lab["positions"], atol=1e-4)
+    # I_gt is drawn along the expert's path, not the learner's drive.
+    rig = sd.drive_lib.SensorRig()
+    path = intention.path_ahead(log.expert_path_world(ex["frame"], rig.intention_length),
+                                log.poses[ex["frame"]], rig.intention_length)
+    want = intention.intention_mask(path, rig.camera, length=rig.intention_length)
+    got = cv2.imdecode(np.frombuffer(ex["intention"], np.uint8), cv2.IMREAD_GRAYSCALE)
+    np.testing.assert_array_equal(got, want)
 
 
 def test_a_log_of_the_other_kind_is_refused(relabelled, driven, tmp_path):
@@ -386,3 +395,41 @@ def test_a_log_of_the_other_kind_is_refused(relabelled, driven, tmp_path):
         dataclasses.replace(_takeover_config(), takeover_logs=False, relabelled_logs=True)
     with pytest.raises(ValueError, match=r"expert_rollouts: expected shape \(\d+, K, 8\)"):
         dataclasses.replace(log, expert_rollouts=np.zeros((3, 61, 8)))
+
+
+def _lane_offset(log, xy):
+    return np.linalg.norm(log.route.points[None] - xy[:, None], axis=-1).min(axis=1)
+
+
+def test_the_intention_of_an_on_policy_frame_is_the_expert_s_path(relabelled, driven):
+    # I_gt of a frame that another driver recorded is drawn along the expert's path: in a
+    # relabelled log the frame's rollout, then the route's lane centre; the learner's own future
+    # drifts on out of the lane.
+    _, log, _, _, _ = relabelled[0]
+    complete = np.flatnonzero(sd.drive_lib.complete_rollouts(log))
+    far = [i for i in complete if _lane_offset(log, log.poses[i : i + 1, :2])[0] > 1.0]
+    assert len(far) >= 3
+    for i in far[:3]:
+        expert = log.expert_path_world(i, 30.0)
+        rollout = log.expert_rollouts[i, :, 1:3]
+        np.testing.assert_array_equal(expert[: len(rollout)], rollout)
+        assert np.linalg.norm(np.diff(expert, axis=0), axis=1).sum() >= 30.0
+        # Beyond the rollout it follows the lane centre; the driven future does not.
+        assert _lane_offset(log, expert[len(rollout):]).max() < 1e-9
+        start = _lane_offset(log, log.poses[i : i + 1, :2])[0]
+        assert _lane_offset(log, rollout[-1:])[0] < start
+        sensors = sd.drive_lib.frame_sensors(log, i, sd.drive_lib.SensorRig(),
+                                             np.random.default_rng(0), on_policy=True)
+        np.testing.assert_allclose(sensors["path"][0], [0.0, 0.0], atol=1e-9)
+        end = intention.path_ahead(expert, log.poses[i], 30.0)[-1]
+        np.testing.assert_allclose(sensors["path"][-1], end, atol=1e-9)
+        own = intention.path_ahead(log.future_path_world(i, 30.0), log.poses[i], 30.0)
+        assert np.abs(own[-1] - end).max() > 0.5  # the learner's own future goes elsewhere
+    # A takeover log: the positions the expert drove, up to the first frame the learner
+    # commanded after it, then the lane centre.
+    _, tlog, _, _, _ = driven[0]
+    i = int(np.flatnonzero(sd.example_frames(tlog.perturbed, 10)[0])[0])
+    stop = i + int(np.flatnonzero(tlog.perturbed[i:])[0])
+    path = tlog.expert_path_world(i, 60.0)
+    np.testing.assert_array_equal(path[: stop - i + 1], tlog.poses[i : stop + 1, :2])
+    assert _lane_offset(tlog, path[stop - i + 1 :]).max() < 1e-9
