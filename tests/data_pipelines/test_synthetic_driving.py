@@ -143,7 +143,7 @@ def test_drive_config_and_default_name():
     assert sd.Builder.DEFAULT_BUILDER_CONFIG_NAME == "small"
     names = [c.name for c in sd.Builder.BUILDER_CONFIGS]
     assert names == ["tiny", "small", "full", "drive", "drive_recovery", "drive_drift",
-                     "drive_takeover", "drive_clean"]
+                     "drive_takeover", "drive_relabel", "drive_clean"]
     assert build.get_builder("synthetic_driving").builder_config.name == "small"
     configs = {c.name: c for c in sd.Builder.BUILDER_CONFIGS}
     drive, small = configs["drive"], configs["small"]
@@ -162,6 +162,10 @@ def test_drive_config_and_default_name():
     assert sum(flags) == round(drive.perturbed_fraction * drive.drives_per_town) > 0
     assert not all(flags)
     assert not any(sd.is_perturbed_drive(small, d) for d in range(small.drives_per_town))
+    # drive_relabel: the drives of drive_recovery plus relabelled on-policy logs only.
+    relabel, takeover = configs["drive_relabel"], configs["drive_takeover"]
+    assert relabel.towns == recovery.towns and relabel.noise == recovery.noise
+    assert relabel.takeover_logs and relabel.relabelled_logs and not takeover.relabelled_logs
     # drive_clean records the same drives without the noise (the baseline).
     clean = configs["drive_clean"]
     assert clean.noise is None and clean.perturbed_fraction == 0.0
