@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cict_jax import labels
 from cict_jax.sim import drive as drive_lib
 from cict_jax.sim import expert as expert_lib
 from cict_jax.sim import rollout as rollout_lib
@@ -46,7 +47,7 @@ from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
 
 FRAME_DT = 0.1  # s, the recording rate of the dataset (10 Hz)
-LABEL_HORIZON = 3.0  # s, the datasets' label horizon
+LABEL_HORIZON = labels.DEFAULT_HORIZON  # s, the datasets' label horizon
 TAKEOVER_SEED_TAG = 43
 _FRAME_FIELDS = ("t", "pose", "v", "s", "boxes", "a", "steer")
 
@@ -308,7 +309,7 @@ class RelabelRecorder(_FrameRecorder):
         return {"expert_rollouts": rollouts}
 
     def _info(self, rec: _Recording) -> dict:
-        complete = sum(bool(np.isfinite(r[-1, 0])) for r in rec.rollouts)
+        complete = sum(bool(np.isfinite(r[-1, 0])) for r in rec.rollouts)  # reached the horizon
         return {**super()._info(rec), "complete_rollouts": complete}
 
 
