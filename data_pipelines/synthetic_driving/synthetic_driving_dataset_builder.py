@@ -407,14 +407,14 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         }
 
     def _generate_examples(
-        self, split: str, takeover_logs: list[str] = ()
+        self, split: str, takeover_logs: list[tuple[str, str]] = ()
     ) -> Iterator[tuple[str, dict]]:
         cfg = self.builder_config
         tasks = [
             DriveTask(split, town_seed, d, cfg)
             for town_seed in split_town_seeds(split, dict(cfg.towns)[split])
             for d in range(cfg.drives_per_town)
-        ] + [TakeoverTask(split, path, cfg) for path in takeover_logs]
+        ] + [TakeoverTask(split, path, cfg, name) for path, name in takeover_logs]
         # tfds' shuffler keeps up to 1 GB of examples in memory before it spills to disk
         # (which without TensorFlow needs data_pipelines.tfds_compat); with the worker
         # processes that would pass the 2 GiB budget of a build, so it spills earlier.
@@ -441,19 +441,24 @@ def has_motion_history(version: tfds.core.Version | str) -> bool:
 TAKEOVER_INSTRUCTIONS = """
 The manual directory holds the takeover logs (`*.npz`) that `cict collect-takeovers --workdir W
 --out DIR` writes into DIR/logs: give that folder as --manual-dir. Their episodes must have been
-driven in this config's training towns (the command takes them from the dataset).
+driven in this config's training towns (the command takes them from the dataset). Logs in
+subfolders are read too, so that several collections (DAgger's iterations) build one dataset:
+put each collection's logs folder under one directory and give that.
 """
 
 
-def takeover_log_files(manual_dir) -> list[str]:
-    """The takeover logs of a manual directory, sorted (the example order depends only on
-    them); a directory without any is refused."""
-    paths = sorted(str(p) for p in Path(manual_dir).glob("*.npz"))
+def takeover_log_files(manual_dir) -> list[tuple[str, str]]:
+    """The takeover logs under a manual directory, subfolders included, sorted (the example
+    order depends only on them): (path, name), the name being the path relative to the
+    directory without ``.npz`` (it keys the log's examples, so that the same episode collected
+    twice, in two subfolders, gives distinct examples). A directory without any is refused."""
+    root = Path(manual_dir)
+    paths = sorted(root.rglob("*.npz"), key=str)
     if not paths:
         raise FileNotFoundError(
             f"{manual_dir}: no takeover logs (*.npz) found. {TAKEOVER_INSTRUCTIONS.strip()}"
         )
-    return paths
+    return [(str(p), p.relative_to(root).with_suffix("").as_posix()) for p in paths]
 
 
 def split_town_seeds(split: str, num_towns: int) -> list[int]:
@@ -478,6 +483,8 @@ class TakeoverTask:
     split: str
     path: str
     config: SyntheticDrivingConfig
+    # The log's name in its examples' keys; None: its episode id.
+    name: str | None = None
 
 
 @dataclasses.dataclass
@@ -666,7 +673,8 @@ def _takeover_examples(
     # The lighting the policy drove in, so that the rendered frames are the ones it saw.
     lighting = suites.episode_lighting(spec)
     kind = "relabel" if cfg.relabelled_logs else "takeover"
-    name = f"{task.split}/{kind}/{spec.episode_id.replace('/', '_')}"
+    log_name = task.name if task.name is not None else spec.episode_id.replace("/", "_")
+    name = f"{task.split}/{kind}/{log_name}"
     yield from log_examples(log, name, cfg, rig, rng, lighting, perturbed=True, stats=stats,
                             on_policy=True)
 

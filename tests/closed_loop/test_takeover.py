@@ -215,6 +215,26 @@ def test_a_log_from_another_town_is_refused(driven, tmp_path):
         list(sd.drive_examples(sd.TakeoverTask("train", str(path), _takeover_config())))
 
 
+def test_logs_in_subfolders_are_found_and_keyed_by_their_relative_path(driven, tmp_path):
+    spec, log, _, _, _ = driven[0]
+    # The same episode collected twice (two DAgger iterations) and one top-level log.
+    for sub in ("iter1", "iter2"):
+        (tmp_path / sub).mkdir()
+        takeover_log.save_log(tmp_path / sub / "ep.npz", spec, log)
+    takeover_log.save_log(tmp_path / "top.npz", spec, log)
+    found = sd.takeover_log_files(tmp_path)
+    assert [name for _, name in found] == ["iter1/ep", "iter2/ep", "top"]
+    assert [path for path, _ in found] == [str(tmp_path / "iter1" / "ep.npz"),
+                                         str(tmp_path / "iter2" / "ep.npz"),
+                                         str(tmp_path / "top.npz")]
+    cfg = _takeover_config()
+    keys = [next(iter(sd.drive_examples(sd.TakeoverTask("train", path, cfg, name))))[0]
+            for path, name in found[:2]]
+    assert keys[0].startswith("train/takeover/iter1/ep/")
+    assert keys[1].startswith("train/takeover/iter2/ep/")
+    assert keys[0].split("/")[-1] == keys[1].split("/")[-1]
+
+
 def test_a_manual_dir_without_logs_is_refused(tmp_path):
     with pytest.raises(FileNotFoundError, match="collect-takeovers"):
         sd.takeover_log_files(tmp_path)
