@@ -50,6 +50,9 @@ FRAME_DT = 0.1  # s, the recording rate of the dataset (10 Hz)
 LABEL_HORIZON = labels.DEFAULT_HORIZON  # s, the datasets' label horizon
 TAKEOVER_SEED_TAG = 43
 _FRAME_FIELDS = ("t", "pose", "v", "s", "boxes", "a", "steer")
+# Metres from the lane centre beyond which a frame counts as left or right of its lane in a
+# collection's report.
+OFF_LANE = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,6 +110,7 @@ class _Recording:
     departures: int = 0
     awaiting_post: bool = False  # the newest frame's applied accel/steer is not known yet
     rollouts: list = dataclasses.field(default_factory=list)  # RelabelRecorder's, per frame
+    offsets: list = dataclasses.field(default_factory=list)  # lane offset per frame, m (left +)
 
 
 def takeover_trigger(
@@ -164,6 +168,7 @@ class _FrameRecorder:
         rec.frames["v"].append(float(state.ego.v))
         rec.frames["s"].append(state.route_s)
         rec.frames["boxes"].append(sc_boxes)
+        rec.offsets.append(world_lib.route_offset(state))
         rec.noise.append([0.0, 0.0, 0.0])
         rec.awaiting_post = True
         return True
@@ -172,7 +177,15 @@ class _FrameRecorder:
         return {}
 
     def _info(self, rec: _Recording) -> dict:
-        return {"learner_share": rec.learner_steps / max(rec.steps, 1)}
+        offsets = np.asarray(rec.offsets, np.float64)
+        return {
+            "learner_share": rec.learner_steps / max(rec.steps, 1),
+            # Which side of the lane the frames lie on: on-policy labels from a car that
+            # keeps to one side all steer back the other way.
+            "frames_left_1m": int((offsets > OFF_LANE).sum()),
+            "frames_right_1m": int((offsets < -OFF_LANE).sum()),
+            "lane_offset_median_m": float(np.median(offsets)) if len(offsets) else None,
+        }
 
     def finish(self, index: int, slot, record: dict) -> None:
         rec = self._recordings.pop(index)

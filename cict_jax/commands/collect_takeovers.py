@@ -122,14 +122,29 @@ def run(args: argparse.Namespace) -> int:
         clock=episodes.ClockConfig(), batch_size=args.batch_size, config=config,
         progress=not args.no_progress,
     )
+    summary = collection_summary(infos, relabel=args.relabel)
+    print(json.dumps(summary))
+    return 0
+
+
+def collection_summary(infos: list[dict], *, relabel: bool) -> dict:
+    """The printed summary of a collection from its episodes' infos
+    (``closed_loop.takeover.collect_takeovers``): frames, the model's share of the steps, the
+    complete rollouts (``relabel``) or the takeovers by cause, the percentages of frames more
+    than 1 m left and right of the lane centre, and the success rate."""
     frames = sum(i["frames"] for i in infos)
     learner = sum(i["learner_share"] * i["frames"] for i in infos) / max(frames, 1)
     summary = {"episodes": len(infos), "frames": frames, "learner_share": learner}
-    if args.relabel:
+    if relabel:
         summary["complete_rollouts"] = sum(i["complete_rollouts"] for i in infos)
     else:
         summary["takeovers"] = {k: sum(i["takeovers"][k] for i in infos)
                                 for k in ("offset", "brake", "random")}
+    # Episodes recorded before the side counts existed (a resumed run) are left out of them.
+    sided = [i for i in infos if "frames_left_1m" in i]
+    sided_frames = max(sum(i["frames"] for i in sided), 1)
+    for side in ("left", "right"):
+        count = sum(i[f"frames_{side}_1m"] for i in sided)
+        summary[f"frames_{side}_1m_pct"] = 100.0 * count / sided_frames
     summary["success_rate"] = 100.0 * sum(bool(i["success"]) for i in infos) / len(infos)
-    print(json.dumps(summary))
-    return 0
+    return summary

@@ -12,7 +12,7 @@ import pytest
 
 from cict_jax import intention
 from cict_jax.closed_loop import episodes, policies, runner, takeover
-from cict_jax.sim import suites, takeover_log
+from cict_jax.sim import routing, suites, takeover_log
 from cict_jax.sim import town as town_lib
 from data_pipelines.synthetic_driving import synthetic_driving_dataset_builder as sd
 
@@ -307,6 +307,19 @@ def test_the_learner_drives_every_step_under_relabelling(relabelled):
     np.testing.assert_array_equal(log.poses[:, :2], path[: 2 * n : 2])
     assert log.perturbed.all()
     assert np.any(log.steer_offset != 0)
+
+
+def test_the_info_says_which_side_of_the_lane_the_frames_lie_on(relabelled):
+    _, log, info, _, _ = relabelled[0]
+    route = log.route
+    offsets = np.array([
+        routing.project(route.points, route.heading, route.s, pose[:2], s_hint=float(s))[1]
+        for pose, s in zip(log.poses, log.route_s, strict=True)
+    ])
+    # The drifting policy leaves its lane to the left.
+    assert info["frames_left_1m"] == (offsets > 1.0).sum() > 0
+    assert info["frames_right_1m"] == (offsets < -1.0).sum() == 0
+    assert info["lane_offset_median_m"] == pytest.approx(np.median(offsets), abs=1e-6)
 
 
 def test_each_frame_s_rollout_starts_at_the_frame_and_returns_to_the_lane(relabelled):
