@@ -62,3 +62,22 @@ def test_a_rollout_from_a_takeover_memory_starts_from_the_car_s_command():
     assert abs(samples[0, 5] - 0.15) <= rate + 1e-12
     own, _ = rollout.expert_rollout(state, 0.5)
     assert abs(own[0, 5] - 0.15) > rate  # the car's own memory steers from elsewhere
+
+
+def test_the_car_s_steering_barely_moves_the_rollout_s_path():
+    # The labels of on-policy relabelling do not continue the car's own steering: in the
+    # closed-loop world (20 Hz) the expert's steering wheel catches up within a few steps, so
+    # the paths from a steering angle 0.1 rad off and from the expert's own differ by
+    # centimetres where the labels span metres.
+    town = town_lib.generate_town(31)
+    state = world_lib.reset(town, 0, world_lib.WorldConfig(density="empty", dt=0.05))
+    for _ in range(160):
+        control, state = world_lib.expert_control(state)
+        state = world_lib.step(state, control)
+    own, _ = rollout.expert_rollout(state, 3.0, rollout.takeover_memory(state))
+    assert own[-1, 3] > 3.0  # moving
+    for offset in (-0.1, 0.1):
+        other = frozen.replace(state, ego_steer=float(state.ego_steer + offset))
+        off, _ = rollout.expert_rollout(other, 3.0, rollout.takeover_memory(other))
+        gap = np.hypot(*(off[:, :2] - own[:, :2]).T)
+        assert 0.001 < gap.max() < 0.05
