@@ -47,6 +47,11 @@ from cict_jax.sim import world as world_lib
 
 TRACKERS = ("async", "sync")
 TOWN_CACHE_SIZE = 8  # generated towns kept (about 14 MB each, mostly the ground texture)
+# Which side of its lane a moving car keeps (the records' ``left_of_lane_s`` /
+# ``right_of_lane_s``): seconds above MOVING_SPEED (m/s) more than SIDE_OFFSET (m) from the
+# lane centre.
+MOVING_SPEED = 1.0
+SIDE_OFFSET = 0.5
 # (town seed, town config) -> town, most recently used last; shared by runs in one process
 # (generating a town takes a good part of a second, and runs often revisit the same towns:
 # the runner re-drives episodes for their videos).
@@ -159,6 +164,10 @@ class _Slot:
     max_abs_jerk: float = 0.0
     max_abs_lateral_accel: float = 0.0
     last_accel: float = 0.0
+    moving_time: float = 0.0
+    moving_offset_integral: float = 0.0  # of the signed lane offset over the moving time, m s
+    left_time: float = 0.0
+    right_time: float = 0.0
     collision: str | None = None
     collision_detail: dict | None = None
     failure: str | None = None
@@ -224,6 +233,11 @@ def _record(slot: _Slot, policy_name: str, clock: ClockConfig) -> dict:
         "route_length_m": float(st.route.length),
         "max_abs_jerk": slot.max_abs_jerk,
         "max_abs_lateral_accel": slot.max_abs_lateral_accel,
+        "moving_time_s": slot.moving_time,
+        "lane_offset_mean_m": (slot.moving_offset_integral / slot.moving_time
+                               if slot.moving_time > 0 else None),
+        "left_of_lane_s": slot.left_time,
+        "right_of_lane_s": slot.right_time,
         "plans": slot.plans,
         "nan_plans": slot.nan_plans,
         "stale_ticks": slot.stale_ticks,
@@ -249,7 +263,15 @@ def _advance(slot: _Slot, control: expert_lib.Control, clock: ClockConfig) -> No
         jerk = (state.ego_accel - slot.last_accel) / clock.dt
         slot.max_abs_jerk = max(slot.max_abs_jerk, abs(jerk))
     slot.last_accel = state.ego_accel
-    offset = abs(world_lib.route_offset(state))
+    signed_offset = world_lib.route_offset(state)
+    offset = abs(signed_offset)
+    if float(state.ego.v) > MOVING_SPEED:
+        slot.moving_time += clock.dt
+        slot.moving_offset_integral += signed_offset * clock.dt
+        if signed_offset > SIDE_OFFSET:
+            slot.left_time += clock.dt
+        elif signed_offset < -SIDE_OFFSET:
+            slot.right_time += clock.dt
     departed = offset > world_lib.LANE_DEPARTURE_OFFSET
     if departed and not slot.departed:
         slot.lane_departures += 1

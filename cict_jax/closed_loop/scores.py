@@ -108,5 +108,24 @@ def summarize(episodes: list[dict]) -> dict:
             "max_abs_jerk": float(np.max([ep["max_abs_jerk"] for ep in eps])),
             "max_abs_lateral_accel": float(np.max([ep["max_abs_lateral_accel"] for ep in eps])),
             "nan_plans": int(sum(ep["nan_plans"] for ep in eps)),
+            "lane_side": _lane_side(eps),
         }
     return out
+
+
+def _lane_side(eps: list[dict]) -> dict | None:
+    """Which side of its lane the car kept while moving, over the episodes that record it:
+    the percentages of the moving time more than 0.5 m (``episodes.SIDE_OFFSET``) left and
+    right of the lane centre and the time-weighted mean signed offset (left +); None when
+    none moved (or the records predate these fields)."""
+    sided = [ep for ep in eps if ep.get("moving_time_s")]
+    moving = sum(ep["moving_time_s"] for ep in sided)
+    if not moving:
+        return None
+    return {
+        "moving_time_s": moving,
+        "left_pct": 100.0 * sum(ep["left_of_lane_s"] for ep in sided) / moving,
+        "right_pct": 100.0 * sum(ep["right_of_lane_s"] for ep in sided) / moving,
+        "mean_offset_m": sum(ep["lane_offset_mean_m"] * ep["moving_time_s"] for ep in sided)
+        / moving,
+    }

@@ -62,3 +62,19 @@ def test_summary_counts_collision_types_and_reads_old_records():
     out = scores.summarize(eps)
     assert out["dense"]["collision_types"] == {"rear_end": 2, "head_on": 1}
     assert out["empty"]["collision_types"] == {}
+
+
+def test_the_lane_side_is_weighted_by_moving_time_and_skips_old_records():
+    base = _episode("regular", False, 20.0)
+    eps = [{**base, "moving_time_s": 10.0, "left_of_lane_s": 4.0, "right_of_lane_s": 0.0,
+            "lane_offset_mean_m": 0.6},
+           {**base, "moving_time_s": 30.0, "left_of_lane_s": 0.0, "right_of_lane_s": 6.0,
+            "lane_offset_mean_m": -0.2},
+           {**base, "moving_time_s": 0.0, "left_of_lane_s": 0.0, "right_of_lane_s": 0.0,
+            "lane_offset_mean_m": None},  # never moved
+           base]  # written before these fields existed
+    side = scores.summarize(eps)["regular"]["lane_side"]
+    assert side["moving_time_s"] == 40.0
+    assert side["left_pct"] == pytest.approx(10.0) and side["right_pct"] == pytest.approx(15.0)
+    assert side["mean_offset_m"] == pytest.approx((0.6 * 10 - 0.2 * 30) / 40)
+    assert scores.summarize([base])["regular"]["lane_side"] is None

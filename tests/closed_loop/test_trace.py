@@ -93,6 +93,24 @@ def test_a_row_per_world_step_with_the_worlds_offset_heading_and_command():
     assert max(r["steer"] for r in rows) > 0 and rows[-1]["lane_offset_m"] > 0.3
 
 
+def test_the_record_says_which_side_of_the_lane_the_moving_car_kept():
+    specs = suites.episode_specs("carla", "train", 1, TRAIN, tasks=("straight",),
+                                 route_length=40.0)
+    recorder, final = Recorder(), []
+    (record,) = episodes.run_episodes(specs, DriftingPlanPolicy(1), town_config=TOWN,
+                                      batch_size=1, supervisor=recorder,
+                                      on_done=lambda rec, slot: final.append(slot.state))
+    after = recorder.states[1:] + final  # the state after each world step
+    offsets = np.array([world_lib.route_offset(s) for s in after])
+    moving = np.array([float(s.ego.v) > episodes.MOVING_SPEED for s in after])
+    dt = 0.05
+    assert record["moving_time_s"] == pytest.approx(dt * moving.sum())
+    assert record["left_of_lane_s"] == pytest.approx(dt * (moving & (offsets > 0.5)).sum())
+    assert record["left_of_lane_s"] > 1.0  # the plans pull left
+    assert record["right_of_lane_s"] == pytest.approx(dt * (moving & (offsets < -0.5)).sum())
+    assert record["lane_offset_mean_m"] == pytest.approx(offsets[moving].mean())
+
+
 def test_plan_rows_come_at_every_planning_tick_and_aim_where_the_plan_goes():
     _, rows, _ = _drive(DriftingPlanPolicy(1))
     planned = [i for i, r in enumerate(rows) if "plan_lane_offset_m" in r]
