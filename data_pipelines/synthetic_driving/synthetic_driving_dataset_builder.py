@@ -673,7 +673,8 @@ def _takeover_examples(
     # The lighting the policy drove in, so that the rendered frames are the ones it saw.
     lighting = suites.episode_lighting(spec)
     kind = "relabel" if cfg.relabelled_logs else "takeover"
-    log_name = task.name if task.name is not None else spec.episode_id.replace("/", "_")
+    log_name = (task.name if task.name is not None
+                else Path(takeover_log.log_file_name(spec.episode_id)).stem)
     name = f"{task.split}/{kind}/{log_name}"
     yield from log_examples(log, name, cfg, rig, rng, lighting, perturbed=True, stats=stats,
                             on_policy=True)
