@@ -12,6 +12,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from cict_jax.io import files
+
 
 class MetricWriter(Protocol):
     def write_scalars(self, step: int, scalars: dict[str, float]) -> None: ...
@@ -62,13 +64,42 @@ class JsonlWriter:
         self._file.close()
 
 
-class TensorBoardWriter:
-    """Scalars as TensorBoard events under ``logdir/<split>``."""
+def drop_records_after(path: str | Path, step: int) -> int:
+    """Rewrites the metrics JSONL ``path`` without the records of steps after ``step`` (those
+    of a run killed after its last checkpoint, which the resumed run logs again) and without
+    a last line cut short by the kill (no newline); other lines are kept as they are. The new
+    file replaces the old one atomically. Returns the number of lines dropped (0 when
+    ``path`` does not exist)."""
+    path = Path(path)
+    if not path.exists():
+        return 0
+    lines = path.read_text().splitlines(keepends=True)
+    kept = []
+    for line in lines:
+        if not line.endswith("\n"):
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            kept.append(line)
+            continue
+        if not (isinstance(record, dict) and isinstance(record.get("step"), int)
+                and record["step"] > step):
+            kept.append(line)
+    if len(kept) != len(lines):
+        files.write_text(path, "".join(kept))
+    return len(lines) - len(kept)
 
-    def __init__(self, logdir: str | Path, split: str = "train"):
+
+class TensorBoardWriter:
+    """Scalars as TensorBoard events under ``logdir/<split>``. With ``purge_step``, the new
+    event file starts with a purge marker: TensorBoard hides the events of earlier files at
+    that step and later (a resumed run's steps after its checkpoint are then shown once)."""
+
+    def __init__(self, logdir: str | Path, split: str = "train", purge_step: int | None = None):
         from tensorboardX import SummaryWriter
 
-        self._writer = SummaryWriter(str(Path(logdir) / split))
+        self._writer = SummaryWriter(str(Path(logdir) / split), purge_step=purge_step)
 
     def write_scalars(self, step: int, scalars: dict[str, float]) -> None:
         for k, v in _clean(scalars).items():
@@ -109,11 +140,14 @@ class MultiWriter:
             w.close()
 
 
-def create_writers(workdir: str | Path, split: str, tensorboard: bool = True) -> MultiWriter:
-    """JSONL at ``workdir/metrics.jsonl`` (all splits, tagged) and TensorBoard events."""
+def create_writers(
+    workdir: str | Path, split: str, tensorboard: bool = True, purge_step: int | None = None
+) -> MultiWriter:
+    """JSONL at ``workdir/metrics.jsonl`` (all splits, tagged) and TensorBoard events;
+    ``purge_step``: see ``TensorBoardWriter`` (the JSONL is cut by ``drop_records_after``)."""
     writers: list[MetricWriter] = [JsonlWriter(Path(workdir) / "metrics.jsonl", split)]
     if tensorboard:
-        writers.append(TensorBoardWriter(Path(workdir) / "tensorboard", split))
+        writers.append(TensorBoardWriter(Path(workdir) / "tensorboard", split, purge_step))
     return MultiWriter(writers)
 
 

@@ -104,7 +104,8 @@ def _every(period: int, step: int) -> bool:
 def run(
     task: TrainTask, workdir: str | Path, *, progress: bool = True, stop_after: int | None = None
 ) -> dict[str, Any]:
-    """Trains ``task`` for ``config.num_steps`` steps (resuming from the newest checkpoint),
+    """Trains ``task`` for ``config.num_steps`` steps (resuming from the newest checkpoint;
+    the metrics of steps after it, logged by a killed run, are dropped and logged again),
     logging every ``log_every`` steps (JSONL flushed at every log, and TensorBoard), evaluating
     on the validation split every ``eval_every`` steps and at the end (<= 0: never), writing a
     sample figure to ``workdir/samples/step_NNNNNN.png`` and as the TensorBoard image
@@ -129,8 +130,10 @@ def _run_locked(task: TrainTask, workdir: Path, *, progress: bool, stop_after: i
     state = task.place_state(state)
     batches = task.batches(start)
     end = config.num_steps if stop_after is None else min(config.num_steps, start + stop_after)
-    log = writers.create_writers(workdir, "train")
-    val_log = writers.create_writers(workdir, "validation")
+    # Steps after the restored checkpoint were logged by a killed run and are logged again.
+    writers.drop_records_after(workdir / "metrics.jsonl", start)
+    log = writers.create_writers(workdir, "train", purge_step=start + 1)
+    val_log = writers.create_writers(workdir, "validation", purge_step=start + 1)
     manager = checkpoints.create_manager(workdir, config.max_to_keep)
     last_train: dict[str, float] = {}
     last_val: dict[str, float] = {}

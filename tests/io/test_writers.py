@@ -1,5 +1,6 @@
 """TensorBoard images: written by the writer, read back from the event file pixel for pixel;
-a wrong image is an error naming its tag; JSONL ignores images."""
+a wrong image is an error naming its tag; JSONL ignores images; a resumed run replaces the
+killed run's records after its checkpoint."""
 
 import cv2
 import numpy as np
@@ -53,3 +54,29 @@ def test_a_truncated_event_file_is_named(tmp_path):
     path.write_bytes(path.read_bytes()[:-3])
     with pytest.raises(ValueError, match="truncated record"):
         writers.read_tensorboard_events(tmp_path / "train")
+
+
+def test_a_resume_drops_the_killed_runs_later_records_and_its_cut_line(tmp_path):
+    path = tmp_path / "metrics.jsonl"
+    lines = [f'{{"step": {s}, "split": "train", "loss": {s / 10}}}\n' for s in (1, 2, 3, 4)]
+    lines.insert(2, '{"step": 2, "split": "validation", "ADE": 0.3}\n')
+    path.write_text("".join(lines) + '{"step": 5, "split": "tr')  # killed mid-write
+    assert writers.drop_records_after(path, 2) == 3
+    assert [(r["step"], r["split"]) for r in writers.read_jsonl(path)] == [
+        (1, "train"), (2, "train"), (2, "validation")]
+    # The resumed run appends whole lines after them.
+    log = writers.create_writers(tmp_path, "train", tensorboard=False)
+    log.write_scalars(3, {"loss": 0.25})
+    log.close()
+    assert [r["step"] for r in writers.read_jsonl(path)] == [1, 2, 2, 3]
+    assert writers.drop_records_after(path, 3) == 0
+    assert writers.drop_records_after(tmp_path / "absent.jsonl", 0) == 0
+
+
+def test_a_resumed_event_file_starts_with_a_purge_marker(tmp_path):
+    writer = writers.TensorBoardWriter(tmp_path, "train", purge_step=5)
+    writer.write_scalars(5, {"loss": 1.0})
+    writer.close()
+    events = writers.read_tensorboard_events(tmp_path / "train")
+    assert [e.step for e in events if e.HasField("session_log")] == [5]
+    assert [(e.step, v.tag) for e in events for v in e.summary.value] == [(5, "loss")]

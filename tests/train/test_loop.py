@@ -122,6 +122,12 @@ def test_resume_after_the_process_is_killed(toy_data_dir, tmp_path):
     _, params_b, _ = load_trajectory_checkpoint(killed)
     for a, b in zip(leaves(params_a), leaves(params_b), strict=True):
         np.testing.assert_array_equal(a, b)
+    # The killed run's records after its checkpoint are replaced, not repeated.
+    steps = [r["step"] for r in writers.read_jsonl(killed / "metrics.jsonl")
+             if r["split"] == "train"]
+    assert steps == list(range(1, target + 1))
+    straight_losses = [r["loss"] for r in writers.read_jsonl(straight / "metrics.jsonl")]
+    assert [r["loss"] for r in writers.read_jsonl(killed / "metrics.jsonl")] == straight_losses
 
 
 def test_the_hierarchical_task_takes_the_datasets_camera(synthetic_tiny_dir):
