@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "plan",
     "drive",
     "collect_takeovers",
+    "dagger",
     "bench",
     "show_sample",
 )

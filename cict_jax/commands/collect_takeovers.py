@@ -83,6 +83,13 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    print(json.dumps(collect(args)))
+    return 0
+
+
+def collect(args: argparse.Namespace) -> dict:
+    """Runs (or resumes) the collection of ``args`` (this command's arguments); returns its
+    :func:`collection_summary`."""
     from cict_jax.closed_loop import episodes, takeover
     from cict_jax.sim import suites
 
@@ -122,9 +129,7 @@ def run(args: argparse.Namespace) -> int:
         clock=episodes.ClockConfig(), batch_size=args.batch_size, config=config,
         progress=not args.no_progress,
     )
-    summary = collection_summary(infos, relabel=args.relabel)
-    print(json.dumps(summary))
-    return 0
+    return collection_summary(infos, relabel=args.relabel)
 
 
 def collection_summary(infos: list[dict], *, relabel: bool) -> dict:

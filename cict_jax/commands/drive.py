@@ -167,6 +167,17 @@ def make_policy(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from cict_jax.closed_loop import report
+
+    summary = benchmark(args)
+    print(report.summary_markdown(summary))
+    print(json.dumps(summary["overall"]))
+    return 0
+
+
+def benchmark(args: argparse.Namespace) -> dict:
+    """Runs (or resumes) the benchmark of ``args`` (this command's arguments); returns its
+    summary (``closed_loop.runner.run_benchmark``)."""
     from cict_jax.closed_loop import episodes, runner
     from cict_jax.control import controller as controller_lib
     from cict_jax.sim import suites
@@ -201,8 +212,4 @@ def run(args: argparse.Namespace) -> int:
         batch_size=args.batch_size, videos=args.videos, max_failed_videos=args.failed_videos,
         progress=not args.no_progress, traces=args.traces,
     )
-    from cict_jax.closed_loop import report
-
-    print(report.summary_markdown(summary))
-    print(json.dumps(summary["overall"]))
-    return 0
+    return summary

@@ -316,6 +316,22 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             relabelled_logs=True,
         ),
         SyntheticDrivingConfig(
+            name="tiny_relabel",
+            description=(
+                "for tests and smoke runs of `cict dagger`: the towns of `tiny`, its drives "
+                "without noise, plus the relabelled logs of --manual-dir"
+            ),
+            town=TINY_TOWN,
+            towns=(("train", 1), ("validation", 1), ("test", 1)),
+            drives_per_town=1,
+            examples_per_drive=12,
+            densities=(("regular", 1.0),),
+            workers=0,
+            noise=RECOVERY_NOISE,
+            takeover_logs=True,
+            relabelled_logs=True,
+        ),
+        SyntheticDrivingConfig(
             name="drive_clean",
             description=(
                 "the drives of `drive` (same towns, routes, drivers, traffic) without action "

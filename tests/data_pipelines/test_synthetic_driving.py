@@ -143,7 +143,7 @@ def test_drive_config_and_default_name():
     assert sd.Builder.DEFAULT_BUILDER_CONFIG_NAME == "small"
     names = [c.name for c in sd.Builder.BUILDER_CONFIGS]
     assert names == ["tiny", "small", "full", "drive", "drive_recovery", "drive_drift",
-                     "drive_takeover", "drive_relabel", "drive_clean"]
+                     "drive_takeover", "drive_relabel", "tiny_relabel", "drive_clean"]
     assert build.get_builder("synthetic_driving").builder_config.name == "small"
     configs = {c.name: c for c in sd.Builder.BUILDER_CONFIGS}
     drive, small = configs["drive"], configs["small"]
@@ -166,6 +166,10 @@ def test_drive_config_and_default_name():
     relabel, takeover = configs["drive_relabel"], configs["drive_takeover"]
     assert relabel.towns == recovery.towns and relabel.noise == recovery.noise
     assert relabel.takeover_logs and relabel.relabelled_logs and not takeover.relabelled_logs
+    # tiny_relabel: tiny's towns (a tiny model's collections are its training towns).
+    tiny_relabel, tiny = configs["tiny_relabel"], configs["tiny"]
+    assert tiny_relabel.towns == tiny.towns and tiny_relabel.town == tiny.town
+    assert tiny_relabel.relabelled_logs and tiny_relabel.perturbed_fraction == 0.0
     # drive_clean records the same drives without the noise (the baseline).
     clean = configs["drive_clean"]
     assert clean.noise is None and clean.perturbed_fraction == 0.0

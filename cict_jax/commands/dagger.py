@@ -1,0 +1,326 @@
+"""`cict dagger --workdir BASE --out DIR --iterations N --steps K --episodes E`: DAgger
+iterations from a trained model, each the documented sequence of commands run for you.
+
+Iteration i (1..N), with model 0 = BASE:
+
+1. model i-1 drives the NoCrash training-town episodes with every frame relabelled by the
+   expert (``cict collect-takeovers --relabel``) into ``DIR/collections/iter<i>``;
+2. ``synthetic_driving/<--dataset-config>`` (default ``drive_relabel``: the recovery drives
+   plus every collection so far) is built into ``DIR/data/iter<i>`` with
+   ``--manual-dir DIR/collections``;
+3. model i = a copy of model i-1 (``DIR/models/iter<i>``), trained K more steps on it;
+4. with ``--drive-episodes M``, model i drives the NoCrash benchmark (M episodes a task,
+   training towns; ``DIR/drives/iter<i>``; BASE too, as ``DIR/drives/base``).
+
+Each stage's result goes into ``DIR/dagger.json`` as it finishes, and ``DIR/dagger.md`` holds
+one row per model. A killed run resumes at the stage it was in (the collection, the build and
+the training resume themselves); a finished run given more ``--iterations`` goes on. The
+build of iteration i-1 is deleted once model i is trained (``--keep-datasets`` keeps it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+from cict_jax.commands import arguments
+from cict_jax.commands import drive as drive_command
+
+STATE_FILE = "dagger.json"
+TABLE_FILE = "dagger.md"
+# Settings a resumed run must share with the run in its directory.
+_RUN_KEYS = ("base", "steps", "episodes", "tasks", "seed", "route_length", "dataset_config",
+             "precision", "batch_size", "drive_episodes")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "dagger",
+        help="DAgger iterations: collect relabelled drives, rebuild, train, evaluate",
+        description=__doc__.split("\n\n", 1)[1].strip(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--workdir", required=True, type=arguments.existing_dir,
+                   help="the base model: a `cict train` workdir (it is copied, not changed)")
+    p.add_argument("--out", required=True, type=arguments.output_dir, help="output directory")
+    p.add_argument("--iterations", type=arguments.positive_int, default=2,
+                   help="DAgger iterations (default 2)")
+    p.add_argument("--steps", type=arguments.positive_int, default=500,
+                   help="training steps added by each iteration (default 500)")
+    p.add_argument("--episodes", type=arguments.positive_int, default=5,
+                   help="collected episodes per NoCrash task and iteration (default 5)")
+    p.add_argument("--tasks", default=None,
+                   help="comma-separated NoCrash tasks to collect (default all)")
+    p.add_argument("--seed", type=arguments.positive_int, default=1,
+                   help="episode seed of the collections, >= 1 (default 1: every iteration "
+                        "drives the same episodes)")
+    p.add_argument("--route-length", type=drive_command._route_length, default=None,
+                   help="metres of every collected route (default: the tasks')")
+    p.add_argument("--dataset-config", default="drive_relabel",
+                   help="the synthetic_driving config built from the collections (default "
+                        "drive_relabel; tiny_relabel for a tiny model)")
+    p.add_argument("--drive-episodes", type=arguments.non_negative_int, default=0,
+                   help="NoCrash episodes per task each model drives after training, training "
+                        "towns (default 0: none)")
+    p.add_argument("--batch-size", type=arguments.positive_int, default=8,
+                   help="cars driven in lockstep")
+    p.add_argument("--precision", default="auto", choices=arguments.PRECISIONS,
+                   help="G's compute dtype while driving (as `cict drive --precision`)")
+    p.add_argument("--keep-datasets", action="store_true",
+                   help="keep every iteration's build (each is several GB at drive_relabel)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    state = run_dagger(
+        args.workdir, args.out, iterations=args.iterations, steps=args.steps,
+        episodes=args.episodes, tasks=args.tasks, seed=args.seed, route_length=args.route_length,
+        dataset_config=args.dataset_config, drive_episodes=args.drive_episodes,
+        batch_size=args.batch_size, precision=args.precision, keep_datasets=args.keep_datasets,
+        progress=not args.no_progress,
+    )
+    print(table_markdown(state))
+    return 0
+
+
+def run_dagger(
+    base: str | Path,
+    out: str | Path,
+    *,
+    iterations: int,
+    steps: int,
+    episodes: int,
+    tasks: str | None = None,
+    seed: int = 1,
+    route_length: float | None = None,
+    dataset_config: str = "drive_relabel",
+    drive_episodes: int = 0,
+    batch_size: int = 8,
+    precision: str = "auto",
+    keep_datasets: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Runs (or resumes) ``iterations`` DAgger iterations from the model in ``base`` (see the
+    module's description); returns the state written to ``out/dagger.json``: ``settings``,
+    ``base`` (its step and drive summary) and ``iterations``, one dict per iteration with
+    ``collection`` (``collect_takeovers.collection_summary``), ``dataset`` (training
+    examples, build seconds), ``model`` (workdir, step, training seconds, last validation
+    metrics) and ``drive`` (the benchmark's overall and per-task scores)."""
+    from cict_jax.io import checkpoints, files, locks
+    from cict_jax.pipeline import checkpoint
+    from cict_jax.sim import suites
+
+    base, out = Path(base), Path(out)
+    known = {task.name for task in suites.check_suite("nocrash")}
+    if tasks is not None and not set(tasks.split(",")) <= known:
+        raise ValueError(f"--tasks {tasks}: {sorted(set(tasks.split(',')) - known)} not NoCrash "
+                         f"tasks; expected some of {sorted(known)}")
+    relabel_configs = _relabel_configs()
+    if dataset_config not in relabel_configs:
+        raise ValueError(f"--dataset-config {dataset_config}: expected a synthetic_driving "
+                         f"config of relabelled logs, one of {sorted(relabel_configs)}")
+    if checkpoint.checkpoint_kind(base) != checkpoint.CICT_MODEL_KIND:
+        raise ValueError(f"--workdir {base}: expected a `cict train` workdir with a "
+                         "checkpoint of the hierarchical model")
+    _, saved, _ = checkpoints.read_json_items(base)
+    dataset = f"synthetic_driving/{dataset_config}"
+    _check_dataset_config(dataset_config, saved["dataset"])
+    settings = {"base": str(base.resolve()), "steps": steps, "episodes": episodes,
+                "tasks": tasks, "seed": seed, "route_length": route_length,
+                "dataset_config": dataset_config, "precision": precision,
+                "batch_size": batch_size, "drive_episodes": drive_episodes}
+    with locks.exclusive(out, "DAgger run directory"):
+        state = _read_state(out, settings)
+        state["settings"]["iterations"] = max(iterations, state["settings"].get("iterations", 0))
+
+        def save() -> None:
+            files.write_json(out / STATE_FILE, state)
+            files.write_text(out / TABLE_FILE, table_markdown(state) + "\n")
+
+        if "step" not in state["base"]:
+            state["base"]["step"] = int(checkpoints.latest_step(base))
+            save()
+        if drive_episodes and "drive" not in state["base"]:
+            state["base"]["drive"] = _drive(base, out / "drives" / "base", settings, progress)
+            save()
+        models = [base] + [out / "models" / f"iter{i}" for i in range(1, iterations + 1)]
+        while len(state["iterations"]) < iterations:
+            state["iterations"].append({})
+        for i in range(1, iterations + 1):
+            record = state["iterations"][i - 1]
+            if "collection" not in record:
+                record["collection"] = _collect(models[i - 1], out / "collections" / f"iter{i}",
+                                                settings, progress)
+                save()
+            data_dir = out / "data" / f"iter{i}"
+            if "dataset" not in record:
+                start = time.perf_counter()
+                builder = _build(dataset, data_dir, out / "collections")
+                record["dataset"] = {
+                    "data_dir": str(data_dir),
+                    "train_examples": int(builder.info.splits["train"].num_examples),
+                    "build_s": time.perf_counter() - start,
+                }
+                save()
+            if "model" not in record:
+                record["model"] = _train(models[i - 1], models[i], dataset, data_dir, steps,
+                                         progress)
+                save()
+            if not keep_datasets and i > 1:
+                shutil.rmtree(out / "data" / f"iter{i - 1}", ignore_errors=True)
+            if drive_episodes and "drive" not in record:
+                record["drive"] = _drive(models[i], out / "drives" / f"iter{i}", settings,
+                                         progress)
+                save()
+        save()
+        return state
+
+
+def _relabel_configs() -> list[str]:
+    from data_pipelines.synthetic_driving import synthetic_driving_dataset_builder as sd
+
+    return [c.name for c in sd.Builder.BUILDER_CONFIGS if c.relabelled_logs]
+
+
+def _check_dataset_config(dataset_config: str, base_dataset: str) -> None:
+    """The built config must drive the base model's training towns (the collections are
+    driven there)."""
+    relabel = sorted(_relabel_configs())
+    base_towns = drive_command.dataset_towns(base_dataset)
+    towns = drive_command.dataset_towns(f"synthetic_driving/{dataset_config}")
+    if (base_towns[0], base_towns[2]) != (towns[0], towns[2]):
+        raise ValueError(
+            f"--dataset-config {dataset_config}: its training towns are not those of the base "
+            f"model's dataset {base_dataset}, where the collections are driven; use the "
+            f"relabel config of that dataset's size (one of {relabel})"
+        )
+
+
+def _read_state(out: Path, settings: dict) -> dict:
+    from cict_jax.closed_loop import runner
+
+    path = out / STATE_FILE
+    if not path.exists():
+        return {"settings": dict(settings), "base": {}, "iterations": []}
+    state = json.loads(path.read_text())
+    found = {k: state["settings"].get(k) for k in _RUN_KEYS}
+    if found != settings:
+        differences = "; ".join(f"{k}: {found[k]!r} there, {settings[k]!r} now"
+                                for k in _RUN_KEYS if found[k] != settings[k])
+        raise runner.RunMismatchError(
+            f"--out {out}: holds a DAgger run with other settings ({differences}); resume it "
+            "with the same settings or use another directory")
+    return state
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    from cict_jax import cli
+
+    return cli.make_parser().parse_args(argv)
+
+
+def _collect(model: Path, out: Path, settings: dict, progress: bool) -> dict:
+    import jax
+
+    from cict_jax.commands import collect_takeovers
+
+    argv = ["collect-takeovers", "--workdir", str(model), "--relabel", "--out", str(out),
+            "--episodes", str(settings["episodes"]), "--seed", str(settings["seed"]),
+            "--batch-size", str(settings["batch_size"]), "--precision", settings["precision"]]
+    if settings["tasks"]:
+        argv += ["--tasks", settings["tasks"]]
+    if settings["route_length"] is not None:
+        argv += ["--route-length", str(settings["route_length"])]
+    if not progress:
+        argv.append("--no-progress")
+    summary = collect_takeovers.collect(_parse(argv))
+    jax.clear_caches()
+    return summary
+
+
+def _build(dataset: str, data_dir: Path, manual_dir: Path):
+    from data_pipelines import build
+
+    return build.build(dataset, data_dir, manual_dir)
+
+
+def _train(previous: Path, workdir: Path, dataset: str, data_dir: Path, steps: int,
+           progress: bool) -> dict:
+    """Model i: a copy of ``previous`` (made once, atomically) trained ``steps`` more steps on
+    ``dataset``, the rest of its config unchanged."""
+    import jax
+
+    from cict_jax import config as config_lib
+    from cict_jax.config import CICTTrainConfig
+    from cict_jax.io import checkpoints, files, locks
+    from cict_jax.train import loop
+
+    step, saved, _ = checkpoints.read_json_items(previous)
+    config = config_lib.from_dict(CICTTrainConfig, saved, f"{previous} config")
+    config = config_lib.replace(config, {"num_steps": step + steps, "dataset": dataset})
+    if not workdir.exists():
+        files.write_dir_atomically(
+            workdir,
+            lambda tmp: shutil.copytree(previous, tmp, dirs_exist_ok=True,
+                                        ignore=shutil.ignore_patterns(locks.LOCK_NAME)),
+            "--out", "copy the model")
+    start = time.perf_counter()
+    summary = loop.train_and_evaluate(config, workdir, data_dir=data_dir, progress=progress)
+    jax.clear_caches()
+    return {"workdir": str(workdir), "step": int(summary["step"]),
+            "train_s": time.perf_counter() - start, "validation": summary["validation"]}
+
+
+def _drive(model: Path, out: Path, settings: dict, progress: bool) -> dict:
+    import jax
+
+    argv = ["drive", "--workdir", str(model), "--episodes", str(settings["drive_episodes"]),
+            "--videos", "0", "--failed-videos", "0", "--out", str(out),
+            "--batch-size", str(settings["batch_size"]), "--precision", settings["precision"]]
+    if settings["route_length"] is not None:
+        argv += ["--route-length", str(settings["route_length"])]
+    if not progress:
+        argv.append("--no-progress")
+    summary = drive_command.benchmark(_parse(argv))
+    jax.clear_caches()
+    keys = ("success_rate", "route_completion", "driving_score")
+    return {"out": str(out), "overall": {k: summary["overall"][k] for k in keys},
+            "tasks": {task: {k: row[k] for k in keys} for task, row in summary["tasks"].items()}}
+
+
+def table_markdown(state: dict) -> str:
+    """One row per model: its step, the data it trained on, its NoCrash scores (when driven)
+    and the collection it drove (frames, shares more than 1 m left / right of the lane
+    centre, its success rate)."""
+    header = ("| model | step | training examples | NoCrash success / Route Completion / "
+              "Driving Score | collected frames | frames > 1 m left / right | collection "
+              "success |\n| --- | --- | --- | --- | --- | --- | --- |")
+    rows = []
+    records = state["iterations"]
+    models: list[tuple[str, dict[str, Any], dict[str, Any]]] = [("base", state["base"], {})]
+    models += [(f"iter{i + 1}", r.get("model", {}), r) for i, r in enumerate(records)]
+    for m, (name, model, record) in enumerate(models):
+        drive = (state["base"] if m == 0 else record).get("drive")
+        collected = records[m].get("collection") if m < len(records) else None
+        cells = [
+            name,
+            str(model.get("step", "")),
+            str(record.get("dataset", {}).get("train_examples", "")),
+            _scores(drive["overall"]) if drive else "",
+            str(collected["frames"]) if collected else "",
+            (f"{collected['frames_left_1m_pct']:.1f} % / {collected['frames_right_1m_pct']:.1f} %"
+             if collected else ""),
+            f"{collected['success_rate']:.0f} %" if collected else "",
+        ]
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join([header, *rows])
+
+
+def _scores(overall: dict) -> str:
+    return (f"{overall['success_rate']:.0f} % / {overall['route_completion']:.1f} % / "
+            f"{overall['driving_score']:.1f}")

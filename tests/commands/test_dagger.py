@@ -1,0 +1,87 @@
+"""`cict dagger` end to end on the tiny model: one iteration collects relabelled drives,
+builds tiny_relabel from them, trains a copy of the base and drives it; a rerun resumes
+without redoing a stage, other settings are refused, and the base workdir is not touched."""
+
+import json
+import shutil
+
+import pytest
+
+from cict_jax import cli
+from cict_jax.closed_loop import runner
+from cict_jax.commands import dagger
+from cict_jax.io import checkpoints
+from cict_jax.pipeline import checkpoint
+from cict_jax.sim import takeover_log
+from data_pipelines.synthetic_driving import synthetic_driving_dataset_builder as sd
+
+ARGS = dict(iterations=1, steps=2, episodes=1, tasks="empty", route_length=35.0,
+            dataset_config="tiny_relabel", drive_episodes=1, batch_size=1, precision="float32",
+            progress=False)
+
+
+def _tree(path):
+    return sorted((str(p.relative_to(path)), p.stat().st_mtime_ns)
+                  for p in path.rglob("*") if p.is_file() and p.name != ".lock")
+
+
+def test_one_iteration_collects_builds_trains_and_drives(tiny_cict_workdir, tmp_path):
+    base = tmp_path / "base"
+    shutil.copytree(tiny_cict_workdir, base)
+    base_files = _tree(base)
+    base_step = checkpoints.latest_step(base)
+    out = tmp_path / "dagger"
+    state = dagger.run_dagger(base, out, **ARGS)
+
+    assert _tree(base) == base_files
+    (record,) = state["iterations"]
+    collection = record["collection"]
+    logs = sorted((out / "collections" / "iter1" / "logs").glob("*.npz"))
+    assert collection["episodes"] == len(logs) == 1 and collection["frames"] > 0
+    assert collection["learner_share"] == 1.0
+    # tiny_relabel: tiny's 12 examples of its one training drive, plus the log's frames with
+    # a complete rollout and ten past frames.
+    spec = takeover_log.read_spec(logs[0])
+    _, log = takeover_log.load_log(logs[0], sd.TINY_TOWN)
+    assert spec.town_seed in dagger.drive_command.dataset_towns("synthetic_driving/tiny")[0]
+    is_example, _ = sd.example_frames(log.perturbed, sd.ft.DEFAULT_NUM_FRAMES,
+                                      sd.drive_lib.complete_rollouts(log))
+    assert is_example.sum() > 0
+    assert record["dataset"]["train_examples"] == 12 + is_example.sum()
+    # Model 1 is the base trained 2 steps more on the built dataset.
+    model = out / "models" / "iter1"
+    config, _, step = checkpoint.load_cict_checkpoint(model)
+    assert step == record["model"]["step"] == base_step + 2
+    assert config.dataset == "synthetic_driving/tiny_relabel"
+    assert max(checkpoints.all_steps(model)) == base_step + 2
+    assert sorted(state["base"]) == ["drive", "step"] and state["base"]["step"] == base_step
+    for name in ("base", "iter1"):
+        summary = json.loads((out / "drives" / name / "summary.json").read_text())
+        assert summary["tasks"].keys() == {"empty", "regular", "dense"}
+    assert state["iterations"][0]["drive"]["overall"]["success_rate"] in (0.0, 100 / 3,
+                                                                        200 / 3, 100.0)
+    assert json.loads((out / dagger.STATE_FILE).read_text()) == state
+    table = (out / dagger.TABLE_FILE).read_text().splitlines()
+    assert table[2].startswith(f"| base | {base_step} |  | ")
+    examples = record["dataset"]["train_examples"]
+    assert table[3].startswith(f"| iter1 | {base_step + 2} | {examples} | ")
+
+    # A rerun finds every stage done and changes nothing.
+    done = _tree(out)
+    assert dagger.run_dagger(base, out, **ARGS) == state
+    assert [f for f in _tree(out) if f[0] not in (dagger.STATE_FILE, dagger.TABLE_FILE)] == [
+        f for f in done if f[0] not in (dagger.STATE_FILE, dagger.TABLE_FILE)]
+    with pytest.raises(runner.RunMismatchError, match="steps: 2 there, 3 now"):
+        dagger.run_dagger(base, out, **{**ARGS, "steps": 3})
+
+
+def test_a_config_of_other_towns_or_not_of_relabelled_logs_is_refused(tiny_cict_workdir,
+                                                                       tmp_path, capsys):
+    with pytest.raises(ValueError, match="training towns are not those of the base model's "
+                                         "dataset synthetic_driving/tiny"):
+        dagger.run_dagger(tiny_cict_workdir, tmp_path / "a", iterations=1, steps=1, episodes=1,
+                          dataset_config="drive_relabel")
+    assert cli.main(["dagger", "--workdir", str(tiny_cict_workdir), "--out",
+                     str(tmp_path / "b"), "--dataset-config", "drive_takeover"]) == 2
+    assert "one of ['drive_relabel', 'tiny_relabel']" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
