@@ -1,6 +1,7 @@
 """`cict dagger` end to end on the tiny model: one iteration collects relabelled drives,
 builds tiny_relabel from them, trains a copy of the base and drives it; a rerun resumes
-without redoing a stage, other settings are refused, and the base workdir is not touched."""
+without redoing a finished stage (also after a kill between stages), other settings are
+refused, and the base workdir is not touched."""
 
 import json
 import shutil
@@ -73,6 +74,18 @@ def test_one_iteration_collects_builds_trains_and_drives(tiny_cict_workdir, tmp_
         f for f in done if f[0] not in (dagger.STATE_FILE, dagger.TABLE_FILE)]
     with pytest.raises(runner.RunMismatchError, match="steps: 2 there, 3 now"):
         dagger.run_dagger(base, out, **{**ARGS, "steps": 3})
+
+    # Killed after model 1 trained, before its drive was recorded: the rerun drives it again
+    # (the same episodes, so the same scores) and leaves the collection, data and model alone.
+    killed = json.loads((out / dagger.STATE_FILE).read_text())
+    del killed["iterations"][0]["drive"]
+    (out / dagger.STATE_FILE).write_text(json.dumps(killed))
+    shutil.rmtree(out / "drives" / "iter1")
+    kept = [f for f in _tree(out) if f[0].split("/")[0] in ("collections", "data", "models")]
+    assert dagger.run_dagger(base, out, **ARGS) == state
+    assert [f for f in _tree(out)
+            if f[0].split("/")[0] in ("collections", "data", "models")] == kept
+    assert (out / "drives" / "iter1" / "summary.json").exists()
 
 
 def test_a_config_of_other_towns_or_not_of_relabelled_logs_is_refused(tiny_cict_workdir,
