@@ -11,14 +11,17 @@ training); latency only delays results.
 
 Trackers:
 
-- ``"async"`` (the paper's): at every control tick the controller uses the newest plan that
-  has arrived and queries it at t = t_now - t_start + preview, carried into the current ego
-  frame by the car's own odometry (speed and IMU yaw; never the true pose). It never waits for
-  the planner. The benchmark's preview is ``DRIVE_PREVIEW_S`` = 0.3 s (0: the paper's law
-  exactly). Measured with the ``drive`` preset, NoCrash empty, 8 training-town episodes: success
-  0 / 8 at preview 0 (every car ran wide out of its first sharp turn: the model's curvature of
-  the first tenths of a second lags the turn it draws), 2 / 8 at 0.2 s, 5 / 8 at 0.3 s, 4 / 8 at
-  0.45 s. The world's drivers steer with a 0.15-0.35 s preview too.
+- ``"async"`` (the paper's): at every control tick the controller uses the newest plan that has
+  arrived and queries it at t = t_now - t_start + preview, carried into the current ego frame by
+  the car's own odometry (speed and IMU yaw; never the true pose). It never waits for the planner.
+  A plan made while the car stood is read from the instant the car set off after it
+  (``ControllerConfig.rest_speed``, ``tracking.plan_time_origin``), so that a late first plan does
+  not start the car with a step in acceleration. The benchmark's preview is ``DRIVE_PREVIEW_S`` =
+  0.3 s (0: the paper's law exactly). Measured with the ``drive`` preset, NoCrash empty, 8
+  training-town episodes: success 0 / 8 at preview 0 (every car ran wide out of its first sharp
+  turn: the model's curvature of the first tenths of a second lags the turn it draws), 2 / 8 at
+  0.2 s, 5 / 8 at 0.3 s, 4 / 8 at 0.45 s. The world's drivers steer with a 0.15-0.35 s preview
+  too.
 - ``"sync"`` (the paper's comparison): when a plan arrives, the controller tracks one
   look-ahead point of it (``lookahead_s`` after the plan's start, pure pursuit) and holds that
   command until the next plan arrives.
@@ -137,6 +140,8 @@ class _Pending:
     t_start: float
     origin: np.ndarray  # (3,) odometry pose when the observation was taken
     plan: object
+    speed: float = math.inf  # m/s measured when the observation was taken
+    time_origin: float = math.nan  # the instant its time axis is read from, set on arrival
 
 
 @dataclasses.dataclass
@@ -150,6 +155,7 @@ class _Slot:
     limit: float
     pending: list = dataclasses.field(default_factory=list)
     plan: _Pending | None = None
+    last_rest: float = -math.inf  # the last control tick at which the car stood (s)
     held: expert_lib.Control = dataclasses.field(
         default_factory=lambda: expert_lib.Control(steer=0.0, accel=0.0)
     )
@@ -317,7 +323,7 @@ def _control_async(slots, active, policy, clock) -> None:
     cfg = clock.controller
     plans = [s.plan.plan if (s is not None and s.plan is not None and i in active) else None
              for i, s in enumerate(slots)]
-    t_since = np.array([s.state.time - s.plan.t_start if plans[i] is not None else 0.0
+    t_since = np.array([s.state.time - s.plan.time_origin if plans[i] is not None else 0.0
                         for i, s in enumerate(slots)])
     horizon = np.array([p.horizon if p is not None else 1.0 for p in plans])
     pos, vel, acc = policy.query(plans, tracking.query_time(t_since, horizon, cfg.preview))
@@ -456,7 +462,8 @@ def run_episodes(
                     arrival = t_start + plan_latency(s.spec.seed, plan_index[i], clock)
                     plan_index[i] += 1
                     s.pending.append(
-                        _Pending(arrival, t_start, s.odometry.pose.copy(), plan)
+                        _Pending(arrival, t_start, s.odometry.pose.copy(), plan,
+                                 speed=float(s.state.ego.v))
                     )
                     if s.trace is not None:
                         s.plan_offsets = trace_lib.plan_lane_offsets(
@@ -466,13 +473,18 @@ def run_episodes(
                         s.frames.append(frame_fn(s, observations[i], plan))
             controlling = [i for i in active if step_index[i] % clock.control_every == 0]
             arrived = set()
+            rest_speed = clock.controller.rest_speed
             for i in controlling:
                 s = slots[i]
+                if float(s.state.ego.v) < rest_speed:
+                    s.last_rest = s.state.time
                 ready = [p for p in s.pending if p.arrival <= s.state.time + 1e-9]
                 if ready:
                     s.pending = [p for p in s.pending if p.arrival > s.state.time + 1e-9]
                     newest = max(ready, key=lambda p: p.t_start)
                     if s.plan is None or newest.t_start > s.plan.t_start:
+                        newest.time_origin = float(tracking.plan_time_origin(
+                            newest.t_start, newest.speed, s.last_rest, rest_speed))
                         s.plan = newest
                         arrived.add(i)
             if controlling:

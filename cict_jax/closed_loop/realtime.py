@@ -10,13 +10,15 @@ The planner thread reads the sensors, plans (as slowly as it has to) and publish
 with the time and odometry pose of its sensor reading. The control thread runs at its own rate
 and never waits for the planner: at every tick it tracks the newest published plan at
 t = t_now - t_start (``cict_jax.control.tracking.track``), so a late plan only means an older
-plan is tracked further along its time axis. The simulated counterpart, with deterministic
+plan is tracked further along its time axis (a plan made while the car stood is read from the
+instant it set off: ``tracking.plan_time_origin``). The simulated counterpart, with deterministic
 latency, is ``cict_jax.closed_loop.episodes``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -37,12 +39,15 @@ class PublishedPlan:
       kinematics: t (seconds after t_start, scalar) -> (position, velocity, acceleration),
         each (2,), in the plan's ego frame.
       horizon: seconds the plan is defined for.
+      speed: m/s measured at ``t_start`` (a plan made while the car stood is read from the
+        instant it set off: ``ControllerConfig.rest_speed``); inf when unknown.
     """
 
     t_start: float
     origin: np.ndarray
     kinematics: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
     horizon: float
+    speed: float = math.inf
 
 
 @dataclasses.dataclass
@@ -94,6 +99,10 @@ class RealtimeRuntime:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._plan: PublishedPlan | None = None
+        # The control thread's own: the plan it tracks, where that plan's time axis starts,
+        # and the last tick at which the car stood.
+        self._tracked: tuple[PublishedPlan, float] | None = None
+        self._last_rest = -math.inf
         self._threads: list[threading.Thread] = []
         self._error: BaseException | None = None
         self.stats = RuntimeStats()
@@ -110,7 +119,7 @@ class RealtimeRuntime:
                 state = self._read_state()
                 kinematics, horizon = self._plan_fn(state)
                 plan = PublishedPlan(float(state["time"]), np.asarray(state["pose"], float),
-                                     kinematics, float(horizon))
+                                     kinematics, float(horizon), float(state["speed"]))
                 with self._lock:
                     if self._plan is None or plan.t_start > self._plan.t_start:
                         self._plan = plan
@@ -130,7 +139,12 @@ class RealtimeRuntime:
                                                if v > 0 else 0.0))
             return
         t_now = float(state["time"])
-        t_since = max(t_now - plan.t_start, 0.0)
+        if v < self._config.rest_speed:
+            self._last_rest = t_now
+        if self._tracked is None or self._tracked[0] is not plan:
+            self._tracked = (plan, float(tracking.plan_time_origin(
+                plan.t_start, plan.speed, self._last_rest, self._config.rest_speed)))
+        t_since = max(t_now - self._tracked[1], 0.0)
         t_query = float(tracking.query_time(t_since, plan.horizon,
                                                  self._config.preview))
         pos, vel, acc = (np.asarray(a, float) for a in plan.kinematics(t_query))

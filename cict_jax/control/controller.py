@@ -86,11 +86,17 @@ class ControllerConfig:
       comfort_decel: deceleration (positive, m/s^2) of the smooth stop once a plan has run past
         its horizon.
       preview: seconds (>= 0, below 1 s) by which the tracker reads the plan ahead of the present:
-        the reference at t_now is the plan at t_now - t_start + preview. 0 (the default) is
-        the paper's law exactly. A trajectory model cannot see the car's current steering
-        angle, so the curvature of its first tenths of a second lags the turn it draws;
-        tracking slightly ahead follows the turn itself (as a human driver's steering preview
-        does). ``cict drive`` uses ``closed_loop.episodes.DRIVE_PREVIEW_S``.
+        the reference at t_now is the plan at t_now - t_start + preview. 0 (the default) reads
+        the present, as the paper's law does. A trajectory model cannot see the car's current
+        steering angle, so the curvature of its first tenths of a second lags the turn it
+        draws; tracking slightly ahead follows the turn itself (as a human driver's steering
+        preview does). ``cict drive`` uses ``closed_loop.episodes.DRIVE_PREVIEW_S``.
+      rest_speed: m/s. A plan made while the car was slower than this (standing) is read from
+        the instant the car set off after it (:func:`cict_jax.control.tracking.plan_time_origin`)
+        instead of from the instant it was made: a standing car cannot follow the first L
+        seconds of a plan that reaches it L seconds late, and read at t_now - t_start such a
+        plan asks at once for the speed it should have gained meanwhile (a step in
+        acceleration). 0 turns this off: the paper's law exactly.
     """
 
     wheelbase: float = WHEELBASE
@@ -109,12 +115,13 @@ class ControllerConfig:
     stop_decel: float = 4.0
     comfort_decel: float = 2.0
     preview: float = 0.0
+    rest_speed: float = 0.05
 
     def __post_init__(self) -> None:
         positive = ("wheelbase", "min_speed", "max_accel", "max_brake", "stop_decel",
                     "comfort_decel")
         non_negative = ("k_k", "k_theta", "k_e", "yaw_rate_gain", "k_v", "k_d", "stop_speed",
-                        "start_accel", "preview")
+                        "start_accel", "preview", "rest_speed")
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if isinstance(value, bool) or not isinstance(value, numbers.Real):

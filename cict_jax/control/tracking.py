@@ -61,6 +61,35 @@ def query_time(
     return np.clip(t, 0.0, horizon)
 
 
+def plan_time_origin(
+    t_start: np.ndarray | float,
+    speed_at_start: np.ndarray | float,
+    last_rest: np.ndarray | float,
+    rest_speed: float,
+) -> np.ndarray:
+    """The instant from which a plan's time axis is read: t = t_now - origin.
+
+    ``t_start`` (the instant its inputs were read), except for a plan made while the car stood
+    (``speed_at_start`` below ``rest_speed``, ``ControllerConfig.rest_speed``): the car could
+    not set off before the plan reached it, so the plan's start is moved to when it did, the
+    last instant at which it still stood (``last_rest``, seconds; the present while it still
+    stands). Plans made while the car moves are unchanged, and ``rest_speed`` 0 keeps every
+    plan at ``t_start`` (the paper's tracking by time exactly).
+
+    Args:
+      t_start, speed_at_start, last_rest: broadcasting arrays or scalars (seconds, m/s,
+        seconds; ``last_rest`` -inf when the car has not stood yet).
+      rest_speed: m/s (>= 0).
+    Returns:
+      The origin, seconds, of the broadcast shape.
+    """
+    if not (np.isfinite(rest_speed) and rest_speed >= 0):
+        raise ValueError(f"rest_speed: expected m/s >= 0, got {rest_speed}")
+    t_start = np.asarray(t_start, dtype=np.float64)
+    standing = np.asarray(speed_at_start, dtype=np.float64) < rest_speed
+    return np.where(standing, np.maximum(t_start, last_rest), t_start)
+
+
 def track(
     kin_pos: np.ndarray,
     kin_vel: np.ndarray,

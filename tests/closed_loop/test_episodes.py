@@ -67,7 +67,7 @@ def _specs(suite="carla", tasks=("straight",), n=1, length=60.0, condition="trai
     return suites.episode_specs(suite, condition, n, TRAIN, tasks=tasks, route_length=length)
 
 
-PAPER_LAW = controller.ControllerConfig(preview=0.0)
+PAPER_LAW = controller.ControllerConfig(preview=0.0, rest_speed=0.0)
 
 
 @pytest.mark.parametrize("preview", [0.0, 0.3])
@@ -87,7 +87,7 @@ def test_plans_are_queried_at_t_now_minus_t_start_plus_the_preview(preview):
 
 def test_the_benchmark_clock_tracks_with_its_preview():
     assert episodes.ClockConfig().controller.preview == episodes.DRIVE_PREVIEW_S > 0
-    assert controller.ControllerConfig().preview == 0.0  # the paper's law
+    assert controller.ControllerConfig().preview == 0.0  # the paper's law reads the present
 
 
 @pytest.mark.parametrize("latency_ms,first_use", [(300.0, 0.3), (120.0, 0.15), (0.0, 0.0)])
@@ -99,6 +99,30 @@ def test_latency_delays_each_plan_by_the_configured_amount(latency_ms, first_use
     # A plan becomes usable at the first control tick at or after t_start + latency.
     assert t_query.min() == pytest.approx(first_use, abs=1e-9)
     assert t_query.max() == pytest.approx(first_use + 0.05, abs=1e-9)
+
+
+def test_a_late_first_plan_starts_the_standing_car_from_the_plans_start():
+    # The car stands until its first plan arrives 300 ms late. Read at t_now - t_start (the
+    # paper's law, rest_speed 0), the plans made at rest are 0.3 s along when they are used;
+    # read from when the car set off, at 0 and 0.05 s like plans without latency.
+    def first_queries(rest_speed):
+        policy = ScriptedPolicy(1, straight(5.0))
+        clock = episodes.ClockConfig(latency_ms=300.0, controller=controller.ControllerConfig(
+            rest_speed=rest_speed))
+        episodes.run_episodes(_specs(length=35.0), policy, town_config=TOWN, clock=clock,
+                              batch_size=1)
+        return policy.log
+
+    paper = first_queries(0.0)
+    retimed = first_queries(0.05)
+    # (t_start, t_query): the first plan (made at 0 s) is used from 0.3 s, then the plan made
+    # at 0.1 s (at rest too) from 0.4 s.
+    assert [round(q, 9) for _, q in paper[:3]] == [0.3, 0.35, 0.3]
+    assert [(round(s, 9), round(q, 9)) for s, q in retimed[:3]] == [
+        (0.0, 0.0), (0.0, 0.05), (0.1, 0.1)]
+    # Plans made after the car set off are read at t_now - t_start again.
+    moving = [q for s, q in retimed if s >= 0.5]
+    assert set(np.round(moving, 9)) <= {0.3, 0.35}
 
 
 def test_latency_jitter_is_seeded_and_bounded():

@@ -1,5 +1,6 @@
 """The two-thread runtime on the wall clock: the controller keeps its rate while an injected
-planner is slow, tracks the newest plan at t_now - t_start, and surfaces planner errors."""
+planner is slow, tracks the newest plan at t_now - t_start (from when a standing car adopted
+it, for plans made at rest), and surfaces planner errors."""
 
 import threading
 import time
@@ -13,13 +14,14 @@ from cict_jax.closed_loop import realtime
 class FakeCar:
     """A car standing at the origin of its odometry frame; records the commands."""
 
-    def __init__(self):
+    def __init__(self, speed=5.0):
+        self.speed = speed
         self.t0 = time.monotonic()
         self.commands = []
         self.lock = threading.Lock()
 
     def read(self):
-        return {"time": time.monotonic() - self.t0, "pose": np.zeros(3), "speed": 5.0}
+        return {"time": time.monotonic() - self.t0, "pose": np.zeros(3), "speed": self.speed}
 
     def apply(self, control):
         with self.lock:
@@ -51,6 +53,28 @@ def test_controller_keeps_its_rate_while_the_planner_is_slow():
     assert (log[:, 2] >= 0.25 - 1e-3).all()  # every plan was at least 0.25 s old when used
     # The last command brakes.
     assert car.commands[-1][1].accel < 0
+
+
+def test_a_standing_car_reads_each_late_plan_from_when_it_arrives():
+    # Plans made at rest reach a car that still stands 0.25 s late: each is read from the tick
+    # that adopted it (t = 0 there), not 0.25 s along its time axis.
+    car = FakeCar(speed=0.0)
+
+    def slow_planner(state):
+        time.sleep(0.25)
+        return (lambda t: (np.array([t * t, 0.0]), np.array([2.0 * t, 0.0]),
+                           np.array([2.0, 0.0]))), 3.0
+
+    rt = realtime.RealtimeRuntime(slow_planner, car.read, car.apply, plan_hz=10.0,
+                                  control_hz=50.0, keep_query_log=True)
+    with rt:
+        time.sleep(1.0)
+    log = np.array(rt.stats.query_times)  # (t_now, t_start, t_query)
+    first = np.concatenate([[True], np.diff(log[:, 1]) != 0])
+    assert first.sum() >= 2
+    assert (log[first, 0] - log[first, 1] >= 0.25 - 1e-3).all()  # each plan arrived late
+    np.testing.assert_array_equal(log[first, 2], 0.0)
+    assert (log[:, 2] < log[:, 0] - log[:, 1]).all()
 
 
 def test_planner_errors_are_raised_on_stop():

@@ -205,6 +205,27 @@ def test_preview_reads_the_plan_ahead_of_the_present():
         ctl.ControllerConfig(preview=-0.1)
 
 
+def test_a_plan_made_at_rest_is_read_from_when_the_car_set_off():
+    rest = 0.05
+    # Made while moving: its own start, whatever the car did since.
+    assert tracking.plan_time_origin(2.0, 3.0, 2.4, rest) == 2.0
+    # Made at rest, the car still standing when it arrives (last rest = now, 2.4 s): from now.
+    assert tracking.plan_time_origin(2.0, 0.0, 2.4, rest) == 2.4
+    # Made at rest at 2.1 s, the car set off at 2.4 s on an earlier plan: from 2.4 s, as that
+    # plan was; a car that stood before the plan was made (last rest 1.0 s) changes nothing.
+    np.testing.assert_array_equal(
+        tracking.plan_time_origin(np.array([2.1, 2.1]), 0.0, np.array([2.4, 1.0]), rest),
+        [2.4, 2.1])
+    # Never stood (last rest -inf), or the rule off (rest speed 0): t_start.
+    assert tracking.plan_time_origin(2.0, 0.0, -np.inf, rest) == 2.0
+    assert tracking.plan_time_origin(2.0, 0.0, 2.4, 0.0) == 2.0
+    with pytest.raises(ValueError, match="rest_speed"):
+        tracking.plan_time_origin(2.0, 0.0, 2.4, -1.0)
+    with pytest.raises(ValueError, match="rest_speed"):
+        ctl.ControllerConfig(rest_speed=-0.1)
+    assert ctl.ControllerConfig().rest_speed == 0.05
+
+
 def test_sampled_plan_batched_interpolation_and_derivatives():
     times = np.linspace(0.0, 3.0, 31)
     cars = np.array([1.0, 2.0])[:, None, None]
