@@ -85,6 +85,22 @@ def test_resuming_with_other_settings_is_an_error(tmp_path):
         _run(tmp_path / "a", settings={**SETTINGS, "latency_ms": 100.0})
 
 
+def test_a_run_with_latency_records_how_plans_made_at_rest_are_read():
+    from cict_jax.control import controller
+
+    def settings(**clock):
+        return runner.run_settings("nocrash", "train", "cict", episodes.ClockConfig(**clock),
+                                   tasks=None, episodes_per_task=1, seed=0, dataset="d",
+                                   route_length=None)
+
+    assert settings(latency_ms=300.0)["rest_speed_m_s"] == 0.05
+    paper = settings(latency_ms=300.0, controller=controller.ControllerConfig(rest_speed=0.0))
+    assert paper["rest_speed_m_s"] == 0.0  # so one cannot resume the other
+    # Without latency (or with the point tracker) a plan is never late for a standing car.
+    assert "rest_speed_m_s" not in settings(latency_ms=0.0)
+    assert "rest_speed_m_s" not in settings(latency_ms=300.0, tracker="sync")
+
+
 def test_a_corrupt_line_before_the_end_is_named(tmp_path):
     path = tmp_path / "episodes.jsonl"
     path.write_text('{"episode_id": "a"}\nnot json\n{"episode_id": "b"}\n')
