@@ -77,12 +77,18 @@ class ControllerConfig:
       max_accel: throttle limit, m/s^2 (the world's vehicle: 3.0).
       max_brake: braking limit (positive), m/s^2 (the world's vehicle: 8.0).
       stop_speed: m/s. A reference slower than this that is not accelerating (a_r below
-        ``start_accel``) "stands": a car slower than this is then held with ``stop_decel`` and
-        straight wheels (the original: 0.3 m/s).
+        ``start_accel``) "stands": a car slower than this is then held (straight wheels, and
+        braked to rest as ``stop_time`` says; the original: 0.3 m/s).
       start_accel: m/s^2, the reference acceleration above which a standing reference counts
         as starting (the car then gets throttle).
       stop_decel: deceleration (positive, m/s^2) used to hold a standing car and to stop on a
         stale or broken (non-finite) plan.
+      stop_time: seconds. A held car still rolling is braked with v / stop_time (at most
+        ``stop_decel``), so that its speed decays to rest in about this time from the law's own
+        braking (a car at 0.3 m/s stopping at 0.6 m/s^2 enters the hold without a jolt), and
+        with ``stop_decel`` once slower than ``HOLD_SPEED``. 0 brakes with ``stop_decel`` at
+        once, as the original release does: a step of about 3.4 m/s^2 in one control tick
+        (68 m/s^3 at 20 Hz), the largest jerk of every episode that stops.
       comfort_decel: deceleration (positive, m/s^2) of the smooth stop once a plan has run past
         its horizon.
       preview: seconds (>= 0, below 1 s) by which the tracker reads the plan ahead of the present:
@@ -113,6 +119,7 @@ class ControllerConfig:
     stop_speed: float = 0.3
     start_accel: float = 0.2
     stop_decel: float = 4.0
+    stop_time: float = 0.5
     comfort_decel: float = 2.0
     preview: float = 0.0
     rest_speed: float = 0.05
@@ -121,7 +128,7 @@ class ControllerConfig:
         positive = ("wheelbase", "min_speed", "max_accel", "max_brake", "stop_decel",
                     "comfort_decel")
         non_negative = ("k_k", "k_theta", "k_e", "yaw_rate_gain", "k_v", "k_d", "stop_speed",
-                        "start_accel", "preview", "rest_speed")
+                        "start_accel", "preview", "rest_speed", "stop_time")
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -399,8 +406,9 @@ def control(
     """The full command for N cars: steering and speed laws, plus the standstill hold.
 
     Where the reference stands (:func:`reference_stands`) and the car is slower than
-    ``stop_speed``, the car is held: accel = -stop_decel, straight wheels (a car that stands
-    still cannot drift; steering it at rest only wears the tyres). Everywhere else the laws of
+    ``stop_speed``, the car is held: straight wheels (a car that stands still cannot drift;
+    steering it at rest only wears the tyres) and accel = -min(stop_decel, v / stop_time), or
+    -stop_decel below ``HOLD_SPEED`` or with ``stop_time`` 0. Everywhere else the laws of
     :func:`rear_wheel_feedback_steer` and :func:`longitudinal_accel` apply.
 
     Args:
@@ -415,5 +423,21 @@ def control(
     hold = reference_stands(ref, config) & (v < config.stop_speed)
     return Control(
         steer=np.where(hold, 0.0, steer),
-        accel=np.where(hold, -config.stop_decel, accel),
+        accel=np.where(hold, -hold_decel(v, config), accel),
     )
+
+
+# m/s: below this a held car is braked with ``stop_decel`` (it then stops within one 20 Hz
+# step at a deceleration of at most HOLD_SPEED / 0.05 s = 0.2 m/s^2).
+HOLD_SPEED = 0.01
+
+
+def hold_decel(v: np.ndarray, config: ControllerConfig = ControllerConfig()) -> np.ndarray:
+    """(*B,) the deceleration (positive, m/s^2) holding a car of speed ``v`` whose reference
+    stands: min(stop_decel, v / stop_time), and stop_decel below ``HOLD_SPEED`` or with
+    ``stop_time`` 0 (:class:`ControllerConfig`)."""
+    v = np.asarray(v, dtype=np.float64)
+    if config.stop_time == 0:
+        return np.full(v.shape, config.stop_decel)
+    rolling = np.minimum(config.stop_decel, np.abs(v) / config.stop_time)
+    return np.where(np.abs(v) < HOLD_SPEED, config.stop_decel, rolling)

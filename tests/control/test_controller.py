@@ -135,11 +135,38 @@ def test_standstill_hold_and_start():
     cfg = ctl.ControllerConfig()
     standing = _reference(0.0, 0.3, 0.0, 0.0, 0.0, accel=0.0)
     held = ctl.control(standing, 0.1, cfg)
-    assert float(held.steer) == 0.0 and float(held.accel) == -cfg.stop_decel
+    # Rolling at 0.1 m/s: braked with v / stop_time; at rest (below HOLD_SPEED): stop_decel.
+    assert float(held.steer) == 0.0 and float(held.accel) == pytest.approx(-0.1 / cfg.stop_time)
+    assert float(ctl.control(standing, 0.005, cfg).accel) == -cfg.stop_decel
+    original = ctl.ControllerConfig(stop_time=0.0)
+    assert float(ctl.control(standing, 0.1, original).accel) == -cfg.stop_decel
+    np.testing.assert_allclose(ctl.hold_decel(np.array([0.0, 0.05, 0.25, 3.0]), cfg),
+                               [4.0, 0.1, 0.5, 4.0])
     starting = _reference(0.0, 0.3, 0.0, 0.0, 0.0, accel=1.5)
     go = ctl.control(starting, 0.0, cfg)
     assert float(go.accel) == pytest.approx(1.5)
     assert np.isfinite(go.steer) and abs(float(go.steer)) <= cfg.max_steer
+
+
+def test_a_car_braking_to_a_standing_reference_stops_without_a_jolt():
+    # The law brakes a car at 0.6 m/s towards a reference at rest; the hold takes over at
+    # 0.3 m/s. With the default stop_time the deceleration changes by at most 0.6 m/s^2 per
+    # 0.05 s step (the hold starts at 0.3 / 0.5 = 0.6 m/s^2, the law's own value there); the
+    # original's immediate stop_decel jumps by over 3 m/s^2 in one step.
+    def stop(cfg):
+        standing = _reference(0.0, 0.0, 0.0, 0.0, 0.0, accel=0.0)
+        v, dt, realised = 0.6, 0.05, []
+        for _ in range(80):
+            a = float(ctl.control(standing, v, cfg).accel)
+            v_next = max(v + a * dt, 0.0)
+            realised.append((v_next - v) / dt)
+            v = v_next
+        return v, np.abs(np.diff(realised)).max()
+
+    v_end, largest_step = stop(ctl.ControllerConfig())
+    assert v_end == 0.0 and largest_step <= 0.6 + 1e-9
+    v_end, largest_step = stop(ctl.ControllerConfig(stop_time=0.0))
+    assert v_end == 0.0 and largest_step > 3.0
 
 
 def test_batched_law_equals_per_car_loop():

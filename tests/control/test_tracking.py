@@ -275,11 +275,14 @@ def test_standing_start_and_stop():
         assert np.isfinite(command.steer) and abs(command.steer) <= cfg.max_steer
         state = vehicle.step(state, command.steer, command.accel, DT)
     assert state.v == pytest.approx(1.5 * 3.0, abs=0.3) and 0.05 < state.y < 0.6
-    # A standing plan: the car brakes and is held with straight wheels.
+    # A standing plan: the car brakes (0.1 m/s over stop_time 0.5 s) and is held with straight
+    # wheels; at rest with stop_decel.
     rest = tracking.ConstantVelocityPlan(speed=0.0)
     command, status = tracking.track_plan(rest, np.zeros(3), 0.1, 0.2, cfg)
     assert status == tracking.TrackStatus.OK
-    assert float(command.accel) == -cfg.stop_decel and float(command.steer) == 0.0
+    assert float(command.accel) == pytest.approx(-0.2) and float(command.steer) == 0.0
+    command, _ = tracking.track_plan(rest, np.zeros(3), 0.0, 0.2, cfg)
+    assert float(command.accel) == -cfg.stop_decel
 
 
 def test_beyond_horizon_stops_smoothly_on_the_plan_end_state():
