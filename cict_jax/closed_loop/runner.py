@@ -143,15 +143,17 @@ def run_settings(
     **policy_settings,
 ) -> dict:
     """The JSON description of a run that ``run.json`` keeps (a resumed run must match it);
-    ``policy_settings``: e.g. the checkpoint's workdir, step and precision. With latency it
-    holds ``rest_speed_m_s`` (``ControllerConfig.rest_speed``: how plans made at rest are
-    read), which no run without latency depends on."""
+    ``policy_settings``: e.g. the checkpoint's workdir, step and precision. It holds the
+    controller's ``stop_time_s`` (how a stopping car is held) and, with latency and the async
+    tracker, ``rest_speed_m_s`` (how plans made at rest are read, which no other run depends
+    on), so that a run does not resume under another of these rules."""
     settings = {
         "suite": suite, "towns": towns, "tasks": list(tasks) if tasks else None,
         "policy": policy_name, "episodes_per_task": episodes_per_task, "seed": seed,
         "latency_ms": clock.latency_ms, "latency_jitter_ms": clock.latency_jitter_ms,
         "tracker": clock.tracker, "preview_s": clock.controller.preview, "dataset": dataset,
-        "route_length": route_length, **policy_settings,
+        "route_length": route_length, "stop_time_s": clock.controller.stop_time,
+        **policy_settings,
     }
     if clock.latency_ms > 0 and clock.tracker == "async":
         settings["rest_speed_m_s"] = clock.controller.rest_speed

@@ -85,7 +85,7 @@ def test_resuming_with_other_settings_is_an_error(tmp_path):
         _run(tmp_path / "a", settings={**SETTINGS, "latency_ms": 100.0})
 
 
-def test_a_run_with_latency_records_how_plans_made_at_rest_are_read():
+def test_a_run_records_how_stops_are_held_and_with_latency_how_plans_made_at_rest_are_read():
     from cict_jax.control import controller
 
     def settings(**clock):
@@ -99,6 +99,10 @@ def test_a_run_with_latency_records_how_plans_made_at_rest_are_read():
     # Without latency (or with the point tracker) a plan is never late for a standing car.
     assert "rest_speed_m_s" not in settings(latency_ms=0.0)
     assert "rest_speed_m_s" not in settings(latency_ms=300.0, tracker="sync")
+    # The hold of a stopping car matters to every run.
+    assert settings(latency_ms=0.0)["stop_time_s"] == 0.5
+    original = settings(controller=controller.ControllerConfig(stop_time=0.0))
+    assert original["stop_time_s"] == 0.0
 
 
 def test_a_corrupt_line_before_the_end_is_named(tmp_path):
