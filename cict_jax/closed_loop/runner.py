@@ -10,7 +10,8 @@
     out/traces/*.jsonl    with ``traces``: one row per world step of every episode driven
                           (``closed_loop.trace``: lane offset, heading error, commands, where
                           each plan aims)
-    out/timing.json       wall-clock figures (kept apart: everything else is deterministic)
+    out/timing.json       wall-clock figures summed over the calls that drove the run (kept
+                          apart: everything else is deterministic)
 
 Resuming: episodes already in ``episodes.jsonl`` are not run again (a line cut by a kill is
 dropped and its episode re-run); given the seed every episode's record is the same whatever the
@@ -286,12 +287,33 @@ def _run_benchmark_locked(out: Path, specs, policy, settings, *, town_config, cl
     video_paths = [(eid, video_dir / video_name(eid)) for eid in dict.fromkeys(chosen)
                    if (video_dir / video_name(eid)).exists()]
     report_lib.write_report(out, summary, records, video_paths)
-    timing = {
+    this_call = {
         "drive_wall_s": drive_wall,
         "video_wall_s": time.perf_counter() - video_start,
         "episodes_run": len(todo),
         "simulated_s": simulated,
-        "real_time_factor": simulated / drive_wall if drive_wall > 0 and todo else None,
     }
-    files.write_text(out / "timing.json", json.dumps(timing, indent=2) + "\n")
+    files.write_text(out / "timing.json",
+                     json.dumps(_add_timing(out / "timing.json", this_call), indent=2) + "\n")
     return summary
+
+
+def _add_timing(path: Path, this_call: dict) -> dict:
+    """The run's wall-clock figures summed over every call that drove it (a resumed run
+    keeps the time of the calls before the kill), with this call's own as ``last_call``.
+    A missing or unreadable earlier file starts the sums afresh."""
+    keys = ("drive_wall_s", "video_wall_s", "episodes_run", "simulated_s")
+    total = dict.fromkeys(keys, 0)
+    calls = 0
+    try:
+        before = json.loads(path.read_text())
+        if all(isinstance(before.get(k), (int, float)) for k in keys):
+            total = {k: before[k] for k in keys}
+            calls = int(before.get("calls", 1))
+    except (OSError, ValueError):
+        pass
+    total = {k: total[k] + this_call[k] for k in keys}
+    drive, sim = total["drive_wall_s"], total["simulated_s"]
+    return {**total, "calls": calls + 1,
+            "real_time_factor": sim / drive if drive > 0 and total["episodes_run"] else None,
+            "last_call": this_call}

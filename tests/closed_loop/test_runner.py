@@ -61,12 +61,20 @@ def test_resume_does_not_rerun_finished_episodes_and_gives_the_same_summary(tmp_
     lines = jsonl.read_text().splitlines(keepends=True)
     # A kill during the last write leaves a cut line: that episode runs again, the rest not.
     jsonl.write_text("".join(lines[:-1]) + lines[-1][: len(lines[-1]) // 2])
+    timing = json.loads((tmp_path / "a" / "timing.json").read_text())
     again, policy = _run(tmp_path / "a")
     assert policy.episodes_started == 1
     assert again == first
     # Nothing to do: no episode runs.
     _, policy = _run(tmp_path / "a")
     assert policy.episodes_started == 0
+    # timing.json sums the three calls: the first one's 4 episodes and wall time are kept.
+    total = json.loads((tmp_path / "a" / "timing.json").read_text())
+    assert total["calls"] == 3 and total["episodes_run"] == 4 + 1 + 0
+    assert total["drive_wall_s"] > timing["drive_wall_s"] > 0
+    assert total["last_call"]["episodes_run"] == 0 and total["last_call"]["simulated_s"] == 0.0
+    assert total["real_time_factor"] == pytest.approx(total["simulated_s"]
+                                                      / total["drive_wall_s"])
 
 
 def test_the_same_seed_gives_the_same_json(tmp_path):
