@@ -64,7 +64,7 @@ def run_study(
 
     out = Path(out)
     preview = episodes_lib.DRIVE_PREVIEW_S if preview_s is None else float(preview_s)
-    if not (preview >= 0 and preview == preview):
+    if not preview >= 0:  # NaN too
         raise ValueError(f"preview_s: expected >= 0 seconds, got {preview_s}")
     policy_settings: dict[str, Any] = {}
     step = None

@@ -129,7 +129,7 @@ def run_dagger(
                          "checkpoint of the hierarchical model")
     _, saved, _ = checkpoints.read_json_items(base)
     dataset = f"synthetic_driving/{dataset_config}"
-    _check_dataset_config(dataset_config, saved["dataset"])
+    _check_dataset_config(dataset_config, saved["dataset"], relabel_configs)
     settings = {"base": str(base.resolve()), "steps": steps, "episodes": episodes,
                 "tasks": tasks, "seed": seed, "route_length": route_length,
                 "dataset_config": dataset_config, "precision": precision,
@@ -187,10 +187,11 @@ def _relabel_configs() -> list[str]:
     return [c.name for c in sd.Builder.BUILDER_CONFIGS if c.relabelled_logs]
 
 
-def _check_dataset_config(dataset_config: str, base_dataset: str) -> None:
+def _check_dataset_config(dataset_config: str, base_dataset: str,
+                          relabel_configs: list[str]) -> None:
     """The built config must drive the base model's training towns (the collections are
     driven there)."""
-    relabel = sorted(_relabel_configs())
+    relabel = sorted(relabel_configs)
     base_towns = drive_command.dataset_towns(base_dataset)
     towns = drive_command.dataset_towns(f"synthetic_driving/{dataset_config}")
     if (base_towns[0], base_towns[2]) != (towns[0], towns[2]):
@@ -224,21 +225,26 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     return cli.make_parser().parse_args(argv)
 
 
+def _driving_flags(settings: dict, progress: bool) -> list[str]:
+    """The flags `cict collect-takeovers` and `cict drive` share in a DAgger run."""
+    flags = ["--batch-size", str(settings["batch_size"]), "--precision", settings["precision"]]
+    if settings["route_length"] is not None:
+        flags += ["--route-length", str(settings["route_length"])]
+    if not progress:
+        flags.append("--no-progress")
+    return flags
+
+
 def _collect(model: Path, out: Path, settings: dict, progress: bool) -> dict:
     import jax
 
     from cict_jax.commands import collect_takeovers
 
     argv = ["collect-takeovers", "--workdir", str(model), "--relabel", "--out", str(out),
-            "--episodes", str(settings["episodes"]), "--seed", str(settings["seed"]),
-            "--batch-size", str(settings["batch_size"]), "--precision", settings["precision"]]
+            "--episodes", str(settings["episodes"]), "--seed", str(settings["seed"])]
     if settings["tasks"]:
         argv += ["--tasks", settings["tasks"]]
-    if settings["route_length"] is not None:
-        argv += ["--route-length", str(settings["route_length"])]
-    if not progress:
-        argv.append("--no-progress")
-    summary = collect_takeovers.collect(_parse(argv))
+    summary = collect_takeovers.collect(_parse(argv + _driving_flags(settings, progress)))
     jax.clear_caches()
     return summary
 
@@ -280,13 +286,8 @@ def _drive(model: Path, out: Path, settings: dict, progress: bool) -> dict:
     import jax
 
     argv = ["drive", "--workdir", str(model), "--episodes", str(settings["drive_episodes"]),
-            "--videos", "0", "--failed-videos", "0", "--out", str(out),
-            "--batch-size", str(settings["batch_size"]), "--precision", settings["precision"]]
-    if settings["route_length"] is not None:
-        argv += ["--route-length", str(settings["route_length"])]
-    if not progress:
-        argv.append("--no-progress")
-    summary = drive_command.benchmark(_parse(argv))
+            "--videos", "0", "--failed-videos", "0", "--out", str(out)]
+    summary = drive_command.benchmark(_parse(argv + _driving_flags(settings, progress)))
     jax.clear_caches()
     keys = ("success_rate", "route_completion", "driving_score")
     return {"out": str(out), "overall": {k: summary["overall"][k] for k in keys},

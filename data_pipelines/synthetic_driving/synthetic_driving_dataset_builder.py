@@ -217,6 +217,17 @@ DRIFT_NOISE = dataclasses.replace(
     RECOVERY_NOISE, drift=(0.015, 0.035), drift_probability=0.75, drift_release_offset=2.0
 )
 
+_TINY_CONFIG = SyntheticDrivingConfig(
+    name="tiny",
+    description="for tests: one small town per split, a few dozen examples",
+    town=TINY_TOWN,
+    towns=(("train", 1), ("validation", 1), ("test", 1)),
+    drives_per_town=1,
+    examples_per_drive=12,
+    densities=(("regular", 1.0),),
+    workers=0,
+)
+
 
 class Builder(tfds.core.GeneratorBasedBuilder):
     """Synthetic driving: camera, LiDAR, GPS/IMU, route maps, intention and potential maps,
@@ -232,16 +243,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                  "at the K past frames, for the VTGNet-style baseline.",
     }
     BUILDER_CONFIGS = [
-        SyntheticDrivingConfig(
-            name="tiny",
-            description="for tests: one small town per split, a few dozen examples",
-            town=TINY_TOWN,
-            towns=(("train", 1), ("validation", 1), ("test", 1)),
-            drives_per_town=1,
-            examples_per_drive=12,
-            densities=(("regular", 1.0),),
-            workers=0,
-        ),
+        _TINY_CONFIG,
         SyntheticDrivingConfig(
             name="small",
             description="the demo: 48 drives in 12 towns (8 / 2 / 2), 12,000 examples",
@@ -315,19 +317,14 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             takeover_logs=True,
             relabelled_logs=True,
         ),
-        SyntheticDrivingConfig(
+        dataclasses.replace(
+            _TINY_CONFIG,
             name="tiny_relabel",
             description=(
-                "for tests and smoke runs of `cict dagger`: the towns of `tiny`, its drives "
-                "without noise, plus the relabelled logs of --manual-dir"
+                "for tests and smoke runs of `cict dagger`: `tiny` (its towns and its drives, "
+                "without noise) plus the relabelled logs of --manual-dir"
             ),
-            town=TINY_TOWN,
-            towns=(("train", 1), ("validation", 1), ("test", 1)),
-            drives_per_town=1,
-            examples_per_drive=12,
-            densities=(("regular", 1.0),),
-            workers=0,
-            noise=RECOVERY_NOISE,
+            noise=RECOVERY_NOISE,  # takeover logs need it; perturbed_fraction stays 0
             takeover_logs=True,
             relabelled_logs=True,
         ),
