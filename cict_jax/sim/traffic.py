@@ -14,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from cict_jax.sim import frozen
+from cict_jax.sim import frozen, kernels
 from cict_jax.sim import scene as scene_lib
 from cict_jax.sim import town as town_lib
 
@@ -26,6 +26,7 @@ REQUEST_DISTANCE = 35.0  # metres before a junction at which right of way is req
 RELEASE_DISTANCE = 4.0  # metres into the exit lane at which a junction is released
 VEHICLE_CORRIDOR = 2.0  # lateral distance (m) at which a vehicle counts as on one's path
 PEDESTRIAN_CORRIDOR = 6.0  # a crossing pedestrian anywhere on the road ahead makes drivers wait
+_NO_EXCLUDE = np.zeros((1, 1), bool)  # kernels.nearest_leaders's exclude when there is none
 LATERAL_ACCEL = 2.0  # m/s^2, curvature speed limit of traffic cars
 SPEED_LIMIT = 30.0 / 3.6
 
@@ -89,23 +90,10 @@ class LaneTable:
         Returns:
           (x, y, curvature, lane_at, s_at), each (C, D).
         """
-        rem = s[:, None] + distances[None, :]
-        cur = np.empty(rem.shape, np.int64)
-        cur[:] = lane[:, None]
-        cur_length = self.length[cur]
-        for j in range(plan.shape[1]):
-            over = rem > cur_length
-            if not over.any():
-                break  # nothing moves now, so nothing moves at the later lanes either
-            nxt = plan[:, j : j + 1]
-            move = over & (nxt >= 0)
-            np.subtract(rem, cur_length, out=rem, where=move)
-            np.copyto(cur, nxt, where=move)
-            cur_length = self.length[cur]
-        # As ``pose`` without the heading, which the path does not need.
-        local = np.minimum(np.maximum(rem, 0.0), cur_length)
-        g = self.offset[cur] + local
-        if rem.max() < np.inf:  # finite (NaN fails too)
+        cur, rem, local, g, finite = kernels.lane_paths(
+            lane, s, plan, distances, self.length, self.offset
+        )
+        if finite:
             x, y, k = self._knot_lookup.interp(g, cur, local)
         else:
             x, y, k = (np.interp(g, self.s, f) for f in (self.x, self.y, self.k))
@@ -156,6 +144,11 @@ class _KnotLookup:
         """``np.interp(g, s, f)`` for every ``f`` of the table; g, lane, local: same shapes."""
         if not self.exact:
             return tuple(np.interp(g, self.s, f) for f in self.values)
+        if len(self.values) == 3:
+            return kernels.knot_interp3(
+                g, lane, local, self.s, self.s_ext, self.bucket_first, self.lane_bucket,
+                self.inv_bucket, self.steps, *self.values, *self.slopes,
+            )
         j = self.bucket_first[self.lane_bucket[lane] + (local * self.inv_bucket).astype(np.intp)]
         for _ in range(self.steps):
             j += self.s_ext[j + 1] <= g
@@ -452,48 +445,17 @@ def nearest_leaders(
     speed = np.zeros(c)
     if c == 0 or m == 0:
         return best, speed
-    # Only (follower, agent) pairs whose agent lies within the reach of the path's bounding
-    # circle can hit it; testing those alone keeps dense traffic cheap.
-    # The means as np.mean computes them (sum, then divide by the count), minus its wrapper.
+    # The bounding circle of each path: its centre as np.mean computes it (sum, then divide by
+    # the count, minus its wrapper: the sum's order is NumPy's), its radius and the exact
+    # tests of the agents within reach in the compiled loop.
     centre_x = np.add.reduce(path_x, axis=1) / path_x.shape[1]
     centre_y = np.add.reduce(path_y, axis=1) / path_y.shape[1]
-    radius = np.sqrt(
-        np.maximum.reduce(
-            (path_x - centre_x[:, None]) ** 2 + (path_y - centre_y[:, None]) ** 2, axis=1
-        )
+    per_follower_d = path_d.ndim == 2
+    return kernels.nearest_leaders(
+        path_x, path_y, path_d if per_follower_d else path_d[None], per_follower_d,
+        centre_x, centre_y, agents_x, agents_y, agents_v, agents_half_length, corridor,
+        _NO_EXCLUDE if exclude is None else exclude, exclude is not None, exclude_own_index,
     )
-    reach = radius[:, None] + corridor[None, :]
-    near = (centre_x[:, None] - agents_x[None, :]) ** 2 + (
-        centre_y[:, None] - agents_y[None, :]
-    ) ** 2 < reach**2
-    if exclude is not None:
-        near &= ~exclude
-    if exclude_own_index:
-        own = np.arange(min(c, m))
-        near[own, own] = False
-    ci, mi = np.nonzero(near)
-    if len(ci) == 0:
-        return best, speed
-    dx = path_x[ci] - agents_x[mi][:, None]
-    dy = path_y[ci] - agents_y[mi][:, None]
-    d2 = dx**2 + dy**2
-    hit = np.logical_or.reduce(d2 < (corridor[mi] ** 2)[:, None], axis=1)
-    ci, mi = ci[hit], mi[hit]
-    if len(ci) == 0:
-        return best, speed
-    # The agent's place along the path: the path point nearest to it.
-    nearest = np.argmin(d2[hit], axis=1)
-    along = path_d[nearest] if path_d.ndim == 1 else path_d[ci, nearest]
-    dist = along - agents_half_length[mi]
-    # Nearest agent per follower: sort pairs by (follower, distance), keep the first of each.
-    order = np.lexsort((dist, ci))
-    ci, mi, dist = ci[order], mi[order], dist[order]
-    first = np.empty(len(ci), bool)
-    first[0] = True
-    np.not_equal(ci[1:], ci[:-1], out=first[1:])
-    best[ci[first]] = dist[first]
-    speed[ci[first]] = agents_v[mi[first]]
-    return best, speed
 
 
 def idm_accel(v, v0, gap, v_lead, *, a_max, b, headway, s0):
@@ -506,23 +468,6 @@ def idm_accel(v, v0, gap, v_lead, *, a_max, b, headway, s0):
     s_star = s0 + np.maximum(0.0, v * headway + v * (v - v_lead) / (2 * np.sqrt(a_max * b)))
     interaction = np.where(np.isfinite(gap), (s_star / np.maximum(gap, 0.1)) ** 2, 0.0)
     return a_max * (1.0 - (v / v0) ** 4 - interaction)
-
-
-def _idm_accel_and_stop(v, v0, gap, v_lead, stop_gap, *, a_max, b, headway, s0, stop_s0):
-    """(``idm_accel(v, v0, gap, v_lead, s0=s0)``, ``idm_accel(v, v0, stop_gap, 0.0,
-    s0=stop_s0)``) with the other parameters shared, computing their common terms once (the
-    same numbers)."""
-    v0 = np.maximum(v0, 0.1)
-    free = 1.0 - (v / v0) ** 4
-    v_headway = v * headway
-    root = 2 * np.sqrt(a_max * b)
-    s_star = s0 + np.maximum(0.0, v_headway + v * (v - v_lead) / root)
-    s_stop = stop_s0 + np.maximum(0.0, v_headway + v * (v - 0.0) / root)
-    interaction = np.where(np.isfinite(gap), (s_star / np.maximum(gap, 0.1)) ** 2, 0.0)
-    stop_interaction = np.where(
-        np.isfinite(stop_gap), (s_stop / np.maximum(stop_gap, 0.1)) ** 2, 0.0
-    )
-    return a_max * (free - interaction), a_max * (free - stop_interaction)
 
 
 def curvature_speed(path_k: np.ndarray, path_d: np.ndarray, *, lateral_accel: float, brake: float):
@@ -625,23 +570,18 @@ def advance_cars(
         granted[list(grants)] = list(grants.values())
     d = PATH_D
     half_length = cars.length / 2
-    gap = leader_gap - half_length
-    v0 = np.minimum(
-        cars.desired_speed, curvature_speed(path_k, d, lateral_accel=LATERAL_ACCEL, brake=2.0)
-    )
     # Stop at the stop line unless the next connector is granted ...
     on_road = ~table.is_connector[cars.lane]
     nxt = cars.plan[:, 0]
     # ... and at the end of a lane with nothing planned after it.
     must_stop = (on_road & (nxt >= 0) & (granted != nxt)) | (nxt < 0)
     stop_gap = table.length[cars.lane] - cars.s - half_length
-    acc, acc_stop = _idm_accel_and_stop(
-        cars.v, v0, gap, leader_v, stop_gap, a_max=1.5, b=2.0, headway=1.5, s0=2.5, stop_s0=1.0
+    # curvature_speed, idm_accel towards the leader and the stop line, and the clamp, per car.
+    v0 = kernels.idm_desired_speed(cars.desired_speed, path_k, d, LATERAL_ACCEL, 2.0)
+    acc, v_new, ds = kernels.idm_step(
+        cars.v, (cars.v / v0) ** 4, leader_gap - half_length, leader_v, must_stop, stop_gap,
+        dt, 1.5, 2.0, 1.5, 2.5, 1.0, -8.0, 1.5,
     )
-    acc = np.where(must_stop, np.minimum(acc, acc_stop), acc)
-    acc = np.minimum(np.maximum(acc, -8.0), 1.5)  # np.clip, minus its wrapper
-    v_new = np.maximum(cars.v + acc * dt, 0.0)
-    ds = np.maximum(0.5 * (cars.v + v_new) * dt, 0.0)
     s = cars.s + ds
     lane, plan = cars.lane, cars.plan
     # Lane changes at lane ends (at most two per step is plenty at 30 km/h).
@@ -694,36 +634,13 @@ def step_pedestrians(
     length = _link_frames(town)[2][peds.link]
     lo = cfg.carriageway_half_width + 1.0
     walk = cfg.carriageway_half_width + cfg.sidewalk_width / 2
-    u, lateral, side, direction = peds.u, peds.lateral, peds.side, peds.direction
-    crossing = peds.crossing
-    # Most steps nobody crosses: the crossing updates below are then the identity.
-    any_crossing = bool(crossing.any())
-    walking = ~crossing
-    u = u + direction * peds.speed * dt
-    if any_crossing:
-        u = np.where(walking, u, peds.u)
-    far_end = length - lo
-    turn = (u < lo) | (u > far_end)
-    if any_crossing:
-        turn &= walking
-    direction = np.where(turn, -direction, direction)
-    u = np.minimum(np.maximum(u, lo), far_end)  # np.clip, minus its wrapper
-    if any_crossing:
-        # Crossing: move across to the other sidewalk.
-        target = -side * walk
-        step = peds.speed * dt
-        lateral = np.where(
-            crossing, lateral + np.minimum(np.maximum(target - lateral, -step), step), lateral
-        )
-        done = crossing & (np.abs(lateral - target) < 1e-6)
-        side = np.where(done, -side, side)
-        crossing = crossing & ~done
-    # Start crossing?
     margin = cfg.stop_offset + 12.0
-    want = rng.random(p) < cross_rate * dt
-    if any_crossing:
-        want &= (~crossing) & ~done
-    want &= (u > margin) & (u < length - margin)
+    # Walking, crossing and who wants to cross (the draws, from NumPy's generator) per
+    # pedestrian; the vehicle check below is rare (few draws pass).
+    u, lateral, side, direction, crossing, want = kernels.pedestrian_walk(
+        peds.u, peds.lateral, peds.side, peds.direction, peds.crossing, peds.speed, length,
+        rng.random(p), dt, lo, walk, margin, cross_rate * dt,
+    )
     if want.any() and len(vehicles_xy):
         a = town.nodes[links[peds.link, 0]]
         b = town.nodes[links[peds.link, 1]]

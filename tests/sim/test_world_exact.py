@@ -300,14 +300,86 @@ def test_scalar_fast_paths_equal_the_array_code():
                                       kw["b"], kw["headway"], kw["s0"])
         ref = float(traffic.idm_accel(float(v), float(v0), gap, float(v_lead), **kw))
         assert ours == ref or (np.isnan(ours) and np.isnan(ref))
-        c, d = rng.uniform(0, 10, 2)
-        both = traffic._idm_accel_and_stop(np.array([v]), np.array([v0]), np.array([gap]),
-                                           np.array([v_lead]), np.array([c]), stop_s0=d, **kw)
-        assert _equal(both[0], traffic.idm_accel(np.array([v]), np.array([v0]),
-                                                 np.array([gap]), np.array([v_lead]), **kw))
-        kw_stop = dict(kw, s0=d)
-        assert _equal(both[1], traffic.idm_accel(np.array([v]), np.array([v0]),
-                                                 np.array([c]), 0.0, **kw_stop))
+
+
+
+def test_compiled_idm_update_equals_the_numpy_formulas_on_random_cars():
+    """kernels.idm_desired_speed + idm_step (advance_cars's compiled loop) against the IDM
+    written with idm_accel and curvature_speed, with free roads (inf), NaN gaps, gaps below
+    the floor, standing cars and sharp curves."""
+    from cict_jax.sim import kernels
+
+    rng = np.random.default_rng(11)
+    n, dt = 4000, 0.05
+    v = np.where(rng.random(n) < 0.2, 0.0, rng.uniform(0, 12, n))
+    desired = rng.uniform(0, 12, n)
+    path_k = rng.choice([0.0, 1e-5, 0.02, 0.3], size=(n, len(traffic.PATH_D)))
+    path_k *= rng.choice([-1.0, 1.0], size=path_k.shape)
+    gap = rng.choice([np.inf, np.nan, 0.05, 3.0, 40.0], n) + rng.uniform(0, 1, n)
+    stop_gap = rng.choice([np.inf, -2.0, 0.0, 8.0], n) + rng.uniform(0, 1, n)
+    v_lead = rng.uniform(0, 12, n)
+    must_stop = rng.random(n) < 0.5
+    v0 = np.minimum(desired, traffic.curvature_speed(path_k, traffic.PATH_D,
+                                                     lateral_accel=traffic.LATERAL_ACCEL,
+                                                     brake=2.0))
+    acc = traffic.idm_accel(v, v0, gap, v_lead, a_max=1.5, b=2.0, headway=1.5, s0=2.5)
+    acc_stop = traffic.idm_accel(v, v0, stop_gap, 0.0, a_max=1.5, b=2.0, headway=1.5, s0=1.0)
+    acc = np.minimum(np.maximum(np.where(must_stop, np.minimum(acc, acc_stop), acc), -8.0), 1.5)
+    v_new = np.maximum(v + acc * dt, 0.0)
+    ds = np.maximum(0.5 * (v + v_new) * dt, 0.0)
+
+    ours_v0 = kernels.idm_desired_speed(desired, path_k, traffic.PATH_D, traffic.LATERAL_ACCEL,
+                                        2.0)
+    assert _equal(ours_v0, np.maximum(v0, 0.1))
+    ours = kernels.idm_step(v, (v / ours_v0) ** 4, gap, v_lead, must_stop, stop_gap, dt,
+                            1.5, 2.0, 1.5, 2.5, 1.0, -8.0, 1.5)
+    for mine, theirs in zip(ours, (acc, v_new, ds), strict=True):
+        assert np.array_equal(mine, theirs, equal_nan=True)
+    assert (ours[0] == -8.0).any() and (ours[0] == 1.5).any()  # both bounds were reached
+
+
+def test_compiled_leader_search_equals_the_brute_force_on_random_scenes():
+    """traffic.nearest_leaders against the plain pair-by-pair search on random paths and
+    agents, with agents on the paths' points (gaps of 0), two agents at one place (the
+    lower index wins the tie), per-follower distances and an exclusion matrix."""
+    rng = np.random.default_rng(12)
+    for trial in range(60):
+        c, m, d = int(rng.integers(1, 12)), int(rng.integers(1, 30)), 25
+        start = rng.uniform(-30, 30, (c, 2))
+        heading = rng.uniform(-np.pi, np.pi, c)
+        steps = np.linspace(0.0, 30.0, d)
+        bend = rng.uniform(-0.02, 0.02, c)[:, None] * steps**2
+        path_x = start[:, :1] + np.cos(heading)[:, None] * steps - np.sin(heading)[:, None] * bend
+        path_y = start[:, 1:] + np.sin(heading)[:, None] * steps + np.cos(heading)[:, None] * bend
+        ax, ay = rng.uniform(-45, 45, m), rng.uniform(-45, 45, m)
+        on_path = rng.random(m) < 0.4
+        pick_c, pick_k = rng.integers(0, c, m), rng.integers(0, d, m)
+        ax = np.where(on_path, path_x[pick_c, pick_k], ax)
+        ay = np.where(on_path, path_y[pick_c, pick_k], ay)
+        if m > 1:
+            ax[-1], ay[-1] = ax[0], ay[0]  # a tie between agents 0 and m - 1
+        av = rng.uniform(0, 10, m)
+        half = rng.choice([0.3, 2.2], m)
+        corridor = rng.choice([0.0, 2.0, 6.0], m)
+        path_d = steps if trial % 2 else steps[None] + rng.uniform(0, 3, (c, 1))
+        exclude = rng.random((c, m)) < 0.2
+        gap, speed = traffic.nearest_leaders(path_x, path_y, path_d, ax, ay, av, half,
+                                             corridor, exclude=exclude)
+        ref_gap, ref_speed = np.full(c, np.inf), np.zeros(c)
+        for i in range(c):
+            keep = ~exclude[i]
+            sub = np.nonzero(keep)[0]
+            g, s = _reference_leaders(path_x[i:i + 1], path_y[i:i + 1],
+                                      np.broadcast_to(path_d, path_x.shape)[i:i + 1],
+                                      ax[sub], ay[sub], av[sub], half[sub], corridor[sub],
+                                      [-1])
+            ref_gap[i], ref_speed[i] = g[0], s[0]
+        assert _equal(gap, ref_gap) and _equal(speed, ref_speed)
+        own_gap, own_speed = traffic.nearest_leaders(path_x, path_y, path_d, ax, ay, av, half,
+                                                     corridor, exclude_own_index=True)
+        ref = _reference_leaders(path_x, path_y, path_d, ax, ay, av, half, corridor,
+                                 np.arange(c))
+        assert _equal(own_gap, ref[0]) and _equal(own_speed, ref[1])
 
 
 def test_vehicle_step_one_equals_step_on_random_inputs():
