@@ -2,7 +2,8 @@
 
 ``closed_loop_steps_per_s``: world steps per second without perception (world at 20 Hz, the
 expert driving, the runner's bookkeeping: collision, lane and route checks), NoCrash regular
-traffic in a training town. Target >= 2000.
+traffic in a training town: the median of three timed runs of one episode (one run with
+``quick``). Target >= 2000.
 ``drive_plan_batch_ms_n{1,8,32}``: one planning tick of the CICT policy for N cars (sensor
 checks, LiDAR obstacle rasters, one batched call of G + potential map + trajectory model,
 feature caches) at the ``small`` preset's size with G in bfloat16; the world's rendering is
@@ -48,12 +49,14 @@ def bench_closed_loop_steps(quick: bool) -> dict:
                                  route_length=120.0 if quick else 350.0)
     town_config = town_lib.TownConfig()
     episodes.run_episodes(specs, policies.ExpertPolicy(), town_config=town_config, batch_size=1)
-    start = time.perf_counter()
-    recs = episodes.run_episodes(specs, policies.ExpertPolicy(), town_config=town_config,
-                                 batch_size=1)
-    wall = time.perf_counter() - start
-    steps = sum(round(r["time_s"] * 20.0) for r in recs)
-    return {"closed_loop_steps_per_s": steps / wall}
+    rates = []
+    for _ in range(1 if quick else 3):
+        start = time.perf_counter()
+        recs = episodes.run_episodes(specs, policies.ExpertPolicy(), town_config=town_config,
+                                     batch_size=1)
+        wall = time.perf_counter() - start
+        rates.append(sum(round(r["time_s"] * 20.0) for r in recs) / wall)
+    return {"closed_loop_steps_per_s": statistics.median(rates)}
 
 
 def bench_plan_batch(quick: bool) -> dict:

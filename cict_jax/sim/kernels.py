@@ -73,25 +73,23 @@ def lane_paths(lane, s, plan, distances, length, offset):
 
 
 @_jit
-def knot_interp3(g, lane, local, s, s_ext, bucket_first, lane_bucket, inv_bucket, steps,
-                 f0, f1, f2, m0, m1, m2):
-    """``np.interp(g, s, f)`` for three tables ``f`` with slopes ``m`` at points
-    ``g = offset[lane] + local`` (``traffic._KnotLookup``'s bucket search; see there)."""
-    shape = g.shape
-    gf, lf, of = g.ravel(), lane.ravel(), local.ravel()
-    n = gf.shape[0]
-    o0, o1, o2 = np.empty(n), np.empty(n), np.empty(n)
+def knot_interp(g, lane, local, s, s_ext, bucket_first, lane_bucket, inv_bucket, steps, values,
+                slopes):
+    """``np.interp(g, s, f)`` for every row ``f`` of ``values`` (F, K), with ``slopes`` (F, K),
+    at points ``g = offset[lane] + local`` (``traffic._KnotLookup``'s bucket search; see
+    there). g, lane, local: (N,). Returns (F, N)."""
+    n, f_n = g.shape[0], values.shape[0]
+    out = np.empty((f_n, n))
     for i in range(n):
-        x = gf[i]
-        j = bucket_first[lane_bucket[lf[i]] + np.intp(of[i] * inv_bucket)]
+        x = g[i]
+        j = bucket_first[lane_bucket[lane[i]] + np.intp(local[i] * inv_bucket)]
         for _ in range(steps):
             if s_ext[j + 1] <= x:
                 j += 1
         dg = x - s[j]
-        o0[i] = m0[j] * dg + f0[j]
-        o1[i] = m1[j] * dg + f1[j]
-        o2[i] = m2[j] * dg + f2[j]
-    return o0.reshape(shape), o1.reshape(shape), o2.reshape(shape)
+        for f in range(f_n):
+            out[f, i] = slopes[f, j] * dg + values[f, j]
+    return out
 
 
 @_jit
@@ -255,3 +253,77 @@ def pedestrian_walk(u, lateral, side, direction, crossing, speed, length, draws,
         want[i] = (draws[i] < cross_threshold and not cr and not done and ui > margin
                    and ui < length[i] - margin)
     return u_out, lateral_out, side_out, direction_out, crossing_out, want
+
+
+@_jit
+def footprints_overlap(box, boxes):
+    """Which ground footprints of ``boxes`` (N, 7) overlap that of ``box`` (7,), Scene form:
+    the separating axis test on oriented rectangles (``world.boxes_overlap``). The corners
+    are ``geometry.box_corners``'s; a projection may differ from NumPy's ``einsum`` in its
+    last bit (its summation is NumPy's own), which moves only rectangles that touch to
+    within rounding. Returns (N,) bool."""
+    n = boxes.shape[0]
+    out = np.empty(n, np.bool_)
+    signs_x = (1.0, -1.0, -1.0, 1.0)
+    signs_y = (1.0, 1.0, -1.0, -1.0)
+    ca, sa = math.cos(box[3]), math.sin(box[3])
+    hax, hay = box[4] / 2, box[5] / 2
+    ax_ = np.empty(4)
+    ay_ = np.empty(4)
+    for k in range(4):
+        lx, ly = signs_x[k] * hax, signs_y[k] * hay
+        ax_[k] = (ca * lx - sa * ly) + box[0]
+        ay_[k] = (sa * lx + ca * ly) + box[1]
+    bx_ = np.empty(4)
+    by_ = np.empty(4)
+    axes = np.empty((4, 2))
+    for i in range(n):
+        cb, sb = math.cos(boxes[i, 3]), math.sin(boxes[i, 3])
+        hbx, hby = boxes[i, 4] / 2, boxes[i, 5] / 2
+        for k in range(4):
+            lx, ly = signs_x[k] * hbx, signs_y[k] * hby
+            bx_[k] = (cb * lx - sb * ly) + boxes[i, 0]
+            by_[k] = (sb * lx + cb * ly) + boxes[i, 1]
+        axes[0, 0], axes[0, 1] = ca, sa
+        axes[1, 0], axes[1, 1] = -sa, ca
+        axes[2, 0], axes[2, 1] = cb, sb
+        axes[3, 0], axes[3, 1] = -sb, cb
+        separated = False
+        for a in range(4):
+            ux, uy = axes[a, 0], axes[a, 1]
+            pa_min = pa_max = ax_[0] * ux + ay_[0] * uy
+            pb_min = pb_max = bx_[0] * ux + by_[0] * uy
+            for k in range(1, 4):
+                pa = ax_[k] * ux + ay_[k] * uy
+                pb = bx_[k] * ux + by_[k] * uy
+                pa_min, pa_max = _minimum(pa_min, pa), _maximum(pa_max, pa)
+                pb_min, pb_max = _minimum(pb_min, pb), _maximum(pb_max, pb)
+            if pa_max < pb_min or pb_max < pa_min:
+                separated = True
+                break
+        out[i] = not separated
+    return out
+
+
+@_jit
+def segment_feet(points, ab, denom, x, y, lo, hi):
+    """Foot of the point (x, y) on each polyline segment lo..hi-1 (``routing._segment_feet``):
+    the clamped parameter t along the segment, the foot (n, 2) and the squared distance to it,
+    each (n,), n = hi - lo."""
+    n = hi - lo
+    t = np.empty(n)
+    foot = np.empty((n, 2))
+    d2 = np.empty(n)
+    for r in range(n):
+        i = lo + r
+        ax, ay = points[i, 0], points[i, 1]
+        bx, by = ab[i, 0], ab[i, 1]
+        ti = _minimum(_maximum(((x - ax) * bx + (y - ay) * by) / denom[i], 0.0), 1.0)
+        fx = ax + ti * bx
+        fy = ay + ti * by
+        t[r] = ti
+        foot[r, 0] = fx
+        foot[r, 1] = fy
+        ex, ey = x - fx, y - fy
+        d2[r] = ex * ex + ey * ey
+    return t, foot, d2

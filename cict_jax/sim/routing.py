@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from cict_jax.sim import kernels
 from cict_jax.sim import town as town_lib
 
 COMMAND_LEFT, COMMAND_STRAIGHT, COMMAND_RIGHT, COMMAND_FOLLOW = 0, 1, 2, 3
@@ -180,14 +181,11 @@ def _segment_feet(points: np.ndarray, xy: np.ndarray, lo: int, hi: int):
     """Foot of ``xy`` on each segment lo..hi-1: (squared segment lengths, segment vectors,
     feet, squared distances), each row computed on its own (so slices of a wider range give
     the same numbers)."""
-    a = points[lo:hi]
     all_ab, all_denom = _segments(points)
-    ab, denom = all_ab[lo:hi], all_denom[lo:hi]
-    # np.clip's result without its Python wrapper (called every step).
-    t = np.minimum(np.maximum(((xy - a) * ab).sum(1) / denom, 0.0), 1.0)
-    foot = a + t[:, None] * ab
-    d2 = ((xy - foot) ** 2).sum(1)
-    return denom, ab, t, foot, d2
+    t, foot, d2 = kernels.segment_feet(
+        points, all_ab, all_denom, float(xy[0]), float(xy[1]), lo, hi
+    )
+    return all_denom[lo:hi], all_ab[lo:hi], t, foot, d2
 
 
 def _nearest(s: np.ndarray, xy: np.ndarray, base: int, feet, lo: int, hi: int):

@@ -63,6 +63,9 @@ class LaneTable:
         self.successors = [np.array(lane.successors, np.int64) for lane in town.lanes]
         self.num_lanes = n
         self._knot_lookup = _KnotLookup(self.s, self.offset, self.length, (self.x, self.y, self.k))
+        self._pose_lookup = _KnotLookup(
+            self.s, self.offset, self.length, (self.x, self.y, self.sin, self.cos)
+        )
 
     def pose(self, lane: np.ndarray, s: np.ndarray):
         """Poses at arc length ``s`` of ``lane`` (broadcasting arrays).
@@ -136,6 +139,8 @@ class _KnotLookup:
             self.slopes = tuple(
                 np.concatenate([(f[1:] - f[:-1]) / (s[1:] - s[:-1]), [0.0]]) for f in values
             )
+        self.value_table = np.ascontiguousarray(np.stack(self.values))
+        self.slope_table = np.ascontiguousarray(np.stack(self.slopes))
         negative_zero = any(bool((np.signbit(f) & (f == 0)).any()) for f in values)
         # No point lies before the first knot (np.interp's ``left``).
         self.exact = len(s) > 1 and s[0] <= offset.min() and not negative_zero
@@ -144,18 +149,11 @@ class _KnotLookup:
         """``np.interp(g, s, f)`` for every ``f`` of the table; g, lane, local: same shapes."""
         if not self.exact:
             return tuple(np.interp(g, self.s, f) for f in self.values)
-        if len(self.values) == 3:
-            return kernels.knot_interp3(
-                g, lane, local, self.s, self.s_ext, self.bucket_first, self.lane_bucket,
-                self.inv_bucket, self.steps, *self.values, *self.slopes,
-            )
-        j = self.bucket_first[self.lane_bucket[lane] + (local * self.inv_bucket).astype(np.intp)]
-        for _ in range(self.steps):
-            j += self.s_ext[j + 1] <= g
-        dg = g - self.s[j]
-        return tuple(
-            slope[j] * dg + f[j] for f, slope in zip(self.values, self.slopes, strict=True)
+        out = kernels.knot_interp(
+            g.ravel(), lane.ravel(), local.ravel(), self.s, self.s_ext, self.bucket_first,
+            self.lane_bucket, self.inv_bucket, self.steps, self.value_table, self.slope_table,
         )
+        return tuple(row.reshape(g.shape) for row in out)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -319,10 +317,14 @@ def car_poses(table: LaneTable, cars: Cars):
         return cached[1]
     # ``table.pose`` without the curvature.
     lane = cars.lane
-    g = table.offset[lane] + np.minimum(np.maximum(cars.s, 0.0), table.length[lane])
-    x = np.interp(g, table.s, table.x)
-    y = np.interp(g, table.s, table.y)
-    yaw = np.arctan2(np.interp(g, table.s, table.sin), np.interp(g, table.s, table.cos))
+    local = np.minimum(np.maximum(cars.s, 0.0), table.length[lane])
+    g = table.offset[lane] + local
+    if np.isfinite(g).all():
+        x, y, sin, cos = table._pose_lookup.interp(g, lane, local)
+    else:
+        x, y, sin, cos = (np.interp(g, table.s, f) for f in (table.x, table.y, table.sin,
+                                                              table.cos))
+    yaw = np.arctan2(sin, cos)
     poses = _read_only(x, y, yaw)
     cars._derived["poses"] = (table, poses)
     return poses

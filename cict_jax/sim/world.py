@@ -28,7 +28,7 @@ from cict_jax import geometry, intention
 from cict_jax import route_map as route_map_lib
 from cict_jax.sim import camera as camera_lib
 from cict_jax.sim import expert as expert_lib
-from cict_jax.sim import frozen, routing
+from cict_jax.sim import frozen, kernels, routing
 from cict_jax.sim import gnss as gnss_lib
 from cict_jax.sim import imu as imu_lib
 from cict_jax.sim import lidar as lidar_lib
@@ -638,18 +638,9 @@ def boxes_overlap(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     axis test on oriented rectangles. Returns (N,) bool."""
     if len(boxes) == 0:
         return np.zeros(0, bool)
-    a = geometry.box_corners(box[None])[0, :4, :2]  # (4, 2) ground footprint
-    b = geometry.box_corners(boxes)[:, :4, :2]  # (N, 4, 2)
-    ya, yb = box[3], boxes[:, 3]
-    axes_a = np.array([[np.cos(ya), np.sin(ya)], [-np.sin(ya), np.cos(ya)]])  # (2, 2)
-    axes_b = np.stack(
-        [np.stack([np.cos(yb), np.sin(yb)], -1), np.stack([-np.sin(yb), np.cos(yb)], -1)], 1
-    )  # (N, 2, 2)
-    axes = np.concatenate([np.broadcast_to(axes_a, (len(boxes), 2, 2)), axes_b], 1)  # (N, 4, 2)
-    pa = np.einsum("kd,nad->nak", a, axes)  # (N, 4 axes, 4 corners)
-    pb = np.einsum("nkd,nad->nak", b, axes)
-    separated = (pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1))
-    return ~separated.any(-1)
+    return kernels.footprints_overlap(
+        np.asarray(box, np.float64), np.ascontiguousarray(boxes, np.float64)
+    )
 
 
 def collided(state: WorldState) -> bool:

@@ -382,6 +382,37 @@ def test_compiled_leader_search_equals_the_brute_force_on_random_scenes():
         assert _equal(own_gap, ref[0]) and _equal(own_speed, ref[1])
 
 
+
+def _reference_boxes_overlap(box, boxes):
+    """The separating axis test written with box_corners and einsum."""
+    from cict_jax import geometry
+
+    a = geometry.box_corners(box[None])[0, :4, :2]
+    b = geometry.box_corners(boxes)[:, :4, :2]
+    ya, yb = box[3], boxes[:, 3]
+    axes_a = np.array([[np.cos(ya), np.sin(ya)], [-np.sin(ya), np.cos(ya)]])
+    axes_b = np.stack([np.stack([np.cos(yb), np.sin(yb)], -1),
+                       np.stack([-np.sin(yb), np.cos(yb)], -1)], 1)
+    axes = np.concatenate([np.broadcast_to(axes_a, (len(boxes), 2, 2)), axes_b], 1)
+    pa = np.einsum("kd,nad->nak", a, axes)
+    pb = np.einsum("nkd,nad->nak", b, axes)
+    return ~((pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1))).any(-1)
+
+
+def test_compiled_overlap_test_equals_the_numpy_one_on_random_boxes():
+    rng = np.random.default_rng(13)
+    for _ in range(50):
+        box = np.array([*rng.uniform(-3, 3, 2), 0.0, rng.uniform(-4, 4), *rng.uniform(0.5, 5, 2),
+                        1.5])
+        n = 400
+        boxes = np.stack([*rng.uniform(-8, 8, (2, n)), np.zeros(n), rng.uniform(-4, 4, n),
+                          *rng.uniform(0.3, 6, (2, n)), np.ones(n)], 1)
+        boxes[:10, 3] = box[3]  # parallel boxes: the four axes are two
+        ours = world_lib.boxes_overlap(box, boxes)
+        assert _equal(ours, _reference_boxes_overlap(box, boxes))
+        assert 0 < ours.sum() < n
+
+
 def test_vehicle_step_one_equals_step_on_random_inputs():
     rng = np.random.default_rng(5)
     params = vehicle.VehicleParams()
