@@ -1,17 +1,22 @@
-"""Compiled loops of the traffic model: lane paths ahead of the cars, the nearest leader on
-each path, and the cars' IDM update.
+"""Compiled loops of the world's step: the lane paths ahead of the traffic cars and their
+poses (a bucketed knot lookup), the nearest leader on each path, the cars' IDM update, the
+pedestrians' walk, the ego's footprint test against nearby boxes, and the feet of a point on
+the route's segments.
 
 Each kernel does the arithmetic of the NumPy formulation it replaced, operation for
 operation and element by element, so its results are equal bit for bit: no reassociation and
 no fused multiply-add (numba's default, ``fastmath`` off), ``np.maximum`` / ``np.minimum``
-semantics for NaN, ``np.argmin``'s first minimum, and sums that depend on their order left to
-NumPy by the callers. ``tests/sim/test_world_exact.py`` checks every kernel against plain
-references, and ``tests/sim/test_world_reference.py`` checks whole episodes.
+semantics for NaN, ``np.argmin``'s first minimum, and what libm would compute differently
+(sums whose order matters, ``**`` with exponents other than 2, ``arctan2``) left to NumPy by
+the callers. The one exception is :func:`footprints_overlap`, whose boolean result can differ
+only for rectangles that touch to within rounding. ``tests/sim/test_world_exact.py`` checks
+every kernel against plain references, and ``tests/sim/test_world_reference.py`` whole
+episodes.
 
-The per-element loops replace one NumPy call per operation on arrays of a few dozen cars,
-where the calls' overhead, not the arithmetic, was the cost of a world step. Compiled code is
-cached next to this file (or in numba's user cache where that is read-only), so only the
-first process on a machine pays the compilation.
+The loops replace one NumPy call per operation on arrays of a few dozen cars, where the
+calls' overhead, not the arithmetic, was the cost of a world step. Compiled code is cached
+next to this file (or in numba's user cache where that is read-only), so only the first
+process on a machine pays the compilation (a few seconds).
 """
 
 from __future__ import annotations
