@@ -453,6 +453,18 @@ def nearest_leaders(
     centre_x = np.add.reduce(path_x, axis=1) / path_x.shape[1]
     centre_y = np.add.reduce(path_y, axis=1) / path_y.shape[1]
     per_follower_d = path_d.ndim == 2
+    # The compiled loop reads without bounds checks: the shapes are checked here.
+    if path_y.shape != path_x.shape or path_d.shape[-1] != path_x.shape[1] or (
+        per_follower_d and path_d.shape[0] != c
+    ):
+        raise ValueError(
+            f"nearest_leaders: path_x and path_y (C, D) and path_d (D,) or (C, D), got "
+            f"{path_x.shape}, {path_y.shape} and {path_d.shape}"
+        )
+    if exclude is not None and exclude.shape != (c, m):
+        raise ValueError(f"nearest_leaders: exclude expected shape {(c, m)}, got {exclude.shape}")
+    if not (len(agents_y) == len(agents_v) == len(agents_half_length) == len(corridor) == m):
+        raise ValueError("nearest_leaders: every agents_* array and corridor must have length M")
     return kernels.nearest_leaders(
         path_x, path_y, path_d if per_follower_d else path_d[None], per_follower_d,
         centre_x, centre_y, agents_x, agents_y, agents_v, agents_half_length, corridor,

@@ -47,6 +47,21 @@ def test_leader_gaps_constructed_case():
     assert v[0] == 3.0
 
 
+def test_leader_search_refuses_mismatched_shapes():
+    """The compiled search reads without bounds checks, so shapes are checked first."""
+    d = np.arange(1.0, 51.0)
+    path_x, path_y = d[None], np.zeros((1, 50))
+    agents = np.zeros(3), np.ones(3), np.zeros(3), np.full(3, 2.0), np.full(3, 2.0)
+    with pytest.raises(ValueError, match="exclude expected shape \\(1, 3\\)"):
+        traffic.nearest_leaders(path_x, path_y, d, *agents, exclude=np.zeros((3, 1), bool))
+    with pytest.raises(ValueError, match="path_d"):
+        traffic.nearest_leaders(path_x, path_y, d[:10], *agents)
+    with pytest.raises(ValueError, match="path_d"):
+        traffic.nearest_leaders(path_x, path_y, np.zeros((2, 50)), *agents)
+    with pytest.raises(ValueError, match="length M"):
+        traffic.nearest_leaders(path_x, path_y, d, *agents[:4], np.full(2, 2.0))
+
+
 def test_densities_scale_the_number_of_agents(town):
     table = traffic.LaneTable(town)
     counts = {}
