@@ -137,10 +137,14 @@ def episode_specs(
       episodes_per_task: >= 1.
       train_town_seeds: the training towns of the model's dataset.
       seed: offsets every episode seed (a different draw of routes and traffic).
-      tasks: a subset of the suite's task names (default: all).
+      tasks: a subset of the suite's task names (default: all); each episode is the one of the
+        same id in the whole suite.
       route_length: metres of every route instead of the tasks' (short smoke runs).
     """
     specs = check_suite(suite)
+    # An episode's seed comes from its task's place in the whole suite, so an episode id names
+    # the same episode whichever subset of tasks is run.
+    task_index = {t.name: k for k, t in enumerate(specs)}
     check_condition(condition)
     if route_length is not None and not route_length > 30.0:
         raise ValueError(f"route_length: expected > 30 m, got {route_length}")
@@ -162,7 +166,8 @@ def episode_specs(
     if not towns:
         raise ValueError(f"{condition} towns: expected at least one town seed")
     out = []
-    for k, task in enumerate(specs):
+    for task in specs:
+        k = task_index[task.name]
         for i in range(episodes_per_task):
             out.append(
                 EpisodeSpec(

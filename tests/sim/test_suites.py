@@ -57,6 +57,17 @@ def test_episode_specs_cover_every_task_and_are_deterministic():
     assert all(s.town_seed >= suites.NEW_TOWN_SEED for s in carla)
 
 
+def test_a_subset_of_tasks_draws_the_episodes_of_the_whole_suite():
+    """An episode id names one episode: run alone, a task's episodes are the whole suite's."""
+    for suite, condition in (("nocrash", "train"), ("carla", "new")):
+        whole = {s.episode_id: s for s in suites.episode_specs(suite, condition, 3, (100, 101))}
+        names = [t.name for t in suites.check_suite(suite)]
+        for subset in ([names[-1]], names[1:], [names[2], names[0]]):
+            for spec in suites.episode_specs(suite, condition, 3, (100, 101),
+                                             tasks=tuple(subset)):
+                assert spec == whole[spec.episode_id]
+
+
 def test_bad_suite_condition_tasks_and_counts_are_named():
     with pytest.raises(ValueError, match="suite: expected one of"):
         suites.episode_specs("nocrsh", "train", 1, (1,))

@@ -346,9 +346,15 @@ def _assert_same(ours, reference, where="record"):
         assert ours == reference, (where, ours, reference)
 
 
+def _pinned(specs):
+    """The recorded episodes: the seeds their tasks drew when the records were made (episode i
+    of a task run alone had seed i), whatever the task's place in its suite now."""
+    return [dataclasses.replace(s, seed=int(s.episode_id.rsplit("/", 1)[1])) for s in specs]
+
+
 def _straight_specs():
-    return suites.episode_specs("carla", "train", 1, TRAIN_TOWNS, tasks=("straight",),
-                                route_length=80.0)
+    return _pinned(suites.episode_specs("carla", "train", 1, TRAIN_TOWNS, tasks=("straight",),
+                                route_length=80.0))
 
 
 def test_expert_episode_record_is_reproduced():
@@ -364,8 +370,8 @@ def test_constant_velocity_episode_record_is_reproduced():
 
 
 def test_dense_traffic_world_states_are_reproduced():
-    spec = suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
-                                route_length=80.0)[0]
+    spec = _pinned(suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
+                                route_length=80.0))[0]
     state = suites.make_world(spec, town_lib.TownConfig())
     digest = []
     for k in range(160):
@@ -385,18 +391,18 @@ def test_dense_traffic_world_states_are_reproduced():
 def test_long_episode_records_are_reproduced():
     tc = town_lib.TownConfig()
     specs = (
-        suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
-                             route_length=80.0)
-        + suites.episode_specs("nocrash", "new", 1, TRAIN_TOWNS, tasks=("regular",),
-                               route_length=80.0, num_new_towns=1)
-        + suites.episode_specs("carla", "train", 1, TRAIN_TOWNS, tasks=("one_turn",),
-                               route_length=80.0)
+        _pinned(suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
+                             route_length=80.0))
+        + _pinned(suites.episode_specs("nocrash", "new", 1, TRAIN_TOWNS, tasks=("regular",),
+                               route_length=80.0, num_new_towns=1))
+        + _pinned(suites.episode_specs("carla", "train", 1, TRAIN_TOWNS, tasks=("one_turn",),
+                               route_length=80.0))
     )
     recs = episodes.run_episodes(specs, policies.ExpertPolicy(), town_config=tc, batch_size=2)
     _assert_same(recs, EXPERT_RECORDS)
     cv = episodes.run_episodes(
-        suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("regular",),
-                             route_length=80.0),
+        _pinned(suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("regular",),
+                             route_length=80.0)),
         policies.ConstantVelocityPolicy(1), town_config=tc, batch_size=1)
     _assert_same(cv, CV_RECORDS)
 
@@ -413,8 +419,8 @@ def _collision_kinds_via_scene(state):
 
 
 def test_collision_kinds_equals_the_scene_wide_test():
-    spec = suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
-                                route_length=80.0)[0]
+    spec = _pinned(suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
+                                route_length=80.0))[0]
     state = suites.make_world(spec, town_lib.TownConfig())
     sc = world_lib.scene(state)
     rng = np.random.default_rng(0)
@@ -435,8 +441,8 @@ def test_collision_kinds_equals_the_scene_wide_test():
 
 
 def test_collisions_give_the_speed_of_the_car_hit():
-    spec = suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
-                                route_length=80.0)[0]
+    spec = _pinned(suites.episode_specs("nocrash", "train", 1, TRAIN_TOWNS, tasks=("dense",),
+                                route_length=80.0))[0]
     state = suites.make_world(spec, town_lib.TownConfig())
     cars = state.cars
     x, y, yaw = traffic_lib.car_poses(state.static.table, cars)
