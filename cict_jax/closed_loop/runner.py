@@ -147,7 +147,8 @@ def run_settings(
     ``policy_settings``: e.g. the checkpoint's workdir, step and precision. It holds the
     controller's ``stop_time_s`` (how a stopping car is held) and, with latency and the async
     tracker, ``rest_speed_m_s`` (how plans made at rest are read, which no other run depends
-    on), so that a run does not resume under another of these rules."""
+    on), and with a subset of tasks ``episode_seeds``, so that a run does not resume under
+    another of these rules."""
     settings = {
         "suite": suite, "towns": towns, "tasks": list(tasks) if tasks else None,
         "policy": policy_name, "episodes_per_task": episodes_per_task, "seed": seed,
@@ -158,6 +159,10 @@ def run_settings(
     }
     if clock.latency_ms > 0 and clock.tracker == "async":
         settings["rest_speed_m_s"] = clock.controller.rest_speed
+    if tasks:
+        # A subset of tasks draws the whole suite's episodes (sim.suites.episode_specs); runs
+        # of a subset from before that drew others and must not be resumed.
+        settings["episode_seeds"] = "suite"
     return settings
 
 

@@ -113,6 +113,22 @@ def test_a_run_records_how_stops_are_held_and_with_latency_how_plans_made_at_res
     assert original["stop_time_s"] == 0.0
 
 
+def test_a_run_of_a_subset_of_tasks_records_how_its_episodes_are_seeded(tmp_path):
+    def settings(tasks):
+        return runner.run_settings("nocrash", "train", "expert", episodes.ClockConfig(),
+                                   tasks=tasks, episodes_per_task=1, seed=0, dataset="d",
+                                   route_length=None)
+
+    subset = settings(("regular",))
+    assert subset["episode_seeds"] == "suite"
+    assert "episode_seeds" not in settings(None)  # whole-suite runs drew the same seeds before
+    # A subset run written before (without the key) is not resumed.
+    old = {k: v for k, v in subset.items() if k != "episode_seeds"}
+    runner.check_settings(tmp_path, old)
+    with pytest.raises(runner.RunMismatchError, match="episode_seeds"):
+        runner.check_settings(tmp_path, subset)
+
+
 def test_a_corrupt_line_before_the_end_is_named(tmp_path):
     path = tmp_path / "episodes.jsonl"
     path.write_text('{"episode_id": "a"}\nnot json\n{"episode_id": "b"}\n')
