@@ -405,6 +405,11 @@ def run_episodes(
         observe_fn = getattr(policy, "observe", world_lib.observe)
     if batch_size < 1:
         raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
+    ids = [spec.episode_id for spec in specs]
+    if len(set(ids)) != len(ids):
+        repeated = sorted({i for i in ids if ids.count(i) > 1})
+        raise ValueError(f"specs: episode ids must be unique (records are keyed by them), got "
+                         f"{repeated} more than once")
     if supervisor is not None and policy.kind != "planner":
         raise ValueError(f"supervisor: needs a planner policy to supervise, got {policy.name!r}")
     if policy.kind == "planner" and getattr(policy, "batch_size", batch_size) != batch_size:

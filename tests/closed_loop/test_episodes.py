@@ -251,6 +251,16 @@ def test_clock_config_errors_are_named():
         episodes.ClockConfig(latency_ms=10.0, latency_jitter_ms=20.0)
 
 
+
+def test_episodes_with_one_id_are_refused_before_any_runs():
+    spec = suites.episode_specs("carla", "train", 1, TRAIN, tasks=("straight",),
+                                route_length=40.0)[0]
+    twin = dataclasses.replace(spec, seed=spec.seed + 1)  # another episode under the same id
+    with pytest.raises(ValueError, match="unique.*carla/straight/train/000"):
+        episodes.run_episodes([spec, twin], policies.ExpertPolicy(),
+                              town_config=town_lib.TownConfig(), batch_size=1)
+
+
 class RouteOracle:
     """A privileged planner: the route's lane centre ahead at a fixed speed, in the ego frame
     at the observation (from the true pose). With it the whole chain (plan frames, query by
