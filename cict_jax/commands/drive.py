@@ -63,7 +63,9 @@ def register(subparsers) -> None:
                         "expert's own 3 s future as the plan, tracked like the model's)")
     p.add_argument("--suite", default="nocrash", type=_suite,
                    help="nocrash or carla (default nocrash)")
-    p.add_argument("--tasks", default=None, help="comma-separated subset of the suite's tasks")
+    p.add_argument("--tasks", default=None,
+                   help="comma-separated subset of the suite's tasks (each episode is the one of "
+                        "the same id in the whole suite)")
     p.add_argument("--towns", default="train", type=_towns, help="train or new (default train)")
     p.add_argument("--episodes", type=_episodes, default=10,
                    help="episodes per task (default 10)")
