@@ -134,13 +134,15 @@ class _KnotLookup:
         self.bucket_first = np.maximum(np.searchsorted(s, lo, side="right") - 1, 0)
         last = np.searchsorted(s, hi, side="right") - 1
         self.steps = int((last - self.bucket_first).max())
-        self.values = tuple(values)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            self.slopes = tuple(
-                np.concatenate([(f[1:] - f[:-1]) / (s[1:] - s[:-1]), [0.0]]) for f in values
-            )
+        self.values = tuple(values)  # for np.interp where the lookup is not exact
+        # (F, K) tables of the values and of their slopes to the next knot, as the kernel
+        # reads them.
         self.value_table = np.ascontiguousarray(np.stack(self.values))
-        self.slope_table = np.ascontiguousarray(np.stack(self.slopes))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self.slope_table = np.concatenate(
+                [np.diff(self.value_table, axis=1) / (s[1:] - s[:-1]),
+                 np.zeros((len(self.values), 1))], axis=1
+            )
         negative_zero = any(bool((np.signbit(f) & (f == 0)).any()) for f in values)
         # No point lies before the first knot (np.interp's ``left``).
         self.exact = len(s) > 1 and s[0] <= offset.min() and not negative_zero
