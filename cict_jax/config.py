@@ -308,7 +308,8 @@ ROUTE_COMMANDS = ("left", "straight", "right", "follow")
 _TRAJECTORY_FIELD_HISTORY = {"head": "neural", "inputs": "potential_maps",
                              "encoder": "recurrent", "branches": "none",
                              "intention_layer": True, "motion_input": "v0",
-                             "accel0_source": "labels", "past_frame_interval": 0.1}
+                             "accel0_source": "labels", "past_frame_interval": 0.1,
+                             "coord_channels": False}
 # Of those, the ones the hierarchical model (``cict train``) may set: they change what a0 is,
 # not the model's variant.
 _ACCEL0_FIELDS = ("accel0_source", "past_frame_interval")
@@ -453,6 +454,14 @@ class TrajectoryConfig:
       past_frame_interval: seconds between the dataset's past frames, for
         ``accel0_source="history"``: 0.1 in synthetic_driving, kitti_odometry and kitti_raw,
         0.125 in robotcar (every second frame of its 16 Hz camera).
+      coord_channels: True appends two constant channels to every frame the CNN reads, the
+        row and the column coordinate of each pixel scaled to [-1, 1] (CoordConv, Liu et al.
+        2018), so the first convolution's kernel takes 2 more input channels. The original
+        has none (False). The strided convolutions and max-pools of the CNN make its features
+        nearly invariant to shifts of a few pixels, while where the intention lies sideways,
+        to a few pixels of 0.125 m, is what keeps a car in its lane; a coordinate channel
+        turns that position into a value the max-pools keep (the largest coordinate the
+        intention covers in each window).
     """
 
     num_frames: int = 10
@@ -484,6 +493,7 @@ class TrajectoryConfig:
     motion_input: TrajectoryMotionInput = "v0"
     accel0_source: Accel0Source = "labels"
     past_frame_interval: float = 0.1
+    coord_channels: bool = False
 
     def __post_init__(self) -> None:
         check_field_types(self)

@@ -8,7 +8,10 @@ Iteration i (1..N), with model 0 = BASE:
 2. ``synthetic_driving/<--dataset-config>`` (default ``drive_relabel``: the recovery drives
    plus every collection so far) is built into ``DIR/data/iter<i>`` with
    ``--manual-dir DIR/collections``;
-3. model i = a copy of model i-1 (``DIR/models/iter<i>``), trained K more steps on it;
+3. model i = a copy of model i-1 (``DIR/models/iter<i>``), trained K more steps on it (with
+   ``--lr-decay cosine`` the learning rate falls from its full value to 0 over those K steps,
+   so every iteration ends on a settled model: at a constant rate the lateral offset of the
+   plans wanders by tenths of a metre from one checkpoint to the next);
 4. with ``--drive-episodes M``, model i drives the NoCrash benchmark (M episodes a task,
    training towns; ``DIR/drives/iter<i>``; BASE too, as ``DIR/drives/base``).
 
@@ -34,7 +37,10 @@ STATE_FILE = "dagger.json"
 TABLE_FILE = "dagger.md"
 # Settings a resumed run must share with the run in its directory.
 _RUN_KEYS = ("base", "steps", "episodes", "tasks", "seed", "route_length", "dataset_config",
-             "precision", "batch_size", "drive_episodes")
+             "precision", "batch_size", "drive_episodes", "lr_decay")
+# What a run directory written before a setting existed had.
+_SETTING_HISTORY = {"lr_decay": "constant"}
+LR_DECAYS = ("constant", "cosine")
 
 
 def register(subparsers) -> None:
@@ -70,6 +76,9 @@ def register(subparsers) -> None:
                    help="cars driven in lockstep")
     p.add_argument("--precision", default="auto", choices=arguments.PRECISIONS,
                    help="G's compute dtype while driving (as `cict drive --precision`)")
+    p.add_argument("--lr-decay", default="constant", choices=LR_DECAYS,
+                   help="learning rate within each iteration's steps: constant (the base "
+                        "model's schedule, default) or cosine (from the full rate to 0)")
     p.add_argument("--keep-datasets", action="store_true",
                    help="keep every iteration's build (each is several GB at drive_relabel)")
     p.add_argument("--no-progress", action="store_true")
@@ -81,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
         args.workdir, args.out, iterations=args.iterations, steps=args.steps,
         episodes=args.episodes, tasks=args.tasks, seed=args.seed, route_length=args.route_length,
         dataset_config=args.dataset_config, drive_episodes=args.drive_episodes,
-        batch_size=args.batch_size, precision=args.precision, keep_datasets=args.keep_datasets,
+        batch_size=args.batch_size, precision=args.precision, lr_decay=args.lr_decay,
+        keep_datasets=args.keep_datasets,
         progress=not args.no_progress,
     )
     print(table_markdown(state))
@@ -102,6 +112,7 @@ def run_dagger(
     drive_episodes: int = 0,
     batch_size: int = 8,
     precision: str = "auto",
+    lr_decay: str = "constant",
     keep_datasets: bool = False,
     progress: bool = True,
 ) -> dict:
@@ -120,6 +131,8 @@ def run_dagger(
     if tasks is not None and not set(tasks.split(",")) <= known:
         raise ValueError(f"--tasks {tasks}: {sorted(set(tasks.split(',')) - known)} not NoCrash "
                          f"tasks; expected some of {sorted(known)}")
+    if lr_decay not in LR_DECAYS:
+        raise ValueError(f"--lr-decay {lr_decay}: expected one of {', '.join(LR_DECAYS)}")
     relabel_configs = _relabel_configs()
     if dataset_config not in relabel_configs:
         raise ValueError(f"--dataset-config {dataset_config}: expected a synthetic_driving "
@@ -133,7 +146,8 @@ def run_dagger(
     settings = {"base": str(base.resolve()), "steps": steps, "episodes": episodes,
                 "tasks": tasks, "seed": seed, "route_length": route_length,
                 "dataset_config": dataset_config, "precision": precision,
-                "batch_size": batch_size, "drive_episodes": drive_episodes}
+                "batch_size": batch_size, "drive_episodes": drive_episodes,
+                "lr_decay": lr_decay}
     with locks.exclusive(out, "DAgger run directory"):
         state = _read_state(out, settings)
         state["settings"]["iterations"] = max(iterations, state["settings"].get("iterations", 0))
@@ -169,7 +183,7 @@ def run_dagger(
                 save()
             if "model" not in record:
                 record["model"] = _train(models[i - 1], models[i], dataset, data_dir, steps,
-                                         progress)
+                                         progress, lr_decay)
                 save()
             if not keep_datasets and i > 1:
                 shutil.rmtree(out / "data" / f"iter{i - 1}", ignore_errors=True)
@@ -209,7 +223,7 @@ def _read_state(out: Path, settings: dict) -> dict:
     if not path.exists():
         return {"settings": dict(settings), "base": {}, "iterations": []}
     state = json.loads(path.read_text())
-    found = {k: state["settings"].get(k) for k in _RUN_KEYS}
+    found = {k: state["settings"].get(k, _SETTING_HISTORY.get(k)) for k in _RUN_KEYS}
     if found != settings:
         differences = "; ".join(f"{k}: {found[k]!r} there, {settings[k]!r} now"
                                 for k in _RUN_KEYS if found[k] != settings[k])
@@ -255,10 +269,25 @@ def _build(dataset: str, data_dir: Path, manual_dir: Path):
     return build.build(dataset, data_dir, manual_dir)
 
 
+def iteration_config(config: Any, step: int, steps: int, dataset: str,
+                     lr_decay: str = "constant") -> Any:
+    """The training config of an iteration that trains the model of ``config``, saved at
+    ``step``, ``steps`` more steps on ``dataset``; with ``lr_decay="cosine"`` its
+    learning-rate factor is 1 up to ``step`` and falls by a cosine to 0 at ``step + steps``."""
+    from cict_jax import config as config_lib
+
+    changes: dict[str, Any] = {"num_steps": step + steps, "dataset": dataset}
+    if lr_decay == "cosine":
+        changes.update({"lr_schedule.kind": "cosine", "lr_schedule.decay_start": step,
+                        "lr_schedule.decay_end": step + steps, "lr_schedule.final_scale": 0.0})
+    return config_lib.replace(config, changes)
+
+
 def _train(previous: Path, workdir: Path, dataset: str, data_dir: Path, steps: int,
-           progress: bool) -> dict:
+           progress: bool, lr_decay: str = "constant") -> dict:
     """Model i: a copy of ``previous`` (made once, atomically) trained ``steps`` more steps on
-    ``dataset``, the rest of its config unchanged."""
+    ``dataset``, the rest of its config unchanged but for the learning-rate schedule with
+    ``lr_decay="cosine"``: full until the copied step, then cosine to 0 at the last step."""
     import jax
 
     from cict_jax import config as config_lib
@@ -268,7 +297,7 @@ def _train(previous: Path, workdir: Path, dataset: str, data_dir: Path, steps: i
 
     step, saved, _ = checkpoints.read_json_items(previous)
     config = config_lib.from_dict(CICTTrainConfig, saved, f"{previous} config")
-    config = config_lib.replace(config, {"num_steps": step + steps, "dataset": dataset})
+    config = iteration_config(config, step, steps, dataset, lr_decay)
     if not workdir.exists():
         files.write_dir_atomically(
             workdir,

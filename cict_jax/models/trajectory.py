@@ -116,10 +116,21 @@ class PatchConv(nn.Module):
         return (out + bias[None]).reshape(n, ho, wo, self.features)
 
 
+def with_coordinate_channels(x: jax.Array) -> jax.Array:
+    """(N, H, W, C) -> (N, H, W, C + 2): the row and the column coordinate of each pixel
+    appended, each scaled linearly to [-1, 1] (first row / column -1, last +1)."""
+    n, h, w, _ = x.shape
+    rows = jnp.broadcast_to(jnp.linspace(-1.0, 1.0, h, dtype=x.dtype)[:, None], (h, w))
+    cols = jnp.broadcast_to(jnp.linspace(-1.0, 1.0, w, dtype=x.dtype)[None, :], (h, w))
+    coords = jnp.broadcast_to(jnp.stack([rows, cols], axis=-1)[None], (n, h, w, 2))
+    return jnp.concatenate([x, coords], axis=-1)
+
+
 class FrameCNN(nn.Module):
     """Per-frame CNN: (N, H, W) maps in [-1, 1], or (N, H, W, C) frames with C channels (camera
     RGB, or frames stacked along channels: ``cict_jax.models.encoders``) -> (N,
-    conv_features[-1]) features. The first convolution's kernel has C input channels."""
+    conv_features[-1]) features. The first convolution's kernel has C input channels, C + 2
+    with ``coord_channels`` (:func:`with_coordinate_channels`)."""
 
     config: TrajectoryConfig
 
@@ -128,6 +139,8 @@ class FrameCNN(nn.Module):
         f1, f2, f3, f4 = self.config.conv_features
         dtype = encoder_compute_dtype(self.config)
         x = frames[..., None] if frames.ndim == 3 else frames
+        if self.config.coord_channels:
+            x = with_coordinate_channels(x)
         x = PatchConv(f1, 5, 3, 2, dtype, name="conv1")(x)
         x = leaky_relu(max_pool_2x2(x))
         x = PatchConv(f2, 5, 4, 2, dtype, name="conv2")(x)

@@ -374,7 +374,7 @@ def check_original_trajectory_config(config: TrajectoryConfig) -> None:
     wrong = [f"{name}={getattr(config, name)!r} (the original has {value!r} only)"
              for name, value in (("inputs", "potential_maps"), ("encoder", "recurrent"),
                                  ("branches", "none"), ("intention_layer", True),
-                                 ("motion_input", "v0"))
+                                 ("motion_input", "v0"), ("coord_channels", False))
              if getattr(config, name) != value]
     if config.anchor != "none":
         wrong.append(f"anchor={config.anchor!r} (the original's head is not anchored: 'none')")

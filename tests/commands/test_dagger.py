@@ -98,3 +98,34 @@ def test_a_config_of_other_towns_or_not_of_relabelled_logs_is_refused(tiny_cict_
                      str(tmp_path / "b"), "--dataset-config", "drive_takeover"]) == 2
     assert "one of ['drive_relabel', 'tiny_relabel']" in capsys.readouterr().err
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_cosine_decay_runs_each_iteration_from_the_full_rate_to_zero():
+    from cict_jax import config as config_lib
+    from cict_jax.train.optim import lr_factor_schedule
+
+    base = config_lib.preset("tiny")
+    constant = dagger.iteration_config(base, 500, 200, "synthetic_driving/tiny_relabel")
+    assert constant.lr_schedule == base.lr_schedule and constant.num_steps == 700
+    assert constant.dataset == "synthetic_driving/tiny_relabel"
+    cosine = dagger.iteration_config(base, 500, 200, "synthetic_driving/tiny_relabel", "cosine")
+    factor = lr_factor_schedule(cosine.lr_schedule, cosine.num_steps)
+    # cos decay: 0.5 (1 + cos(pi (s - 500) / 200)) after step 500, 1 before it.
+    for s, expected in ((0, 1.0), (500, 1.0), (550, 0.5 * (1 + 2 ** -0.5)), (600, 0.5),
+                        (700, 0.0), (800, 0.0)):
+        assert float(factor(s)) == pytest.approx(expected, abs=1e-6), s
+
+
+def test_a_run_written_before_lr_decay_existed_resumes_as_constant(tmp_path):
+    settings = dict(base="/b", steps=2, episodes=1, tasks=None, seed=1, route_length=None,
+                    dataset_config="tiny_relabel", precision="auto", batch_size=1,
+                    drive_episodes=0)
+    (tmp_path / dagger.STATE_FILE).write_text(json.dumps(
+        {"settings": settings, "base": {}, "iterations": []}))
+    state = dagger._read_state(tmp_path, {**settings, "lr_decay": "constant"})
+    assert state["iterations"] == []
+    with pytest.raises(runner.RunMismatchError, match="lr_decay: 'constant' there, 'cosine' now"):
+        dagger._read_state(tmp_path, {**settings, "lr_decay": "cosine"})
+    with pytest.raises(ValueError, match="--lr-decay linear: expected one of constant, cosine"):
+        dagger.run_dagger("/nonexistent", tmp_path / "x", iterations=1, steps=1, episodes=1,
+                          lr_decay="linear")

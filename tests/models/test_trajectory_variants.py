@@ -132,7 +132,7 @@ def test_defaults_are_the_paper_model_and_old_saved_configs_keep_their_architect
     assert config.frame_shape == (200, 400)
     saved = config_lib.to_dict(config)
     for name in ("inputs", "encoder", "branches", "image_height", "image_width",
-                 "intention_layer"):
+                 "intention_layer", "coord_channels"):
         del saved[name]  # a config saved before the fields existed
     assert config_lib.architecture(saved) == config_lib.architecture(config_lib.to_dict(config))
     camera = config_lib.to_dict(_config(inputs="camera"))
@@ -470,3 +470,35 @@ def test_torch_export_refuses_the_variants():
     with pytest.raises(ValueError, match=r"no counterpart of intention_layer=False \(the "
                                          r"original has True only\)"):
         check_original_trajectory_config(TrajectoryConfig(intention_layer=False))
+    with pytest.raises(ValueError, match=r"no counterpart of coord_channels=True \(the "
+                                         r"original has False only\)"):
+        check_original_trajectory_config(TrajectoryConfig(coord_channels=True))
+
+
+# ------------------------------------------------------------------------------------------
+# Coordinate channels (CoordConv)
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("inputs", ["potential_maps", "camera"])
+def test_coordinate_channels_are_two_more_input_channels_of_the_first_convolution(inputs):
+    """The CNN with ``coord_channels`` is the plain CNN on the frames with the row and column
+    coordinates in [-1, 1] appended as two channels, built here with NumPy."""
+    with_coords = _config(inputs=inputs, coord_channels=True)
+    frames = _inputs(with_coords, batch=2)[:, 0]  # (2, H, W) maps or (2, H, W, 3) frames
+    cnn = FrameCNN(with_coords)
+    params = cnn.init(jax.random.key(0), frames)
+    channels = 1 if inputs == "potential_maps" else 3
+    assert params["params"]["conv1"]["kernel"].shape == (5, 5, channels + 2, 8)
+
+    h, w = frames.shape[1:3]
+    rows, cols = np.meshgrid(np.linspace(-1, 1, h), np.linspace(-1, 1, w), indexing="ij")
+    explicit = np.concatenate(
+        [np.asarray(frames).reshape(2, h, w, channels),
+         np.broadcast_to(np.stack([rows, cols], -1), (2, h, w, 2))], axis=-1)
+    plain = FrameCNN(_config(inputs=inputs))
+    np.testing.assert_allclose(
+        np.asarray(cnn.apply(params, frames)),
+        np.asarray(plain.apply(params, jnp.asarray(explicit, jnp.float32))),
+        rtol=1e-5, atol=1e-6)
+
