@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "import_torch",
     "export_torch",
     "average_checkpoints",
+    "compose",
     "eval",
     "experiment",
     "plan",

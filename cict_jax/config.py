@@ -313,6 +313,8 @@ _TRAJECTORY_FIELD_HISTORY = {"head": "neural", "inputs": "potential_maps",
 # Of those, the ones the hierarchical model (``cict train``) may set: they change what a0 is,
 # not the model's variant.
 _ACCEL0_FIELDS = ("accel0_source", "past_frame_interval")
+# Also free in the hierarchical model: an input encoding of the same potential maps.
+_HIERARCHICAL_FREE_FIELDS = (*_ACCEL0_FIELDS, "coord_channels")
 # The TrajectoryConfig fields that only one head reads: the other heads' parameters do not
 # depend on them.
 _HEAD_ONLY_FIELDS = {"poly_degree": "polynomial", "discrete_steps": "discrete"}
@@ -987,7 +989,7 @@ class CICTTrainConfig:
             raise ConfigError("CICTTrainConfig.trajectory_loss_weight: expected >= 0")
         variant = [f"{name}={getattr(self.trajectory, name)!r}"
                    for name, value in _TRAJECTORY_FIELD_HISTORY.items()
-                   if name != "head" and name not in _ACCEL0_FIELDS
+                   if name != "head" and name not in _HIERARCHICAL_FREE_FIELDS
                    and getattr(self.trajectory, name) != value]
         if variant:
             raise ConfigError(
