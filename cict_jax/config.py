@@ -1079,6 +1079,22 @@ TRAJECTORY_PRESETS = {
         "eval_limit": 12,
     },
     "small": {},  # the defaults: the paper's networks on toy_trajectories/small, 1000 steps
+    # The trajectory model of `cict train --preset drive` alone, on the I_gt maps of the
+    # relabelled drives, for `cict compose` behind a trained G: 1,500 steps at about 1.8
+    # steps/s on 2 cores. The rate decays to 0: at a constant rate the plans' lateral offset
+    # wanders by tenths of a metre between checkpoints.
+    "drive": {
+        **{f"model.{key.split('.', 1)[1]}": value for key, value in _SMALL.items()
+           if key.startswith("trajectory.")},
+        "dataset": "synthetic_driving/drive_relabel",
+        "batch_size": 16,
+        "num_steps": 1500,
+        "lr_schedule.kind": "cosine",
+        "log_every": 50,
+        "checkpoint_every": 500,
+        "eval_every": 500,
+        "eval_limit": 256,
+    },
 }
 
 
@@ -1094,7 +1110,9 @@ def preset(name: str) -> CICTTrainConfig:
 
 def trajectory_preset(name: str) -> TrajectoryTrainConfig:
     """The named configuration of `cict train-trajectory`: ``tiny`` (narrow networks,
-    toy_trajectories/tiny, 8 steps: tests and notebooks) or ``small`` (the defaults)."""
+    toy_trajectories/tiny, 8 steps: tests and notebooks), ``small`` (the defaults) or
+    ``drive`` (the trajectory model of ``preset("drive")`` on synthetic_driving/drive_relabel,
+    1,500 steps with the rate decaying by a cosine, for ``cict compose``)."""
     if name not in TRAJECTORY_PRESETS:
         raise ConfigError(
             f"unknown trajectory config {name!r}; expected one of {sorted(TRAJECTORY_PRESETS)}"

@@ -1,4 +1,4 @@
-"""`cict train-trajectory [--preset tiny|small] [--dataset NAME/CONFIG] --workdir DIR
+"""`cict train-trajectory [--preset tiny|small|drive] [--dataset NAME/CONFIG] --workdir DIR
 [--steps N] [--batch-size B] [--set key=value ...]`."""
 
 from __future__ import annotations

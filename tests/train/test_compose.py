@@ -97,3 +97,12 @@ def test_a_trajectory_model_that_cannot_sit_behind_g_is_refused(model, message):
         **{**dataclasses.asdict(trajectory.model), **model}))
     with pytest.raises(ConfigError, match=message):
         compose.composed_config(cict, trajectory, "--trajectory T")
+
+
+def test_the_drive_trajectory_preset_is_the_drive_preset_s_trajectory_model():
+    cict = config_lib.preset("drive")
+    trajectory = config_lib.trajectory_preset("drive")
+    assert trajectory.model == cict.trajectory
+    assert trajectory.dataset == "synthetic_driving/drive_relabel"
+    assert trajectory.lr_schedule.kind == "cosine" and trajectory.num_steps == 1500
+    assert compose.composed_config(cict, trajectory).trajectory == cict.trajectory
