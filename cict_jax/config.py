@@ -463,7 +463,9 @@ class TrajectoryConfig:
         nearly invariant to shifts of a few pixels, while where the intention lies sideways,
         to a few pixels of 0.125 m, is what keeps a car in its lane; a coordinate channel
         turns that position into a value the max-pools keep (the largest coordinate the
-        intention covers in each window).
+        intention covers in each window). Measured on drive_relabel's expert and relabelled
+        drives it did not lower the lateral error of the `drive` trajectory model, whose
+        plans already follow a sideways shift of the maps (README, "Closed-loop driving").
     """
 
     num_frames: int = 10
