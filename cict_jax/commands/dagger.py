@@ -11,7 +11,11 @@ Iteration i (1..N), with model 0 = BASE:
 3. model i = a copy of model i-1 (``DIR/models/iter<i>``), trained K more steps on it (with
    ``--lr-decay cosine`` the learning rate falls from its full value to 0 over those K steps,
    so every iteration ends on a settled model: at a constant rate the lateral offset of the
-   plans wanders by tenths of a metre from one checkpoint to the next);
+   plans wanders by tenths of a metre from one checkpoint to the next). With ``--retrain
+   trajectory`` instead, a new trajectory model is trained alone, from scratch, K steps on
+   the build's I_gt maps (``DIR/trajectories/iter<i>``; the base's trajectory architecture,
+   loss, optimizer, batch size and seed; about ten times faster per step than the
+   hierarchical model) and model i is BASE's G and D with it (``cict compose``);
 4. with ``--drive-episodes M``, model i drives the NoCrash benchmark (M episodes a task,
    training towns; ``DIR/drives/iter<i>``; BASE too, as ``DIR/drives/base``).
 
@@ -37,10 +41,11 @@ STATE_FILE = "dagger.json"
 TABLE_FILE = "dagger.md"
 # Settings a resumed run must share with the run in its directory.
 _RUN_KEYS = ("base", "steps", "episodes", "tasks", "seed", "route_length", "dataset_config",
-             "precision", "batch_size", "drive_episodes", "lr_decay")
+             "precision", "batch_size", "drive_episodes", "lr_decay", "retrain")
 # What a run directory written before a setting existed had.
-_SETTING_HISTORY = {"lr_decay": "constant"}
+_SETTING_HISTORY = {"lr_decay": "constant", "retrain": "chain"}
 LR_DECAYS = ("constant", "cosine")
+RETRAINS = ("chain", "trajectory")
 
 
 def register(subparsers) -> None:
@@ -79,6 +84,10 @@ def register(subparsers) -> None:
     p.add_argument("--lr-decay", default="constant", choices=LR_DECAYS,
                    help="learning rate within each iteration's steps: constant (the base "
                         "model's schedule, default) or cosine (from the full rate to 0)")
+    p.add_argument("--retrain", default="chain", choices=RETRAINS,
+                   help="chain (default): model i is model i-1 trained --steps more steps; "
+                        "trajectory: the base's G with a trajectory model trained alone, "
+                        "from scratch, --steps steps on the build")
     p.add_argument("--keep-datasets", action="store_true",
                    help="keep every iteration's build (each is several GB at drive_relabel)")
     p.add_argument("--no-progress", action="store_true")
@@ -91,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         episodes=args.episodes, tasks=args.tasks, seed=args.seed, route_length=args.route_length,
         dataset_config=args.dataset_config, drive_episodes=args.drive_episodes,
         batch_size=args.batch_size, precision=args.precision, lr_decay=args.lr_decay,
-        keep_datasets=args.keep_datasets,
+        retrain=args.retrain, keep_datasets=args.keep_datasets,
         progress=not args.no_progress,
     )
     print(table_markdown(state))
@@ -113,6 +122,7 @@ def run_dagger(
     batch_size: int = 8,
     precision: str = "auto",
     lr_decay: str = "constant",
+    retrain: str = "chain",
     keep_datasets: bool = False,
     progress: bool = True,
 ) -> dict:
@@ -133,6 +143,8 @@ def run_dagger(
                          f"tasks; expected some of {sorted(known)}")
     if lr_decay not in LR_DECAYS:
         raise ValueError(f"--lr-decay {lr_decay}: expected one of {', '.join(LR_DECAYS)}")
+    if retrain not in RETRAINS:
+        raise ValueError(f"--retrain {retrain}: expected one of {', '.join(RETRAINS)}")
     relabel_configs = _relabel_configs()
     if dataset_config not in relabel_configs:
         raise ValueError(f"--dataset-config {dataset_config}: expected a synthetic_driving "
@@ -147,7 +159,7 @@ def run_dagger(
                 "tasks": tasks, "seed": seed, "route_length": route_length,
                 "dataset_config": dataset_config, "precision": precision,
                 "batch_size": batch_size, "drive_episodes": drive_episodes,
-                "lr_decay": lr_decay}
+                "lr_decay": lr_decay, "retrain": retrain}
     with locks.exclusive(out, "DAgger run directory"):
         state = _read_state(out, settings)
         state["settings"]["iterations"] = max(iterations, state["settings"].get("iterations", 0))
@@ -181,7 +193,12 @@ def run_dagger(
                     "build_s": time.perf_counter() - start,
                 }
                 save()
-            if "model" not in record:
+            if "model" not in record and retrain == "trajectory":
+                record["model"] = _retrain_trajectory(
+                    base, models[i], out / "trajectories" / f"iter{i}", dataset, data_dir,
+                    steps, progress, lr_decay)
+                save()
+            elif "model" not in record:
                 record["model"] = _train(models[i - 1], models[i], dataset, data_dir, steps,
                                          progress, lr_decay)
                 save()
@@ -281,6 +298,49 @@ def iteration_config(config: Any, step: int, steps: int, dataset: str,
         changes.update({"lr_schedule.kind": "cosine", "lr_schedule.decay_start": step,
                         "lr_schedule.decay_end": step + steps, "lr_schedule.final_scale": 0.0})
     return config_lib.replace(config, changes)
+
+
+def trajectory_config(cict: Any, steps: int, dataset: str,
+                      lr_decay: str = "constant") -> Any:
+    """The ``TrajectoryTrainConfig`` of a trajectory model trained alone, from scratch,
+    ``steps`` steps on ``dataset``: the hierarchical config ``cict``'s trajectory model, loss,
+    optimizer, batch size, seed and logging; the rate is constant, or with
+    ``lr_decay="cosine"`` falls by a cosine from its full value to 0 at the last step."""
+    from cict_jax.config import LRScheduleConfig, TrajectoryTrainConfig
+
+    # Not the base's schedule: that one was laid out over the base's own steps.
+    schedule = LRScheduleConfig(kind="cosine" if lr_decay == "cosine" else "constant")
+    return TrajectoryTrainConfig(
+        model=cict.trajectory, loss=cict.loss, optimizer=cict.optimizer, lr_schedule=schedule,
+        dataset=dataset, batch_size=cict.batch_size, num_steps=steps,
+        queries_per_sample=cict.queries_per_sample, eval_every=cict.eval_every,
+        eval_limit=cict.eval_limit, checkpoint_every=cict.checkpoint_every,
+        max_to_keep=cict.max_to_keep, log_every=cict.log_every, seed=cict.seed)
+
+
+def _retrain_trajectory(base: Path, workdir: Path, trajectory_dir: Path, dataset: str,
+                        data_dir: Path, steps: int, progress: bool, lr_decay: str) -> dict:
+    """Model i of ``--retrain trajectory``: a trajectory model trained alone (resuming in
+    ``trajectory_dir``), composed with ``base``'s G and D into ``workdir``."""
+    import jax
+
+    from cict_jax import config as config_lib
+    from cict_jax.config import CICTTrainConfig
+    from cict_jax.io import checkpoints
+    from cict_jax.train import compose, loop
+
+    _, saved, _ = checkpoints.read_json_items(base)
+    cict = config_lib.from_dict(CICTTrainConfig, saved, f"{base} config")
+    config = trajectory_config(cict, steps, dataset, lr_decay)
+    start = time.perf_counter()
+    summary = loop.train_and_evaluate(config, trajectory_dir, data_dir=data_dir,
+                                      progress=progress)
+    jax.clear_caches()
+    if not workdir.exists():
+        compose.compose_checkpoint(base, trajectory_dir, workdir)
+    return {"workdir": str(workdir), "trajectory_workdir": str(trajectory_dir),
+            "step": int(summary["step"]), "train_s": time.perf_counter() - start,
+            "validation": summary["validation"]}
 
 
 def _train(previous: Path, workdir: Path, dataset: str, data_dir: Path, steps: int,
