@@ -61,7 +61,7 @@ def average_trees(trees: Sequence[Any]) -> Any:
     return jax.tree.unflatten(structure, means)
 
 
-def _state_template(kind: str, saved: dict, workdir: Path):
+def training_state_template(kind: str, saved: dict, workdir: Path):
     """(config, abstract full training state) of a checkpoint's kind and saved config."""
     from cict_jax.train import combined, state
 
@@ -153,7 +153,7 @@ def average_checkpoints(
             raise checkpoints.CheckpointError(
                 f"{workdir}: checkpoint {step} is of another model than checkpoint "
                 f"{chosen[-1]}; only checkpoints of one architecture can be averaged")
-    config, template = _state_template(kind, saved, workdir)
+    config, template = training_state_template(kind, saved, workdir)
     states = [checkpoints.restore(workdir, template, step)[1] for step in chosen]
     averaged = _with_averaged_params(kind, states)
     out_meta = {**meta, "averaged_steps": chosen, "averaged_from": str(workdir.absolute())}

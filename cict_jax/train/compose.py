@@ -25,8 +25,6 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-import jax
-
 from cict_jax import config as config_lib
 from cict_jax.config import CICTTrainConfig, ConfigError, TrajectoryTrainConfig
 from cict_jax.io import checkpoints, files
@@ -55,17 +53,11 @@ def composed_config(cict: CICTTrainConfig, trajectory: TrajectoryTrainConfig,
 
 def _restore(workdir: Path, kind: str) -> tuple[Any, Any, int, dict]:
     """(config, full training state, step, metadata) of ``workdir``'s newest checkpoint."""
-    from cict_jax.train import combined, state
+    from cict_jax.train.averaging import training_state_template
 
     step, saved, meta = checkpoints.read_json_items(workdir)
     check_model_kind(workdir, meta, kind)
-    if kind == CICT_MODEL_KIND:
-        config = config_lib.from_dict(CICTTrainConfig, saved, f"{workdir} config")
-        template = jax.eval_shape(lambda: combined.create_cict_state(jax.random.key(0), config))
-    else:
-        config = config_lib.from_dict(TrajectoryTrainConfig, saved, f"{workdir} config")
-        template = jax.eval_shape(lambda: state.create_trajectory_state(
-            jax.random.key(0), config.model, config.optimizer))
+    config, template = training_state_template(kind, saved, workdir)
     return config, checkpoints.restore(workdir, template, step)[1], step, meta
 
 

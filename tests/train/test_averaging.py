@@ -84,7 +84,8 @@ def test_a_hierarchical_run_averages_g_and_the_trajectory_model(tiny_cict_workdi
     assert meta["averaged_steps"] == [2, 4] and meta["model"] == "cict"
     assert (out / "config.json").is_file()
     # The optimizer state is the newest step's: the trajectory model's Adam moments match.
-    template = averaging._state_template("cict", checkpoints.read_json_items(out)[1], out)[1]
+    saved = checkpoints.read_json_items(out)[1]
+    template = averaging.training_state_template("cict", saved, out)[1]
     _, avg_state = checkpoints.restore(out, template, 4)
     _, newest = checkpoints.restore(tiny_cict_workdir, template, 4)
     for got, want in zip(jax.tree.leaves(avg_state.trajectory.opt_state),
