@@ -42,6 +42,7 @@ INVALID = {
     "latency_ms": "-5",
     "lidar": "{dir}",
     "limit": "0",
+    "lr_decay": "linear",
     "manual_dir": "{missing}",
     "max_offset": "0",
     "mode": "sideways",
@@ -53,6 +54,7 @@ INVALID = {
     "preview_s": "-0.2",
     "preset": "huge",
     "random_gap": "6,2",
+    "retrain": "everything",
     "route": "{missing}",
     "route_command": "north",
     "route_length": "10",
@@ -108,6 +110,7 @@ REQUIRED = {
     ("import-torch",): ["--trajectory", "{file}", "--workdir", "{tmp}/w"],
     ("export-torch",): ["--workdir", "{dir}", "--out", "{tmp}/out"],
     ("average-checkpoints",): ["--workdir", "{dir}", "--last", "2", "--out", "{tmp}/out"],
+    ("compose",): ["--generator", "{dir}", "--trajectory", "{dir}", "--out", "{tmp}/out"],
 }
 
 
