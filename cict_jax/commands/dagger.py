@@ -82,8 +82,9 @@ def register(subparsers) -> None:
     p.add_argument("--precision", default="auto", choices=arguments.PRECISIONS,
                    help="G's compute dtype while driving (as `cict drive --precision`)")
     p.add_argument("--lr-decay", default="constant", choices=LR_DECAYS,
-                   help="learning rate within each iteration's steps: constant (the base "
-                        "model's schedule, default) or cosine (from the full rate to 0)")
+                   help="learning rate within each iteration's steps: constant (default; "
+                        "the chain keeps the base model's schedule) or cosine (from the full "
+                        "rate to 0)")
     p.add_argument("--retrain", default="chain", choices=RETRAINS,
                    help="chain (default): model i is model i-1 trained --steps more steps; "
                         "trajectory: the base's G with a trajectory model trained alone, "
@@ -286,6 +287,16 @@ def _build(dataset: str, data_dir: Path, manual_dir: Path):
     return build.build(dataset, data_dir, manual_dir)
 
 
+def _saved_config(workdir: Path) -> tuple[int, Any]:
+    """(newest step, its ``CICTTrainConfig``) of a `cict train` workdir."""
+    from cict_jax import config as config_lib
+    from cict_jax.config import CICTTrainConfig
+    from cict_jax.io import checkpoints
+
+    step, saved, _ = checkpoints.read_json_items(workdir)
+    return step, config_lib.from_dict(CICTTrainConfig, saved, f"{workdir} config")
+
+
 def iteration_config(config: Any, step: int, steps: int, dataset: str,
                      lr_decay: str = "constant") -> Any:
     """The training config of an iteration that trains the model of ``config``, saved at
@@ -324,14 +335,9 @@ def _retrain_trajectory(base: Path, workdir: Path, trajectory_dir: Path, dataset
     ``trajectory_dir``), composed with ``base``'s G and D into ``workdir``."""
     import jax
 
-    from cict_jax import config as config_lib
-    from cict_jax.config import CICTTrainConfig
-    from cict_jax.io import checkpoints
     from cict_jax.train import compose, loop
 
-    _, saved, _ = checkpoints.read_json_items(base)
-    cict = config_lib.from_dict(CICTTrainConfig, saved, f"{base} config")
-    config = trajectory_config(cict, steps, dataset, lr_decay)
+    config = trajectory_config(_saved_config(base)[1], steps, dataset, lr_decay)
     start = time.perf_counter()
     summary = loop.train_and_evaluate(config, trajectory_dir, data_dir=data_dir,
                                       progress=progress)
@@ -350,13 +356,10 @@ def _train(previous: Path, workdir: Path, dataset: str, data_dir: Path, steps: i
     ``lr_decay="cosine"``: full until the copied step, then cosine to 0 at the last step."""
     import jax
 
-    from cict_jax import config as config_lib
-    from cict_jax.config import CICTTrainConfig
-    from cict_jax.io import checkpoints, files, locks
+    from cict_jax.io import files, locks
     from cict_jax.train import loop
 
-    step, saved, _ = checkpoints.read_json_items(previous)
-    config = config_lib.from_dict(CICTTrainConfig, saved, f"{previous} config")
+    step, config = _saved_config(previous)
     config = iteration_config(config, step, steps, dataset, lr_decay)
     if not workdir.exists():
         files.write_dir_atomically(
