@@ -6,6 +6,10 @@ Per sample, over the valid label times of the horizon [0, T]:
   FDE  L2 distance at the last valid ground-truth time (m)
   E_x  mean absolute longitudinal error (ego x of t0, m)
   E_y  mean absolute lateral error (ego y of t0, m)
+  B_y  mean signed lateral error, prediction minus label (m; > 0: left of the label): a
+       steady sideways offset that E_y cannot tell from scatter (a plan 0.3 m right of the
+       lane centre on every frame drives into parked cars; one that scatters 0.3 m either side
+       does not)
   E_v  mean absolute speed error | |v_gen| - |v_gt| | (m/s)
   S    mean absolute jerk |j| of the generated trajectory (m/s^3): exact third derivative for
        continuous models, third finite difference for discrete ones (``jerk_method`` says
@@ -23,7 +27,8 @@ import numpy as np
 
 from cict_jax.datatypes import Kinematics, TrajectoryLabels
 
-METRIC_NAMES = ("ADE", "FDE", "E_x", "E_y", "E_v", "S")
+METRIC_NAMES = ("ADE", "FDE", "E_x", "E_y", "E_v", "S")  # the paper's table
+BIAS_NAMES = ("B_y",)  # signed, in the JSON of every table; `cict eval` prints it
 
 
 def masked_mean(values: jax.Array, valid: jax.Array, axis: int | None = -1) -> jax.Array:
@@ -36,7 +41,7 @@ def masked_mean(values: jax.Array, valid: jax.Array, axis: int | None = -1) -> j
 def displacement_errors(
     predicted: jax.Array, target: jax.Array, valid: jax.Array
 ) -> dict[str, jax.Array]:
-    """ADE, FDE, E_x, E_y of positions.
+    """ADE, FDE, E_x, E_y, B_y of positions.
 
     Args:
       predicted, target: (B, N, 2) metres, ego frame of t0, matched by time.
@@ -54,6 +59,7 @@ def displacement_errors(
         "FDE": fde,
         "E_x": masked_mean(jnp.abs(diff[..., 0]), valid),
         "E_y": masked_mean(jnp.abs(diff[..., 1]), valid),
+        "B_y": masked_mean(diff[..., 1], valid),
         "valid": jnp.any(valid, axis=-1),
     }
 
@@ -95,7 +101,7 @@ def trajectory_metrics(predicted: Kinematics, labels: TrajectoryLabels) -> dict[
       predicted: Kinematics (B, N, 2) at ``labels.times`` with velocity and jerk.
       labels: TrajectoryLabels (B, N).
     Returns:
-      ``ADE FDE E_x E_y E_v S`` (B,) and ``valid`` (B,).
+      ``ADE FDE E_x E_y B_y E_v S`` (B,) and ``valid`` (B,).
     """
     out = displacement_errors(predicted.position, labels.positions, labels.valid)
     out["E_v"] = speed_error(predicted.velocity, labels.velocities, labels.valid)

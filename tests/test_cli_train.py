@@ -108,6 +108,7 @@ def test_eval_table_has_model_oracle_baseline_and_iou(trained, data_dir, capsys,
     captured = capsys.readouterr()
     out = captured.out
     assert "| CICT (CI+CT) |" in out and "| constant velocity |" in out and "IoU" in out
+    assert "| E_v | S | B_y | IoU |" in out
     result = json.loads((trained / "eval_test.json").read_text())
     rows = result["metrics"]
     assert set(rows) == {"CICT (CI+CT)", "CT on I_gt maps", "constant velocity",
@@ -118,6 +119,8 @@ def test_eval_table_has_model_oracle_baseline_and_iou(trained, data_dir, capsys,
     for row in rows.values():
         assert row["num_samples"] == test_size
         assert row["ADE"] >= 0 and row["FDE"] >= 0
+        # the signed mean of each sample's lateral errors is no larger than their mean size
+        assert abs(row["B_y"]) <= row["E_y"] + 1e-6
     assert 0.0 <= rows["CICT (CI+CT)"]["IoU"] <= 1.0
     assert (trained / "eval_test.md").read_text().count("|") > 10
 

@@ -46,6 +46,33 @@ def test_padding_is_masked_and_fde_uses_the_last_valid_time():
     )
 
 
+def test_signed_lateral_bias_tells_an_offset_from_scatter():
+    """B_y: a plan 0.3 m right of the labels at every time has B_y = -0.3 and E_y = 0.3; one
+    that alternates 0.3 m either side has B_y = 0 and the same E_y."""
+    true_pos, _ = straight(9.0)
+    valid = np.ones((1, 31), bool)
+    right = true_pos.copy()
+    right[..., 1] -= 0.3
+    out = metrics.displacement_errors(right, true_pos, valid)
+    assert float(out["B_y"][0]) == pytest.approx(-0.3)
+    assert float(out["E_y"][0]) == pytest.approx(0.3)
+    scatter = true_pos.copy()
+    scatter[0, :30, 1] += 0.3 * np.where(np.arange(30) % 2, 1.0, -1.0)  # 15 left, 15 right
+    valid[0, 30] = False
+    scatter[0, 30, 1] = 50.0  # padding does not count
+    out = metrics.displacement_errors(scatter, true_pos, valid)
+    assert float(out["B_y"][0]) == pytest.approx(0.0, abs=1e-6)
+    assert float(out["E_y"][0]) == pytest.approx(0.3)
+    # the dataset's B_y averages the samples' signed values: offsets either side cancel
+    left = true_pos.copy()
+    left[..., 1] += 0.3
+    both = metrics.displacement_errors(np.concatenate([right, left]),
+                                       np.concatenate([true_pos, true_pos]),
+                                       np.ones((2, 31), bool))
+    agg = metrics.aggregate(both)
+    assert agg["B_y"] == pytest.approx(0.0, abs=1e-6) and agg["E_y"] == pytest.approx(0.3)
+
+
 def test_aggregate_skips_samples_without_labels():
     per = {"ADE": np.array([1.0, 3.0, 100.0]), "valid": np.array([True, True, False])}
     agg = metrics.aggregate([per])

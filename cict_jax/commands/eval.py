@@ -15,11 +15,11 @@ if TYPE_CHECKING:
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "eval",
-        help="evaluate a trained model: ADE, FDE, E_x, E_y, E_v, S",
+        help="evaluate a trained model: ADE, FDE, E_x, E_y, E_v, S, B_y",
         description=(
             "Evaluate the checkpoint in --workdir on a dataset split. Prints a markdown table (the"
             " model and the kinematic baselines: constant velocity, constant acceleration, CTRV, "
-            "CTRA) "
+            "CTRA; B_y is the signed mean lateral error, > 0 left of the labels) "
             "and writes it as JSON to workdir/eval_<split>.json; --figure writes predicted vs. "
             "ground-truth trajectories drawn on their potential maps (for a hierarchical model: on"
             " the maps made from G's intention)."
@@ -70,11 +70,12 @@ def run_hierarchical(args: argparse.Namespace) -> int:
     source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
     rows = evaluate_cict(params, config, source, batch_size=args.batch_size, limit=args.limit,
                          progress=not args.no_progress)
-    table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, "IoU"))
+    table = metrics.markdown_table(
+        rows, names=(*metrics.METRIC_NAMES, *metrics.BIAS_NAMES, "IoU"))
     header = (
         f"{dataset} {args.split}, step {step}, mode {config.mode}; S = mean |jerk| "
-        f"({jerk_kind(config.trajectory)} for CICT, analytic for the kinematic rows); IoU = "
-        "intention mask of G vs I_gt"
+        f"({jerk_kind(config.trajectory)} for CICT, analytic for the kinematic rows); B_y = "
+        "signed lateral error (> 0: left of the labels); IoU = intention mask of G vs I_gt"
     )
     print(header + "\n")
     print(table)
@@ -118,9 +119,10 @@ def run(args: argparse.Namespace) -> int:
     source = build.data_source(dataset, args.split, args.data_dir, build_missing=True)
     rows = evaluate(params, config, source, batch_size=args.batch_size, limit=args.limit,
                     progress=not args.no_progress)
-    table = metrics.markdown_table(rows)
+    table = metrics.markdown_table(rows, names=(*metrics.METRIC_NAMES, *metrics.BIAS_NAMES))
     print(f"{dataset} {args.split}, step {step}; S = mean |jerk| ({jerk_kind(config.model)} "
-          "for CICT, analytic for the kinematic rows)\n")
+          "for CICT, analytic for the kinematic rows); B_y = signed lateral error (> 0: left "
+          "of the labels)\n")
     print(table)
     result = {"dataset": dataset, "split": args.split, "step": step, "metrics": rows}
     files.write_json(table_path(args), result)

@@ -68,5 +68,5 @@ def test_train_step_is_pure(batch):
 def test_eval_step_reports_every_metric(batch):
     state = create_trajectory_state(jax.random.key(0), CONFIG.model, CONFIG.optimizer)
     out = jax.jit(make_trajectory_eval_step(CONFIG))(state.params, jax.tree.map(jnp.asarray, batch))
-    assert set(out) == {"ADE", "FDE", "E_x", "E_y", "E_v", "S", "valid"}
+    assert set(out) == {"ADE", "FDE", "E_x", "E_y", "B_y", "E_v", "S", "valid"}
     assert out["ADE"].shape == (CONFIG.batch_size,) and bool(out["valid"].all())
