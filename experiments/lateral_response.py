@@ -1,6 +1,6 @@
 """Where a trajectory model puts its plans sideways, open loop, on a dataset split.
 
-Three measurements, each at the probe times ``--times`` (default 1, 2, 3 s into the plan), on
+Four measurements, each at the probe times ``--times`` (default 1, 2, 3 s into the plan), on
 the dataset's potential maps (for a hierarchical ``cict train`` model: its trajectory model on
 the I_gt maps):
 
@@ -10,6 +10,11 @@ the I_gt maps):
 - follow slope: the least-squares slope of the plan's lateral position on the label's. 1: the
   plan goes as far sideways as the expert did; below 1 it pulls back towards straight ahead
   (on states off the expert's path, the recovery is then too weak).
+- turns: over the examples whose label ends more than ``--turn-offset`` metres sideways (2 m
+  by default: a junction turn or a lane change), the same error signed along the label's turn
+  (> 0: the plan is further into the turn than the label, it turns early or cuts the corner;
+  < 0: it turns late or wide). Tracked with a preview, a plan that turns early cuts the
+  corner closed loop, on the side where the parked cars are for a right turn.
 - shift response: every map of an example moved sideways by ``--shifts`` metres (the
   intention and the obstacles move, the car does not; the uncovered strip is 0, no-go). The
   median movement of the plan's lateral position, per shift, and its least-squares slope on the
@@ -34,6 +39,7 @@ import numpy as np
 
 PROBE_TIMES = (1.0, 2.0, 3.0)
 SHIFTS_M = (-1.0, -0.5, -0.25, 0.25, 0.5, 1.0)
+TURN_OFFSET_M = 2.0  # a label ending further sideways than this is a turn
 
 
 def shift_maps_sideways(maps: np.ndarray, metres: float) -> np.ndarray:
@@ -86,6 +92,26 @@ def lateral_statistics(plan_y: np.ndarray, label_y: np.ndarray,
             for j, t in enumerate(times)}
 
 
+def turn_statistics(plan_y: np.ndarray, label_y: np.ndarray, times: Sequence[float],
+                    min_offset: float) -> dict:
+    """Over the examples whose label at the last probe time lies more than ``min_offset`` m
+    sideways, per probe time: the mean lateral positions of the label and of the plan, and of
+    their difference, each signed along the label's turn (> 0: into the turn); ``examples``
+    counts them (the entries are NaN when there are none)."""
+    plan_y = np.asarray(plan_y, np.float64)
+    label_y = np.asarray(label_y, np.float64)
+    turning = np.abs(label_y[:, -1]) > min_offset
+    side = np.sign(label_y[turning, -1])[:, None]
+    label, plan = side * label_y[turning], side * plan_y[turning]
+
+    def mean(values, j):
+        return float(values[:, j].mean()) if len(values) else float("nan")
+
+    return {"examples": int(turning.sum()), "min_offset": float(min_offset),
+            **{f"{t:g}": {"label": mean(label, j), "plan": mean(plan, j),
+                          "into_turn": mean(plan - label, j)} for j, t in enumerate(times)}}
+
+
 def shift_response(moved: dict[float, np.ndarray],
                    times: Sequence[float] = PROBE_TIMES) -> dict[str, dict]:
     """From the plans' lateral movement (N, len(times)) for each map shift (m): per probe
@@ -123,7 +149,7 @@ def label_lateral(batch: dict, times: Sequence[float]) -> tuple[np.ndarray, np.n
 
 def measure(plan_y: Callable[[dict], np.ndarray], batches: Iterable[dict],
             times: Sequence[float] = PROBE_TIMES,
-            shifts: Sequence[float] = SHIFTS_M) -> dict:
+            shifts: Sequence[float] = SHIFTS_M, turn_offset: float = TURN_OFFSET_M) -> dict:
     """The three measurements over ``batches`` (host batches with ``maps``, ``times``,
     ``positions``, ``valid``). ``plan_y(batch)`` is the plans' lateral positions at ``times``
     (B, len(times)) for a host batch."""
@@ -143,7 +169,8 @@ def measure(plan_y: Callable[[dict], np.ndarray], batches: Iterable[dict],
                          f"{max(times)} s")
     plans, labels = np.concatenate(plans), np.concatenate(labels)
     out = {"examples": int(len(plans)), "times": [float(t) for t in times],
-           "lateral": lateral_statistics(plans, labels, times)}
+           "lateral": lateral_statistics(plans, labels, times),
+           "turns": turn_statistics(plans, labels, times, turn_offset)}
     if moved:
         out["shift"] = shift_response({s: np.concatenate(v) for s, v in moved.items()}, times)
     return out
@@ -199,6 +226,14 @@ def markdown(summary: dict) -> str:
         gain = summary["shift"][t]["gain"] if "shift" in summary else float("nan")
         lines.append(f"| {t} | {row['bias']:+.3f} | {row['abs_error']:.3f} | "
                      f"{row['follow_slope']:.2f} | {gain:.2f} |")
+    turns = summary["turns"]
+    lines += ["", f"{turns['examples']} turning examples (label ending more than "
+              f"{turns['min_offset']:g} m sideways), signed along the turn (> 0: into it):", "",
+              "| t (s) | label | plan | plan - label |", "|---:|---:|---:|---:|"]
+    for t in times:
+        row = turns[t]
+        lines.append(f"| {t} | {row['label']:+.3f} | {row['plan']:+.3f} | "
+                     f"{row['into_turn']:+.3f} |")
     if "shift" in summary:
         shifts = list(summary["shift"][times[0]]["median"])
         lines += ["", "median movement of the plan (m) per map shift (m):", "",
@@ -242,6 +277,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="sideways map shifts, m, multiples of 0.125, non-zero; write "
                              "--shifts=-1,1 when the first is negative "
                              "(default -1,-0.5,-0.25,0.25,0.5,1)")
+    parser.add_argument("--turn-offset", default=TURN_OFFSET_M,
+                        type=arguments.positive_float,
+                        help="a label ending further sideways (m) is a turn (default 2)")
     parser.add_argument("--out", default=None, type=arguments.output_dir)
     args = parser.parse_args(argv)
     if any(s == 0 for s in args.shifts):
@@ -268,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     batches = input_pipeline.eval_batches(source, args.batch_size, limit=args.limit,
                                           model=model_config)
     summary = measure(trajectory_plan_fn(model_config, params, args.times), batches,
-                      times=args.times, shifts=args.shifts)
+                      times=args.times, shifts=args.shifts, turn_offset=args.turn_offset)
     summary = {"workdir": str(args.workdir), "step": int(step), "dataset": dataset,
                "split": args.split, **summary}
     table = markdown(summary)

@@ -50,6 +50,21 @@ def test_lateral_statistics_hand_worked():
         lr.lateral_statistics(plan[:, :1], label, times=(1.0, 2.0))
 
 
+def test_turn_statistics_are_signed_along_each_turn():
+    # a left and a right turn, each planned 0.3 m further into the turn at 1 s and 0.5 m
+    # short of it at 3 s; a straight example is left out
+    label = np.array([[1.0, 4.0], [-1.0, -6.0], [0.1, 0.5]])
+    plan = label + np.array([[0.3, -0.5], [-0.3, 0.5], [2.0, 2.0]])
+    turns = lr.turn_statistics(plan, label, (1.0, 3.0), min_offset=2.0)
+    assert turns["examples"] == 2
+    assert turns["1"] == {"label": pytest.approx(1.0), "plan": pytest.approx(1.3),
+                          "into_turn": pytest.approx(0.3)}
+    assert turns["3"] == {"label": pytest.approx(5.0), "plan": pytest.approx(4.5),
+                          "into_turn": pytest.approx(-0.5)}
+    none = lr.turn_statistics(plan, label, (1.0, 3.0), min_offset=10.0)
+    assert none["examples"] == 0 and np.isnan(none["1"]["into_turn"])
+
+
 def test_labels_are_interpolated_and_short_ones_left_out():
     times = np.tile(np.arange(0.0, 3.01, 0.5), (2, 1))
     positions = np.zeros(times.shape + (2,))
@@ -96,7 +111,7 @@ def test_measure_recovers_the_gain_of_a_model_that_follows_its_maps():
     probe = (1.0, 3.0)
     centres = [-1.0, 0.0, 0.5, 2.0]
     summary = lr.measure(_stripe_follower(0.6, probe), [_batch(centres[:2]), _batch(centres[2:])],
-                         times=probe, shifts=(-0.5, 0.25, 1.0))
+                         times=probe, shifts=(-0.5, 0.25, 1.0), turn_offset=1.5)
     assert summary["examples"] == 4 and summary["times"] == [1.0, 3.0]
     for t, fraction in (("1", 1 / 3), ("3", 1.0)):
         assert summary["shift"][t]["gain"] == pytest.approx(0.6 * fraction, rel=1e-6)
@@ -105,6 +120,10 @@ def test_measure_recovers_the_gain_of_a_model_that_follows_its_maps():
         assert summary["lateral"][t]["follow_slope"] == pytest.approx(0.6, rel=1e-6)
     assert summary["lateral"]["3"]["bias"] == pytest.approx(-0.4 * np.mean(centres), rel=1e-6)
     table = lr.markdown(summary)
+    # one turn (the stripe 2 m left, beyond 1.5 m): its plan reaches 0.6 of the label
+    assert summary["turns"]["examples"] == 1
+    assert summary["turns"]["3"]["into_turn"] == pytest.approx(-0.8, rel=1e-6)
+    assert "| 3 | +2.000 | +1.200 | -0.800 |" in lr.markdown(summary)
     assert "| 3 | -0.150 | 0.350 | 0.60 | 0.60 |" in table
     assert "| 1 | -0.100 | +0.050 | +0.200 |" in table
     with pytest.raises(ValueError, match="non-zero shifts"):
