@@ -1050,9 +1050,14 @@ _SMALL = {
 }
 
 # Closed-loop driving: the small networks on the noise-injected recordings, sized for about
-# 2 hours on 2 idle cores.
+# 2 hours on 2 idle cores. The plan leaves along the car's heading (anchor origin_velocity:
+# y'(0) = (v0, 0)): on one build of drive_relabel the same trajectory model behind the same G
+# won 80 / 80 / 40 % of NoCrash empty / regular / dense with it and 60 / 50 / 0 % with the
+# position anchor alone, whose plans may set off sideways and, tracked with a preview, turn
+# into junctions early.
 _DRIVE = {
     **_SMALL,
+    "trajectory.anchor": "origin_velocity",
     "dataset": "synthetic_driving/drive",
     "batch_size": 16,
     "num_steps": 3000,
@@ -1086,7 +1091,7 @@ TRAJECTORY_PRESETS = {
     # steps/s on 2 cores. The rate decays to 0: at a constant rate the plans' lateral offset
     # wanders by tenths of a metre between checkpoints.
     "drive": {
-        **{f"model.{key.split('.', 1)[1]}": value for key, value in _SMALL.items()
+        **{f"model.{key.split('.', 1)[1]}": value for key, value in _DRIVE.items()
            if key.startswith("trajectory.")},
         "dataset": "synthetic_driving/drive_relabel",
         "batch_size": 16,

@@ -1,5 +1,8 @@
 """The `drive` preset of `cict train`: the `small` networks on synthetic_driving/drive,
-trained longer; the other presets keep their values."""
+trained longer, the plans anchored at the car's velocity; the other presets keep their
+values."""
+
+import dataclasses
 
 import pytest
 
@@ -11,7 +14,9 @@ from data_pipelines import build
 def test_drive_preset_trains_the_small_networks_longer_on_the_drive_dataset():
     drive, small = preset("drive"), preset("small")
     assert drive.dataset == "synthetic_driving/drive"
-    assert drive.intention == small.intention and drive.trajectory == small.trajectory
+    assert drive.intention == small.intention
+    # the small trajectory model, its plans leaving along the car's heading
+    assert drive.trajectory == dataclasses.replace(small.trajectory, anchor="origin_velocity")
     assert drive.loss == small.loss and drive.optimizer == small.optimizer
     assert drive.mode == small.mode and drive.trajectory_maps == small.trajectory_maps
     assert drive.num_steps * drive.batch_size > 10 * small.num_steps * small.batch_size
