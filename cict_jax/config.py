@@ -1052,9 +1052,9 @@ _SMALL = {
 # Closed-loop driving: the small networks on the noise-injected recordings, sized for about
 # 2 hours on 2 idle cores. The plan leaves along the car's heading (anchor origin_velocity:
 # y'(0) = (v0, 0)): on one build of drive_relabel the same trajectory model behind the same G
-# won 80 / 80 / 40 % of NoCrash empty / regular / dense with it and 60 / 50 / 0 % with the
-# position anchor alone, whose plans may set off sideways and, tracked with a preview, turn
-# into junctions early.
+# won 80 / 80 / 40 % of NoCrash empty / regular / dense (training towns, one seed) with it
+# and 60 / 50 / 0 % with the position anchor alone (origin), though its open-loop ADE was a
+# little higher.
 _DRIVE = {
     **_SMALL,
     "trajectory.anchor": "origin_velocity",
