@@ -42,16 +42,24 @@ SHIFTS_M = (-1.0, -0.5, -0.25, 0.25, 0.5, 1.0)
 TURN_OFFSET_M = 2.0  # a label ending further sideways than this is a turn
 
 
-def shift_maps_sideways(maps: np.ndarray, metres: float) -> np.ndarray:
-    """``maps`` (..., H, W) potential maps moved ``metres`` to the left (ego +y; negative: to
-    the right), whole cells of ``potential_map.RESOLUTION``; the strip uncovered is 0."""
+def shift_cells(metres: float) -> int:
+    """A sideways shift in whole map cells (``potential_map.RESOLUTION``); anything else is
+    refused."""
     from cict_jax import potential_map as pm
 
     cells = metres / pm.RESOLUTION
     if abs(cells - round(cells)) > 1e-6:
         raise ValueError(f"--shifts: {metres} m is not a multiple of the map's "
                          f"{pm.RESOLUTION} m cells")
-    cells = int(round(cells))
+    return int(round(cells))
+
+
+def shift_maps_sideways(maps: np.ndarray, metres: float) -> np.ndarray:
+    """``maps`` (..., H, W) potential maps moved ``metres`` to the left (ego +y; negative: to
+    the right), whole cells of ``potential_map.RESOLUTION``; the strip uncovered is 0."""
+    from cict_jax import potential_map as pm
+
+    cells = shift_cells(metres)
     if maps.shape[-1] != pm.MAP_WIDTH:
         raise ValueError(f"maps: expected (..., {pm.MAP_HEIGHT}, {pm.MAP_WIDTH}), got "
                          f"{maps.shape}")
@@ -294,11 +302,9 @@ def main(argv: list[str] | None = None) -> int:
     if model_config.inputs == "camera":
         parser.error("--workdir: the model reads camera frames, not potential maps; the "
                      "shift response needs a model of the maps")
-    from cict_jax import potential_map as pm
-
     for s in args.shifts:  # refuse a shift off the map's cells before reading any data
         try:
-            shift_maps_sideways(np.zeros((1, pm.MAP_HEIGHT, pm.MAP_WIDTH), np.float32), s)
+            shift_cells(s)
         except ValueError as error:
             parser.error(str(error))
     dataset = args.dataset or trained_on
