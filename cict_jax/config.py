@@ -731,6 +731,42 @@ class LRScheduleConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class StoppedCarConfig:
+    """The stopped-car augmentation of `cict train-trajectory`'s training examples
+    (``cict_jax.io.augment``): a car standing on the path ahead drawn into the past maps, the
+    label re-timed to the expert's braking for it.
+
+    Attributes:
+      probability: fraction of examples augmented (0: off).
+      gap: (min, max) metres from the ego's front bumper to the car's rear, drawn uniformly;
+        the minimum is raised to what the emergency brake can still stop in from v0.
+      lateral: metres the car's centre is moved off the path, drawn uniformly in +- this.
+      length, width, height: (min, max) metres of the car's box, drawn uniformly.
+    """
+
+    probability: float = 0.0
+    gap: tuple[float, float] = (1.0, 22.0)
+    lateral: float = 0.3
+    length: tuple[float, float] = (4.0, 4.8)
+    width: tuple[float, float] = (1.7, 1.95)
+    height: tuple[float, float] = (1.4, 1.8)
+
+    def __post_init__(self) -> None:
+        check_field_types(self)
+        if not 0.0 <= self.probability <= 1.0:
+            raise ConfigError(f"StoppedCarConfig.probability: expected a fraction in [0, 1], "
+                             f"got {self.probability}")
+        for name in ("gap", "length", "width", "height"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi:
+                raise ConfigError(f"StoppedCarConfig.{name}: expected (min, max) metres with "
+                                 f"0 < min <= max, got {(lo, hi)}")
+        if not self.lateral >= 0:
+            raise ConfigError(f"StoppedCarConfig.lateral: expected metres >= 0, got "
+                             f"{self.lateral}")
+
+
+@dataclasses.dataclass(frozen=True)
 class TrajectoryTrainConfig:
     """Everything `cict train-trajectory` needs; saved as JSON beside every checkpoint.
 
@@ -749,6 +785,7 @@ class TrajectoryTrainConfig:
       max_to_keep: checkpoints kept (>= 1: the newest is always kept).
       log_every: log every this many steps (and at the end).
       seed: parameters, dropout and the data order.
+      stopped_cars: the stopped-car augmentation of the training examples (off by default).
     """
 
     model: TrajectoryConfig = dataclasses.field(default_factory=TrajectoryConfig)
@@ -765,6 +802,7 @@ class TrajectoryTrainConfig:
     max_to_keep: int = 3
     log_every: int = 20
     seed: int = 0
+    stopped_cars: StoppedCarConfig = dataclasses.field(default_factory=StoppedCarConfig)
 
     def __post_init__(self) -> None:
         check_field_types(self)

@@ -184,10 +184,10 @@ def measure(plan_y: Callable[[dict], np.ndarray], batches: Iterable[dict],
     return out
 
 
-def trajectory_plan_fn(model_config, params,
-                       times: Sequence[float]) -> Callable[[dict], np.ndarray]:
-    """``plan_y(batch)`` of a trajectory model: the lateral positions of its plans at
-    ``times`` (jit-compiled; one trace per batch size)."""
+def trajectory_position_fn(model_config, params,
+                           times: Sequence[float]) -> Callable[[dict], np.ndarray]:
+    """``positions(batch)`` of a trajectory model: its plans' positions at ``times``
+    (B, len(times), 2), metres in the ego frame (jit-compiled; one trace per batch size)."""
     import jax
     import jax.numpy as jnp
 
@@ -198,18 +198,26 @@ def trajectory_plan_fn(model_config, params,
     probe = np.asarray(times, np.float32)
 
     @jax.jit
-    def lateral(p, host_batch):
+    def position(p, host_batch):
         batch = batch_from_host(host_batch)
         conditions = traj.encode_batch(p, batch, model_config)
         query = jnp.broadcast_to(jnp.asarray(probe), (conditions.shape[0], probe.size))
         kin = traj.batch_kinematics(p, conditions, query, model_config, order=1,
                                     command=batch_command(batch, model_config))
-        return kin.position[..., 1]
+        return kin.position
 
-    def plan_y(batch: dict) -> np.ndarray:
-        return np.asarray(lateral(params, jax.tree.map(jnp.asarray, batch)))
+    def positions(batch: dict) -> np.ndarray:
+        return np.asarray(position(params, jax.tree.map(jnp.asarray, batch)))
 
-    return plan_y
+    return positions
+
+
+def trajectory_plan_fn(model_config, params,
+                       times: Sequence[float]) -> Callable[[dict], np.ndarray]:
+    """``plan_y(batch)`` of a trajectory model: the lateral positions of its plans at
+    ``times`` (B, len(times))."""
+    positions = trajectory_position_fn(model_config, params, times)
+    return lambda batch: positions(batch)[..., 1]
 
 
 def load_trajectory_model(workdir: str):

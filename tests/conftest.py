@@ -105,3 +105,36 @@ def tiny_cict_workdir(tmp_path_factory, synthetic_tiny_dir):
         assert rc == 0
 
     return _built_once(tmp_path_factory, "cict_train", train)
+
+
+@pytest.fixture
+def drive_example():
+    """``drive_example(v0=6.0, radius=None)``: the host example of a car driving at v0 (m/s)
+    along x, or along a left circle of ``radius`` m, for the past second (10 frames, 0.1 s
+    apart, with their ``motion_history``) and the 3 s label (31 times); free-space maps."""
+    import numpy as np
+
+    from cict_jax import potential_map as pm
+
+    def make(v0: float = 6.0, radius: float | None = None) -> dict:
+        k, dt = 10, 0.1
+        times = np.round(np.arange(31) * dt, 6)
+        s = v0 * times
+        if radius is None:
+            pos = np.stack([s, np.zeros_like(s)], 1)
+            vel = np.tile([v0, 0.0], (31, 1))
+            acc = np.zeros((31, 2))
+        else:
+            th = s / radius
+            pos = np.stack([radius * np.sin(th), radius * (1 - np.cos(th))], 1)
+            vel = v0 * np.stack([np.cos(th), np.sin(th)], 1)
+            acc = v0**2 / radius * np.stack([-np.sin(th), np.cos(th)], 1)
+        past_s = -v0 * dt * np.arange(k - 1, -1, -1)
+        history = np.stack([past_s, np.zeros(k), np.full(k, v0), np.zeros(k)], 1)
+        return {"maps": np.full((k, pm.MAP_HEIGHT, pm.MAP_WIDTH), pm.FREE, np.uint8),
+                "v0": np.float32(v0), "times": times.astype(np.float32),
+                "positions": pos.astype(np.float32), "velocities": vel.astype(np.float32),
+                "accelerations": acc.astype(np.float32), "valid": np.ones(31, bool),
+                "motion_history": history.astype(np.float32)}
+
+    return make

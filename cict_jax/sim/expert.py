@@ -124,6 +124,52 @@ def initial_memory(driver: DriverParams) -> ExpertMemory:
     return ExpertMemory(perceived=perceived, accel=0.0, steer=0.0, wander=0.0, emergencies=0)
 
 
+def longitudinal_accel(
+    driver: DriverParams,
+    v: float,
+    last_accel: float,
+    desired_speed: float,
+    gap: float,
+    v_lead: float,
+    stop: float,
+    leader_gap: float,
+    leader_v: float,
+    stop_gap: float,
+    dt: float,
+) -> tuple[float, bool]:
+    """The driver's acceleration command (m/s^2) and whether it is an emergency stop.
+
+    IDM towards ``desired_speed`` behind the perceived leader (``gap`` m, ``v_lead`` m/s) and
+    before the perceived stop point (``stop`` m, inf if none), released towards standstill so
+    the car stops without a jerk, within the comfort limits and the driver's jerk limit from
+    ``last_accel``; the emergency brake (``EMERGENCY_DECEL``) when the true gaps
+    (``leader_gap``, ``leader_v``, ``stop_gap``) need more than ``MAX_DECEL`` to stop 0.5 m
+    short, or are below 0.5 m.
+    """
+    a_des = _idm_scalar(v, desired_speed, gap, v_lead, driver.accel, driver.brake,
+                        driver.headway, driver.min_gap)
+    if math.isfinite(stop):
+        a_des = min(a_des, _idm_scalar(v, desired_speed, stop, 0.0, driver.accel, driver.brake,
+                                       1.2, 1.5))
+    # Release the brake towards standstill so the car stops without a jerk.
+    a_des = max(a_des, -math.sqrt(2.0 * driver.jerk * max(v, 0.0)) - 0.05)
+    a_des = _clip_scalar(a_des, -MAX_DECEL, MAX_ACCEL)
+    emergency = False
+    real_gap = min(leader_gap, stop_gap)
+    if math.isfinite(real_gap):
+        closing = v - (leader_v if leader_gap <= stop_gap else 0.0)
+        needed = closing**2 / (2 * max(real_gap - 0.5, 0.05)) if closing > 0 else 0.0
+        emergency = needed > MAX_DECEL or real_gap < 0.5
+    if emergency:
+        return (-EMERGENCY_DECEL if v > 0 else 0.0), True
+    step = driver.jerk * dt
+    accel = last_accel + _clip_scalar(a_des - last_accel, -step, step)
+    # Same standstill release after the jerk limit: braking that follows
+    # a = -sqrt(2 j v) reaches a = 0 exactly when v reaches 0, at jerk j.
+    accel = max(accel, -float(math.sqrt(2.0 * driver.jerk * max(v + accel * dt, 0.0))))
+    return accel, False
+
+
 def act(
     driver: DriverParams,
     memory: ExpertMemory,
@@ -174,27 +220,8 @@ def act(
             )[0]
         ),
     )
-    a_des = _idm_scalar(v, v0, gap, v_lead, driver.accel, driver.brake, driver.headway,
-                        driver.min_gap)
-    if math.isfinite(stop):
-        a_des = min(a_des, _idm_scalar(v, v0, stop, 0.0, driver.accel, driver.brake, 1.2, 1.5))
-    # Release the brake towards standstill so the car stops without a jerk.
-    a_des = max(a_des, -math.sqrt(2.0 * driver.jerk * max(v, 0.0)) - 0.05)
-    a_des = _clip_scalar(a_des, -MAX_DECEL, MAX_ACCEL)
-    emergency = False
-    real_gap = min(leader_gap, stop_gap)
-    if math.isfinite(real_gap):
-        closing = v - (leader_v if leader_gap <= stop_gap else 0.0)
-        needed = closing**2 / (2 * max(real_gap - 0.5, 0.05)) if closing > 0 else 0.0
-        emergency = needed > MAX_DECEL or real_gap < 0.5
-    if emergency:
-        accel = -EMERGENCY_DECEL if v > 0 else 0.0
-    else:
-        step = driver.jerk * dt
-        accel = memory.accel + _clip_scalar(a_des - memory.accel, -step, step)
-        # Same standstill release after the jerk limit: braking that follows
-        # a = -sqrt(2 j v) reaches a = 0 exactly when v reaches 0, at jerk j.
-        accel = max(accel, -float(math.sqrt(2.0 * driver.jerk * max(v + accel * dt, 0.0))))
+    accel, emergency = longitudinal_accel(driver, v, memory.accel, v0, gap, v_lead, stop,
+                                          leader_gap, leader_v, stop_gap, dt)
     # Lateral: slow wander around the lane centre, feed-forward curvature plus feedback.
     alpha = dt / driver.wander_tau
     wander = memory.wander * (1 - alpha) + driver.wander_sigma * math.sqrt(2 * alpha) * rng.normal()
@@ -214,3 +241,55 @@ def act(
         emergencies=memory.emergencies + int(emergency),
     )
     return Control(steer=steer, accel=accel), new_memory
+
+
+def stopping_profile(
+    driver: DriverParams,
+    v0: float,
+    a0: float,
+    gap: float,
+    horizon: float,
+    dt: float = 0.05,
+    max_brake: float = EMERGENCY_DECEL,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """How the driver brakes for a car standing ``gap`` metres ahead of its front bumper:
+    :func:`longitudinal_accel` against a stopped leader, seen without delay, integrated like
+    ``vehicle.step`` (a car that stops within a step covers v^2 / 2|a|).
+
+    Args:
+      v0: speed now, m/s (>= 0); a0: acceleration now, m/s^2 (the jerk limit starts there).
+      gap: metres from the front bumper to the standing car's rear (> 0).
+      horizon: seconds; dt: the integration step (the world's, 0.05 s).
+      max_brake: the vehicle's braking limit, m/s^2.
+    Returns:
+      (times, s, v, a), each (N,) with times = 0, dt, ..., >= horizon: distance travelled (m),
+      speed (m/s) and acceleration (m/s^2).
+    """
+    if not (v0 >= 0 and math.isfinite(v0)):
+        raise ValueError(f"stopping_profile: v0 must be a finite speed >= 0 m/s, got {v0!r}")
+    if not (gap > 0 and math.isfinite(gap)):
+        raise ValueError(f"stopping_profile: gap must be a finite distance > 0 m, got {gap!r}")
+    if not (horizon > 0 and dt > 0):
+        raise ValueError(f"stopping_profile: horizon and dt must be > 0 s, got {horizon}, {dt}")
+    steps = int(math.ceil(horizon / dt - 1e-9))
+    times = np.arange(steps + 1) * dt
+    s = np.zeros(steps + 1)
+    v = np.zeros(steps + 1)
+    a = np.zeros(steps + 1)
+    v[0], accel = float(v0), float(a0)
+    for k in range(steps + 1):
+        remaining = max(gap - s[k], 0.0)
+        accel, _ = longitudinal_accel(driver, v[k], accel, driver.desired_speed, remaining, 0.0,
+                                      math.inf, remaining, 0.0, math.inf, dt)
+        accel = _clip_scalar(accel, -max_brake, MAX_ACCEL)
+        a[k] = accel if v[k] > 0 or accel > 0 else 0.0
+        if k == steps:
+            break
+        v_new = v[k] + accel * dt
+        if v_new < 0:
+            dist = v[k] * v[k] / max(-2.0 * accel, 1e-12)
+        else:
+            dist = v[k] * dt + 0.5 * accel * dt**2
+        s[k + 1] = s[k] + max(dist, 0.0)
+        v[k + 1] = max(v_new, 0.0)
+    return times, s, v, a

@@ -135,7 +135,7 @@ def trajectory_task(
         place_batch=_identity,
         batches=lambda start: input_pipeline.train_iterator(
             train_source, config.batch_size, seed=config.seed, start_step=start,
-            model=config.model),
+            model=config.model, stopped_cars=config.stopped_cars),
         evaluate=run_eval,
         sample_panel=sample_panel,
         sample_every=0,  # TrajectoryTrainConfig has no sample_every: evaluations and the end
