@@ -62,6 +62,8 @@ positive_float = bounded(finite_float, lambda v: v > 0, "expected a number > 0",
                          "A finite number > 0 (a length, a speed).")
 non_negative_float = bounded(finite_float, lambda v: v >= 0, "expected a number >= 0",
                              "A finite number >= 0 (a latency).")
+fraction = bounded(finite_float, lambda v: 0 <= v <= 1, "expected a fraction in [0, 1]",
+                   "A number in [0, 1] (a share of examples).")
 
 
 def _nonempty(text: str) -> Path:

@@ -41,9 +41,9 @@ STATE_FILE = "dagger.json"
 TABLE_FILE = "dagger.md"
 # Settings a resumed run must share with the run in its directory.
 _RUN_KEYS = ("base", "steps", "episodes", "tasks", "seed", "route_length", "dataset_config",
-             "precision", "batch_size", "drive_episodes", "lr_decay", "retrain")
+             "precision", "batch_size", "drive_episodes", "lr_decay", "retrain", "stopped_cars")
 # What a run directory written before a setting existed had.
-_SETTING_HISTORY = {"lr_decay": "constant", "retrain": "chain"}
+_SETTING_HISTORY = {"lr_decay": "constant", "retrain": "chain", "stopped_cars": 0.0}
 LR_DECAYS = ("constant", "cosine")
 RETRAINS = ("chain", "trajectory")
 
@@ -89,6 +89,10 @@ def register(subparsers) -> None:
                    help="chain (default): model i is model i-1 trained --steps more steps; "
                         "trajectory: the base's G with a trajectory model trained alone, "
                         "from scratch, --steps steps on the build")
+    p.add_argument("--stopped-cars", default=0.0, type=arguments.fraction,
+                   help="--retrain trajectory: the fraction of training examples given a car "
+                        "standing on the path ahead, the label braking for it "
+                        "(TrajectoryTrainConfig.stopped_cars; default 0: none)")
     p.add_argument("--keep-datasets", action="store_true",
                    help="keep every iteration's build (each is several GB at drive_relabel)")
     p.add_argument("--no-progress", action="store_true")
@@ -101,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
         episodes=args.episodes, tasks=args.tasks, seed=args.seed, route_length=args.route_length,
         dataset_config=args.dataset_config, drive_episodes=args.drive_episodes,
         batch_size=args.batch_size, precision=args.precision, lr_decay=args.lr_decay,
-        retrain=args.retrain, keep_datasets=args.keep_datasets,
+        retrain=args.retrain, stopped_cars=args.stopped_cars,
+        keep_datasets=args.keep_datasets,
         progress=not args.no_progress,
     )
     print(table_markdown(state))
@@ -124,6 +129,7 @@ def run_dagger(
     precision: str = "auto",
     lr_decay: str = "constant",
     retrain: str = "chain",
+    stopped_cars: float = 0.0,
     keep_datasets: bool = False,
     progress: bool = True,
 ) -> dict:
@@ -146,6 +152,9 @@ def run_dagger(
         raise ValueError(f"--lr-decay {lr_decay}: expected one of {', '.join(LR_DECAYS)}")
     if retrain not in RETRAINS:
         raise ValueError(f"--retrain {retrain}: expected one of {', '.join(RETRAINS)}")
+    if stopped_cars and retrain != "trajectory":
+        raise ValueError(f"--stopped-cars {stopped_cars}: augments the training of a trajectory "
+                         "model trained alone; it needs --retrain trajectory")
     relabel_configs = _relabel_configs()
     if dataset_config not in relabel_configs:
         raise ValueError(f"--dataset-config {dataset_config}: expected a synthetic_driving "
@@ -160,7 +169,7 @@ def run_dagger(
                 "tasks": tasks, "seed": seed, "route_length": route_length,
                 "dataset_config": dataset_config, "precision": precision,
                 "batch_size": batch_size, "drive_episodes": drive_episodes,
-                "lr_decay": lr_decay, "retrain": retrain}
+                "lr_decay": lr_decay, "retrain": retrain, "stopped_cars": stopped_cars}
     with locks.exclusive(out, "DAgger run directory"):
         state = _read_state(out, settings)
         state["settings"]["iterations"] = max(iterations, state["settings"].get("iterations", 0))
@@ -197,7 +206,7 @@ def run_dagger(
             if "model" not in record and retrain == "trajectory":
                 record["model"] = _retrain_trajectory(
                     base, models[i], out / "trajectories" / f"iter{i}", dataset, data_dir,
-                    steps, progress, lr_decay)
+                    steps, progress, lr_decay, stopped_cars)
                 save()
             elif "model" not in record:
                 record["model"] = _train(models[i - 1], models[i], dataset, data_dir, steps,
@@ -312,12 +321,13 @@ def iteration_config(config: Any, step: int, steps: int, dataset: str,
 
 
 def trajectory_config(cict: Any, steps: int, dataset: str,
-                      lr_decay: str = "constant") -> Any:
+                      lr_decay: str = "constant", stopped_cars: float = 0.0) -> Any:
     """The ``TrajectoryTrainConfig`` of a trajectory model trained alone, from scratch,
     ``steps`` steps on ``dataset``: the hierarchical config ``cict``'s trajectory model, loss,
     optimizer, batch size, seed and logging; the rate is constant, or with
-    ``lr_decay="cosine"`` falls by a cosine from its full value to 0 at the last step."""
-    from cict_jax.config import LRScheduleConfig, TrajectoryTrainConfig
+    ``lr_decay="cosine"`` falls by a cosine from its full value to 0 at the last step; the
+    fraction ``stopped_cars`` of the examples gets a standing car (``StoppedCarConfig``)."""
+    from cict_jax.config import LRScheduleConfig, StoppedCarConfig, TrajectoryTrainConfig
 
     # Not the base's schedule: that one was laid out over the base's own steps.
     schedule = LRScheduleConfig(kind="cosine" if lr_decay == "cosine" else "constant")
@@ -326,18 +336,20 @@ def trajectory_config(cict: Any, steps: int, dataset: str,
         dataset=dataset, batch_size=cict.batch_size, num_steps=steps,
         queries_per_sample=cict.queries_per_sample, eval_every=cict.eval_every,
         eval_limit=cict.eval_limit, checkpoint_every=cict.checkpoint_every,
-        max_to_keep=cict.max_to_keep, log_every=cict.log_every, seed=cict.seed)
+        max_to_keep=cict.max_to_keep, log_every=cict.log_every, seed=cict.seed,
+        stopped_cars=StoppedCarConfig(probability=stopped_cars))
 
 
 def _retrain_trajectory(base: Path, workdir: Path, trajectory_dir: Path, dataset: str,
-                        data_dir: Path, steps: int, progress: bool, lr_decay: str) -> dict:
+                        data_dir: Path, steps: int, progress: bool, lr_decay: str,
+                        stopped_cars: float = 0.0) -> dict:
     """Model i of ``--retrain trajectory``: a trajectory model trained alone (resuming in
     ``trajectory_dir``), composed with ``base``'s G and D into ``workdir``."""
     import jax
 
     from cict_jax.train import compose, loop
 
-    config = trajectory_config(_saved_config(base)[1], steps, dataset, lr_decay)
+    config = trajectory_config(_saved_config(base)[1], steps, dataset, lr_decay, stopped_cars)
     start = time.perf_counter()
     summary = loop.train_and_evaluate(config, trajectory_dir, data_dir=data_dir,
                                       progress=progress)

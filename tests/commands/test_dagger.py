@@ -118,19 +118,25 @@ def test_cosine_decay_runs_each_iteration_from_the_full_rate_to_zero():
 
 
 def test_a_run_written_before_lr_decay_and_retrain_existed_resumes_as_constant_chain(tmp_path):
+    # ... and without stopped cars, a setting added later still
     settings = dict(base="/b", steps=2, episodes=1, tasks=None, seed=1, route_length=None,
                     dataset_config="tiny_relabel", precision="auto", batch_size=1,
                     drive_episodes=0)  # no lr_decay, no retrain: written before they existed
     (tmp_path / dagger.STATE_FILE).write_text(json.dumps(
         {"settings": settings, "base": {}, "iterations": []}))
-    now = {**settings, "lr_decay": "constant", "retrain": "chain"}
+    now = {**settings, "lr_decay": "constant", "retrain": "chain", "stopped_cars": 0.0}
     state = dagger._read_state(tmp_path, now)
     assert state["iterations"] == []
     with pytest.raises(runner.RunMismatchError, match="lr_decay: 'constant' there, 'cosine' now"):
         dagger._read_state(tmp_path, {**now, "lr_decay": "cosine"})
+    with pytest.raises(runner.RunMismatchError, match="stopped_cars: 0.0 there, 0.3 now"):
+        dagger._read_state(tmp_path, {**now, "stopped_cars": 0.3})
     with pytest.raises(ValueError, match="--lr-decay linear: expected one of constant, cosine"):
         dagger.run_dagger("/nonexistent", tmp_path / "x", iterations=1, steps=1, episodes=1,
                           lr_decay="linear")
+    with pytest.raises(ValueError, match="--stopped-cars 0.3: .* needs --retrain trajectory"):
+        dagger.run_dagger("/nonexistent", tmp_path / "x", iterations=1, steps=1, episodes=1,
+                          stopped_cars=0.3)
 
 
 def test_retraining_the_trajectory_model_alone_composes_it_with_the_base_g(tiny_cict_workdir,
@@ -138,8 +144,9 @@ def test_retraining_the_trajectory_model_alone_composes_it_with_the_base_g(tiny_
     base = tmp_path / "base"
     shutil.copytree(tiny_cict_workdir, base)
     out = tmp_path / "dagger"
-    state = dagger.run_dagger(base, out, **{**ARGS, "drive_episodes": 0, "steps": 3,
-                                            "retrain": "trajectory", "lr_decay": "cosine"})
+    retrain = {**ARGS, "drive_episodes": 0, "steps": 3, "retrain": "trajectory",
+               "lr_decay": "cosine", "stopped_cars": 0.5}
+    state = dagger.run_dagger(base, out, **retrain)
     (record,) = state["iterations"]
     assert record["model"]["step"] == 3 and "drive" not in record
     trajectory = out / "trajectories" / "iter1"
@@ -147,6 +154,7 @@ def test_retraining_the_trajectory_model_alone_composes_it_with_the_base_g(tiny_
     b_config, b_params, _ = checkpoint.load_cict_checkpoint(base)
     assert t_step == 3 and t_config.model == b_config.trajectory
     assert t_config.lr_schedule.kind == "cosine" and t_config.dataset.endswith("tiny_relabel")
+    assert t_config.stopped_cars.probability == 0.5
     config, params, step = checkpoint.load_cict_checkpoint(out / "models" / "iter1")
     assert step == 3 and config.trajectory == b_config.trajectory
     leaves = lambda tree: [a.tobytes() for a in jax.tree.leaves(tree)]  # noqa: E731
@@ -154,8 +162,6 @@ def test_retraining_the_trajectory_model_alone_composes_it_with_the_base_g(tiny_
     assert leaves(params.trajectory) == leaves(t_params)
     assert leaves(params.trajectory) != leaves(b_params.trajectory)
     # A rerun finds the iteration done.
-    assert dagger.run_dagger(base, out, **{**ARGS, "drive_episodes": 0, "steps": 3,
-                                           "retrain": "trajectory", "lr_decay": "cosine"}) == state
+    assert dagger.run_dagger(base, out, **retrain) == state
     with pytest.raises(runner.RunMismatchError, match="retrain: 'trajectory' there, 'chain' now"):
-        dagger.run_dagger(base, out, **{**ARGS, "drive_episodes": 0, "steps": 3,
-                                        "lr_decay": "cosine"})
+        dagger.run_dagger(base, out, **{**retrain, "retrain": "chain", "stopped_cars": 0.0})
