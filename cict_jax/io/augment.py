@@ -95,6 +95,19 @@ def label_path(positions: np.ndarray, velocities: np.ndarray, accelerations: np.
     return path, tangent, curvature
 
 
+def _along(values: np.ndarray, s) -> np.ndarray:
+    """``values`` sampled every ``_PATH_STEP`` metres of a path (P,) or (P, D), linearly
+    interpolated at arc lengths ``s`` (clamped to the path)."""
+    grid = np.arange(len(values)) * _PATH_STEP
+    if values.ndim == 1:
+        return np.interp(s, grid, values)
+    return np.stack([np.interp(s, grid, values[:, j]) for j in range(values.shape[1])], -1)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+
+
 def _corridor_clear(newest_map: np.ndarray, path: np.ndarray, until: float) -> bool:
     """Whether no obstacle pixel of ``newest_map`` (uint8, 0 = obstacle) lies within
     ``_CORRIDOR`` metres of the path between ``_CLEAR_FROM`` and ``until`` metres along it."""
@@ -158,13 +171,9 @@ def add_stopped_car(example: dict, rng: np.random.Generator, config: StoppedCarC
     maps = np.asarray(example["maps"])
     if not _corridor_clear(maps[-1], path, centre_s + 0.5 * length):
         return example
-    along = np.arange(len(path)) * _PATH_STEP
-    direction = np.array([np.interp(centre_s, along, tangent[:, 0]),
-                          np.interp(centre_s, along, tangent[:, 1])])
-    direction /= max(math.hypot(*direction), 1e-9)
+    direction = _unit(_along(tangent, centre_s))
     normal = np.array([-direction[1], direction[0]])
-    centre = np.array([np.interp(centre_s, along, path[:, 0]),
-                       np.interp(centre_s, along, path[:, 1])]) + lateral * normal
+    centre = _along(path, centre_s) + lateral * normal
     yaw = math.atan2(direction[1], direction[0])
     box = np.array([centre[0], centre[1], 0.0, yaw, length, width, height])
     poses = past_poses(example["motion_history"], frame_interval)
@@ -179,13 +188,9 @@ def add_stopped_car(example: dict, rng: np.random.Generator, config: StoppedCarC
     s_t = np.interp(times, t_p, s_p)
     v_t = np.interp(times, t_p, v_p)
     a_t = np.interp(times, t_p, a_p)
-    idx = np.clip(s_t / _PATH_STEP, 0, len(path) - 1)
-    lo = np.floor(idx).astype(int)
-    hi = np.minimum(lo + 1, len(path) - 1)
-    w = (idx - lo)[:, None]
-    pos = (1 - w) * path[lo] + w * path[hi]
-    tan = tangent[np.rint(idx).astype(int)]
-    kappa = curvature[np.rint(idx).astype(int)]
+    pos = _along(path, s_t)
+    tan = _unit(_along(tangent, s_t))
+    kappa = _along(curvature, s_t)
     nrm = np.stack([-tan[:, 1], tan[:, 0]], axis=1)
     vel = tan * v_t[:, None]
     acc = tan * a_t[:, None] + nrm * (kappa * v_t**2)[:, None]
