@@ -261,7 +261,7 @@ def markdown(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _floats(text: str, name: str) -> tuple[float, ...]:
+def float_list(text: str, name: str) -> tuple[float, ...]:
     try:
         values = tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
@@ -272,38 +272,64 @@ def _floats(text: str, name: str) -> tuple[float, ...]:
     return values
 
 
-def main(argv: list[str] | None = None) -> int:
+def probe_parser(description: str, limit: int) -> argparse.ArgumentParser:
+    """The arguments every open-loop probe of a trajectory model takes: ``--workdir``,
+    ``--split``, ``--dataset``, ``--data-dir``, ``--limit`` (default ``limit``),
+    ``--batch-size`` and ``--out``."""
     from cict_jax.commands import arguments
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--workdir", required=True, type=arguments.existing_dir,
                         help="a `cict train` or `cict train-trajectory` workdir")
     parser.add_argument("--split", default="validation", choices=arguments.SPLITS)
     parser.add_argument("--dataset", default=None, type=arguments.dataset_name,
                         help="default: the one the model trained on")
     parser.add_argument("--data-dir", default=None, type=arguments.data_dir)
-    parser.add_argument("--limit", type=arguments.positive_int, default=1024,
-                        help="the first N examples of the split (default 1024)")
+    parser.add_argument("--limit", type=arguments.positive_int, default=limit,
+                        help=f"the first N examples of the split (default {limit})")
     parser.add_argument("--batch-size", type=arguments.positive_int, default=32)
+    parser.add_argument("--out", default=None, type=arguments.output_dir)
+    return parser
+
+
+def report(args: argparse.Namespace, step: int, dataset: str, summary: dict,
+           table: str) -> dict:
+    """Prints a probe's ``table`` and, with ``--out``, writes ``summary.json`` (``summary``
+    with the run's workdir, step, dataset and split) and ``summary.md``; returns the JSON."""
+    from cict_jax.io import files
+
+    summary = {"workdir": str(args.workdir), "step": int(step), "dataset": dataset,
+               "split": args.split, **summary}
+    print(f"{dataset} {args.split}, step {step}\n\n{table}")
+    if args.out:
+        out = Path(args.out)
+        files.write_json(out / "summary.json", summary)
+        files.write_text(out / "summary.md", table + "\n")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    from cict_jax.commands import arguments
+
+    parser = probe_parser(__doc__.splitlines()[0], limit=1024)
     parser.add_argument("--times", default=",".join(f"{t:g}" for t in PROBE_TIMES),
-                        type=lambda s: _floats(s, "--times"),
+                        type=lambda s: float_list(s, "--times"),
                         help="probe times into each plan, s (default 1,2,3)")
     parser.add_argument("--shifts", default=",".join(f"{s:g}" for s in SHIFTS_M),
-                        type=lambda s: _floats(s, "--shifts"),
+                        type=lambda s: float_list(s, "--shifts"),
                         help="sideways map shifts, m, multiples of 0.125, non-zero; write "
                              "--shifts=-1,1 when the first is negative "
                              "(default -1,-0.5,-0.25,0.25,0.5,1)")
     parser.add_argument("--turn-offset", default=TURN_OFFSET_M,
                         type=arguments.positive_float,
                         help="a label ending further sideways (m) is a turn (default 2)")
-    parser.add_argument("--out", default=None, type=arguments.output_dir)
     args = parser.parse_args(argv)
     if any(s == 0 for s in args.shifts):
         parser.error("--shifts: 0 is the unshifted plan; give non-zero shifts")
     if any(not t > 0 for t in args.times):
         parser.error(f"--times: expected times > 0 s, got {args.times}")
 
-    from cict_jax.io import files, input_pipeline
+    from cict_jax.io import input_pipeline
     from data_pipelines import build
 
     model_config, params, step, trained_on = load_trajectory_model(args.workdir)
@@ -321,14 +347,7 @@ def main(argv: list[str] | None = None) -> int:
                                           model=model_config)
     summary = measure(trajectory_plan_fn(model_config, params, args.times), batches,
                       times=args.times, shifts=args.shifts, turn_offset=args.turn_offset)
-    summary = {"workdir": str(args.workdir), "step": int(step), "dataset": dataset,
-               "split": args.split, **summary}
-    table = markdown(summary)
-    print(f"{dataset} {args.split}, step {step}\n\n{table}")
-    if args.out:
-        out = Path(args.out)
-        files.write_json(out / "summary.json", summary)
-        files.write_text(out / "summary.md", table + "\n")
+    report(args, step, dataset, summary, markdown(summary))
     return 0
 
 

@@ -25,9 +25,7 @@ for final tables: the default is validation.
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
 import numpy as np
 
@@ -132,29 +130,19 @@ def markdown(summary: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     from cict_jax.commands import arguments
-    from experiments.lateral_response import _floats
+    from experiments.lateral_response import float_list, probe_parser, report
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--workdir", required=True, type=arguments.existing_dir,
-                        help="a `cict train` or `cict train-trajectory` workdir")
-    parser.add_argument("--split", default="validation", choices=arguments.SPLITS)
-    parser.add_argument("--dataset", default=None, type=arguments.dataset_name,
-                        help="default: the one the model trained on")
-    parser.add_argument("--data-dir", default=None, type=arguments.data_dir)
-    parser.add_argument("--limit", type=arguments.positive_int, default=512,
-                        help="the first N examples of the split (default 512)")
-    parser.add_argument("--batch-size", type=arguments.positive_int, default=32)
+    parser = probe_parser(__doc__.splitlines()[0], limit=512)
     parser.add_argument("--gaps", default=",".join(f"{g:g}" for g in GAPS_M),
-                        type=lambda s: _floats(s, "--gaps"),
+                        type=lambda s: float_list(s, "--gaps"),
                         help="metres from the front bumper to the car (default 3,6,10,15,20)")
     parser.add_argument("--min-speed", default=MIN_SPEED, type=arguments.positive_float,
                         help="only examples faster than this, m/s (default 2)")
-    parser.add_argument("--out", default=None, type=arguments.output_dir)
     args = parser.parse_args(argv)
     if any(not g > 0 for g in args.gaps):
         parser.error(f"--gaps: expected distances > 0 m, got {args.gaps}")
 
-    from cict_jax.io import files, input_pipeline
+    from cict_jax.io import input_pipeline
     from data_pipelines import build
     from experiments.lateral_response import load_trajectory_model, trajectory_position_fn
 
@@ -174,14 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = measure(trajectory_position_fn(model_config, params, times), examples,
                       gaps=args.gaps, frame_interval=model_config.past_frame_interval,
                       min_speed=args.min_speed, batch_size=args.batch_size)
-    summary = {"workdir": str(args.workdir), "step": int(step), "dataset": dataset,
-               "split": args.split, **summary}
-    table = markdown(summary)
-    print(f"{dataset} {args.split}, step {step}\n\n{table}")
-    if args.out:
-        out = Path(args.out)
-        files.write_json(out / "summary.json", summary)
-        files.write_text(out / "summary.md", table + "\n")
+    report(args, step, dataset, summary, markdown(summary))
     return 0
 
 
