@@ -1127,10 +1127,12 @@ TRAJECTORY_PRESETS = {
     # The trajectory model of `cict train --preset drive` alone, on the I_gt maps of the
     # relabelled drives, for `cict compose` behind a trained G: 1,500 steps at about 1.8
     # steps/s on 2 cores. The rate decays to 0: at a constant rate the plans' lateral offset
-    # wanders by tenths of a metre between checkpoints.
+    # wanders by tenths of a metre between checkpoints. A quarter of the examples get a car
+    # standing ahead (StoppedCarConfig): without them the plans drive through such cars.
     "drive": {
         **{f"model.{key.split('.', 1)[1]}": value for key, value in _DRIVE.items()
            if key.startswith("trajectory.")},
+        "stopped_cars.probability": 0.25,
         "dataset": "synthetic_driving/drive_relabel",
         "batch_size": 16,
         "num_steps": 1500,
@@ -1157,7 +1159,8 @@ def trajectory_preset(name: str) -> TrajectoryTrainConfig:
     """The named configuration of `cict train-trajectory`: ``tiny`` (narrow networks,
     toy_trajectories/tiny, 8 steps: tests and notebooks), ``small`` (the defaults) or
     ``drive`` (the trajectory model of ``preset("drive")`` on synthetic_driving/drive_relabel,
-    1,500 steps with the rate decaying by a cosine, for ``cict compose``)."""
+    1,500 steps with the rate decaying by a cosine, a quarter of the examples with a car
+    standing ahead, for ``cict compose``)."""
     if name not in TRAJECTORY_PRESETS:
         raise ConfigError(
             f"unknown trajectory config {name!r}; expected one of {sorted(TRAJECTORY_PRESETS)}"

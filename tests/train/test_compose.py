@@ -105,4 +105,5 @@ def test_the_drive_trajectory_preset_is_the_drive_preset_s_trajectory_model():
     assert trajectory.model == cict.trajectory
     assert trajectory.dataset == "synthetic_driving/drive_relabel"
     assert trajectory.lr_schedule.kind == "cosine" and trajectory.num_steps == 1500
+    assert trajectory.stopped_cars.probability == 0.25
     assert compose.composed_config(cict, trajectory).trajectory == cict.trajectory
