@@ -733,8 +733,8 @@ class LRScheduleConfig:
 @dataclasses.dataclass(frozen=True)
 class StoppedCarConfig:
     """The stopped-car augmentation of `cict train-trajectory`'s training examples
-    (``cict_jax.io.augment``): a car standing on the path ahead drawn into the past maps, the
-    label re-timed to the expert's braking for it.
+    (``data_pipelines.stopped_cars``): a car standing on the path ahead drawn into the past
+    maps, the label re-timed to the expert's braking for it.
 
     Attributes:
       probability: fraction of examples augmented (0: off).

@@ -1,7 +1,7 @@
 """Whether a trajectory model's plans stop for a car standing in the lane, open loop.
 
 Each example of the split gets a car standing on its path ahead, ``gap`` metres from the ego's
-front bumper to the car's rear, for each of ``--gaps`` (``cict_jax.io.augment``: the car's
+front bumper to the car's rear, for each of ``--gaps`` (``data_pipelines.stopped_cars``: the car's
 LiDAR returns drawn into every past map, the label re-timed to the expert's braking for it;
 a 4.5 x 1.8 x 1.5 m car on the path's centre). For each gap, over the examples moving faster
 than ``--min-speed``:
@@ -54,7 +54,7 @@ def measure(positions_fn: Callable[[dict], np.ndarray], examples: Sequence[dict]
             min_speed: float = MIN_SPEED, batch_size: int = 32, seed: int = 0) -> dict:
     """The measurements over host ``examples`` (with ``motion_history``);
     ``positions_fn(batch)`` is the plans' positions (B, T, 2) at QUERY_DT, ..., HORIZON_S."""
-    from cict_jax.io import augment
+    from data_pipelines import stopped_cars as augment
 
     keys = [k for k in examples[0] if k != "motion_history"]
     n_query = int(round(HORIZON_S / QUERY_DT))

@@ -10,7 +10,8 @@ from cict_jax import cli
 from cict_jax.commands import arguments, average_checkpoints, collect_takeovers, drive
 
 NUMERIC_TYPES = (arguments.positive_int, arguments.non_negative_int, arguments.finite_float,
-                 arguments.positive_float, arguments.non_negative_float, drive._latency,
+                 arguments.positive_float, arguments.non_negative_float, arguments.fraction,
+                 drive._latency,
                  drive._episodes, drive._route_length, drive._preview,
                  collect_takeovers._positive, collect_takeovers._hold, collect_takeovers._seed,
                  average_checkpoints._at_least_two)
@@ -64,6 +65,7 @@ INVALID = {
     "set": "seed=abc",
     "split": "tain",
     "steps": "0",
+    "stopped_cars": "1.5",
     "suite": "no_such_suite",
     "tasks": "no_such_task",
     "towns": "old",

@@ -15,18 +15,12 @@ yaw rate rad/s) for ``motion_input="history"``.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import grain
 import numpy as np
 
-from cict_jax.config import (
-    MOTION_HISTORY_CHANNELS,
-    ROUTE_COMMANDS,
-    StoppedCarConfig,
-    TrajectoryConfig,
-)
-from cict_jax.io import augment
+from cict_jax.config import MOTION_HISTORY_CHANNELS, ROUTE_COMMANDS, TrajectoryConfig
 
 HOST_KEYS = ("maps", "v0", "times", "positions", "velocities", "accelerations", "valid")
 # The hierarchical model's batches: the images of the intention module, then HOST_KEYS.
@@ -35,6 +29,18 @@ CICT_HOST_KEYS = ("camera", "route", "intention", *HOST_KEYS)
 
 class ExampleError(ValueError):
     """An example does not have the trajectory features every dataset must provide."""
+
+
+class ExampleAugment(Protocol):
+    """A random transform of training examples (e.g. ``data_pipelines.stopped_cars``):
+    ``augment(example, rng)`` returns the host example (the keys of :func:`train_dataset`
+    plus the features named in ``reads``), changed or not, drawing only from ``rng``; it
+    never modifies its input."""
+
+    reads: tuple[str, ...]
+
+    def __call__(self, example: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+        ...
 
 
 def decode_past_maps(example: dict[str, Any]) -> np.ndarray:
@@ -256,39 +262,43 @@ def decode_cict_images(example: dict[str, Any], image_size: tuple[int, int]
 class _Decode(grain.transforms.Map):
     """One example -> host dict: the trajectory fields (with ``model``, also what that
     trajectory model's variant reads: :func:`decode_model_example`), or with ``image_size``
-    (H, W) also the hierarchical model's images (:func:`decode_cict_example`); with
-    ``history``, also ``motion_history`` (what the stopped-car augmentation reads). A ``Map``
+    (H, W) also the hierarchical model's images (:func:`decode_cict_example`); ``extra``
+    features are decoded too (``motion_history``: what an augmentation reads). A ``Map``
     transform so that worker processes can pickle it."""
 
     def __init__(self, image_size: tuple[int, int] | None = None,
-                 model: TrajectoryConfig | None = None, history: bool = False):
+                 model: TrajectoryConfig | None = None, extra: tuple[str, ...] = ()):
+        unknown = set(extra) - {"motion_history"}
+        if unknown:
+            raise ValueError(f"augment.reads: {sorted(unknown)} cannot be decoded; expected "
+                             "features among ['motion_history']")
+        if extra and model is None:
+            raise ValueError("augment: an augmentation needs the trajectory model's config "
+                             "(model=), for its frame count")
         self.image_size = image_size
         self.model = model
-        self.history = history
+        self.extra = tuple(extra)
 
     def map(self, example):
         out = decode_model_example(example, self.model)
-        if self.history and "motion_history" not in out:
+        if "motion_history" in self.extra and "motion_history" not in out:
             out["motion_history"] = decode_motion_history(example, self.model.num_frames)
         if self.image_size is not None:
             out.update(decode_cict_images(example, self.image_size))
         return out
 
 
-class _AddStoppedCar(grain.transforms.RandomMap):
-    """:func:`cict_jax.io.augment.add_stopped_car` with grain's per-example generator; drops
-    ``motion_history`` again unless the model reads it."""
+class _Augment(grain.transforms.RandomMap):
+    """An :class:`ExampleAugment` with grain's per-example generator; drops the features it
+    alone reads again."""
 
-    def __init__(self, config: StoppedCarConfig, model: TrajectoryConfig):
-        self.config = config
-        self.frame_interval = model.past_frame_interval
-        self.keep_history = "motion_history" in model_features(model)
+    def __init__(self, augment: ExampleAugment, model: TrajectoryConfig | None):
+        self.augment = augment
+        self.drop = set(augment.reads) - set(model_features(model))
 
     def random_map(self, element, rng: np.random.Generator):
-        out = augment.add_stopped_car(element, rng, self.config, self.frame_interval)
-        if not self.keep_history:
-            out = {k: v for k, v in out.items() if k != "motion_history"}
-        return out
+        out = self.augment(element, rng)
+        return {k: v for k, v in out.items() if k not in self.drop}
 
 
 def train_dataset(
@@ -298,27 +308,25 @@ def train_dataset(
     seed: int,
     image_size: tuple[int, int] | None = None,
     model: TrajectoryConfig | None = None,
-    stopped_cars: StoppedCarConfig | None = None,
+    augment: ExampleAugment | None = None,
 ) -> grain.MapDataset:
     """Infinite, reshuffled-per-epoch batches; ``ds[i]`` is batch ``i``. Batches hold
     ``HOST_KEYS`` (plus :func:`model_features` of the trajectory model ``model``), or with
-    ``image_size`` (H, W) ``CICT_HOST_KEYS``. ``stopped_cars`` with a probability > 0 adds
-    standing cars to that fraction of the examples (:mod:`cict_jax.io.augment`; needs
-    ``model`` and the datasets' ``motion_history``), the same ones for the same seed."""
+    ``image_size`` (H, W) ``CICT_HOST_KEYS``. ``augment`` transforms each example after
+    decoding (:class:`ExampleAugment`; it needs ``model``), with a generator seeded by
+    ``seed`` and the example's position in the stream, so the stream stays a pure function
+    of (seed, i)."""
     if len(source) < batch_size:
         raise ValueError(f"dataset has {len(source)} examples, fewer than batch_size={batch_size}")
-    augmenting = stopped_cars is not None and stopped_cars.probability > 0
-    if augmenting and model is None:
-        raise ValueError("stopped_cars: the augmentation needs the trajectory model's config "
-                         "(model=), for its frame count and interval")
+    extra = tuple(augment.reads) if augment is not None else ()
     ds = (
         grain.MapDataset.source(source)
         .shuffle(seed=seed)
         .repeat(None)
-        .map(_Decode(image_size, model, history=augmenting))
+        .map(_Decode(image_size, model, extra))
     )
-    if augmenting:
-        ds = ds.random_map(_AddStoppedCar(stopped_cars, model), seed=seed)
+    if augment is not None:
+        ds = ds.random_map(_Augment(augment, model), seed=seed)
     return ds.batch(batch_size, drop_remainder=True)
 
 
@@ -330,7 +338,7 @@ def train_iterator(
     start_step: int = 0,
     image_size: tuple[int, int] | None = None,
     model: TrajectoryConfig | None = None,
-    stopped_cars: StoppedCarConfig | None = None,
+    augment: ExampleAugment | None = None,
     worker_count: int = 0,
     prefetch: int = 2,
 ) -> Iterator[dict[str, np.ndarray]]:
@@ -340,7 +348,7 @@ def train_iterator(
     ``if __name__ == "__main__":``); otherwise a thread pool prefetches ``prefetch`` batches.
     """
     ds = train_dataset(source, batch_size, seed=seed, image_size=image_size,
-                       model=model, stopped_cars=stopped_cars)[start_step:]
+                       model=model, augment=augment)[start_step:]
     it = ds.to_iter_dataset(grain.ReadOptions(num_threads=2, prefetch_buffer_size=prefetch))
     if worker_count > 0:
         it = it.mp_prefetch(grain.MultiprocessingOptions(num_workers=worker_count))

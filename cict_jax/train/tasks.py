@@ -108,7 +108,11 @@ def _on_default_device(state: Any) -> Any:
 def trajectory_task(
     config: TrajectoryTrainConfig, train_source: Sequence, validation_source: Sequence
 ) -> TrainTask:
-    """The trajectory model alone on potential maps (one device; state donated)."""
+    """The trajectory model alone on potential maps (one device; state donated), its training
+    examples augmented by ``config.stopped_cars`` (``data_pipelines.stopped_cars``)."""
+    from data_pipelines import stopped_cars
+
+    augment = stopped_cars.augment_for(config.stopped_cars, config.model)
     create = lambda: create_trajectory_state(
         jax.random.key(config.seed), config.model, config.optimizer)
     eval_step = jax.jit(make_trajectory_eval_step(config))
@@ -135,7 +139,7 @@ def trajectory_task(
         place_batch=_identity,
         batches=lambda start: input_pipeline.train_iterator(
             train_source, config.batch_size, seed=config.seed, start_step=start,
-            model=config.model, stopped_cars=config.stopped_cars),
+            model=config.model, augment=augment),
         evaluate=run_eval,
         sample_panel=sample_panel,
         sample_every=0,  # TrajectoryTrainConfig has no sample_every: evaluations and the end

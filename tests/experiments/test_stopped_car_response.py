@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cict_jax import potential_map as pm
-from cict_jax.io import augment
+from data_pipelines import stopped_cars as augment
 from experiments import stopped_car_response as scr
 
 TIMES = np.arange(1, 31) * scr.QUERY_DT

@@ -22,8 +22,11 @@ perturbations):
    at the new distances along the path, velocities along its tangent, accelerations
    tangential plus centripetal.
 
-Pure NumPy given a ``np.random.Generator``; grain's ``random_map`` seeds it from the
-pipeline seed and the example index, so an augmented stream is reproducible and resumable.
+Pure NumPy given a ``np.random.Generator``. :func:`augment_for` makes the transform that
+``cict_jax.io.input_pipeline.train_dataset(..., augment=)`` applies with grain's
+``random_map``, seeded from the pipeline seed and the example's position, so an augmented
+stream is reproducible and resumable. It lives beside the world simulator, whose LiDAR and
+expert it uses, and the training loop passes it in.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import math
 import numpy as np
 
 from cict_jax import potential_map as pm
-from cict_jax.config import StoppedCarConfig
+from cict_jax.config import StoppedCarConfig, TrajectoryConfig
 from cict_jax.sim import expert as expert_lib
 from cict_jax.sim import lidar as lidar_lib
 from cict_jax.sim import scene as scene_lib
@@ -201,3 +204,25 @@ def add_stopped_car(example: dict, rng: np.random.Generator, config: StoppedCarC
     out["accelerations"] = np.where(valid[:, None], acc,
                                     example["accelerations"]).astype(np.float32)
     return out
+
+
+class StoppedCarAugment:
+    """:func:`add_stopped_car` as an ``input_pipeline.ExampleAugment``: it reads the
+    examples' ``motion_history``."""
+
+    reads = ("motion_history",)
+
+    def __init__(self, config: StoppedCarConfig, frame_interval: float):
+        self.config = config
+        self.frame_interval = frame_interval
+
+    def __call__(self, example: dict, rng: np.random.Generator) -> dict:
+        return add_stopped_car(example, rng, self.config, self.frame_interval)
+
+
+def augment_for(config: StoppedCarConfig, model: TrajectoryConfig) -> StoppedCarAugment | None:
+    """The augmentation of ``config`` for a trajectory model ``model`` (its past frames'
+    interval), or None when ``config.probability`` is 0."""
+    if config.probability <= 0:
+        return None
+    return StoppedCarAugment(config, model.past_frame_interval)

@@ -8,9 +8,10 @@ import pytest
 
 from cict_jax import potential_map as pm
 from cict_jax.config import ConfigError, StoppedCarConfig, TrajectoryConfig
-from cict_jax.io import augment, input_pipeline
+from cict_jax.io import input_pipeline
 from cict_jax.sim import expert as expert_lib
 from data_pipelines import build
+from data_pipelines import stopped_cars as augment
 
 K = 10
 DT = 0.1
@@ -120,12 +121,12 @@ def test_bad_settings_are_refused():
 def test_the_augmented_stream_is_reproducible_and_resumable(synthetic_tiny_dir):
     src = build.data_source("synthetic_driving/tiny", "train", synthetic_tiny_dir)
     model = TrajectoryConfig()
-    cars = StoppedCarConfig(probability=0.5)
-    ds = input_pipeline.train_dataset(src, 4, seed=1, model=model, stopped_cars=cars)
+    cars = augment.augment_for(StoppedCarConfig(probability=0.5), model)
+    ds = input_pipeline.train_dataset(src, 4, seed=1, model=model, augment=cars)
     plain = input_pipeline.train_dataset(src, 4, seed=1, model=model)
     first = [ds[i] for i in range(3)]
     assert "motion_history" not in first[0]  # the model does not read it
-    again = input_pipeline.train_iterator(src, 4, seed=1, model=model, stopped_cars=cars,
+    again = input_pipeline.train_iterator(src, 4, seed=1, model=model, augment=cars,
                                           start_step=1)
     for i in (1, 2):
         batch = next(again)
@@ -134,5 +135,6 @@ def test_the_augmented_stream_is_reproducible_and_resumable(synthetic_tiny_dir):
     changed = sum(int((first[i]["maps"] != plain[i]["maps"]).any(axis=(1, 2, 3)).sum())
                   for i in range(3))
     assert 0 < changed < 12
+    assert augment.augment_for(StoppedCarConfig(), model) is None  # probability 0: none
     with pytest.raises(ValueError, match="model"):
-        input_pipeline.train_dataset(src, 4, seed=1, stopped_cars=cars)
+        input_pipeline.train_dataset(src, 4, seed=1, augment=cars)
