@@ -79,18 +79,15 @@ def label_path(positions: np.ndarray, velocities: np.ndarray, accelerations: np.
     pts, vel, acc, s = pts[moving], vel[moving], acc[moving], s[moving]
     speed = np.hypot(vel[:, 0], vel[:, 1])
     chord = np.gradient(pts, axis=0) if len(pts) > 1 else np.array([[1.0, 0.0]])
-    direction = np.where((speed > 0.1)[:, None], vel, chord)
-    direction /= np.maximum(np.hypot(direction[:, 0], direction[:, 1]), 1e-9)[:, None]
+    direction = _unit(np.where((speed > 0.1)[:, None], vel, chord))
     fast = speed > 0.5
     with np.errstate(divide="ignore", invalid="ignore"):
         kappa = (vel[:, 0] * acc[:, 1] - vel[:, 1] * acc[:, 0]) / speed**3
     kappa = np.interp(s, s[fast], kappa[fast]) if fast.any() else np.zeros_like(s)
     query = np.arange(0.0, length + _PATH_STEP, _PATH_STEP)
-    path = np.stack([np.interp(query, s, pts[:, 0]), np.interp(query, s, pts[:, 1])], 1)
-    tangent = np.stack([np.interp(query, s, direction[:, 0]),
-                        np.interp(query, s, direction[:, 1])], 1)
-    tangent /= np.maximum(np.hypot(tangent[:, 0], tangent[:, 1]), 1e-9)[:, None]
-    curvature = np.interp(query, s, kappa)
+    path = _interp(query, s, pts)
+    tangent = _unit(_interp(query, s, direction))
+    curvature = _interp(query, s, kappa)
     beyond = query > s[-1]
     path[beyond] = pts[-1] + (query[beyond] - s[-1])[:, None] * direction[-1]
     tangent[beyond] = direction[-1]
@@ -98,13 +95,17 @@ def label_path(positions: np.ndarray, velocities: np.ndarray, accelerations: np.
     return path, tangent, curvature
 
 
-def _along(values: np.ndarray, s) -> np.ndarray:
-    """``values`` sampled every ``_PATH_STEP`` metres of a path (P,) or (P, D), linearly
-    interpolated at arc lengths ``s`` (clamped to the path)."""
-    grid = np.arange(len(values)) * _PATH_STEP
+def _interp(x, xp: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``np.interp`` of ``values`` (P,) or (P, D) given at ``xp`` (P,), column by column."""
     if values.ndim == 1:
-        return np.interp(s, grid, values)
-    return np.stack([np.interp(s, grid, values[:, j]) for j in range(values.shape[1])], -1)
+        return np.interp(x, xp, values)
+    return np.stack([np.interp(x, xp, values[:, j]) for j in range(values.shape[1])], -1)
+
+
+def _along(values: np.ndarray, s) -> np.ndarray:
+    """``values`` sampled every ``_PATH_STEP`` metres of a path, at arc lengths ``s``
+    (clamped to the path)."""
+    return _interp(s, np.arange(len(values)) * _PATH_STEP, values)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -116,21 +117,8 @@ def _corridor_clear(newest_map: np.ndarray, path: np.ndarray, until: float) -> b
     ``_CORRIDOR`` metres of the path between ``_CLEAR_FROM`` and ``until`` metres along it."""
     s = np.arange(len(path)) * _PATH_STEP
     pts = path[(s >= _CLEAR_FROM) & (s <= until)]
-    if not len(pts):
-        return True
-    pix = pm.ego_to_pixel(pts)
-    radius = _CORRIDOR * pm.PIXELS_PER_METRE
-    lo = np.clip(np.floor(pix.min(0) - radius).astype(int), 0, None)
-    hi = np.minimum(np.ceil(pix.max(0) + radius).astype(int) + 1, (pm.MAP_HEIGHT, pm.MAP_WIDTH))
-    if lo[0] >= hi[0] or lo[1] >= hi[1]:
-        return True
-    window = newest_map[lo[0]:hi[0], lo[1]:hi[1]] == pm.OBSTACLE
-    if not window.any():
-        return True
-    r, c = np.nonzero(window)
-    r, c = r + lo[0], c + lo[1]
-    d2 = (r[:, None] - pix[None, :, 0]) ** 2 + (c[:, None] - pix[None, :, 1]) ** 2
-    return not bool((d2.min(axis=1) <= radius**2).any())
+    corridor = pm.dilate(pm.rasterize_points(pts), _CORRIDOR)
+    return not bool((corridor & (newest_map == pm.OBSTACLE)).any())
 
 
 def box_obstacle_masks(box: np.ndarray, poses: np.ndarray) -> np.ndarray:

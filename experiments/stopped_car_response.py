@@ -80,33 +80,34 @@ def measure(positions_fn: Callable[[dict], np.ndarray], examples: Sequence[dict]
     for gap in gaps:
         config = fixed_car(float(gap))
         rng = np.random.default_rng(seed)
-        kept, rows, labels = [], [], []
+        kept, rows, label_end, label_1s = [], [], [], []
         for i, ex in enumerate(moving):
             aug = augment.add_stopped_car(ex, rng, config, frame_interval)
             if aug is ex:
                 continue
             kept.append(i)
             rows.append(aug)
+            # the expert's braking: distance along its path at the horizon, exact speed at 1 s
             valid = np.asarray(aug["valid"], bool)
-            labels.append(travelled(np.asarray(aug["positions"], np.float64)[valid]))
+            t = np.asarray(aug["times"], np.float64)[valid]
+            along = travelled(np.asarray(aug["positions"], np.float64)[valid])
+            label_end.append(np.interp(HORIZON_S, t, along))
+            label_1s.append(np.interp(1.0, t, np.hypot(*np.asarray(aug["velocities"])[valid].T)))
         if not rows:
             out["gaps"][f"{gap:g}"] = {"examples": 0}
             continue
         with_car = plans(rows)
         car_s = travelled(np.concatenate([np.zeros((len(rows), 1, 2)), with_car], 1))
-        label_end = np.array([lab[-1] for lab in labels])
-        label_1s = np.array([(lab[11] - lab[9]) / (2 * QUERY_DT) if len(lab) > 11 else np.nan
-                             for lab in labels])
         speed = lambda s: (s[:, one_s + 2] - s[:, one_s]) / (2 * QUERY_DT)  # noqa: E731
         out["gaps"][f"{gap:g}"] = {
             "examples": len(rows),
             "into_car": float(np.mean(car_s[:, n_query] > gap)),
             "travelled": {"with_car": float(car_s[:, n_query].mean()),
                           "without_car": float(base_s[kept, n_query].mean()),
-                          "expert": float(label_end.mean())},
+                          "expert": float(np.mean(label_end))},
             "speed_1s": {"with_car": float(speed(car_s).mean()),
                          "without_car": float(speed(base_s[kept]).mean()),
-                         "expert": float(np.nanmean(label_1s))},
+                         "expert": float(np.mean(label_1s))},
         }
     return out
 

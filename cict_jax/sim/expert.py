@@ -250,20 +250,20 @@ def stopping_profile(
     gap: float,
     horizon: float,
     dt: float = 0.05,
-    max_brake: float = EMERGENCY_DECEL,
+    params: vehicle_lib.VehicleParams = vehicle_lib.VehicleParams(),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """How the driver brakes for a car standing ``gap`` metres ahead of its front bumper:
-    :func:`longitudinal_accel` against a stopped leader, seen without delay, integrated like
-    ``vehicle.step`` (a car that stops within a step covers v^2 / 2|a|).
+    :func:`longitudinal_accel` against a stopped leader, seen without delay, driving the
+    vehicle straight ahead (``vehicle.step_one``).
 
     Args:
       v0: speed now, m/s (>= 0); a0: acceleration now, m/s^2 (the jerk limit starts there).
       gap: metres from the front bumper to the standing car's rear (> 0).
       horizon: seconds; dt: the integration step (the world's, 0.05 s).
-      max_brake: the vehicle's braking limit, m/s^2.
+      params: the vehicle (its acceleration limits).
     Returns:
       (times, s, v, a), each (N,) with times = 0, dt, ..., >= horizon: distance travelled (m),
-      speed (m/s) and acceleration (m/s^2).
+      speed (m/s) and the commanded acceleration (m/s^2; 0 once the car stands).
     """
     if not (v0 >= 0 and math.isfinite(v0)):
         raise ValueError(f"stopping_profile: v0 must be a finite speed >= 0 m/s, got {v0!r}")
@@ -276,20 +276,14 @@ def stopping_profile(
     s = np.zeros(steps + 1)
     v = np.zeros(steps + 1)
     a = np.zeros(steps + 1)
-    v[0], accel = float(v0), float(a0)
+    car = vehicle_lib.VehicleState(x=0.0, y=0.0, yaw=0.0, v=float(v0))
+    accel = float(a0)
     for k in range(steps + 1):
-        remaining = max(gap - s[k], 0.0)
-        accel, _ = longitudinal_accel(driver, v[k], accel, driver.desired_speed, remaining, 0.0,
-                                      math.inf, remaining, 0.0, math.inf, dt)
-        accel = _clip_scalar(accel, -max_brake, MAX_ACCEL)
-        a[k] = accel if v[k] > 0 or accel > 0 else 0.0
-        if k == steps:
-            break
-        v_new = v[k] + accel * dt
-        if v_new < 0:
-            dist = v[k] * v[k] / max(-2.0 * accel, 1e-12)
-        else:
-            dist = v[k] * dt + 0.5 * accel * dt**2
-        s[k + 1] = s[k] + max(dist, 0.0)
-        v[k + 1] = max(v_new, 0.0)
+        s[k], v[k] = car.x, car.v
+        remaining = max(gap - car.x, 0.0)
+        accel, _ = longitudinal_accel(driver, car.v, accel, driver.desired_speed, remaining,
+                                      0.0, math.inf, remaining, 0.0, math.inf, dt)
+        a[k] = accel if car.v > 0 or accel > 0 else 0.0
+        if k < steps:
+            car = vehicle_lib.step_one(car, 0.0, accel, dt, params)
     return times, s, v, a
