@@ -44,6 +44,7 @@ from cict_jax.control import controller as controller_lib
 from cict_jax.control import odometry as odometry_lib
 from cict_jax.control import tracking
 from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import gnss as gnss_lib
 from cict_jax.sim import suites as suites_lib
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
@@ -184,7 +185,7 @@ class _Slot:
     plan_offsets: list | None = None  # the traced lane offsets of the plan requested this step
 
 
-def _new_slot(spec, town_config, clock, towns: dict) -> _Slot:
+def _new_slot(spec, town_config, clock, towns: dict, gnss=None) -> _Slot:
     key = (spec.town_seed, town_config)
     town = towns.pop(key, None)
     if town is None:
@@ -192,7 +193,7 @@ def _new_slot(spec, town_config, clock, towns: dict) -> _Slot:
     towns[key] = town  # most recently used last
     while len(towns) > TOWN_CACHE_SIZE:  # towns hold large ground textures
         towns.pop(next(iter(towns)))
-    state = suites_lib.make_world(spec, town_config, dt=clock.dt, town=town)
+    state = suites_lib.make_world(spec, town_config, dt=clock.dt, town=town, gnss=gnss)
     meas = world_lib.measure(state)
     return _Slot(
         spec=spec,
@@ -311,6 +312,7 @@ def _collision_detail(state: world_lib.WorldState, hits: world_lib.Collisions,
         right_of_way=right_of_way,
         lane_offset_m=float(world_lib.route_offset(state)),
         route_progress_m=float(state.route_s - start_s),
+        gnss_error_m=[round(float(e), 3) for e in world_lib.gnss_error_ego(state)],
     )
     return detail
 
@@ -383,6 +385,7 @@ def run_episodes(
     observe_fn: Callable[[world_lib.WorldState], dict] | None = None,
     supervisor=None,
     trace: bool = False,
+    gnss: gnss_lib.GnssConfig | None = None,
 ) -> list[dict]:
     """Runs ``specs`` with ``policy``, ``batch_size`` cars in lockstep (a finished car's slot
     takes the next episode). Returns the episode records in the order of ``specs``.
@@ -400,6 +403,8 @@ def run_episodes(
         (``control`` is the policy's), ``finish(i, slot, record)`` when it ends.
       trace: keep a per-step trace of every episode in ``slot.trace`` (rows of
         ``closed_loop.trace``; read it in ``on_done``).
+      gnss: the GPS / IMU yaw noise of every world (default: the sensors' own,
+        ``sim.gnss.GnssConfig()``; ``sim.gnss.scaled`` for a noise ablation).
     """
     if observe_fn is None:
         observe_fn = getattr(policy, "observe", world_lib.observe)
@@ -424,7 +429,7 @@ def run_episodes(
         slots[i] = None
         if queue:
             spec = queue.pop(0)
-            slot = _new_slot(spec, town_config, clock, towns)
+            slot = _new_slot(spec, town_config, clock, towns, gnss)
             if spec.episode_id in record_frames:
                 slot.frames = []
             if trace:

@@ -203,6 +203,7 @@ def run_benchmark(
     max_failed_videos: int = 3,
     progress: bool = True,
     traces: bool = False,
+    gnss=None,
 ) -> dict:
     """Runs (or resumes) a benchmark in ``out_dir``; returns the summary.
 
@@ -215,6 +216,8 @@ def run_benchmark(
         ones.
       traces: write ``out/traces/<episode>.jsonl`` for every episode this call drives
         (episodes finished by an earlier call are not driven again, so get none).
+      gnss: the worlds' GPS / IMU yaw noise (``sim.gnss.GnssConfig``; default the sensors'
+        own); a run with other noise should say so in ``settings``.
     """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -224,11 +227,11 @@ def run_benchmark(
         return _run_benchmark_locked(out, specs, policy, settings, town_config=town_config,
                                      clock=clock, batch_size=batch_size, videos=videos,
                                      max_failed_videos=max_failed_videos, progress=progress,
-                                     traces=traces)
+                                     traces=traces, gnss=gnss)
 
 
 def _run_benchmark_locked(out: Path, specs, policy, settings, *, town_config, clock, batch_size,
-                          videos, max_failed_videos, progress, traces) -> dict:
+                          videos, max_failed_videos, progress, traces, gnss) -> dict:
     check_settings(out, settings)
     jsonl = out / "episodes.jsonl"
     wanted = {s.episode_id for s in specs}
@@ -269,7 +272,7 @@ def _run_benchmark_locked(out: Path, specs, policy, settings, *, town_config, cl
         recs = episodes_lib.run_episodes(todo, policy, town_config=town_config, clock=clock,
                                          batch_size=batch_size, on_done=finished,
                                          record_frames=film_now, frame_fn=frame_fn,
-                                         trace=traces)
+                                         trace=traces, gnss=gnss)
         simulated = float(sum(r["time_s"] for r in recs))
     bar.close()
     drive_wall = time.perf_counter() - start
@@ -287,7 +290,7 @@ def _run_benchmark_locked(out: Path, specs, policy, settings, *, town_config, cl
         episodes_lib.run_episodes(
             need, policy, town_config=town_config, clock=clock, batch_size=batch_size,
             record_frames=frozenset(s.episode_id for s in need), frame_fn=frame_fn,
-            on_done=lambda rec, slot: write_video(slot),
+            on_done=lambda rec, slot: write_video(slot), gnss=gnss,
         )
     video_paths = [(eid, video_dir / video_name(eid)) for eid in dict.fromkeys(chosen)
                    if (video_dir / video_name(eid)).exists()]

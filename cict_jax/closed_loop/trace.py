@@ -9,6 +9,8 @@ never sees (a diagnostic, not an input):
     speed                m/s
     steer, accel         the command executed at this step (steer: normalised [-1, 1])
     plan_age_s           seconds since the plan being tracked was requested (None: no plan)
+    gnss_error_m         the GPS's correlated position error in the ego frame, (forward, left)
+                         metres: how far from the car the route map is cropped
     plan_lane_offset_m   only at the steps where a plan was requested: the lane offsets of that
                          plan's positions at PLAN_OFFSET_TIMES seconds, carried into the world by
                          the true pose (where the plan aims relative to the lane centre)
@@ -82,6 +84,7 @@ def trace_row(state: world_lib.WorldState, steer: float, accel: float,
         "steer": float(steer),
         "accel": float(accel),
         "plan_age_s": None if plan_age_s is None else round(plan_age_s, 6),
+        "gnss_error_m": [round(float(e), 3) for e in world_lib.gnss_error_ego(state)],
     }
 
 

@@ -95,6 +95,9 @@ def register(subparsers) -> None:
                    help="policy cict: G's intention (default) or the oracle, the route's lane "
                         "centre drawn as I_gt in place of G (a privileged ablation that "
                         "separates perception from planning failures)")
+    p.add_argument("--gnss-noise-scale", type=arguments.non_negative_float, default=1.0,
+                   help="multiplies the GPS / IMU yaw noise the route map is cropped with "
+                        "(default 1: the sensors' own; 0: exact; an ablation)")
     p.add_argument("--dataset", default=None, type=arguments.dataset_name,
                    help="the dataset whose towns are the training towns (default: the "
                         "checkpoint's, or synthetic_driving/small)")
@@ -182,6 +185,7 @@ def benchmark(args: argparse.Namespace) -> dict:
     summary (``closed_loop.runner.run_benchmark``)."""
     from cict_jax.closed_loop import episodes, runner
     from cict_jax.control import controller as controller_lib
+    from cict_jax.sim import gnss as gnss_lib
     from cict_jax.sim import suites
 
     suites.check_condition(args.towns)
@@ -209,9 +213,13 @@ def benchmark(args: argparse.Namespace) -> dict:
         args.suite, args.towns, policy.name, clock, tasks=tasks, episodes_per_task=args.episodes,
         seed=args.seed, dataset=dataset, route_length=args.route_length, **policy_settings,
     )
+    gnss = None
+    if args.gnss_noise_scale != 1.0:  # runs with the sensors' own noise keep their run.json
+        gnss = gnss_lib.scaled(gnss_lib.GnssConfig(), args.gnss_noise_scale)
+        settings["gnss_noise_scale"] = args.gnss_noise_scale
     summary = runner.run_benchmark(
         args.out, specs, policy, settings, town_config=town_config, clock=clock,
         batch_size=args.batch_size, videos=args.videos, max_failed_videos=args.failed_videos,
-        progress=not args.no_progress, traces=args.traces,
+        progress=not args.no_progress, traces=args.traces, gnss=gnss,
     )
     return summary

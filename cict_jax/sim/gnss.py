@@ -52,6 +52,22 @@ class GnssConfig:
                 raise ValueError(f"GnssConfig.{name}: must be > 0 seconds, got {value}")
 
 
+def scaled(config: GnssConfig, scale: float) -> GnssConfig:
+    """``config`` with every noise level (the correlated errors' standard deviations and the
+    white noises) multiplied by ``scale``; the correlation times are kept. ``scale`` 0 gives
+    exact GPS and IMU yaw. A world built with it draws the same random numbers as with
+    ``config``, so an ablation changes nothing else."""
+    if not (math.isfinite(scale) and scale >= 0):
+        raise ValueError(f"GNSS noise scale: expected a finite number >= 0, got {scale}")
+    return dataclasses.replace(
+        config,
+        position_sigma=config.position_sigma * scale,
+        position_white=config.position_white * scale,
+        yaw_sigma=config.yaw_sigma * scale,
+        yaw_white=config.yaw_white * scale,
+    )
+
+
 @dataclasses.dataclass(frozen=True)
 class GnssState:
     """The correlated errors: position (2,) metres and yaw (radians)."""

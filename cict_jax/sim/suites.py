@@ -39,6 +39,7 @@ import math
 import numpy as np
 
 from cict_jax.sim import camera as camera_lib
+from cict_jax.sim import gnss as gnss_lib
 from cict_jax.sim import routing
 from cict_jax.sim import town as town_lib
 from cict_jax.sim import world as world_lib
@@ -336,10 +337,14 @@ def make_world(
     *,
     dt: float = 0.05,
     town: town_lib.Town | None = None,
+    gnss: gnss_lib.GnssConfig | None = None,
 ) -> world_lib.WorldState:
-    """The episode's initial world (``town`` may be passed when already generated)."""
+    """The episode's initial world (``town`` may be passed when already generated; ``gnss``
+    replaces the sensors' default GPS / IMU yaw noise, e.g. for an ablation)."""
     town = town if town is not None else town_lib.generate_town(spec.town_seed, town_config)
     rng = np.random.default_rng([spec.seed, spec.town_seed, 29])
     route = task_route(town, spec.route_kind, spec.route_length, rng)
-    config = world_lib.WorldConfig(density=spec.density, dt=dt, route_min_length=spec.route_length)
+    sensors = world_lib.SensorRig() if gnss is None else world_lib.SensorRig(gnss=gnss)
+    config = world_lib.WorldConfig(density=spec.density, dt=dt, route_min_length=spec.route_length,
+                                   sensors=sensors)
     return world_lib.reset(town, spec.seed, config, route=route, lighting=episode_lighting(spec))

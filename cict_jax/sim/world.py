@@ -757,6 +757,14 @@ def route_offset(state: WorldState) -> float:
     return _ego_projection(state)[1]
 
 
+def gnss_error_ego(state: WorldState) -> np.ndarray:
+    """(2,) the GPS's correlated position error now (measured minus true, without the
+    per-reading white noise) in the ego frame: (forward, left) metres. Ground truth for
+    diagnosis: the route map is cropped this far from where the car is."""
+    error = np.asarray(state.gnss.position_error, np.float64)
+    return geometry.rotation_2d(float(state.ego.yaw)).T @ error
+
+
 def lane_departure(state: WorldState) -> bool:
     """True when the ego is more than ``LANE_DEPARTURE_OFFSET`` from its lane centre."""
     return abs(route_offset(state)) > LANE_DEPARTURE_OFFSET

@@ -24,6 +24,7 @@ def test_drive_with_the_expert_writes_the_run(tmp_path, capsys):
     assert summary["tasks"]["straight"]["success_rate"] == 100.0
     run = json.loads((out / "run.json").read_text())
     assert run["policy"] == "expert" and run["dataset"] == "synthetic_driving/tiny"
+    assert "gnss_noise_scale" not in run  # the sensors' own noise
     assert (out / "report.html").exists() and list((out / "videos").iterdir())
 
 
@@ -38,6 +39,7 @@ def test_drive_with_the_expert_writes_the_run(tmp_path, capsys):
     (["--dataset", "kitti_raw/default"], "built-in world"),
     (["--intention", "oracle"], "only for --policy cict"),
     (["--intention", "lidar"], "--intention: invalid choice"),
+    (["--gnss-noise-scale", "-1"], "--gnss-noise-scale: expected a number >= 0"),
 ])
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys, args, message):
     assert _drive(tmp_path, *args) == 2
@@ -63,3 +65,12 @@ def test_expert_plan_takes_no_workdir(tmp_path, capsys):
     code = cli.main(["drive", "--policy", "expert_plan", "--workdir", str(tmp_path),
                      "--out", str(tmp_path / "out")])
     assert code == 2 and "--policy expert_plan: takes no --workdir" in capsys.readouterr().err
+
+
+def test_a_gnss_noise_ablation_is_recorded_and_not_resumed_under_other_noise(tmp_path, capsys):
+    assert _drive(tmp_path, "--gnss-noise-scale", "0", "--videos", "0") == 0
+    run = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert run["gnss_noise_scale"] == 0.0
+    capsys.readouterr()
+    assert _drive(tmp_path, "--videos", "0") == 2
+    assert "gnss_noise_scale" in capsys.readouterr().err

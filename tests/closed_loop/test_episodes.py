@@ -9,8 +9,11 @@ import pytest
 
 from cict_jax.closed_loop import episodes, policies
 from cict_jax.control import controller
+from cict_jax.sim import expert as expert_lib
+from cict_jax.sim import gnss as gnss_lib
 from cict_jax.sim import scene, suites
 from cict_jax.sim import town as town_lib
+from cict_jax.sim import world as world_lib
 
 TOWN = town_lib.TownConfig(num_blocks_x=2, num_blocks_y=2, link_removal=0.0)
 NO_PARKED = dataclasses.replace(TOWN, parked_car_probability=0.0)
@@ -208,6 +211,19 @@ def test_steering_into_a_building_is_a_static_collision():
     assert detail["ego_speed"] > 0 and detail["other_speed"] == 0.0
     assert detail["in_junction"] is False and detail["right_of_way"] is False
     assert 0 < detail["route_progress_m"] < rec["distance_m"] + 1e-6
+    # The GPS error process does not depend on the driving: a car standing still for as many
+    # steps has the same error, of the same length in any frame.
+    state = suites.make_world(spec, NO_PARKED, town=town)
+    for _ in range(round(rec["time_s"] / state.static.config.dt)):
+        state = world_lib.step(state, expert_lib.Control(steer=0.0, accel=0.0))
+    assert np.hypot(*detail["gnss_error_m"]) == pytest.approx(
+        np.hypot(*state.gnss.position_error), abs=2e-3)
+    assert np.hypot(*detail["gnss_error_m"]) > 0.01
+    exact = gnss_lib.scaled(gnss_lib.GnssConfig(), 0.0)
+    rec = episodes.run_episodes([spec], TowardsNearestBuilding(town.static_boxes),
+                                town_config=NO_PARKED, batch_size=1, gnss=exact)[0]
+    assert rec["failure"] == "collision_static"
+    assert rec["collision_detail"]["gnss_error_m"] == [0.0, 0.0]
 
 
 def test_a_nan_plan_is_counted_and_the_car_stops():

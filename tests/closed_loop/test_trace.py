@@ -160,7 +160,7 @@ def test_the_runner_writes_one_trace_file_per_episode_driven(tmp_path):
         rows = [json.loads(line) for line in lines]
         assert len(rows) == round(record["time_s"] / 0.05)
         assert all(set(r) >= {"t", "lane_offset_m", "heading_error_deg", "speed", "steer",
-                              "accel", "plan_age_s"} for r in rows)
+                              "accel", "plan_age_s", "gnss_error_m"} for r in rows)
 
 
 def _plan_row(offset, heading_deg, speed, aim_3s):

@@ -58,3 +58,32 @@ def test_zero_noise_reads_the_truth_and_bad_inputs():
         gnss.read_gnss(state, np.zeros(2), rng)
     with pytest.raises(ValueError, match="dt"):
         gnss.step_gnss(state, -1.0, rng)
+
+
+def _errors(config, seed=5, steps=300):
+    rng = np.random.default_rng(seed)
+    state = gnss.init_gnss(rng, config)
+    pose = np.array([3.0, 4.0, 0.5])
+    out = []
+    for _ in range(steps):
+        state, reading = gnss.measure(state, pose, 0.1, rng, config)
+        out.append([*(reading.position - pose[:2]), math.remainder(reading.yaw - pose[2],
+                                                                    2 * math.pi)])
+    return np.array(out)
+
+
+def test_scaled_noise_scales_every_error_with_the_same_draws():
+    cfg = gnss.GnssConfig()
+    half = gnss.scaled(cfg, 0.5)
+    assert (half.position_sigma, half.position_white, half.yaw_sigma, half.yaw_white) == (
+        cfg.position_sigma / 2, cfg.position_white / 2, cfg.yaw_sigma / 2, cfg.yaw_white / 2)
+    assert (half.position_tau, half.yaw_tau) == (cfg.position_tau, cfg.yaw_tau)
+    # Every error is linear in the noise levels given the same normal draws.
+    np.testing.assert_allclose(_errors(half), 0.5 * _errors(cfg), atol=1e-12)
+    np.testing.assert_array_equal(_errors(gnss.scaled(cfg, 0.0)), 0.0)
+
+
+@pytest.mark.parametrize("scale", [-0.5, float("nan"), float("inf")])
+def test_scaled_refuses_a_negative_or_non_finite_scale(scale):
+    with pytest.raises(ValueError, match="GNSS noise scale: expected a finite number >= 0"):
+        gnss.scaled(gnss.GnssConfig(), scale)

@@ -1,12 +1,16 @@
 """Suites: task routes have the kind they claim, new towns and weather are outside the dataset's,
 episode specs are deterministic, bad names are named."""
 
+import math
+
 import numpy as np
 import pytest
 
 from cict_jax.sim import camera as camera_lib
+from cict_jax.sim import gnss as gnss_lib
 from cict_jax.sim import suites
 from cict_jax.sim import town as town_lib
+from cict_jax.sim import world as world_lib
 
 TOWN = town_lib.TownConfig(num_blocks_x=2, num_blocks_y=2, link_removal=0.0)
 
@@ -110,3 +114,19 @@ def test_make_world_uses_the_episode_route_density_and_weather(town):
     assert _turns(state.static.town, state.static.route) == 1
     again = suites.make_world(spec, TOWN)
     np.testing.assert_array_equal(again.static.route.points, state.static.route.points)
+
+
+def test_make_world_with_exact_gnss_changes_only_the_gps(town):
+    spec = suites.episode_specs("nocrash", "train", 1, (7,), tasks=("regular",))[0]
+    town = town_lib.generate_town(spec.town_seed, TOWN)
+    noisy = suites.make_world(spec, TOWN, town=town)
+    exact = suites.make_world(spec, TOWN, town=town, gnss=gnss_lib.scaled(gnss_lib.GnssConfig(),
+                                                                          0.0))
+    np.testing.assert_array_equal(exact.static.route.points, noisy.static.route.points)
+    np.testing.assert_array_equal(exact.cars.s, noisy.cars.s)
+    np.testing.assert_array_equal(exact.gnss.position_error, 0.0)
+    assert np.abs(noisy.gnss.position_error).max() > 0
+    obs = world_lib.observe(exact)
+    np.testing.assert_array_equal(obs["gps"], exact.ego_pose[:2])
+    assert math.remainder(obs["imu_yaw"] - exact.ego_pose[2], 2 * math.pi) == pytest.approx(
+        0.0, abs=1e-12)

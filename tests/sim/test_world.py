@@ -152,6 +152,19 @@ def test_observe_returns_the_sensors_deterministically(town):
     assert obs["speed"] == pytest.approx(float(state.ego.v))
 
 
+def test_gnss_error_ego_is_the_world_error_rotated_into_the_ego_frame(town):
+    state = world_lib.reset(town, 3, world_lib.WorldConfig(density="empty"))
+    # Heading north (+y): a world error of (1, 2) m is 2 m ahead and 1 m to the right.
+    state = dataclasses.replace(
+        state, ego=dataclasses.replace(state.ego, yaw=np.pi / 2),
+        gnss=dataclasses.replace(state.gnss, position_error=np.array([1.0, 2.0])))
+    np.testing.assert_allclose(world_lib.gnss_error_ego(state), [2.0, -1.0], atol=1e-12)
+    # What the GPS reads, minus its white noise, is that far from the true position.
+    obs = world_lib.observe(state)
+    sigma = state.static.config.sensors.gnss.position_white
+    assert np.linalg.norm(obs["gps"] - state.ego_pose[:2] - [1.0, 2.0]) < 5 * sigma
+
+
 def _iou(a, b):
     a, b = a > 127, b > 127
     return (a & b).sum() / max((a | b).sum(), 1)
