@@ -33,6 +33,7 @@ INVALID = {
     "failed_videos": "-1",
     "figure": "{dir}",
     "generator": "{missing}",
+    "gnss_noise_scale": "-0.5",
     "hold_s": "2.5",
     "discriminator": "{missing}",
     "index": "-1",
