@@ -765,6 +765,25 @@ def gnss_error_ego(state: WorldState) -> np.ndarray:
     return geometry.rotation_2d(float(state.ego.yaw)).T @ error
 
 
+def gnss_error_track(state: WorldState, steps: int, dt: float | None = None) -> np.ndarray:
+    """(steps + 1, 2) the GPS's correlated position error (world frame, metres) now and after
+    each of the next ``steps`` steps of ``dt`` seconds (default ``config.dt``), exactly as
+    :func:`step` evolves it. The error has its own random stream, so it does not depend on
+    how anything drives: a finished episode's errors come back from its initial world."""
+    if steps < 0:
+        raise ValueError(f"steps: expected >= 0, got {steps}")
+    st = state.static
+    dt = st.config.dt if dt is None else dt
+    errors = np.empty((steps + 1, 2))
+    gnss = state.gnss
+    errors[0] = gnss.position_error
+    for k in range(steps):
+        gnss = gnss_lib.step_gnss(gnss, dt, _step_rng(st, state.step_index + k, 5),
+                                  st.config.sensors.gnss)
+        errors[k + 1] = gnss.position_error
+    return errors
+
+
 def lane_departure(state: WorldState) -> bool:
     """True when the ego is more than ``LANE_DEPARTURE_OFFSET`` from its lane centre."""
     return abs(route_offset(state)) > LANE_DEPARTURE_OFFSET

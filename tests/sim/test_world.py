@@ -165,6 +165,25 @@ def test_gnss_error_ego_is_the_world_error_rotated_into_the_ego_frame(town):
     assert np.linalg.norm(obs["gps"] - state.ego_pose[:2] - [1.0, 2.0]) < 5 * sigma
 
 
+def test_gnss_error_track_is_the_error_the_world_steps_whatever_the_driving(town):
+    start = world_lib.reset(town, 8, world_lib.WorldConfig(density="regular", dt=0.05))
+    for _ in range(3):
+        control, start = world_lib.expert_control(start)
+        start = world_lib.step(start, control)
+    track = world_lib.gnss_error_track(start, 40)
+    driven, parked = start, start
+    for k in range(40):
+        control, driven = world_lib.expert_control(driven)
+        driven = world_lib.step(driven, control)
+        parked = world_lib.step(parked, expert_lib.Control(steer=0.3, accel=0.0))
+        np.testing.assert_array_equal(track[k + 1], driven.gnss.position_error)
+        np.testing.assert_array_equal(track[k + 1], parked.gnss.position_error)
+    np.testing.assert_array_equal(track[0], start.gnss.position_error)
+    assert not np.allclose(driven.ego_pose, parked.ego_pose)
+    with pytest.raises(ValueError, match="steps: expected >= 0"):
+        world_lib.gnss_error_track(start, -1)
+
+
 def _iou(a, b):
     a, b = a > 127, b > 127
     return (a & b).sum() / max((a | b).sum(), 1)
