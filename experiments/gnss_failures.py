@@ -69,7 +69,8 @@ def analyse(records: list[dict], norms: Mapping[str, np.ndarray], window: int) -
             "error_at_end_m": float(n[-1]),
             "window_max_m": float(n[-window:].max()),
         })
-    reached = [f["window_max_m"] >= threshold for f in failures]
+    # A run with exact GPS (``--gnss-noise-scale 0``) has no error to reach.
+    reached = [threshold > 0 and f["window_max_m"] >= threshold for f in failures]
     return {
         "episodes": len(records),
         "window_steps": window,
@@ -78,7 +79,8 @@ def analyse(records: list[dict], norms: Mapping[str, np.ndarray], window: int) -
         "failures": failures,
         "failures_reaching_threshold": int(sum(reached)),
         "failure_share_reaching_threshold": float(np.mean(reached)) if failures else 0.0,
-        "window_share_reaching_threshold": float(np.mean(windows >= threshold)),
+        "window_share_reaching_threshold": float(np.mean(windows >= threshold))
+        if threshold > 0 else 0.0,
     }
 
 
@@ -94,6 +96,8 @@ def markdown(result: dict, window_s: float) -> str:
     for f in result["failures"]:
         lines.append(f"| {f['episode_id']} | {f['failure']} | {f['collision_type'] or ''} | "
                      f"{f['error_at_end_m']:.2f} | {f['window_max_m']:.2f} |")
+    if result["threshold_m"] == 0:
+        return "\n".join(lines + ["", "The run's GPS was exact."]) + "\n"
     lines += [
         "",
         f"{result['failures_reaching_threshold']} of {len(result['failures'])} failures "

@@ -72,6 +72,14 @@ def test_a_finished_run_gives_back_the_errors_its_traces_recorded(tmp_path, caps
     assert (out / "summary.md").read_text().startswith("GPS error over 1 episodes")
 
 
+def test_a_run_with_exact_gps_reaches_nothing():
+    records = [{"episode_id": "a", "success": False, "failure": "timeout"}]
+    result = gnss_failures.analyse(records, {"a": np.zeros(30)}, window=5)
+    assert result["threshold_m"] == 0.0 and result["failures_reaching_threshold"] == 0
+    assert result["window_share_reaching_threshold"] == 0.0
+    assert "The run's GPS was exact." in gnss_failures.markdown(result, 0.25)
+
+
 def test_a_directory_without_a_run_is_named(tmp_path, capsys):
     with pytest.raises(SystemExit):
         gnss_failures.main(["--run", str(tmp_path)])
