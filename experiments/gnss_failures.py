@@ -28,13 +28,14 @@ PERCENTILE = 90.0
 
 
 def episode_error_norms(spec, town_config, time_s: float, gnss_config=None,
-                        dt: float = 0.05) -> np.ndarray:
+                        dt: float = 0.05, town=None) -> np.ndarray:
     """|GPS position error| (metres) at every step of the episode ``spec`` that lasted
-    ``time_s`` seconds, from its initial world: (round(time_s / dt) + 1,)."""
+    ``time_s`` seconds, from its initial world: (round(time_s / dt) + 1,). ``town``: the
+    episode's town when already generated."""
     from cict_jax.sim import suites
     from cict_jax.sim import world as world_lib
 
-    state = suites.make_world(spec, town_config, dt=dt, gnss=gnss_config)
+    state = suites.make_world(spec, town_config, dt=dt, gnss=gnss_config, town=town)
     track = world_lib.gnss_error_track(state, round(time_s / dt))
     return np.hypot(track[:, 0], track[:, 1])
 
@@ -44,10 +45,8 @@ def trailing_max(values: np.ndarray, window: int) -> np.ndarray:
     values = np.asarray(values, np.float64)
     if window < 1:
         raise ValueError(f"window: expected >= 1 steps, got {window}")
-    out = np.empty_like(values)
-    for i in range(len(values)):
-        out[i] = values[max(0, i - window + 1):i + 1].max()
-    return out
+    padded = np.concatenate([np.full(window - 1, -np.inf), values])
+    return np.lib.stride_tricks.sliding_window_view(padded, window).max(axis=1)
 
 
 def analyse(records: list[dict], norms: Mapping[str, np.ndarray], window: int) -> dict:
@@ -110,10 +109,11 @@ def markdown(result: dict, window_s: float) -> str:
 
 def run_analysis(run_dir: str | Path, window_s: float = 5.0) -> dict:
     """:func:`analyse` of the ``cict drive`` output directory ``run_dir``."""
-    from cict_jax.closed_loop import runner
+    from cict_jax.closed_loop import episodes, runner
     from cict_jax.commands.drive import dataset_towns
     from cict_jax.sim import gnss as gnss_lib
     from cict_jax.sim import suites
+    from cict_jax.sim import town as town_lib
 
     run_dir = Path(run_dir)
     try:
@@ -135,9 +135,15 @@ def run_analysis(run_dir: str | Path, window_s: float = 5.0) -> dict:
                          "run's suite")
     scale = float(settings.get("gnss_noise_scale", 1.0))
     gnss = None if scale == 1.0 else gnss_lib.scaled(gnss_lib.GnssConfig(), scale)
-    dt = 0.05
-    norms = {r["episode_id"]: episode_error_norms(specs[r["episode_id"]], town_config,
-                                                  r["time_s"], gnss, dt) for r in records}
+    dt = episodes.ClockConfig().dt  # the runner's world step
+    towns = {}  # one generation per town, as the runner caches them
+    norms = {}
+    for r in records:
+        spec = specs[r["episode_id"]]
+        if spec.town_seed not in towns:
+            towns[spec.town_seed] = town_lib.generate_town(spec.town_seed, town_config)
+        norms[r["episode_id"]] = episode_error_norms(spec, town_config, r["time_s"], gnss, dt,
+                                                     town=towns[spec.town_seed])
     return analyse(records, norms, max(1, round(window_s / dt)))
 
 

@@ -34,6 +34,7 @@ from cict_jax.closed_loop import scores
 from cict_jax.closed_loop import top_view as top_view_lib
 from cict_jax.closed_loop import video as video_lib
 from cict_jax.io import files, locks
+from cict_jax.sim import gnss as gnss_lib
 from cict_jax.sim import world as world_lib
 
 
@@ -203,7 +204,7 @@ def run_benchmark(
     max_failed_videos: int = 3,
     progress: bool = True,
     traces: bool = False,
-    gnss=None,
+    gnss: gnss_lib.GnssConfig | None = None,
 ) -> dict:
     """Runs (or resumes) a benchmark in ``out_dir``; returns the summary.
 
